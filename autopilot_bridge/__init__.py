@@ -1,0 +1,1 @@
+"""The companion side: a MAVLink link to one autopilot, and companions that fly algorithms."""

@@ -1,0 +1,1 @@
+"""Run records: the paper's metrics, MCAP writing/reading, replay and plots."""

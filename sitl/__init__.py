@@ -1,0 +1,1 @@
+"""The simulated world (vehicle model, GPS noise, radio) and the MAVLink autopilots."""

@@ -1,0 +1,206 @@
+"""The inter-vehicle radio model (SPEC §2): broadcast at f_s, delay, range, loss, timeout.
+
+A packet sent at time t by vehicle j reaches vehicle i at t + t_del if the true distance
+|x_i − x_j| at send time is ≤ r_c and a loss draw with probability
+p = loss_ratio·d²/loss_distance² does not drop it.  A receiver forgets a neighbour it has
+not heard from for ``timeout_periods``/f_s.
+
+Two users: the fast path keeps a ring of broadcast snapshots and per-receiver CSR lists
+(:class:`RadioRing`), and the MAVLink server asks :func:`receivers_of` which vehicles a
+relayed frame reaches.  Both share :func:`build_rx_lists` / :func:`loss_probability`.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+
+SNAP_WIDTH = 9  # broadcast content: est pos (3), est vel (3), next target (3)
+
+
+@dataclass(frozen=True)
+class RadioParams:
+    """Radio conditions; defaults are the paper's."""
+
+    t_del_s: float = 1.0
+    r_c_m: float = 80.0
+    loss_ratio: float = 0.0
+    loss_distance_m: float = 80.0
+    f_s_hz: float = 5.0
+    timeout_periods: int = 3
+
+    def __post_init__(self) -> None:
+        if not math.isfinite(self.t_del_s) or self.t_del_s < 0:
+            raise ValueError(f"t_del_s must be >= 0, got {self.t_del_s!r}")
+        if not math.isfinite(self.r_c_m) or self.r_c_m <= 0:
+            raise ValueError(f"r_c_m must be > 0, got {self.r_c_m!r}")
+        if not math.isfinite(self.loss_ratio) or self.loss_ratio < 0:
+            raise ValueError(f"loss_ratio must be >= 0, got {self.loss_ratio!r}")
+        if not math.isfinite(self.loss_distance_m) or self.loss_distance_m <= 0:
+            raise ValueError(f"loss_distance_m must be > 0, got {self.loss_distance_m!r}")
+        if not math.isfinite(self.f_s_hz) or self.f_s_hz <= 0:
+            raise ValueError(f"f_s_hz must be > 0, got {self.f_s_hz!r}")
+        if self.timeout_periods < 1:
+            raise ValueError(f"timeout_periods must be >= 1, got {self.timeout_periods!r}")
+
+    def delay_periods(self) -> int:
+        """Delay in whole broadcast periods (rounded up): the fast path's quantisation."""
+        return int(math.ceil(self.t_del_s * self.f_s_hz - 1e-9))
+
+    def ring_slots(self) -> int:
+        return self.delay_periods() + self.timeout_periods
+
+
+@numba.njit(cache=True, inline="always")
+def loss_probability(d2: float, loss_ratio: float, loss_distance: float) -> float:
+    """p = loss_ratio·d²/loss_distance², for squared distance d2."""
+    return loss_ratio * d2 / (loss_distance * loss_distance)
+
+
+@numba.njit(cache=True)
+def _cell_sort(pos, cell):
+    """Counting-sort vehicles into a square xy grid of side ``cell``."""
+    n = pos.shape[0]
+    x0 = np.inf
+    y0 = np.inf
+    x1 = -np.inf
+    y1 = -np.inf
+    for i in range(n):
+        x0 = min(x0, pos[i, 0])
+        y0 = min(y0, pos[i, 1])
+        x1 = max(x1, pos[i, 0])
+        y1 = max(y1, pos[i, 1])
+    nx = int((x1 - x0) / cell) + 1
+    ny = int((y1 - y0) / cell) + 1
+    cid = np.empty(n, dtype=np.int64)
+    start = np.zeros(nx * ny + 1, dtype=np.int64)
+    for i in range(n):
+        c = int((pos[i, 0] - x0) / cell) * ny + int((pos[i, 1] - y0) / cell)
+        cid[i] = c
+        start[c + 1] += 1
+    for c in range(nx * ny):
+        start[c + 1] += start[c]
+    fill = start[:-1].copy()
+    order = np.empty(n, dtype=np.int64)
+    for i in range(n):
+        order[fill[cid[i]]] = i
+        fill[cid[i]] += 1
+    return order, start, cid, nx, ny
+
+
+@numba.njit(cache=True)
+def build_rx_lists(pos, r_c, loss_ratio, loss_distance, rng, ptr, idx) -> int:
+    """Fill CSR lists: ``idx[ptr[i]:ptr[i+1]]`` are the senders whose packet i receives.
+
+    Uses an xy cell grid of side r_c, so cost is O(N·neighbours).  Returns the number of
+    entries written, or −needed if ``idx`` is too small (the caller grows it and retries).
+    """
+    n = pos.shape[0]
+    order, start, cid, nx, ny = _cell_sort(pos, r_c)
+    r2 = r_c * r_c
+    m = 0
+    overflow = False
+    for i in range(n):
+        ptr[i] = m
+        cx = cid[i] // ny
+        cy = cid[i] % ny
+        for gx in range(max(cx - 1, 0), min(cx + 2, nx)):
+            for gy in range(max(cy - 1, 0), min(cy + 2, ny)):
+                c = gx * ny + gy
+                for s in range(start[c], start[c + 1]):
+                    j = order[s]
+                    if j == i:
+                        continue
+                    d2 = 0.0
+                    for k in range(3):
+                        dd = pos[i, k] - pos[j, k]
+                        d2 += dd * dd
+                    if d2 > r2:
+                        continue
+                    if loss_ratio > 0.0 and rng.random() < loss_probability(d2, loss_ratio, loss_distance):
+                        continue
+                    if m < idx.shape[0]:
+                        idx[m] = j
+                    else:
+                        overflow = True
+                    m += 1
+    ptr[n] = m
+    return -m if overflow else m
+
+
+def receivers_of(sender: int, pos_true_ned_m: np.ndarray, prm: RadioParams,
+                 rng: np.random.Generator) -> np.ndarray:
+    """Indices of the vehicles that receive one packet sent now by ``sender``."""
+    pos = np.asarray(pos_true_ned_m, dtype=np.float64)
+    d2 = np.sum((pos - pos[sender]) ** 2, axis=1)
+    ok = d2 <= prm.r_c_m ** 2
+    ok[sender] = False
+    cand = np.flatnonzero(ok)
+    if prm.loss_ratio > 0 and cand.size:
+        p = prm.loss_ratio * d2[cand] / prm.loss_distance_m ** 2
+        cand = cand[rng.random(cand.size) >= p]
+    return cand
+
+
+class RadioRing:
+    """Delay line of the fast path: the last ``ring_slots`` broadcasts and who got them.
+
+    Slot ``tick % slots`` holds the snapshot each sender broadcast at ``tick`` and, per
+    receiver, the CSR list of senders it received.  A controller at ``tick`` sees the
+    newest delivered packet of each neighbour among ticks tick−D … tick−D−timeout+1.
+    """
+
+    def __init__(self, n: int, prm: RadioParams) -> None:
+        self.prm = prm
+        self.slots = prm.ring_slots()
+        self.snap = np.zeros((self.slots, n, SNAP_WIDTH))
+        self.ptr = np.zeros((self.slots, n + 1), dtype=np.int64)
+        self.idx = np.zeros((self.slots, max(16, 64 * n) if n > 64 else n * n + 1), dtype=np.int64)
+        self.valid = np.zeros(self.slots, dtype=np.bool_)
+
+    def broadcast(self, tick: int, snap: np.ndarray, pos_true: np.ndarray,
+                  rng: np.random.Generator) -> None:
+        """Record tick's broadcast and its receptions (Python entry; the fast path inlines it)."""
+        s = tick % self.slots
+        self.snap[s] = snap
+        while True:
+            m = build_rx_lists(pos_true, self.prm.r_c_m, self.prm.loss_ratio,
+                               self.prm.loss_distance_m, rng, self.ptr[s], self.idx[s])
+            if m >= 0:
+                break
+            grown = np.zeros((self.slots, 2 * -m), dtype=np.int64)
+            grown[:, : self.idx.shape[1]] = self.idx
+            self.idx = grown
+        self.valid[s] = True
+
+
+@numba.njit(cache=True)
+def gather_neighbours(i, tick, delay, timeout, snap, ptr, idx, valid, stamp, stamp_val,
+                      nb_pos, nb_vel, nb_tgt) -> int:
+    """Receiver i's neighbour table at ``tick``: newest delivered packet per sender.
+
+    ``stamp`` (N ints) marks senders already taken; ``stamp_val`` must be unique per call.
+    Writes rows of ``nb_pos``/``nb_vel``/``nb_tgt`` and returns their count.
+    """
+    slots = snap.shape[0]
+    m = 0
+    for age in range(timeout):
+        t = tick - delay - age
+        if t < 0:
+            break
+        s = t % slots
+        if not valid[s]:
+            continue
+        for q in range(ptr[s, i], ptr[s, i + 1]):
+            j = idx[s, q]
+            if stamp[j] == stamp_val:
+                continue
+            stamp[j] = stamp_val
+            for k in range(3):
+                nb_pos[m, k] = snap[s, j, k]
+                nb_vel[m, k] = snap[s, j, 3 + k]
+                nb_tgt[m, k] = snap[s, j, 6 + k]
+            m += 1
+    return m

@@ -1,0 +1,177 @@
+"""The simulated world: multirotor vehicle model and GPS noise, vectorised over a fleet.
+
+Robotsim order (SPEC §2): x += v·dt; the autopilot tracks the setpoint with
+v += (dt/tau)·(v_sp − v̂) capped at a_max·dt, where v̂ is the vehicle's own GPS
+velocity estimate; then outer noise v += sqrt(2·sigma_outer·dt)·ξ.  The GPS error is a
+damped oscillator per axis stepped every 1/f_s.  All arrays are NED, SI units.
+
+The numba kernels (``*_inplace``) are what the fast path and the SITL server call on
+their hot paths; :func:`step_vehicles` and :func:`step_gps` are pure wrappers.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numba
+import numpy as np
+
+GPS_LAMBDA_1_S = 0.1  # damping of the GPS noise oscillator (robotsim)
+
+
+@dataclass(frozen=True)
+class VehicleParams:
+    """Vehicle and sensor limits: the paper's Table I plus robotsim's noise model."""
+
+    v_max_m_s: float = 8.0
+    a_max_m_s2: float = 6.0
+    tau_s: float = 1.0
+    dt_s: float = 0.01
+    f_s_hz: float = 5.0
+    sigma_gps_xy_m2_s2: float = 0.005
+    sigma_gps_z_m2_s2: float = 0.0
+    sigma_outer_xy_m2_s3: float = 0.2
+    sigma_outer_z_m2_s3: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in ("v_max_m_s", "a_max_m_s2", "tau_s", "dt_s", "f_s_hz"):
+            value = getattr(self, name)
+            if not np.isfinite(value) or value <= 0:
+                raise ValueError(f"{name} must be a positive number, got {value!r}")
+        for name in ("sigma_gps_xy_m2_s2", "sigma_gps_z_m2_s2",
+                     "sigma_outer_xy_m2_s3", "sigma_outer_z_m2_s3"):
+            value = getattr(self, name)
+            if not np.isfinite(value) or value < 0:
+                raise ValueError(f"{name} must be >= 0, got {value!r}")
+        if self.dt_s > self.tau_s:
+            raise ValueError(f"dt_s ({self.dt_s}) must not exceed tau_s ({self.tau_s})")
+
+    def sigma_gps(self) -> np.ndarray:
+        """Per-axis GPS noise strength Σ (m²/s²)."""
+        g = self.sigma_gps_xy_m2_s2
+        return np.array([g, g, self.sigma_gps_z_m2_s2])
+
+    def sigma_outer(self) -> np.ndarray:
+        """Per-axis outer-noise strength (m²/s³)."""
+        o = self.sigma_outer_xy_m2_s3
+        return np.array([o, o, self.sigma_outer_z_m2_s3])
+
+    def gps_period_steps(self) -> int:
+        """Integration steps per GPS/broadcast period (1/f_s)."""
+        steps = int(round(1.0 / (self.f_s_hz * self.dt_s)))
+        if steps < 1 or abs(steps * self.dt_s * self.f_s_hz - 1.0) > 1e-6:
+            raise ValueError(f"1/f_s ({1.0 / self.f_s_hz} s) must be a multiple of dt_s ({self.dt_s} s)")
+        return steps
+
+
+@dataclass
+class FleetState:
+    """True state and GPS error of every vehicle; rows are vehicles, columns N, E, D."""
+
+    pos_ned_m: np.ndarray          # (N, 3) true position
+    vel_ned_m_s: np.ndarray        # (N, 3) true velocity
+    gps_err_pos_m: np.ndarray = field(default=None)     # (N, 3) oscillator n
+    gps_err_vel_m_s: np.ndarray = field(default=None)   # (N, 3) oscillator u
+
+    def __post_init__(self) -> None:
+        self.pos_ned_m = np.ascontiguousarray(self.pos_ned_m, dtype=np.float64)
+        self.vel_ned_m_s = np.ascontiguousarray(self.vel_ned_m_s, dtype=np.float64)
+        if self.pos_ned_m.ndim != 2 or self.pos_ned_m.shape[1] != 3:
+            raise ValueError(f"pos_ned_m must have shape (N, 3), got {self.pos_ned_m.shape}")
+        if self.vel_ned_m_s.shape != self.pos_ned_m.shape:
+            raise ValueError("vel_ned_m_s must have the same shape as pos_ned_m")
+        zeros = np.zeros_like(self.pos_ned_m)
+        self.gps_err_pos_m = zeros.copy() if self.gps_err_pos_m is None else np.ascontiguousarray(self.gps_err_pos_m, dtype=np.float64)
+        self.gps_err_vel_m_s = zeros.copy() if self.gps_err_vel_m_s is None else np.ascontiguousarray(self.gps_err_vel_m_s, dtype=np.float64)
+
+    @property
+    def n(self) -> int:
+        return self.pos_ned_m.shape[0]
+
+    def copy(self) -> "FleetState":
+        return replace(self, pos_ned_m=self.pos_ned_m.copy(), vel_ned_m_s=self.vel_ned_m_s.copy(),
+                       gps_err_pos_m=self.gps_err_pos_m.copy(), gps_err_vel_m_s=self.gps_err_vel_m_s.copy())
+
+    def est_pos_ned_m(self) -> np.ndarray:
+        """The vehicles' own GPS position estimates."""
+        return self.pos_ned_m + self.gps_err_pos_m
+
+    def est_vel_ned_m_s(self) -> np.ndarray:
+        """The vehicles' own GPS velocity estimates."""
+        return self.vel_ned_m_s + self.gps_err_vel_m_s
+
+
+@numba.njit(cache=True, inline="always")
+def clamp_norm(v: np.ndarray, limit: float) -> None:
+    """Scale the 3-vector ``v`` in place so that |v| <= limit."""
+    n2 = v[0] * v[0] + v[1] * v[1] + v[2] * v[2]
+    if n2 > limit * limit:
+        s = limit / np.sqrt(n2)
+        v[0] *= s
+        v[1] *= s
+        v[2] *= s
+
+
+@numba.njit(cache=True)
+def vehicle_step_inplace(pos, vel, gps_err_vel, vel_sp, active, v_max, a_max, tau, dt,
+                         outer_std, rng) -> None:
+    """One Euler step of every active vehicle (robotsim order), in place.
+
+    ``vel_sp`` is clamped to v_max before use; the tracking change is capped at a_max·dt;
+    ``outer_std`` is sqrt(2·sigma_outer·dt) per axis.  Inactive vehicles do not move.
+    """
+    dv = np.empty(3)
+    sp = np.empty(3)
+    dv_max = a_max * dt
+    for i in range(pos.shape[0]):
+        if not active[i]:
+            continue
+        for k in range(3):
+            pos[i, k] += vel[i, k] * dt
+            sp[k] = vel_sp[i, k]
+        clamp_norm(sp, v_max)
+        for k in range(3):
+            dv[k] = (dt / tau) * (sp[k] - (vel[i, k] + gps_err_vel[i, k]))
+        clamp_norm(dv, dv_max)
+        for k in range(3):
+            vel[i, k] += dv[k]
+            if outer_std[k] > 0.0:
+                vel[i, k] += outer_std[k] * rng.standard_normal()
+
+
+@numba.njit(cache=True)
+def gps_step_inplace(gps_err_pos, gps_err_vel, sigma, period, rng) -> None:
+    """Advance the GPS noise oscillator of every vehicle by one sensor period, in place.
+
+    u ← u + sqrt(2λΔtΣ)ξ − kΔt·n − λΔt·u;  n ← n + u·Δt;  k = sqrt(2λΣ)/3.
+    """
+    lam = GPS_LAMBDA_1_S
+    for k in range(3):
+        if sigma[k] <= 0.0:
+            continue
+        kick = np.sqrt(2.0 * lam * period * sigma[k])
+        spring = np.sqrt(2.0 * lam * sigma[k]) / 3.0
+        for i in range(gps_err_pos.shape[0]):
+            u = gps_err_vel[i, k]
+            n = gps_err_pos[i, k]
+            u = u + kick * rng.standard_normal() - spring * period * n - lam * period * u
+            gps_err_vel[i, k] = u
+            gps_err_pos[i, k] = n + u * period
+
+
+def step_vehicles(state: FleetState, vel_sp_ned_m_s: np.ndarray, prm: VehicleParams,
+                  rng: np.random.Generator, active: np.ndarray | None = None) -> FleetState:
+    """Pure wrapper: the fleet one integration step later."""
+    out = state.copy()
+    sp = np.ascontiguousarray(vel_sp_ned_m_s, dtype=np.float64).reshape(out.n, 3)
+    act = np.ones(out.n, dtype=np.bool_) if active is None else np.asarray(active, dtype=np.bool_)
+    outer_std = np.sqrt(2.0 * prm.sigma_outer() * prm.dt_s)
+    vehicle_step_inplace(out.pos_ned_m, out.vel_ned_m_s, out.gps_err_vel_m_s, sp, act,
+                         prm.v_max_m_s, prm.a_max_m_s2, prm.tau_s, prm.dt_s, outer_std, rng)
+    return out
+
+
+def step_gps(state: FleetState, prm: VehicleParams, rng: np.random.Generator) -> FleetState:
+    """Pure wrapper: the GPS error one sensor period (1/f_s) later."""
+    out = state.copy()
+    gps_step_inplace(out.gps_err_pos_m, out.gps_err_vel_m_s, prm.sigma_gps(), 1.0 / prm.f_s_hz, rng)
+    return out

@@ -1,0 +1,1 @@
+"""Traffic algorithms (CV, FIFO), scenarios, parameter sets, the fast path, experiments."""

@@ -1,0 +1,180 @@
+"""Typed parameter sets of the traffic algorithms, with declared ranges and JSON I/O.
+
+Every evolvable field declares its (low, high) range: that box is what CMA-ES searches,
+and values outside it are refused on load.  Controllers receive the set as a flat float
+vector (:meth:`AlgoParams.to_vector`) whose layout is fixed by the ``IDX_*`` constants.
+"""
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+from typing import Any, ClassVar
+
+import numpy as np
+
+(IDX_V0, IDX_V_REP, IDX_R0, IDX_GAMMA_REP, IDX_V_REP_MAX, IDX_C_FRICT, IDX_D_FRICT,
+ IDX_GAMMA_FRICT, IDX_ALPHA_FRICT, IDX_V_FRICT_MAX, IDX_V_REF, IDX_R_FIFO, IDX_TAU_FIFO,
+ IDX_ALPHA_FIFO, IDX_A_PREF, IDX_P_BRAKE) = range(16)
+VECTOR_LEN = 16
+
+
+def _p(default: float, lo: float, hi: float, unit: str, evolve: bool = True) -> Any:
+    return field(default=default, metadata={"range": (lo, hi), "unit": unit, "evolve": evolve})
+
+
+@dataclass(frozen=True)
+class AlgoParams:
+    """Parameters shared by CV and FIFO (paper eqs. 1–4 and the target term)."""
+
+    algo: ClassVar[str] = ""
+    v0_m_s: float = _p(4.0, 0.1, 20.0, "m/s", evolve=False)
+    v_rep_m_s: float = _p(0.6, 0.0, 10.0, "m/s")
+    r0_m: float = _p(25.0, 0.0, 80.0, "m")
+    gamma_rep_m: float = _p(20.0, 0.1, 80.0, "m")
+    v_rep_max_m_s: float = _p(8.0, 0.0, 16.0, "m/s")
+    c_frict: float = _p(0.05, 0.0, 1.0, "1")
+    d_frict_m: float = _p(-5.0, -40.0, 40.0, "m")
+    gamma_frict_m: float = _p(10.0, 0.1, 80.0, "m")
+    alpha_frict: float = _p(0.0, 0.0, 2.0, "1")
+    v_frict_max_m_s: float = _p(2.0, 0.0, 16.0, "m/s")
+    v_ref_m_s: float = _p(1.0, 0.1, 10.0, "m/s", evolve=False)
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise ValueError(f"{self.algo} parameter {f.name!r} must be a number, got {value!r}")
+            lo, hi = f.metadata["range"]
+            if not math.isfinite(value) or not lo <= value <= hi:
+                raise ValueError(f"{self.algo} parameter {f.name!r} = {value!r} is outside its range [{lo}, {hi}]")
+            object.__setattr__(self, f.name, float(value))
+        if self.r0_m + self.d_frict_m < 0:
+            raise ValueError(f"{self.algo} parameters: friction range r0_m + d_frict_m must be >= 0")
+
+    def to_vector(self) -> np.ndarray:
+        """The flat float64 vector the numba controllers read."""
+        v = np.zeros(VECTOR_LEN)
+        v[IDX_V0] = self.v0_m_s
+        v[IDX_V_REP] = self.v_rep_m_s
+        v[IDX_R0] = self.r0_m
+        v[IDX_GAMMA_REP] = self.gamma_rep_m
+        v[IDX_V_REP_MAX] = self.v_rep_max_m_s
+        v[IDX_C_FRICT] = self.c_frict
+        v[IDX_D_FRICT] = self.d_frict_m
+        v[IDX_GAMMA_FRICT] = self.gamma_frict_m
+        v[IDX_ALPHA_FRICT] = self.alpha_frict
+        v[IDX_V_FRICT_MAX] = self.v_frict_max_m_s
+        v[IDX_V_REF] = self.v_ref_m_s
+        return v
+
+    @classmethod
+    def evolvable(cls) -> list[str]:
+        """Names of the fields CMA-ES searches, in a fixed order."""
+        return [f.name for f in fields(cls) if f.metadata["evolve"]]
+
+    @classmethod
+    def bounds(cls) -> tuple[np.ndarray, np.ndarray]:
+        """(low, high) arrays of the evolvable fields' declared ranges."""
+        rng = [f.metadata["range"] for f in fields(cls) if f.metadata["evolve"]]
+        return np.array([r[0] for r in rng]), np.array([r[1] for r in rng])
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"algo": self.algo, **asdict(self)}
+
+    def save(self, path: str | Path) -> None:
+        Path(path).write_text(json.dumps(self.to_dict(), indent=2) + "\n")
+
+
+@dataclass(frozen=True)
+class CVParams(AlgoParams):
+    """Constant-velocity algorithm: the shared terms, normalised to v0."""
+
+    algo: ClassVar[str] = "cv"
+
+
+@dataclass(frozen=True)
+class FIFOParams(AlgoParams):
+    """First-in-first-out algorithm: shared terms plus braking and the yield rule."""
+
+    algo: ClassVar[str] = "fifo"
+    v_rep_m_s: float = _p(0.4, 0.0, 10.0, "m/s")
+    r0_m: float = _p(22.0, 0.0, 80.0, "m")
+    gamma_rep_m: float = _p(16.0, 0.1, 80.0, "m")
+    c_frict: float = _p(0.1, 0.0, 1.0, "1")
+    r_fifo_m: float = _p(10.0, 0.0, 80.0, "m")
+    tau_fifo_s: float = _p(6.0, 0.0, 30.0, "s")
+    alpha_fifo: float = _p(0.4, 0.0, 1.0, "1")
+    a_pref_m_s2: float = _p(2.0, 0.1, 10.0, "m/s²")
+    p_brake_1_s: float = _p(0.5, 0.01, 5.0, "1/s", evolve=False)
+
+    def to_vector(self) -> np.ndarray:
+        v = super().to_vector()
+        v[IDX_R_FIFO] = self.r_fifo_m
+        v[IDX_TAU_FIFO] = self.tau_fifo_s
+        v[IDX_ALPHA_FIFO] = self.alpha_fifo
+        v[IDX_A_PREF] = self.a_pref_m_s2
+        v[IDX_P_BRAKE] = self.p_brake_1_s
+        return v
+
+
+PARAM_CLASSES: dict[str, type[AlgoParams]] = {"cv": CVParams, "fifo": FIFOParams}
+
+
+def default_params(algo: str) -> AlgoParams:
+    """The hand-tuned default set of ``algo``."""
+    return param_class(algo)()
+
+
+def param_class(algo: str) -> type[AlgoParams]:
+    try:
+        return PARAM_CLASSES[algo]
+    except KeyError:
+        raise ValueError(f"unknown algorithm {algo!r}; choose one of {', '.join(PARAM_CLASSES)}") from None
+
+
+def params_from_dict(data: Any, algo: str | None = None) -> AlgoParams:
+    """Build a parameter set from a mapping; every field is required, none may be unknown."""
+    if not isinstance(data, dict):
+        raise ValueError("parameter file must hold a JSON object")
+    data = dict(data)
+    file_algo = data.pop("algo", None)
+    if algo is not None and file_algo is not None and file_algo != algo:
+        raise ValueError(f"parameter file is for algorithm {file_algo!r}, not {algo!r}")
+    cls = param_class(file_algo or algo or "")
+    names = [f.name for f in fields(cls)]
+    unknown = sorted(set(data) - set(names))
+    if unknown:
+        raise ValueError(f"unknown {cls.algo} parameter {unknown[0]!r}")
+    missing = [n for n in names if n not in data]
+    if missing:
+        raise ValueError(f"missing {cls.algo} parameter {missing[0]!r}")
+    return cls(**data)
+
+
+def load_params(path: str | Path, algo: str | None = None) -> AlgoParams:
+    """Load a parameter set from JSON, with one clear error for any bad content."""
+    try:
+        text = Path(path).read_text()
+    except OSError as exc:
+        raise ValueError(f"cannot read parameter file {str(path)!r}: {exc.strerror}") from None
+    try:
+        data = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"parameter file {str(path)!r} is not valid JSON: {exc.msg} (line {exc.lineno})") from None
+    return params_from_dict(data, algo)
+
+
+def params_from_vector(algo: str, x: np.ndarray, base: AlgoParams | None = None) -> AlgoParams:
+    """A set with the evolvable fields taken from ``x`` (clipped to their ranges)."""
+    cls = param_class(algo)
+    base = base or cls()
+    lo, hi = cls.bounds()
+    x = np.clip(np.asarray(x, dtype=float), lo, hi)
+    values = base.to_dict()
+    values.pop("algo")
+    values.update(dict(zip(cls.evolvable(), x.tolist())))
+    if values["r0_m"] + values["d_frict_m"] < 0:
+        values["d_frict_m"] = -values["r0_m"]
+    return cls(**values)

@@ -1,0 +1,2 @@
+"""The umbrella command line, ``uavtraffic``."""
+__version__ = "0.1.0"

@@ -1,0 +1,3 @@
+from uavtraffic.cli import main
+
+raise SystemExit(main())

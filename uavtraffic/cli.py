@@ -1,0 +1,51 @@
+"""``uavtraffic``: one entry point; each package registers its own subcommands.
+
+A package's ``cli`` module exposes ``register(subparsers)`` which adds its subcommands,
+each with ``set_defaults(func=handler)``; a handler returns the exit status.  Bad input
+raises :class:`UsageError` (or ValueError) and becomes one line on stderr and exit 2.
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from typing import Sequence
+
+COMMAND_MODULES = ("traffic_algos.cli", "sitl.cli", "autopilot_bridge.cli", "logs.cli")
+
+
+class UsageError(Exception):
+    """A user mistake: reported as one line, exit status 2."""
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # one line, exit 2, no usage dump
+        sys.stderr.write(f"uavtraffic: error: {message}\n")
+        raise SystemExit(2)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="uavtraffic", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    sub.required = True
+    for name in COMMAND_MODULES:
+        try:
+            module = importlib.import_module(name)
+        except ModuleNotFoundError as exc:
+            if exc.name == name:
+                continue
+            raise
+        module.register(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except (UsageError, ValueError) as exc:
+        sys.stderr.write(f"uavtraffic {args.command}: error: {exc}\n")
+        return 2
+    except KeyboardInterrupt:
+        sys.stderr.write(f"uavtraffic {args.command}: interrupted\n")
+        return 130
