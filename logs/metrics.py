@@ -1,0 +1,203 @@
+"""The paper's metrics (§III, §IV; SPEC §5) from sampled fleet trajectories.
+
+One implementation for the fast path, the MAVLink loop and MCAP logs: every path hands
+over true positions/velocities and each agent's last/next target at its sample times.
+Collision risk ψ (eq. 13), collision events (pairs entering r_coll between samples),
+effective velocity (eq. 14 with its sign rule), flux Φ = v_eff/MFP, fitness F and the
+minimum pairwise separation.  Statistics skip samples before t0 + transient.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import numba
+import numpy as np
+
+FITNESS_A = 2e-6
+
+
+@dataclass(frozen=True)
+class Metrics:
+    """Time-averaged metrics of one run (statistics window only)."""
+
+    v_eff: float            # m/s, ⟨v_eff⟩ over agents and time
+    collision_risk: float   # ⟨ψ⟩
+    collisions: int         # pairs entering r_coll
+    flux: float             # 1/s, v_eff / MFP
+    fitness: float          # F, A = 2e-6
+    min_separation: float   # m, over all sampled pairs in the window
+    mfp: float              # m
+    n: int
+    samples: int
+    window_s: float
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+@numba.njit(cache=True)
+def close_pairs(pos, r, cell, keys) -> tuple:
+    """Pairs closer than r (keys i*N+j, i<j, written sorted into ``keys``) and the
+    minimum distance among pairs within one grid ``cell`` (≥ r) of each other (inf if none).
+    Returns (count, min_dist)."""
+    n = pos.shape[0]
+    x0 = np.inf
+    y0 = np.inf
+    x1 = -np.inf
+    y1 = -np.inf
+    for i in range(n):
+        x0 = min(x0, pos[i, 0])
+        y0 = min(y0, pos[i, 1])
+        x1 = max(x1, pos[i, 0])
+        y1 = max(y1, pos[i, 1])
+    nx = int((x1 - x0) / cell) + 1
+    ny = int((y1 - y0) / cell) + 1
+    head = -np.ones(nx * ny, dtype=np.int64)
+    nxt = np.empty(n, dtype=np.int64)
+    cid = np.empty(n, dtype=np.int64)
+    for i in range(n):
+        c = int((pos[i, 0] - x0) / cell) * ny + int((pos[i, 1] - y0) / cell)
+        cid[i] = c
+        nxt[i] = head[c]
+        head[c] = i
+    m = 0
+    dmin2 = np.inf
+    r2 = r * r
+    for i in range(n):
+        cx = cid[i] // ny
+        cy = cid[i] % ny
+        for gx in range(max(cx - 1, 0), min(cx + 2, nx)):
+            for gy in range(max(cy - 1, 0), min(cy + 2, ny)):
+                j = head[gx * ny + gy]
+                while j >= 0:
+                    if j > i:
+                        d2 = 0.0
+                        for k in range(3):
+                            dd = pos[i, k] - pos[j, k]
+                            d2 += dd * dd
+                        if d2 < dmin2:
+                            dmin2 = d2
+                        if d2 < r2:
+                            if m < keys.shape[0]:
+                                keys[m] = i * n + j
+                            m += 1
+                    j = nxt[j]
+    cnt = min(m, keys.shape[0])
+    keys[:cnt] = np.sort(keys[:cnt])
+    return m, math.sqrt(dmin2)
+
+
+@numba.njit(cache=True)
+def _collision_series(pos_t, r_coll, cell, start):
+    """Per sample: close-pair count, new pairs (entering r_coll), min distance."""
+    t_n = pos_t.shape[0]
+    n = pos_t.shape[1]
+    close = np.zeros(t_n, dtype=np.int64)
+    new = np.zeros(t_n, dtype=np.int64)
+    dmin = np.full(t_n, np.inf)
+    cap = 4 * n + 16
+    prev = np.empty(0, dtype=np.int64)
+    for t in range(t_n):
+        keys = np.empty(cap, dtype=np.int64)
+        m, dm = close_pairs(pos_t[t], r_coll, cell, keys)
+        while m > cap:
+            cap = 2 * m
+            keys = np.empty(cap, dtype=np.int64)
+            m, dm = close_pairs(pos_t[t], r_coll, cell, keys)
+        cur = keys[:m].copy()
+        close[t] = m
+        dmin[t] = dm
+        if t >= start:
+            hits = 0
+            if prev.shape[0] > 0 and m > 0:
+                loc = np.searchsorted(prev, cur)
+                for q in range(m):
+                    if loc[q] < prev.shape[0] and prev[loc[q]] == cur[q]:
+                        hits += 1
+            new[t] = m - hits
+        prev = cur
+    return close, new, dmin
+
+
+def effective_velocity(pos: np.ndarray, vel: np.ndarray, last: np.ndarray,
+                       nxt: np.ndarray) -> np.ndarray:
+    """Eq. 14 per agent: velocity projected on unit(next − last), negated once the agent
+    has passed its target along that line.  Agents with last == next count as 0."""
+    axis = nxt - last
+    norm = np.linalg.norm(axis, axis=-1, keepdims=True)
+    unit = np.divide(axis, norm, out=np.zeros_like(axis), where=norm > 0)
+    proj = np.sum(vel * unit, axis=-1)
+    sign = np.where(np.sum((nxt - pos) * axis, axis=-1) > 0, 1.0, -1.0)
+    return proj * sign
+
+
+def fitness(collision_risk: float, v_eff: float, v0_m_s: float, a: float = FITNESS_A) -> float:
+    """F = A²/(⟨ψ⟩+A)² · θ(⟨v_eff⟩/v0) · ⟨v_eff⟩/v0."""
+    ratio = v_eff / v0_m_s
+    if not ratio > 0:
+        return 0.0
+    return a * a / (collision_risk + a) ** 2 * ratio
+
+
+def compute_metrics(times_s: np.ndarray, pos_ned_m: np.ndarray, vel_ned_m_s: np.ndarray,
+                    tgt_last_ned_m: np.ndarray, tgt_next_ned_m: np.ndarray, *, v0_m_s: float,
+                    mfp_m: float, r_coll_m: float = 3.0, transient_s: float = 30.0,
+                    t0_s: float = 0.0) -> Metrics:
+    """Metrics over samples with time ≥ t0 + transient (arrays shaped (T, N, 3))."""
+    times = np.asarray(times_s, dtype=np.float64)
+    pos = np.ascontiguousarray(pos_ned_m, dtype=np.float64)
+    if pos.ndim != 3 or pos.shape[2] != 3 or pos.shape[0] != times.shape[0]:
+        raise ValueError(f"positions must be shaped (T, N, 3) matching times, got {pos.shape}")
+    n = pos.shape[1]
+    if n < 2:
+        raise ValueError("metrics need at least two agents")
+    if v0_m_s <= 0 or mfp_m <= 0 or r_coll_m <= 0:
+        raise ValueError("v0_m_s, mfp_m and r_coll_m must be positive")
+    start = int(np.searchsorted(times, t0_s + transient_s - 1e-9))
+    if start >= times.shape[0]:
+        raise ValueError(f"run too short: no samples after the {transient_s:g} s transient")
+    close, new, dmin = _collision_series(pos, r_coll_m, max(4.0 * r_coll_m, 10.0), start)
+    w = slice(start, None)
+    psi = close[w] / (n * (n - 1) / 2.0)   # eq. 13 counts ordered pairs: same ratio
+    veff = effective_velocity(pos[w], np.asarray(vel_ned_m_s)[w], np.asarray(tgt_last_ned_m)[w],
+                              np.asarray(tgt_next_ned_m)[w]).mean()
+    risk = float(psi.mean())
+    window = float(times[-1] - times[start]) if times.shape[0] > start + 1 else 0.0
+    return Metrics(v_eff=float(veff), collision_risk=risk, collisions=int(new[w].sum()),
+                   flux=float(veff / mfp_m), fitness=float(fitness(risk, float(veff), v0_m_s)),
+                   min_separation=_min_separation(pos[w], dmin[w]), mfp=float(mfp_m), n=n,
+                   samples=int(times.shape[0] - start), window_s=window)
+
+
+def _min_separation(pos: np.ndarray, dmin: np.ndarray) -> float:
+    """Minimum over samples; samples where the grid found no close pair fall back to all
+    pairs only if they could still beat the running minimum."""
+    best = float(dmin.min())
+    if np.isfinite(best):
+        return best
+    for frame in pos[:: max(1, pos.shape[0] // 200)]:
+        d = np.sqrt(((frame[:, None, :] - frame[None, :, :]) ** 2).sum(-1))
+        np.fill_diagonal(d, np.inf)
+        best = min(best, float(d.min()))
+    return best
+
+
+_ROWS = (("v_eff", "effective velocity", "m/s", "{:.3f}"),
+         ("collision_risk", "collision risk <psi>", "", "{:.3e}"),
+         ("collisions", "collisions", "", "{:d}"),
+         ("flux", "flux Phi", "1/s", "{:.4f}"),
+         ("fitness", "fitness F", "", "{:.4f}"),
+         ("min_separation", "minimum separation", "m", "{:.2f}"),
+         ("mfp", "mean free path", "m", "{:.1f}"))
+
+
+def format_table(metrics: Metrics | dict, extra: dict | None = None) -> str:
+    """The readable metrics table every command prints."""
+    d = metrics.to_dict() if isinstance(metrics, Metrics) else dict(metrics)
+    lines = []
+    for key, label, unit, fmt in _ROWS:
+        lines.append(f"  {label:<24} {fmt.format(d[key]):>12} {unit}")
+    for key, value in (extra or {}).items():
+        lines.append(f"  {key:<24} {value!s:>12}")
+    return "\n".join(lines)
