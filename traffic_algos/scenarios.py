@@ -1,0 +1,175 @@
+"""The five traffic scenarios (paper §II-A, §IV; SPEC §4) in 2D and 3D.
+
+Arena side L = MFP·N^(1/dim), centred on the origin in north/east; 2D flies at a fixed
+altitude, 3D fills a cube above a floor altitude (NED: down = −altitude).  Each agent's
+targets come from its own seeded generator (seed, agent), so the fast path and a MAVLink
+companion of the same agent draw the same sequence.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+SCENARIOS = ("random", "line", "cross", "star", "edge")
+ALTITUDE_2D_M = 20.0    # flight altitude of 2D runs
+FLOOR_3D_M = 10.0       # lowest altitude of the 3D arena
+MIN_SPACING_M = 6.0     # initial pairwise distance
+LANE_HALF_WIDTH_M = 20.0  # LINE/CROSS initial placement around the lines
+TRANSIENT_S = 30.0
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A scenario instance: name, dimension, fleet size and density."""
+
+    name: str = "random"
+    dim: int = 2
+    n: int = 100
+    mfp_m: float = 25.0
+    r_target_m: float = 5.0
+
+    def __post_init__(self) -> None:
+        if self.name not in SCENARIOS:
+            raise ValueError(f"unknown scenario {self.name!r}; choose one of {', '.join(SCENARIOS)}")
+        if self.dim not in (2, 3):
+            raise ValueError(f"dim must be 2 or 3, got {self.dim!r}")
+        if isinstance(self.n, bool) or not isinstance(self.n, (int, np.integer)) or self.n < 2:
+            raise ValueError(f"n must be an integer >= 2, got {self.n!r}")
+        if not math.isfinite(self.mfp_m) or self.mfp_m <= 0:
+            raise ValueError(f"mfp must be > 0 m, got {self.mfp_m!r}")
+        if not math.isfinite(self.r_target_m) or self.r_target_m <= 0:
+            raise ValueError(f"r_target must be > 0 m, got {self.r_target_m!r}")
+
+    @property
+    def arena_m(self) -> float:
+        """L = MFP·N^(1/dim)."""
+        return self.mfp_m * self.n ** (1.0 / self.dim)
+
+    def duration_s(self, v0_m_s: float) -> float:
+        """Run length: the time to travel 10·L at v0."""
+        return 10.0 * self.arena_m / v0_m_s
+
+    def centre_ned_m(self) -> np.ndarray:
+        alt = ALTITUDE_2D_M if self.dim == 2 else FLOOR_3D_M + self.arena_m / 2
+        return np.array([0.0, 0.0, -alt])
+
+    def line_ends(self, line: int) -> tuple[np.ndarray, np.ndarray]:
+        """Endpoints of line 0 (north–south) or line 1 (east–west) through the centre."""
+        axis = np.zeros(3)
+        axis[line] = self.arena_m / 2
+        c = self.centre_ned_m()
+        return c - axis, c + axis
+
+    def agent_rng(self, seed: int, agent: int) -> np.random.Generator:
+        """The generator of one agent's targets."""
+        return np.random.default_rng([int(seed), 0x7A, int(agent)])
+
+    def uniform_point(self, rng: np.random.Generator) -> np.ndarray:
+        """A point uniform in the arena square (2D, at flight altitude) or cube (3D)."""
+        half = self.arena_m / 2
+        c = self.centre_ned_m()
+        p = c.copy()
+        p[:2] += rng.uniform(-half, half, 2)
+        if self.dim == 3:
+            p[2] += rng.uniform(-half, half)
+        return p
+
+    def boundary_point(self, side: int, rng: np.random.Generator) -> np.ndarray:
+        """A uniform point on edge ``side`` (2D: 0..3) or face ``side`` (3D: 0..5)."""
+        p = self.uniform_point(rng)
+        half = self.arena_m / 2
+        axis, sign = divmod(side, 2)
+        axis = axis if self.dim == 3 or axis < 2 else 0
+        p[axis] = self.centre_ned_m()[axis] + (half if sign else -half)
+        return p
+
+    def sides(self) -> int:
+        return 4 if self.dim == 2 else 6
+
+    def side_of(self, p: np.ndarray) -> int:
+        """The edge/face a boundary point lies on (the nearest one)."""
+        d = p - self.centre_ned_m()
+        axis = int(np.argmax(np.abs(d[: self.dim])))
+        return 2 * axis + (1 if d[axis] > 0 else 0)
+
+
+class TargetSchedule:
+    """Target sequence of each agent: ``first(i)``, then ``after(i)`` on each arrival."""
+
+    def __init__(self, scenario: Scenario, seed: int, agents: list[int] | None = None) -> None:
+        self.sc = scenario
+        self.seed = int(seed)
+        ids = range(scenario.n) if agents is None else agents
+        self._rng = {i: scenario.agent_rng(seed, i) for i in ids}
+        self._k: dict[int, int] = {}
+        self._last: dict[int, np.ndarray] = {}
+
+    def line_of(self, agent: int) -> int:
+        """CROSS: agents alternate between the two lines; LINE: all on line 0."""
+        return agent % 2 if self.sc.name == "cross" else 0
+
+    def first(self, agent: int) -> np.ndarray:
+        rng = self._rng[agent]
+        self._k[agent] = int(rng.integers(2))   # phase of the alternating scenarios
+        target = self._draw(agent, rng)
+        self._last[agent] = target
+        return target
+
+    def after(self, agent: int) -> np.ndarray:
+        """The next target once the current one is reached."""
+        self._k[agent] += 1
+        target = self._draw(agent, self._rng[agent])
+        self._last[agent] = target
+        return target
+
+    def _draw(self, agent: int, rng: np.random.Generator) -> np.ndarray:
+        name, k = self.sc.name, self._k[agent]
+        if name == "random":
+            return self.sc.uniform_point(rng)
+        if name in ("line", "cross"):
+            return self.sc.line_ends(self.line_of(agent))[k % 2].copy()
+        if name == "star":
+            return self.sc.centre_ned_m() if k % 2 == 0 else self.sc.uniform_point(rng)
+        prev = self._last.get(agent)
+        sides = self.sc.sides()
+        if prev is None:
+            side = int(rng.integers(sides))
+        else:
+            side = (self.sc.side_of(prev) + 1 + int(rng.integers(sides - 1))) % sides
+        return self.sc.boundary_point(side, rng)
+
+
+def initial_positions(sc: Scenario, rng: np.random.Generator, max_tries: int = 200_000) -> np.ndarray:
+    """Random placement, pairwise ≥ 6 m apart; LINE/CROSS within 20 m of their line."""
+    pos = np.empty((sc.n, 3))
+    tries = 0
+    sched = TargetSchedule(sc, 0, agents=[])
+    for i in range(sc.n):
+        while True:
+            tries += 1
+            if tries > max_tries:
+                raise ValueError(f"cannot place {sc.n} agents {MIN_SPACING_M} m apart in this arena; raise mfp")
+            p = _candidate(sc, sched.line_of(i), rng)
+            if i == 0 or np.min(np.sum((pos[:i] - p) ** 2, axis=1)) >= MIN_SPACING_M ** 2:
+                pos[i] = p
+                break
+    return pos
+
+
+def _candidate(sc: Scenario, line: int, rng: np.random.Generator) -> np.ndarray:
+    if sc.name not in ("line", "cross"):
+        return sc.uniform_point(rng)
+    a, b = sc.line_ends(line)
+    p = a + (b - a) * rng.uniform()
+    while True:   # uniform in the disc (2D: strip; 3D: cylinder) of radius 20 m
+        off = rng.uniform(-LANE_HALF_WIDTH_M, LANE_HALF_WIDTH_M, 2)
+        if sc.dim == 2:
+            off[1] = 0.0
+        if off @ off <= LANE_HALF_WIDTH_M ** 2:
+            break
+    perp = [ax for ax in range(3) if ax != line and (sc.dim == 3 or ax != 2)]
+    for ax, o in zip(perp, off):
+        p[ax] += o
+    return p
