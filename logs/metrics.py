@@ -33,7 +33,11 @@ class Metrics:
     window_s: float
 
     def to_dict(self) -> dict:
-        return asdict(self)
+        """Plain values; an infinite minimum separation (no pair ever near) becomes None."""
+        d = asdict(self)
+        if not math.isfinite(d["min_separation"]):
+            d["min_separation"] = None
+        return d
 
 
 @numba.njit(cache=True)
@@ -89,15 +93,16 @@ def close_pairs(pos, r, cell, keys) -> tuple:
 
 
 @numba.njit(cache=True)
-def _collision_series(pos_t, r_coll, cell, start):
-    """Per sample: close-pair count, new pairs (entering r_coll), min distance."""
+def _collision_series(pos_t, r_coll, cell, prev):
+    """Per sample: close-pair count, pairs newly entering r_coll (vs the previous sample,
+    ``prev`` = sorted keys of the sample before the first), min distance; and the keys of
+    the last sample."""
     t_n = pos_t.shape[0]
     n = pos_t.shape[1]
     close = np.zeros(t_n, dtype=np.int64)
     new = np.zeros(t_n, dtype=np.int64)
     dmin = np.full(t_n, np.inf)
     cap = 4 * n + 16
-    prev = np.empty(0, dtype=np.int64)
     for t in range(t_n):
         keys = np.empty(cap, dtype=np.int64)
         m, dm = close_pairs(pos_t[t], r_coll, cell, keys)
@@ -108,16 +113,15 @@ def _collision_series(pos_t, r_coll, cell, start):
         cur = keys[:m].copy()
         close[t] = m
         dmin[t] = dm
-        if t >= start:
-            hits = 0
-            if prev.shape[0] > 0 and m > 0:
-                loc = np.searchsorted(prev, cur)
-                for q in range(m):
-                    if loc[q] < prev.shape[0] and prev[loc[q]] == cur[q]:
-                        hits += 1
-            new[t] = m - hits
+        hits = 0
+        if prev.shape[0] > 0 and m > 0:
+            loc = np.searchsorted(prev, cur)
+            for q in range(m):
+                if loc[q] < prev.shape[0] and prev[loc[q]] == cur[q]:
+                    hits += 1
+        new[t] = m - hits
         prev = cur
-    return close, new, dmin
+    return close, new, dmin, prev
 
 
 def effective_velocity(pos: np.ndarray, vel: np.ndarray, last: np.ndarray,
@@ -140,47 +144,77 @@ def fitness(collision_risk: float, v_eff: float, v0_m_s: float, a: float = FITNE
     return a * a / (collision_risk + a) ** 2 * ratio
 
 
+class MetricsAccumulator:
+    """Streaming form of :func:`compute_metrics`: feed samples in time order, in chunks.
+
+    Samples before t0 + transient only seed the collision state (a pair already inside
+    r_coll when the window opens is not a new event)."""
+
+    def __init__(self, n: int, *, v0_m_s: float, mfp_m: float, r_coll_m: float = 3.0,
+                 transient_s: float = 30.0, t0_s: float = 0.0) -> None:
+        if n < 2:
+            raise ValueError("metrics need at least two agents")
+        if v0_m_s <= 0 or mfp_m <= 0 or r_coll_m <= 0:
+            raise ValueError("v0_m_s, mfp_m and r_coll_m must be positive")
+        self.n, self.v0, self.mfp, self.r_coll = n, v0_m_s, mfp_m, r_coll_m
+        self.t_start = t0_s + transient_s - 1e-9
+        self._prev = np.empty(0, dtype=np.int64)
+        self._psi_sum = self._veff_sum = 0.0
+        self._samples = self._collisions = 0
+        self._dmin = math.inf
+        self._t_first = self._t_last = math.nan
+
+    def add(self, times_s: np.ndarray, pos_ned_m: np.ndarray, vel_ned_m_s: np.ndarray,
+            tgt_last_ned_m: np.ndarray, tgt_next_ned_m: np.ndarray) -> None:
+        """Add samples shaped (T,), (T, N, 3) ×4."""
+        times = np.asarray(times_s, dtype=np.float64)
+        pos = np.ascontiguousarray(pos_ned_m, dtype=np.float64)
+        if pos.ndim != 3 or pos.shape[1:] != (self.n, 3) or pos.shape[0] != times.shape[0]:
+            raise ValueError(f"positions must be shaped (T, {self.n}, 3) matching times, got {pos.shape}")
+        if times.shape[0] == 0:
+            return
+        close, new, dmin, self._prev = _collision_series(
+            pos, self.r_coll, max(4.0 * self.r_coll, 10.0), self._prev)
+        w = times >= self.t_start
+        if not w.any():
+            return
+        veff = effective_velocity(pos[w], np.asarray(vel_ned_m_s)[w],
+                                  np.asarray(tgt_last_ned_m)[w], np.asarray(tgt_next_ned_m)[w])
+        self._psi_sum += float(close[w].sum()) / (self.n * (self.n - 1) / 2.0)  # eq. 13
+        self._veff_sum += float(veff.mean(axis=1).sum())
+        self._collisions += int(new[w].sum())
+        self._dmin = min(self._dmin, float(dmin[w].min()))
+        if self._samples == 0:
+            self._t_first = float(times[w][0])
+        self._samples += int(w.sum())
+        self._t_last = float(times[w][-1])
+
+    def result(self) -> Metrics:
+        if self._samples == 0:
+            raise ValueError("run too short: no samples after the transient")
+        risk = self._psi_sum / self._samples
+        veff = self._veff_sum / self._samples
+        return Metrics(v_eff=veff, collision_risk=risk, collisions=self._collisions,
+                       flux=veff / self.mfp, fitness=fitness(risk, veff, self.v0),
+                       min_separation=self._dmin, mfp=float(self.mfp), n=self.n,
+                       samples=self._samples, window_s=self._t_last - self._t_first)
+
+
 def compute_metrics(times_s: np.ndarray, pos_ned_m: np.ndarray, vel_ned_m_s: np.ndarray,
                     tgt_last_ned_m: np.ndarray, tgt_next_ned_m: np.ndarray, *, v0_m_s: float,
                     mfp_m: float, r_coll_m: float = 3.0, transient_s: float = 30.0,
                     t0_s: float = 0.0) -> Metrics:
-    """Metrics over samples with time ≥ t0 + transient (arrays shaped (T, N, 3))."""
-    times = np.asarray(times_s, dtype=np.float64)
-    pos = np.ascontiguousarray(pos_ned_m, dtype=np.float64)
-    if pos.ndim != 3 or pos.shape[2] != 3 or pos.shape[0] != times.shape[0]:
-        raise ValueError(f"positions must be shaped (T, N, 3) matching times, got {pos.shape}")
-    n = pos.shape[1]
-    if n < 2:
-        raise ValueError("metrics need at least two agents")
-    if v0_m_s <= 0 or mfp_m <= 0 or r_coll_m <= 0:
-        raise ValueError("v0_m_s, mfp_m and r_coll_m must be positive")
-    start = int(np.searchsorted(times, t0_s + transient_s - 1e-9))
-    if start >= times.shape[0]:
-        raise ValueError(f"run too short: no samples after the {transient_s:g} s transient")
-    close, new, dmin = _collision_series(pos, r_coll_m, max(4.0 * r_coll_m, 10.0), start)
-    w = slice(start, None)
-    psi = close[w] / (n * (n - 1) / 2.0)   # eq. 13 counts ordered pairs: same ratio
-    veff = effective_velocity(pos[w], np.asarray(vel_ned_m_s)[w], np.asarray(tgt_last_ned_m)[w],
-                              np.asarray(tgt_next_ned_m)[w]).mean()
-    risk = float(psi.mean())
-    window = float(times[-1] - times[start]) if times.shape[0] > start + 1 else 0.0
-    return Metrics(v_eff=float(veff), collision_risk=risk, collisions=int(new[w].sum()),
-                   flux=float(veff / mfp_m), fitness=float(fitness(risk, float(veff), v0_m_s)),
-                   min_separation=_min_separation(pos[w], dmin[w]), mfp=float(mfp_m), n=n,
-                   samples=int(times.shape[0] - start), window_s=window)
+    """Metrics over samples with time ≥ t0 + transient (arrays shaped (T, N, 3)).
 
-
-def _min_separation(pos: np.ndarray, dmin: np.ndarray) -> float:
-    """Minimum over samples; samples where the grid found no close pair fall back to all
-    pairs only if they could still beat the running minimum."""
-    best = float(dmin.min())
-    if np.isfinite(best):
-        return best
-    for frame in pos[:: max(1, pos.shape[0] // 200)]:
-        d = np.sqrt(((frame[:, None, :] - frame[None, :, :]) ** 2).sum(-1))
-        np.fill_diagonal(d, np.inf)
-        best = min(best, float(d.min()))
-    return best
+    The minimum separation is exact whenever some pair comes within max(4·r_coll, 10 m);
+    otherwise it is reported as inf ("never closer than that")."""
+    pos = np.asarray(pos_ned_m)
+    if pos.ndim != 3:
+        raise ValueError(f"positions must be shaped (T, N, 3), got {pos.shape}")
+    acc = MetricsAccumulator(pos.shape[1], v0_m_s=v0_m_s, mfp_m=mfp_m, r_coll_m=r_coll_m,
+                             transient_s=transient_s, t0_s=t0_s)
+    acc.add(times_s, pos, vel_ned_m_s, tgt_last_ned_m, tgt_next_ned_m)
+    return acc.result()
 
 
 _ROWS = (("v_eff", "effective velocity", "m/s", "{:.3f}"),
@@ -197,6 +231,9 @@ def format_table(metrics: Metrics | dict, extra: dict | None = None) -> str:
     d = metrics.to_dict() if isinstance(metrics, Metrics) else dict(metrics)
     lines = []
     for key, label, unit, fmt in _ROWS:
+        if d[key] is None:
+            lines.append(f"  {label:<24} {'n/a':>12} {unit}")
+            continue
         lines.append(f"  {label:<24} {fmt.format(d[key]):>12} {unit}")
     for key, value in (extra or {}).items():
         lines.append(f"  {key:<24} {value!s:>12}")

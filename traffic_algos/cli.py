@@ -1,0 +1,146 @@
+"""``uavtraffic sim``: the fast path from the command line."""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from dataclasses import replace
+from typing import Callable
+
+from logs.metrics import format_table
+from sitl.radio import RadioParams
+from traffic_algos.params import default_params, load_params
+from traffic_algos.scenarios import SCENARIOS, Scenario
+
+ALGOS = ("cv", "fifo")
+
+
+def positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if value < 2:
+        raise argparse.ArgumentTypeError(f"must be at least 2, got {value}")
+    return value
+
+
+def positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not math.isfinite(value) or value <= 0:
+        raise argparse.ArgumentTypeError(f"must be a positive number, got {text!r}")
+    return value
+
+
+def nonneg_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not math.isfinite(value) or value < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {text!r}")
+    return value
+
+
+def add_scenario_args(p: argparse.ArgumentParser) -> None:
+    """The flags `sim` and `run` share."""
+    p.add_argument("--algo", choices=ALGOS, default="cv", help="traffic algorithm (default cv)")
+    p.add_argument("--scenario", choices=SCENARIOS, default="random", help="default random")
+    p.add_argument("--dim", type=int, choices=(2, 3), default=2, help="2 or 3 (default 2)")
+    p.add_argument("--n", type=positive_int, default=100, help="number of agents (default 100)")
+    p.add_argument("--mfp", type=positive_float, default=25.0, help="mean free path in m (default 25)")
+    p.add_argument("--duration", type=positive_float, default=None,
+                   help="simulated seconds (default: the time to travel 10·L at v0)")
+    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument("--params", metavar="FILE", default=None, help="parameter set (JSON)")
+    p.add_argument("--t-del", type=nonneg_float, default=1.0, help="radio delay in s (default 1)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+
+
+def sim_config_from_args(args: argparse.Namespace):
+    """SimConfig from the shared flags (ValueError on bad content)."""
+    from traffic_algos.fastpath import SimConfig
+
+    params = load_params(args.params, args.algo) if args.params else default_params(args.algo)
+    sc = Scenario(name=args.scenario, dim=args.dim, n=args.n, mfp_m=args.mfp)
+    return SimConfig(scenario=sc, params=params, duration_s=args.duration, seed=args.seed,
+                     radio=replace(RadioParams(), t_del_s=args.t_del))
+
+
+def progress_bar(stream=sys.stderr, after_s: float = 2.0) -> Callable[[float], None]:
+    """A one-line progress bar on a terminal, shown once a run has taken ``after_s``."""
+    t0 = time.perf_counter()
+    tty = stream.isatty()
+
+    def show(frac: float) -> None:
+        if not tty or time.perf_counter() - t0 < after_s:
+            return
+        width = 30
+        fill = int(frac * width)
+        stream.write(f"\r  [{'#' * fill}{'.' * (width - fill)}] {100 * frac:5.1f} %")
+        if frac >= 1.0:
+            stream.write("\n")
+        stream.flush()
+
+    return show
+
+
+def cmd_sim(args: argparse.Namespace) -> int:
+    from traffic_algos.fastpath import run_sim
+
+    cfg = sim_config_from_args(args)
+    writer = None
+    if args.log:
+        from logs.mcap_log import RunLogWriter
+
+        writer = RunLogWriter(args.log, cfg.to_dict(), cfg.scenario.n, "sim")
+    try:
+        on_samples = _log_samples(writer) if writer else None
+        result = run_sim(cfg, on_samples=on_samples,
+                         progress=None if args.json else progress_bar())
+    finally:
+        if writer is not None:
+            writer.close(None)
+    out = {**result.metrics.to_dict(), "sim_s": result.sim_s, "wall_s": round(result.wall_s, 3),
+           "compile_s": round(result.compile_s, 3), "algo": cfg.params.algo,
+           "scenario": cfg.scenario.name, "dim": cfg.scenario.dim, "seed": cfg.seed}
+    if args.log:
+        out["log"] = args.log
+    if args.json:
+        print(json.dumps(out))
+    else:
+        sc = cfg.scenario
+        print(f"uavtraffic sim: {cfg.params.algo.upper()} {sc.name.upper()} {sc.dim}D, "
+              f"N={sc.n}, MFP={sc.mfp_m:g} m, t_del={cfg.radio.t_del_s:g} s, seed={cfg.seed}")
+        print(format_table(result.metrics, {"simulated (s)": f"{result.sim_s:.1f}",
+                                            "wall (s)": f"{result.wall_s:.2f}",
+                                            "real-time factor": f"{result.sim_s / result.wall_s:.0f}x"}))
+        if args.log:
+            print(f"log: {args.log}")
+    return 0
+
+
+def _log_samples(writer):
+    """Feed fast-path samples to a run log: state and targets at the sample rate."""
+    import numpy as np
+
+    def write(samples) -> None:
+        mode = np.zeros(samples.pos_ned_m.shape[1], dtype=np.uint8)
+        for k, t in enumerate(samples.times_s):
+            writer.state(float(t), samples.pos_ned_m[k], samples.vel_ned_m_s[k], mode)
+            writer.targets(float(t), samples.tgt_last_ned_m[k], samples.tgt_next_ned_m[k])
+
+    return write
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("sim", help="fast in-process fleet simulation (no sockets)",
+                       description="Fly a scenario in the fast path and print the paper's metrics.")
+    add_scenario_args(p)
+    p.add_argument("--log", metavar="FILE", default=None, help="write an MCAP run log")
+    p.set_defaults(func=cmd_sim)
