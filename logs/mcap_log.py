@@ -1,0 +1,387 @@
+"""One MCAP file per run: compact fleet state, targets, events, Foxglove channels, raw MAVLink.
+
+Layout (see docs/LOGS.md): ``/uavtraffic/fleet_state`` and ``/uavtraffic/targets`` hold one
+message per sample with all vehicles as little-endian arrays behind a 24-byte header (message
+encoding ``uavtraffic.raw``); ``/uavtraffic/events`` JSON; ``/tf`` (foxglove.FrameTransforms),
+``/scene/vehicles`` and ``/scene/targets`` (foxglove.SceneUpdate), ``/map/v{sysid}``
+(foxglove.LocationFix), ``/log`` (foxglove.Log); ``/mavlink/v{sysid}/{link}/{in|out}`` raw
+frames (message encoding ``mavlink``).  Chunked, zstd, flushed at least every
+``flush_interval_s`` of wall time so a killed run leaves a readable prefix.
+"""
+from __future__ import annotations
+
+import colorsys
+import json
+import math
+import struct
+import sys
+import time
+from importlib import metadata as _md
+from typing import Any, BinaryIO
+
+import numpy as np
+from foxglove_schemas_protobuf.ArrowPrimitive_pb2 import ArrowPrimitive
+from foxglove_schemas_protobuf.Color_pb2 import Color
+from foxglove_schemas_protobuf.CubePrimitive_pb2 import CubePrimitive
+from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
+from foxglove_schemas_protobuf.LocationFix_pb2 import LocationFix
+from foxglove_schemas_protobuf.Log_pb2 import Log
+from foxglove_schemas_protobuf.Pose_pb2 import Pose
+from foxglove_schemas_protobuf.Quaternion_pb2 import Quaternion
+from foxglove_schemas_protobuf.SceneEntity_pb2 import SceneEntity
+from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
+from foxglove_schemas_protobuf.SpherePrimitive_pb2 import SpherePrimitive
+from foxglove_schemas_protobuf.TextPrimitive_pb2 import TextPrimitive
+from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
+from google.protobuf.timestamp_pb2 import Timestamp
+from mcap.writer import CompressionType, Writer
+from mcap_protobuf.schema import register_schema
+
+from logs.geo import DEFAULT_HOME, ned_to_geodetic
+
+FORMAT_VERSION = 1
+STATE_TOPIC = "/uavtraffic/fleet_state"
+TARGETS_TOPIC = "/uavtraffic/targets"
+EVENTS_TOPIC = "/uavtraffic/events"
+RAW_ENCODING = "uavtraffic.raw"
+MAVLINK_ENCODING = "mavlink"
+RUN_METADATA = "uavtraffic.run"
+SUMMARY_METADATA = "uavtraffic.summary"
+STATE_MAGIC = b"UTFS"
+TARGETS_MAGIC = b"UTTG"
+# magic 4s | version u16 | itemsize u16 (4 or 8) | n u32 | reserved u32 | t_s f64
+HEADER = struct.Struct("<4sHHIId")
+LINKS = ("offboard", "gcs", "radio")
+DIRECTIONS = ("in", "out")
+_VERSIONED = ("uavtraffic", "numpy", "pymavlink", "mcap", "mcap-protobuf-support",
+              "foxglove-schemas-protobuf", "protobuf", "zstandard", "numba", "scipy")
+
+STATE_LAYOUT = """uavtraffic fleet state, one message per sample, little-endian, no padding:
+header: magic 'UTFS' (4 bytes), version u16, itemsize u16 (4=float32, 8=float64), n u32,
+reserved u32, t_s f64 (vehicle/simulation time, s);
+pos_ned_m [n][3] float<itemsize>; vel_ned_m_s [n][3] float<itemsize>; mode [n] uint8."""
+TARGETS_LAYOUT = """uavtraffic targets, one message per change, little-endian, no padding:
+header: magic 'UTTG', version u16, itemsize u16, n u32, reserved u32, t_s f64;
+last_ned_m [n][3] float<itemsize>; next_ned_m [n][3] float<itemsize>. Forward-fill."""
+EVENTS_SCHEMA = json.dumps({"type": "object", "properties": {
+    "t_s": {"type": "number"}, "vehicle": {"type": "integer"},
+    "kind": {"type": "string"}, "text": {"type": "string"}}})
+_LEVELS = {"collision": Log.WARNING, "rejected": Log.WARNING, "failsafe": Log.ERROR,
+           "error": Log.ERROR}
+
+
+def package_versions() -> dict[str, str]:
+    """Installed versions of the packages a run depends on (plus Python)."""
+    out = {"python": sys.version.split()[0]}
+    for name in _VERSIONED:
+        try:
+            out[name] = _md.version(name)
+        except _md.PackageNotFoundError:
+            pass
+    return out
+
+
+def _stamp(ns: int) -> Timestamp:
+    return Timestamp(seconds=ns // 1_000_000_000, nanos=ns % 1_000_000_000)
+
+
+def heading_quaternions(vel_enu: np.ndarray) -> np.ndarray:
+    """(N,3) velocities → (N,4) [x,y,z,w] rotating +x onto each velocity direction."""
+    yaw = np.arctan2(vel_enu[:, 1], vel_enu[:, 0])
+    pitch = -np.arctan2(vel_enu[:, 2], np.hypot(vel_enu[:, 0], vel_enu[:, 1]))
+    cy, sy, cp, sp = np.cos(yaw / 2), np.sin(yaw / 2), np.cos(pitch / 2), np.sin(pitch / 2)
+    return np.stack([-sy * sp, cy * sp, sy * cp, cy * cp], axis=-1)
+
+
+def _ned_to_enu(a: np.ndarray) -> np.ndarray:
+    return np.stack([a[:, 1], a[:, 0], -a[:, 2]], axis=-1)
+
+
+def _color(i: int, n: int) -> Color:
+    r, g, b = colorsys.hsv_to_rgb(i / max(n, 1), 0.8, 0.95)
+    return Color(r=r, g=g, b=b, a=1.0)
+
+
+class RunLogWriter:
+    """Write one run's MCAP log.  Times ``t_s`` are simulation/vehicle seconds; log_time =
+    ``start_epoch_ns`` + t_s, clamped so it never decreases."""
+
+    def __init__(self, path: str, config: dict, n_vehicles: int, source: str,
+                 state_rate_hz: float = 10.0, *, scene_rate_hz: float = 5.0,
+                 map_rate_hz: float = 1.0, float_bytes: int = 8,
+                 flush_interval_s: float = 0.9, chunk_size: int = 1 << 20,
+                 start_epoch_ns: int | None = None, mode_names: dict[int, str] | None = None,
+                 foxglove: bool = True) -> None:
+        if source not in ("sim", "sitl", "run"):
+            raise ValueError(f"source must be 'sim', 'sitl' or 'run', got {source!r}")
+        if float_bytes not in (4, 8):
+            raise ValueError("float_bytes must be 4 or 8")
+        if n_vehicles < 1:
+            raise ValueError("n_vehicles must be >= 1")
+        self.path = str(path)
+        self.n = int(n_vehicles)
+        self.config = dict(config)
+        self._dtype = np.dtype(f"<f{float_bytes}")
+        self._itemsize = float_bytes
+        self._scene_dt = 1.0 / scene_rate_hz if scene_rate_hz > 0 else math.inf
+        self._map_dt = 1.0 / map_rate_hz if map_rate_hz > 0 else math.inf
+        self._flush_interval = flush_interval_s
+        self._start_ns = int(time.time_ns() if start_epoch_ns is None else start_epoch_ns)
+        home = self.config.get("home") or DEFAULT_HOME
+        self._home = (float(home[0]), float(home[1]), float(home[2]))
+        self._r_marker = float(self.config.get("r_coll_m", 3.0))
+        self._v_marker = float(self.config.get("v0_m_s", 4.0))
+        self._foxglove = foxglove
+        self._file: BinaryIO = open(self.path, "wb")
+        self._w = Writer(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+        self._w.start(profile="", library="uavtraffic.logs")
+        self._last_ns = self._start_ns
+        self._last_flush = time.monotonic()
+        self._pending: dict[int, bytearray] = {}   # mavlink channel → frames at _last_ns
+        self._mav_channels: dict[tuple[int, str, str], int] = {}
+        self._last_targets: bytes | None = None
+        self._scene_targets: tuple[np.ndarray, np.ndarray] | None = None
+        self._scene_targets_dirty = False
+        self._t_scene = self._t_map = self._t_tgt_scene = self._t_vehicles = -math.inf
+        self._t_end = 0.0
+        self.counts = {"state": 0, "targets": 0, "events": 0, "mavlink": 0}
+        self._closed = False
+        self._register(source, state_rate_hz, scene_rate_hz, map_rate_hz, mode_names)
+
+    # ---------------------------------------------------------------- setup
+    def _register(self, source: str, state_rate_hz: float, scene_rate_hz: float,
+                  map_rate_hz: float, mode_names: dict[int, str] | None) -> None:
+        w = self._w
+        s_state = w.register_schema("uavtraffic.FleetState", "uavtraffic.layout",
+                                    STATE_LAYOUT.encode())
+        s_tgt = w.register_schema("uavtraffic.Targets", "uavtraffic.layout",
+                                  TARGETS_LAYOUT.encode())
+        s_ev = w.register_schema("uavtraffic.Event", "jsonschema", EVENTS_SCHEMA.encode())
+        meta = {"n": str(self.n), "itemsize": str(self._itemsize)}
+        self._ch_state = w.register_channel(STATE_TOPIC, RAW_ENCODING, s_state,
+                                            dict(meta, rate_hz=str(state_rate_hz)))
+        self._ch_tgt = w.register_channel(TARGETS_TOPIC, RAW_ENCODING, s_tgt, meta)
+        self._ch_ev = w.register_channel(EVENTS_TOPIC, "json", s_ev)
+        if self._foxglove:
+            ids = {cls: register_schema(w, cls) for cls in
+                   (FrameTransforms, SceneUpdate, LocationFix, Log)}
+            self._ch_tf = w.register_channel("/tf", "protobuf", ids[FrameTransforms])
+            self._ch_veh = w.register_channel("/scene/vehicles", "protobuf", ids[SceneUpdate])
+            self._ch_tsc = w.register_channel("/scene/targets", "protobuf", ids[SceneUpdate])
+            self._ch_log = w.register_channel("/log", "protobuf", ids[Log])
+            self._ch_map = [w.register_channel(f"/map/v{i + 1}", "protobuf", ids[LocationFix],
+                                               {"vehicle": str(i), "sysid": str(i + 1)})
+                            for i in range(self.n)]
+        run = {"format_version": str(FORMAT_VERSION), "source": source,
+               "n_vehicles": str(self.n), "state_rate_hz": str(state_rate_hz),
+               "scene_rate_hz": str(scene_rate_hz), "map_rate_hz": str(map_rate_hz),
+               "start_epoch_ns": str(self._start_ns), "seed": str(self.config.get("seed")),
+               "home": json.dumps(list(self._home)),
+               "config": json.dumps(self.config, default=_jsonable, sort_keys=True),
+               "versions": json.dumps(package_versions(), sort_keys=True),
+               "channels": json.dumps({STATE_TOPIC: self._ch_state,
+                                       TARGETS_TOPIC: self._ch_tgt, EVENTS_TOPIC: self._ch_ev}),
+               "mode_names": json.dumps({str(k): v for k, v in (mode_names or {}).items()})}
+        w.add_metadata(RUN_METADATA, run)
+        w.flush()
+        self._file.flush()
+
+    # ---------------------------------------------------------------- time
+    def _time(self, t_s: float) -> int:
+        """Clamped log_time for t_s; emits pending MAVLink frames when time advances."""
+        ns = self._start_ns + int(round(float(t_s) * 1e9))
+        if ns < self._last_ns:
+            ns = self._last_ns
+        if ns > self._last_ns:
+            self._emit_pending()
+            self._last_ns = ns
+        self._t_end = max(self._t_end, float(t_s))
+        return ns
+
+    def _emit_pending(self) -> None:
+        if self._pending:
+            for ch, buf in self._pending.items():
+                self._w.add_message(ch, self._last_ns, bytes(buf), self._last_ns)
+            self._pending.clear()
+
+    def _maybe_flush(self) -> None:
+        now = time.monotonic()
+        if now - self._last_flush >= self._flush_interval:
+            self.flush()
+
+    def flush(self) -> None:
+        """Finish the current chunk and push it to the OS (survives SIGKILL)."""
+        self._emit_pending()
+        self._w.flush()
+        self._last_flush = time.monotonic()
+
+    def _arr(self, a: Any, name: str) -> np.ndarray:
+        arr = np.asarray(a, dtype=self._dtype)
+        if arr.shape != (self.n, 3):
+            raise ValueError(f"{name} must be shaped ({self.n}, 3), got {arr.shape}")
+        return arr
+
+    # ---------------------------------------------------------------- records
+    def state(self, t_s: float, pos_ned_m: Any, vel_ned_m_s: Any, mode: Any) -> None:
+        """One fleet-state sample (all vehicles)."""
+        pos = self._arr(pos_ned_m, "pos_ned_m")
+        vel = self._arr(vel_ned_m_s, "vel_ned_m_s")
+        modes = np.asarray(mode, dtype=np.uint8).reshape(self.n)
+        ns = self._time(t_s)
+        head = HEADER.pack(STATE_MAGIC, FORMAT_VERSION, self._itemsize, self.n, 0, float(t_s))
+        self._w.add_message(self._ch_state, ns, head + pos.tobytes() + vel.tobytes()
+                            + modes.tobytes(), ns)
+        self.counts["state"] += 1
+        if self._foxglove:
+            t = float(t_s)
+            if t - self._t_scene >= self._scene_dt - 1e-9:
+                self._t_scene = t
+                self._write_tf(ns, np.asarray(pos_ned_m, float), np.asarray(vel_ned_m_s, float))
+            if t - self._t_vehicles >= 10.0:
+                self._t_vehicles = t
+                self._write_vehicle_markers(ns)
+            if t - self._t_map >= self._map_dt - 1e-9:
+                self._t_map = t
+                self._write_map(ns, np.asarray(pos_ned_m, float), np.asarray(vel_ned_m_s, float))
+        self._maybe_flush()
+
+    def targets(self, t_s: float, last_ned_m: Any, next_ned_m: Any) -> None:
+        """Each vehicle's last and next target; written only when they change."""
+        last = self._arr(last_ned_m, "last_ned_m")
+        nxt = self._arr(next_ned_m, "next_ned_m")
+        body = last.tobytes() + nxt.tobytes()
+        ns = self._time(t_s)
+        if body != self._last_targets:
+            self._last_targets = body
+            head = HEADER.pack(TARGETS_MAGIC, FORMAT_VERSION, self._itemsize, self.n, 0,
+                               float(t_s))
+            self._w.add_message(self._ch_tgt, ns, head + body, ns)
+            self.counts["targets"] += 1
+            self._scene_targets = (np.array(last, float), np.array(nxt, float))
+            self._scene_targets_dirty = True
+        if (self._foxglove and self._scene_targets_dirty
+                and float(t_s) - self._t_tgt_scene >= self._scene_dt - 1e-9):
+            self._t_tgt_scene = float(t_s)
+            self._scene_targets_dirty = False
+            self._write_target_scene(ns)
+        self._maybe_flush()
+
+    def event(self, t_s: float, vehicle: int, kind: str, text: str) -> None:
+        """An event (collision, mode change, failsafe, rejected input…); vehicle -1 = fleet."""
+        ns = self._time(t_s)
+        rec = {"t_s": float(t_s), "vehicle": int(vehicle), "kind": str(kind), "text": str(text)}
+        self._w.add_message(self._ch_ev, ns, json.dumps(rec).encode(), ns)
+        self.counts["events"] += 1
+        if self._foxglove:
+            name = "fleet" if vehicle < 0 else f"v{vehicle + 1}"
+            msg = Log(timestamp=_stamp(ns), level=_LEVELS.get(kind, Log.INFO),
+                      message=f"[{kind}] {text}", name=name, file=kind)
+            self._w.add_message(self._ch_log, ns, msg.SerializeToString(), ns)
+        self._maybe_flush()
+
+    def mavlink(self, t_s: float, vehicle: int, link: str, direction: str,
+                frame: bytes) -> None:
+        """One raw MAVLink frame; frames of one channel at the same log_time are
+        concatenated into one message."""
+        key = (int(vehicle), link, direction)
+        ch = self._mav_channels.get(key)
+        if ch is None:
+            if link not in LINKS or direction not in DIRECTIONS:
+                raise ValueError(f"bad MAVLink link/direction {link!r}/{direction!r}")
+            if not 0 <= vehicle < self.n:
+                raise ValueError(f"vehicle {vehicle} out of range 0..{self.n - 1}")
+            ch = self._w.register_channel(
+                f"/mavlink/v{vehicle + 1}/{link}/{direction}", MAVLINK_ENCODING, 0,
+                {"vehicle": str(vehicle), "sysid": str(vehicle + 1), "link": link,
+                 "direction": direction})
+            self._mav_channels[key] = ch
+        self._time(t_s)
+        buf = self._pending.get(ch)
+        if buf is None:
+            self._pending[ch] = bytearray(frame)
+        else:
+            buf += frame
+        self.counts["mavlink"] += 1
+        self._maybe_flush()
+
+    # ---------------------------------------------------------------- foxglove
+    def _write_tf(self, ns: int, pos: np.ndarray, vel: np.ndarray) -> None:
+        p = _ned_to_enu(pos)
+        q = heading_quaternions(_ned_to_enu(vel))
+        stamp = _stamp(ns)
+        msg = FrameTransforms()
+        for i in range(self.n):
+            tf = msg.transforms.add()
+            tf.timestamp.CopyFrom(stamp)
+            tf.parent_frame_id = "world"
+            tf.child_frame_id = f"v{i + 1}"
+            tf.translation.x, tf.translation.y, tf.translation.z = p[i]
+            tf.rotation.x, tf.rotation.y, tf.rotation.z, tf.rotation.w = q[i]
+        self._w.add_message(self._ch_tf, ns, msg.SerializeToString(), ns)
+
+    def _write_vehicle_markers(self, ns: int) -> None:
+        """Frame-locked sphere + heading arrow + label per vehicle (re-sent every 10 s)."""
+        ident = Pose(position=Vector3(), orientation=Quaternion(w=1.0))
+        upd = SceneUpdate()
+        d = self._r_marker
+        for i in range(self.n):
+            c = _color(i, self.n)
+            upd.entities.append(SceneEntity(
+                timestamp=_stamp(ns), frame_id=f"v{i + 1}", id=f"v{i + 1}", frame_locked=True,
+                spheres=[SpherePrimitive(pose=ident, size=Vector3(x=d, y=d, z=d), color=c)],
+                arrows=[ArrowPrimitive(pose=ident, shaft_length=0.75 * self._v_marker,
+                                       shaft_diameter=0.3, head_length=0.25 * self._v_marker,
+                                       head_diameter=0.8, color=c)],
+                texts=[TextPrimitive(pose=Pose(position=Vector3(z=d), orientation=Quaternion(
+                    w=1.0)), billboard=True, font_size=12, scale_invariant=True,
+                    color=Color(r=1, g=1, b=1, a=1), text=f"v{i + 1}")]))
+        self._w.add_message(self._ch_veh, ns, upd.SerializeToString(), ns)
+
+    def _write_target_scene(self, ns: int) -> None:
+        assert self._scene_targets is not None
+        _, nxt = self._scene_targets
+        p = _ned_to_enu(nxt)
+        ent = SceneEntity(timestamp=_stamp(ns), frame_id="world", id="targets")
+        for i in range(self.n):
+            ent.cubes.append(CubePrimitive(
+                pose=Pose(position=Vector3(x=p[i, 0], y=p[i, 1], z=p[i, 2]),
+                          orientation=Quaternion(w=1.0)),
+                size=Vector3(x=2.0, y=2.0, z=2.0), color=_color(i, self.n)))
+        upd = SceneUpdate(entities=[ent])
+        self._w.add_message(self._ch_tsc, ns, upd.SerializeToString(), ns)
+
+    def _write_map(self, ns: int, pos: np.ndarray, vel: np.ndarray) -> None:
+        lla = ned_to_geodetic(pos, self._home)
+        heading = np.degrees(np.arctan2(vel[:, 1], vel[:, 0])) % 360.0
+        stamp = _stamp(ns)
+        for i in range(self.n):
+            msg = LocationFix(timestamp=stamp, frame_id=f"v{i + 1}", latitude=lla[i, 0],
+                              longitude=lla[i, 1], altitude=lla[i, 2], heading=heading[i])
+            self._w.add_message(self._ch_map[i], ns, msg.SerializeToString(), ns)
+
+    # ---------------------------------------------------------------- close
+    def close(self, summary: dict | None = None) -> None:
+        """Write the summary metadata, indexes and statistics; close the file."""
+        if self._closed:
+            return
+        self._closed = True
+        self._emit_pending()
+        info = {"t_end_s": repr(self._t_end), "counts": json.dumps(self.counts),
+                "summary": json.dumps(summary or {}, default=_jsonable, sort_keys=True)}
+        self._w.add_metadata(SUMMARY_METADATA, info)
+        self._w.finish()
+        self._file.close()
+
+    def __enter__(self) -> "RunLogWriter":
+        return self
+
+    def __exit__(self, exc_type: Any, exc: Any, tb: Any) -> None:
+        self.close({"error": repr(exc)} if exc is not None else None)
+
+
+def _jsonable(o: Any) -> Any:
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, np.generic):
+        return o.item()
+    return str(o)

@@ -1,0 +1,294 @@
+"""Read a run's MCAP log back into numpy fast, also from files a killed run left behind.
+
+The scan walks the top-level records only (chunks and their message indexes), so the
+fleet-state messages are sliced straight out of each decompressed chunk and turned into
+arrays with one ``np.frombuffer`` — no per-message decoding.  Works without the summary
+section (SIGKILLed writer): everything up to the last complete chunk is recovered.
+"""
+from __future__ import annotations
+
+import json
+import mmap
+import os
+import struct
+import zlib
+from dataclasses import dataclass, field
+from typing import Any, Iterator
+
+import numpy as np
+import zstandard
+
+from logs.mcap_log import (EVENTS_TOPIC, HEADER, RUN_METADATA, STATE_MAGIC, STATE_TOPIC,
+                           SUMMARY_METADATA, TARGETS_MAGIC, TARGETS_TOPIC)
+
+MAGIC = b"\x89MCAP0\r\n"
+OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK = 0x02, 0x03, 0x04, 0x05, 0x06
+OP_MESSAGE_INDEX, OP_METADATA, OP_DATA_END = 0x07, 0x0C, 0x0F
+_REC = struct.Struct("<BQ")
+_MSG = struct.Struct("<HIQQ")          # channel, sequence, log_time, publish_time
+_CHUNK = struct.Struct("<QQQI")        # start, end, uncompressed size, uncompressed crc
+_U16, _U32, _U64 = struct.Struct("<H"), struct.Struct("<I"), struct.Struct("<Q")
+
+
+@dataclass
+class Chunk:
+    """One chunk record: where its content lives and its message indexes by channel."""
+
+    offset: int                 # content offset in the file
+    length: int
+    start_ns: int
+    end_ns: int
+    index: dict[int, tuple[int, int]] = field(default_factory=dict)  # ch → (offset, count)
+    index_complete: bool = True
+
+
+@dataclass
+class Scan:
+    """The top-level structure of an MCAP file."""
+
+    path: str
+    size: int
+    metadata: dict[str, dict[str, str]]
+    chunks: list[Chunk]
+    complete: bool              # data end + footer present
+    tail_bytes: int             # bytes of a partial record at the end (truncated files)
+    channels: dict[int, dict[str, Any]] = field(default_factory=dict)
+
+
+@dataclass
+class RunLog:
+    """A run loaded from its log.  Arrays are shaped (T, N, …) at the fleet-state samples."""
+
+    times_s: np.ndarray          # (T,) s
+    pos_ned_m: np.ndarray        # (T, N, 3) m
+    vel_ned_m_s: np.ndarray      # (T, N, 3) m/s
+    mode: np.ndarray             # (T, N) uint8
+    target_times_s: np.ndarray   # (K,) s, times the targets changed
+    tgt_last_ned_m: np.ndarray   # (T, N, 3) m, forward-filled to times_s (NaN before first)
+    tgt_next_ned_m: np.ndarray   # (T, N, 3) m
+    events: list[dict]           # {t_s, vehicle, kind, text}
+    config: dict
+    metadata: dict[str, str]     # uavtraffic.run metadata (source, versions, seed, …)
+    summary: dict | None         # what the run wrote at close (None if killed)
+    truncated: bool
+    missing: str | None          # human-readable description of what is missing
+    file_size: int = 0
+
+    @property
+    def n_vehicles(self) -> int:
+        return int(self.pos_ned_m.shape[1])
+
+    @property
+    def duration_s(self) -> float:
+        return float(self.times_s[-1] - self.times_s[0]) if len(self.times_s) else 0.0
+
+
+def _string(buf: Any, off: int) -> tuple[str, int]:
+    (n,) = _U32.unpack_from(buf, off)
+    return bytes(buf[off + 4:off + 4 + n]).decode(), off + 4 + n
+
+
+def _map(buf: Any, off: int) -> tuple[dict[str, str], int]:
+    (n,) = _U32.unpack_from(buf, off)
+    end, off, out = off + 4 + n, off + 4, {}
+    while off < end:
+        k, off = _string(buf, off)
+        v, off = _string(buf, off)
+        out[k] = v
+    return out, end
+
+
+def _channel(buf: Any, off: int) -> dict[str, Any]:
+    cid, sid = struct.unpack_from("<HH", buf, off)
+    topic, off = _string(buf, off + 4)
+    enc, off = _string(buf, off)
+    meta, _ = _map(buf, off)
+    return {"id": cid, "schema_id": sid, "topic": topic, "encoding": enc, "metadata": meta}
+
+
+def scan(path: str | os.PathLike) -> tuple[Scan, mmap.mmap]:
+    """Walk the top-level records.  Raises ValueError for missing/non-MCAP/empty files."""
+    path = os.fspath(path)
+    if not os.path.isfile(path):
+        raise ValueError(f"{path}: no such file")
+    size = os.path.getsize(path)
+    with open(path, "rb") as f:
+        if size < len(MAGIC) or f.read(len(MAGIC)) != MAGIC:
+            raise ValueError(f"{path}: not an MCAP file (bad magic)")
+        if size < 64:
+            raise ValueError(f"{path}: MCAP file truncated beyond repair ({size} bytes)")
+        mm = mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ)
+    meta: dict[str, dict[str, str]] = {}
+    chunks: list[Chunk] = []
+    pos, complete, tail = len(MAGIC), False, 0
+    unpack = _REC.unpack_from
+    while pos + 9 <= size:
+        op, length = unpack(mm, pos)
+        body = pos + 9
+        if body + length > size:
+            tail = size - pos
+            break
+        if op == OP_MESSAGE_INDEX and chunks:
+            (ch,) = _U16.unpack_from(mm, body)
+            (nb,) = _U32.unpack_from(mm, body + 2)
+            chunks[-1].index[ch] = (body + 6, nb // 16)
+        elif op == OP_CHUNK:
+            start, end, _, _ = _CHUNK.unpack_from(mm, body)
+            chunks.append(Chunk(body, length, start, end))
+        elif op == OP_METADATA:
+            name, off = _string(mm, body)
+            meta[name], _ = _map(mm, off)
+        elif op == OP_DATA_END:
+            complete = size >= len(MAGIC) * 2 and mm[size - len(MAGIC):] == MAGIC
+            break
+        elif op == 0 or 0x0F < op < 0x80:
+            raise ValueError(f"{path}: corrupt MCAP record (opcode 0x{op:02x} at byte {pos})")
+        pos = body + length
+    else:
+        tail = size - pos
+    if not complete and size >= 16 and mm[size - len(MAGIC):] == MAGIC:
+        raise ValueError(f"{path}: corrupt MCAP file (bad record at byte {pos})")
+    if not complete and chunks:
+        chunks[-1].index_complete = False
+    return Scan(path, size, meta, chunks, complete, tail), mm
+
+
+_dctx = zstandard.ZstdDecompressor()
+
+
+def chunk_records(mm: Any, c: Chunk, path: str = "", validate_crc: bool = True) -> bytes:
+    """The decompressed records of a chunk (CRC checked)."""
+    try:
+        _, _, usize, crc = _CHUNK.unpack_from(mm, c.offset)
+        comp, off = _string(mm, c.offset + _CHUNK.size)
+        (n,) = _U64.unpack_from(mm, off)
+        raw = mm[off + 8:off + 8 + n]
+        if comp == "zstd":
+            data = _dctx.decompress(raw, max_output_size=usize)
+        elif comp == "":
+            data = bytes(raw)
+        else:
+            raise ValueError(f"unsupported chunk compression {comp!r}")
+    except (zstandard.ZstdError, struct.error, UnicodeDecodeError) as exc:
+        raise ValueError(f"{path}: corrupt chunk at byte {c.offset} ({exc})") from None
+    if len(data) != usize or (validate_crc and crc and zlib.crc32(data) != crc):
+        raise ValueError(f"{path}: corrupt chunk at byte {c.offset} (CRC mismatch)")
+    return data
+
+
+def iter_chunk_records(data: bytes) -> Iterator[tuple[int, int, int]]:
+    """(opcode, body offset, length) of each record in decompressed chunk data."""
+    pos, size = 0, len(data)
+    while pos + 9 <= size:
+        op, length = _REC.unpack_from(data, pos)
+        yield op, pos + 9, length
+        pos += 9 + length
+
+
+def messages_of(mm: Any, c: Chunk, data: bytes, channel_ids: set[int]) -> Iterator[tuple[int, int, bytes]]:
+    """(channel, log_time, payload) of the wanted channels in one chunk, in file order."""
+    if c.index_complete:
+        hits = []
+        for ch in channel_ids:
+            if ch in c.index:
+                off, cnt = c.index[ch]
+                idx = np.frombuffer(mm, dtype="<u8", count=2 * cnt, offset=off).reshape(cnt, 2)
+                hits.extend((int(o), ch) for o in idx[:, 1])
+        hits.sort()
+        for o, ch in hits:
+            (length,) = _U64.unpack_from(data, o + 1)
+            _, _, log_time, _ = _MSG.unpack_from(data, o + 9)
+            yield ch, log_time, data[o + 9 + _MSG.size:o + 9 + length]
+        return
+    for op, body, length in iter_chunk_records(data):
+        if op == OP_MESSAGE:
+            ch, _, log_time, _ = _MSG.unpack_from(data, body)
+            if ch in channel_ids:
+                yield ch, log_time, data[body + _MSG.size:body + length]
+
+
+def _arrays(payloads: list[bytes], magic: bytes, parts: tuple[str, ...], path: str
+            ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """Decode same-layout raw array messages in one go."""
+    if not payloads:
+        return np.zeros(0), {}
+    m, _, item, n, _, _ = HEADER.unpack_from(payloads[0])
+    if m != magic:
+        raise ValueError(f"{path}: bad {magic.decode()} message header")
+    fields = [("hdr", "V16"), ("t_s", "<f8")]
+    for p in parts:
+        fields.append((p, "u1", (n,)) if p == "mode" else (p, f"<f{item}", (n, 3)))
+    dt = np.dtype(fields)
+    blob = b"".join(payloads)
+    if len(blob) != dt.itemsize * len(payloads):
+        raise ValueError(f"{path}: {magic.decode()} messages of inconsistent size")
+    rec = np.frombuffer(blob, dtype=dt)
+    out = {p: (rec[p] if p == "mode" else rec[p].astype(np.float64, copy=False)) for p in parts}
+    return rec["t_s"].copy(), out
+
+
+def expected_duration_s(config: dict) -> float | None:
+    """The run length the configuration asked for (SPEC §4: 10·L at v0), if derivable."""
+    for key in ("duration_s", "t_end_s"):
+        if config.get(key):
+            return float(config[key])
+    try:
+        n, dim = float(config["n"]), float(config.get("dim", 2))
+        return 10.0 * float(config["mfp_m"]) * n ** (1.0 / dim) / float(config["v0_m_s"])
+    except (KeyError, TypeError, ValueError, ZeroDivisionError):
+        return None
+
+
+def describe_missing(sc: Scan, t_last: float, config: dict) -> str | None:
+    """One sentence on what a truncated file lacks."""
+    if sc.complete:
+        return None
+    msg = (f"file truncated (no summary; run killed?): recovered {len(sc.chunks)} chunks up "
+           f"to t={t_last:.1f} s, {sc.tail_bytes} trailing bytes unreadable")
+    exp = expected_duration_s(config)
+    if exp and exp > t_last:
+        msg += f"; about {exp - t_last:.1f} s of the configured {exp:.1f} s missing"
+    return msg
+
+
+def run_metadata(sc: Scan) -> dict[str, str]:
+    run = sc.metadata.get(RUN_METADATA)
+    if run is None:
+        raise ValueError(f"{sc.path}: not a uavtraffic run log (no {RUN_METADATA} metadata)")
+    return run
+
+
+def read_run(path: str | os.PathLike, *, validate_crc: bool = True) -> RunLog:
+    """Load a run log: fleet state, targets (aligned to state times), events, config."""
+    sc, mm = scan(path)
+    try:
+        run = run_metadata(sc)
+        ids = {int(v): k for k, v in json.loads(run["channels"]).items()}
+        by_topic: dict[str, list[bytes]] = {STATE_TOPIC: [], TARGETS_TOPIC: [], EVENTS_TOPIC: []}
+        for c in sc.chunks:
+            if c.index_complete and not any(ch in c.index for ch in ids):
+                continue
+            data = chunk_records(mm, c, sc.path, validate_crc)
+            for ch, _, payload in messages_of(mm, c, data, set(ids)):
+                by_topic[ids[ch]].append(payload)
+    finally:
+        mm.close()
+    config = json.loads(run.get("config", "{}"))
+    n = int(run["n_vehicles"])
+    times, st = _arrays(by_topic[STATE_TOPIC], STATE_MAGIC, ("pos", "vel", "mode"), sc.path)
+    if times.size == 0:
+        why = "truncated beyond repair" if not sc.complete else "empty"
+        raise ValueError(f"{sc.path}: no fleet-state samples ({why})")
+    t_tg, tg = _arrays(by_topic[TARGETS_TOPIC], TARGETS_MAGIC, ("last", "next"), sc.path)
+    last = np.full((times.size, n, 3), np.nan)
+    nxt = np.full((times.size, n, 3), np.nan)
+    if t_tg.size:
+        k = np.searchsorted(t_tg, times, side="right") - 1
+        ok = k >= 0
+        last[ok], nxt[ok] = tg["last"][k[ok]], tg["next"][k[ok]]
+    events = [json.loads(p) for p in by_topic[EVENTS_TOPIC]]
+    summ = sc.metadata.get(SUMMARY_METADATA)
+    summary = json.loads(summ.get("summary", "{}")) if summ else None
+    return RunLog(times, st["pos"], st["vel"], st["mode"], t_tg, last, nxt, events, config,
+                  dict(run), summary, not sc.complete,
+                  describe_missing(sc, float(times[-1]), config), sc.size)
