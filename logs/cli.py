@@ -1,0 +1,116 @@
+"""``uavtraffic metrics | replay | log info | log export-tlog | plot`` over MCAP run logs."""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+
+def cmd_metrics(args: argparse.Namespace) -> int:
+    from logs.info import metrics_report
+    from logs.metrics import format_table
+
+    log, m = metrics_report(args.file)
+    if args.json:
+        out = {**m.to_dict(), "sim_s": float(log.times_s[-1]), "complete": not log.truncated}
+        for key in ("algo", "scenario", "dim", "seed"):
+            if key in log.config:
+                out[key] = log.config[key]
+        if log.truncated:
+            out["missing"] = log.missing
+        print(json.dumps(out))
+    else:
+        cfg = log.config
+        head = " ".join(str(cfg.get(k, "")).upper() for k in ("algo", "scenario")).strip()
+        print(f"uavtraffic metrics: {args.file}: {head} {cfg.get('dim', '?')}D, "
+              f"N={log.n_vehicles}, MFP={cfg.get('mfp_m', '?')} m, seed={cfg.get('seed')}")
+        print(format_table(m, {"logged (s)": f"{float(log.times_s[-1]):.1f}",
+                               "source": log.metadata.get("source")}))
+        if log.truncated:
+            print(f"warning: {log.missing}", file=sys.stderr)
+    return 0
+
+
+def cmd_info(args: argparse.Namespace) -> int:
+    from logs.info import format_info, log_info
+
+    info = log_info(args.file)
+    print(json.dumps(info, default=str) if args.json else format_info(info))
+    return 0
+
+
+def cmd_export_tlog(args: argparse.Namespace) -> int:
+    from logs.tlog import export_tlog
+
+    if args.vehicle < 1:
+        raise ValueError("--vehicle is a MAVLink sysid (1 … N)")
+    out = args.out or str(Path(args.file).with_suffix("")) + f"-v{args.vehicle}.tlog"
+    count, link = export_tlog(args.file, args.vehicle, out, args.link)
+    print(f"wrote {out}: {count} frames of vehicle {args.vehicle} ({link} link, in+out)")
+    return 0
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    from logs.replay import parse_udp, parse_vehicles, replay
+
+    parse_udp(args.gcs)
+    sent = replay(args.file, gcs=args.gcs, speed=args.speed,
+                  vehicles=parse_vehicles(args.vehicles), base_port=args.base_port,
+                  links=(args.link,) if args.link else None)
+    print(f"replayed {sum(sent.values())} frames from {len(sent)} vehicles to {args.gcs}")
+    return 0
+
+
+def cmd_plot(args: argparse.Namespace) -> int:
+    from logs.plot import plot_run
+    from logs.reader import read_run
+
+    log = read_run(args.file)
+    out = args.out or str(Path(args.file).with_suffix("")) + "-plots"
+    for p in plot_run(log, out, animate=args.animate):
+        print(p)
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("metrics", help="SPEC §5 metrics from an MCAP run log",
+                       description="Compute the paper's metrics from a run log alone.")
+    p.add_argument("file", metavar="FILE")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=cmd_metrics)
+
+    p = sub.add_parser("replay", help="re-emit a log's MAVLink to a ground station",
+                       description="Re-send each vehicle's recorded outgoing MAVLink at the "
+                                   "recorded timing from per-vehicle UDP endpoints.")
+    p.add_argument("file", metavar="FILE")
+    p.add_argument("--speed", type=float, default=1.0, help="time scale (default 1)")
+    p.add_argument("--gcs", default="udp:127.0.0.1:14550", help="destination udp:HOST:PORT")
+    p.add_argument("--vehicles", default=None, help="sysids, e.g. 1,2,5-7 (default all)")
+    p.add_argument("--base-port", type=int, default=14580,
+                   help="vehicle i (sysid) sends from base+i-1 (default 14580)")
+    p.add_argument("--link", choices=("offboard", "gcs", "radio"), default=None,
+                   help="recorded link to replay (default gcs if recorded, else offboard)")
+    p.set_defaults(func=cmd_replay)
+
+    p = sub.add_parser("plot", help="PNG plots (and a GIF) of a run log")
+    p.add_argument("file", metavar="FILE")
+    p.add_argument("--out", default=None, help="output directory (default FILE-plots/)")
+    p.add_argument("--animate", action="store_true", help="also write run.gif")
+    p.set_defaults(func=cmd_plot)
+
+    p = sub.add_parser("log", help="inspect and export MCAP run logs")
+    logsub = p.add_subparsers(dest="log_command", metavar="SUBCOMMAND",
+                              parser_class=type(p))
+    logsub.required = True
+    q = logsub.add_parser("info", help="vehicles, duration, channels, counts, configuration")
+    q.add_argument("file", metavar="FILE")
+    q.add_argument("--json", action="store_true")
+    q.set_defaults(func=cmd_info)
+    q = logsub.add_parser("export-tlog", help="one vehicle's MAVLink link as a .tlog")
+    q.add_argument("file", metavar="FILE")
+    q.add_argument("--vehicle", type=int, required=True, help="MAVLink sysid (1 … N)")
+    q.add_argument("--out", default=None, help="output .tlog (default FILE-v{I}.tlog)")
+    q.add_argument("--link", choices=("offboard", "gcs", "radio"), default=None,
+                   help="default: gcs if recorded, else offboard")
+    q.set_defaults(func=cmd_export_tlog)

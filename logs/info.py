@@ -1,0 +1,137 @@
+"""Summaries of a run log (``uavtraffic log info``) and metrics from a log alone."""
+from __future__ import annotations
+
+import json
+import os
+from collections import Counter
+from typing import Any
+
+from logs.mcap_log import MAVLINK_ENCODING, SUMMARY_METADATA
+from logs.reader import (OP_CHANNEL, RunLog, Scan, chunk_records, describe_missing,
+                         iter_chunk_records, _channel, read_run, run_metadata, scan)
+
+
+def channels_and_counts(sc: Scan, mm: Any) -> tuple[dict[int, dict], Counter]:
+    """All channels and per-channel message counts from the message indexes; chunks are
+    decompressed only where an unknown channel appears (or the index is incomplete)."""
+    channels: dict[int, dict] = {}
+    counts: Counter = Counter()
+    for c in sc.chunks:
+        if not c.index_complete or any(ch not in channels for ch in c.index):
+            data = chunk_records(mm, c, sc.path)
+            for op, body, length in iter_chunk_records(data):
+                if op == OP_CHANNEL:
+                    ch = _channel(data, body)
+                    channels[ch["id"]] = ch
+                elif op == 0x05 and not c.index_complete:
+                    counts[int.from_bytes(data[body:body + 2], "little")] += 1
+        if c.index_complete:
+            for ch, (_, cnt) in c.index.items():
+                counts[ch] += cnt
+    return channels, counts
+
+
+def mavlink_channels(path: str) -> dict[int, dict]:
+    """MAVLink channels of a log: id → channel dict (topic, metadata vehicle/link/direction)."""
+    sc, mm = scan(path)
+    try:
+        run_metadata(sc)
+        channels, _ = channels_and_counts(sc, mm)
+    finally:
+        mm.close()
+    return {k: v for k, v in channels.items() if v["encoding"] == MAVLINK_ENCODING}
+
+
+def log_info(path: str) -> dict:
+    """Vehicles, duration, channels and counts, configuration, completeness."""
+    sc, mm = scan(path)
+    try:
+        run = run_metadata(sc)
+        channels, counts = channels_and_counts(sc, mm)
+    finally:
+        mm.close()
+    config = json.loads(run.get("config", "{}"))
+    t0 = min((c.start_ns for c in sc.chunks), default=0)
+    t1 = max((c.end_ns for c in sc.chunks), default=0)
+    start = int(run.get("start_epoch_ns", t0))
+    topics = sorted(((channels.get(k, {}).get("topic", f"#{k}"),
+                      channels.get(k, {}).get("encoding", "?"), v) for k, v in counts.items()))
+    mav = [t for t in topics if t[1] == MAVLINK_ENCODING]
+    other = [t for t in topics if t[1] != MAVLINK_ENCODING]
+    summ = sc.metadata.get(SUMMARY_METADATA)
+    end_s = (t1 - start) / 1e9 if sc.chunks else 0.0
+    return {
+        "file": path, "size_bytes": sc.size, "complete": sc.complete,
+        "missing": describe_missing(sc, end_s, config),
+        "source": run.get("source"), "n_vehicles": int(run["n_vehicles"]),
+        "start_s": (t0 - start) / 1e9 if sc.chunks else 0.0, "end_s": end_s,
+        "chunks": len(sc.chunks), "messages": int(sum(counts.values())),
+        "channels": [{"topic": t, "encoding": e, "messages": n} for t, e, n in other],
+        "mavlink": {"channels": len(mav), "messages": int(sum(n for *_, n in mav)),
+                    "by_link": _by_link(mav)},
+        "seed": run.get("seed"), "versions": json.loads(run.get("versions", "{}")),
+        "config": config,
+        "summary": json.loads(summ["summary"]) if summ and "summary" in summ else None,
+        "metadata": sorted(sc.metadata),
+    }
+
+
+def _by_link(mav: list[tuple[str, str, int]]) -> dict[str, int]:
+    out: Counter = Counter()
+    for topic, _, n in mav:
+        parts = topic.strip("/").split("/")
+        out["/".join(parts[2:])] += n
+    return dict(sorted(out.items()))
+
+
+def format_info(info: dict) -> str:
+    """Human-readable form of :func:`log_info`."""
+    cfg = info["config"]
+    lines = [f"{info['file']}: {info['size_bytes'] / 1e6:.2f} MB, source {info['source']}, "
+             f"{info['n_vehicles']} vehicles, t = {info['start_s']:.1f} … {info['end_s']:.1f} s, "
+             f"{info['chunks']} chunks, {info['messages']} messages",
+             "status: complete" if info["complete"] else f"status: {info['missing']}"]
+    keys = ("algo", "scenario", "dim", "n", "mfp_m", "v0_m_s", "duration_s", "seed")
+    shown = {k: cfg[k] for k in keys if k in cfg}
+    if shown:
+        lines.append("config: " + ", ".join(f"{k}={v}" for k, v in shown.items()))
+    lines.append("channels:")
+    maps = [ch for ch in info["channels"] if ch["topic"].startswith("/map/v")]
+    for ch in info["channels"]:
+        if ch not in maps:
+            lines.append(f"  {ch['topic']:<28} {ch['encoding']:<16} {ch['messages']:>9}")
+    if maps:
+        lines.append(f"  {f'/map/v* ({len(maps)} channels)':<28} {'protobuf':<16} "
+                     f"{sum(ch['messages'] for ch in maps):>9}")
+    m = info["mavlink"]
+    if m["channels"]:
+        lines.append(f"  /mavlink/v*/… ({m['channels']} channels)  mavlink "
+                     f"{m['messages']:>9}")
+        for k, v in m["by_link"].items():
+            lines.append(f"    {k:<26} {v:>25}")
+    v = info["versions"]
+    lines.append("versions: " + ", ".join(f"{k} {v[k]}" for k in sorted(v)))
+    return "\n".join(lines)
+
+
+def metrics_from_log(log: RunLog) -> Any:
+    """SPEC §5 metrics of a loaded run, with the parameters its configuration recorded."""
+    from logs.metrics import compute_metrics
+
+    cfg = log.config
+    try:
+        v0, mfp = float(cfg["v0_m_s"]), float(cfg["mfp_m"])
+    except (KeyError, TypeError, ValueError):
+        raise ValueError("log configuration lacks v0_m_s / mfp_m; cannot compute metrics") from None
+    if log.n_vehicles < 2:
+        raise ValueError("metrics need at least two vehicles")
+    return compute_metrics(log.times_s, log.pos_ned_m, log.vel_ned_m_s, log.tgt_last_ned_m,
+                           log.tgt_next_ned_m, v0_m_s=v0, mfp_m=mfp,
+                           r_coll_m=float(cfg.get("r_coll_m", 3.0)),
+                           transient_s=float(cfg.get("transient_s", 30.0)),
+                           t0_s=float(cfg.get("t0_s", 0.0)))
+
+
+def metrics_report(path: str | os.PathLike) -> tuple[RunLog, Any]:
+    log = read_run(path)
+    return log, metrics_from_log(log)
