@@ -1,0 +1,211 @@
+"""A companion: one :class:`~autopilot_bridge.link.Link`, a traffic controller and that
+agent's target schedule, flown in vehicle time.
+
+Phases: SETUP (connect, [GUIDED], arm, take off, offboard — a generator of link steps),
+POSITION (offboard P-control to the agent's initial position of the scenario, no radio),
+SCENARIO (from vehicle time ``start_s``: each control tick k, on the LOCAL_POSITION_NED
+stamped t_k: own estimate → target reached? next → UTM broadcast → controller on the
+neighbour table → velocity setpoint stamped t_k, the lockstep answer), then DONE/FAILED.
+This is the fast path's per-tick order (:mod:`traffic_algos.fastpath`).
+"""
+from __future__ import annotations
+
+import math
+import time
+from typing import Optional
+
+import numpy as np
+
+from autopilot_bridge.link import Action, Link, LinkError, Wait
+from traffic_algos.controllers import controller_for
+from traffic_algos.params import AlgoParams
+from traffic_algos.scenarios import Scenario, TargetSchedule
+
+SETUP, POSITION, SCENARIO, DONE, FAILED = "setup", "position", "scenario", "done", "failed"
+KP_POSITION_1_S = 0.5        # positioning / altitude-hold gain
+TAKEOFF_ALT_MAX_M = 5.0      # take off this high, then climb to the start point in offboard
+GIVE_UP_S = 10.0             # autopilot silent this long (wall) while flying: give up
+REENTER_S = 2.0              # offboard lost while we fly: try to re-enter this often
+
+
+def default_start_s(sc: Scenario, v0_m_s: float, f_s_hz: float = 5.0) -> float:
+    """Vehicle time at which every companion starts the scenario: room to take off and
+    climb to the highest start point, rounded up to a control tick."""
+    top = -float(sc.centre_ned_m()[2]) + (sc.arena_m / 2 if sc.dim == 3 else 0.0)
+    t = 12.0 + top / min(2.0, v0_m_s / 2)
+    return math.ceil(t * f_s_hz) / f_s_hz
+
+
+class Companion:
+    """One agent's companion (see module docstring)."""
+
+    def __init__(self, agent: int, link: Link, params: AlgoParams, scenario: Scenario,
+                 schedule: TargetSchedule, start_ned_m: np.ndarray, start_s: float,
+                 end_s: float | None = None, speed: float | None = 1.0,
+                 connect_timeout_s: float = 10.0, land_at_end: bool = False,
+                 fail_at_s: float | None = None) -> None:
+        self.agent = agent
+        self.link = link
+        self.sc = scenario
+        self.schedule = schedule
+        self.prm = params.to_vector()
+        self.v0 = params.v0_m_s
+        self.ctrl = controller_for(params.algo)
+        self.start = np.asarray(start_ned_m, dtype=np.float64)
+        self.period_ms = link.period_ms
+        self.start_ms = int(round(start_s * 1000))
+        self.end_ms = None if end_s is None else int(round(end_s * 1000))
+        self.fail_ms = None if fail_at_s is None else int(round(fail_at_s * 1000))
+        self.speed = speed                     # vehicle/wall time ratio; None = lockstep
+        self.hold_alt = scenario.dim == 2
+        self.r2 = scenario.r_target_m ** 2
+        self.land_at_end = land_at_end
+        self.phase = SETUP
+        self.error: Optional[str] = None
+        self.streaming = False
+        self.target: Optional[np.ndarray] = None
+        self.targets_reached = 0
+        self.est_p = np.zeros(3)
+        self.est_v = np.zeros(3)
+        self.out = np.zeros(3)
+        self.next_tick_ms = 0
+        self.last_k = -1
+        self.ticks = self.late = self.missed = 0
+        self.max_late_s = 0.0
+        self._wall0 = math.inf                 # wall time of vehicle time 0 (min filter)
+        self._action: Optional[Action] = self._setup(connect_timeout_s)
+        self._wait: Optional[Wait] = None
+        self._next_reenter = 0.0
+        self._next_stream = 0.0
+        link.on_position = self.on_position
+
+    # ---------------------------------------------------------------- setup
+    def _setup(self, connect_timeout_s: float) -> Action:
+        ln = self.link
+        yield from ln.connect(connect_timeout_s)
+        home_amsl = ln.tel.home_lla[2] if ln.tel.home_lla else ln.home[2]
+        alt = (ln.home[2] - self.start[2]) - home_amsl       # start altitude above vehicle home
+        if ln.flavour == "ardupilot":
+            yield from ln.start_offboard()                   # GUIDED before arming
+        if not ln.tel.armed:
+            yield from ln.arm()
+        climb = min(alt, TAKEOFF_ALT_MAX_M)
+        if (ln.home[2] - ln.tel.pos[2]) - home_amsl < climb - 1.0:    # on the ground / low
+            yield from ln.takeoff(climb)
+        yield from self._enter_offboard()
+        self.phase = POSITION
+
+    def _enter_offboard(self) -> Action:
+        self.streaming = True
+        yield from self.link.start_offboard()
+
+    # ------------------------------------------------------------ per frame
+    def on_position(self, t_ms: int) -> None:
+        """A LOCAL_POSITION_NED arrived: run a control tick if one is due."""
+        if not self.streaming or t_ms < self.next_tick_ms:
+            return
+        if self.fail_ms is not None and t_ms >= self.fail_ms:
+            self._die()
+            return
+        period = self.period_ms
+        k = t_ms // period
+        self.next_tick_ms = (k + 1) * period
+        if self.last_k >= 0 and k > self.last_k + 1:
+            self.missed += k - self.last_k - 1
+        self.last_k = k
+        tel = self.link.tel
+        p, v = self.est_p, self.est_v
+        p[0], p[1], p[2] = tel.pos
+        v[0], v[1], v[2] = tel.vel
+        out = self.out
+        if self.phase == SCENARIO or (self.phase == POSITION and t_ms >= self.start_ms):
+            if self.end_ms is not None and t_ms >= self.end_ms:
+                self._finish()
+                return
+            if self.phase == POSITION:
+                self.phase = SCENARIO
+                self.target = self.schedule.first(self.agent)
+            tgt = self.target
+            d0, d1, d2 = p[0] - tgt[0], p[1] - tgt[1], p[2] - tgt[2]
+            if d0 * d0 + d1 * d1 + d2 * d2 < self.r2:
+                tgt = self.target = self.schedule.after(self.agent)
+                self.targets_reached += 1
+            self.link.send_utm(p, v, tgt)
+            nb_pos, nb_vel, n_nb = self.link.nb.current(t_ms, period)
+            self.ctrl(self.prm, p, v, tgt, nb_pos, nb_vel, n_nb, out)
+            if self.hold_alt:
+                out[2] = KP_POSITION_1_S * (self.start[2] - p[2])
+        else:
+            out[:] = KP_POSITION_1_S * (self.start - p) if self.phase == POSITION else 0.0
+            n = math.sqrt(float(out @ out))
+            if n > self.v0:
+                out *= self.v0 / n
+        self.link.send_velocity_ned(out[0], out[1], out[2], t_ms)
+        self.ticks += 1
+        if self.speed:
+            wall = time.monotonic()
+            w0 = wall - t_ms / 1000.0 / self.speed
+            if w0 < self._wall0:
+                self._wall0 = w0
+            late = wall - (self._wall0 + k * period / 1000.0 / self.speed)
+            if late > period / 1000.0 / self.speed:
+                self.late += 1
+            self.max_late_s = max(self.max_late_s, late)
+
+    # ------------------------------------------------------------ periodic
+    def service(self, now: float) -> None:
+        """Heartbeat, setup steps, offboard re-entry and silence checks (called ~20 Hz)."""
+        ln = self.link
+        ln.service(now)
+        if self.phase in (DONE, FAILED):
+            return
+        if self._action is not None:
+            if self.streaming and now >= self._next_stream:   # keep the stream > 2 Hz in wall time
+                self._next_stream = now + 0.1
+                ln.send_velocity_ned(0.0, 0.0, 0.0)
+            try:
+                while True:
+                    if self._wait is None:
+                        self._wait = next(self._action)
+                    if self._wait.until():
+                        self._wait = None
+                        continue
+                    if now > self._wait.deadline:
+                        raise self._wait.error(self._wait.what)
+                    break
+            except StopIteration:
+                self._action = self._wait = None
+            except LinkError as exc:
+                self._fail(str(exc))
+            return
+        if now - ln.tel.last_rx > GIVE_UP_S:
+            self._fail(f"autopilot on {ln.ep} silent for {GIVE_UP_S:g} s (SITL gone?)")
+            return
+        if not ln.in_offboard() and now >= self._next_reenter and now - ln.tel.last_rx < 1.0:
+            self._next_reenter = now + REENTER_S
+            self._action = self._enter_offboard()
+
+    def _finish(self) -> None:
+        self.phase = DONE
+        self.streaming = False
+        if self.land_at_end:
+            self.link.send_command(21, 0, 0, 0, math.nan, math.nan, math.nan, math.nan)
+
+    def _fail(self, why: str) -> None:
+        self.phase = FAILED
+        self.streaming = False
+        self.error = why
+
+    def _die(self) -> None:
+        """Fault injection: stop answering as if the process had been killed."""
+        self._fail(f"fault injected at t={self.fail_ms / 1000:g} s")
+        self.link.on_position = None
+        self.link.close()
+
+    def summary(self) -> dict:
+        ln = self.link
+        return {"agent": self.agent, "phase": self.phase, "error": self.error,
+                "ticks": self.ticks, "late": self.late, "missed": self.missed,
+                "max_late_s": round(self.max_late_s, 4), "targets_reached": self.targets_reached,
+                "frames_in": ln.frames_in, "frames_out": ln.frames_out,
+                "utm_in": ln.nb.frames}

@@ -1,0 +1,170 @@
+"""autopilot_bridge wire/link against pymavlink peers on 127.0.0.1."""
+from __future__ import annotations
+
+import math
+import socket
+import threading
+import time
+
+import numpy as np
+import pytest
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import common as mav
+
+from autopilot_bridge import wire
+from autopilot_bridge.link import (CMD_ARM_DISARM, CommandError, ConnectTimeout, Link,
+                                   MAV_COMP_ID_ONBOARD_COMPUTER, MAV_TYPE_ONBOARD_CONTROLLER,
+                                   parse_url)
+from autopilot_bridge.neighbours import NeighbourTable
+from logs.geo import DEFAULT_HOME, geodetic_to_ned
+
+
+def free_port() -> int:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    return port
+
+
+def test_parse_url_forms():
+    assert str(parse_url("udpin:127.0.0.1:14540")) == "udpin:127.0.0.1:14540"
+    assert parse_url("udp:0.0.0.0:14550").kind == "udpin"
+    assert parse_url("127.0.0.1:14551").kind == "udpin"
+    assert parse_url("udpout:localhost:14580").kind == "udpout"
+    assert parse_url("tcp:127.0.0.1:5760").port == 5760
+    for bad in ("serial:/dev/ttyUSB0:57600", "udpin:127.0.0.1", "udpin:h:99999", "udpin:h:x"):
+        with pytest.raises(ValueError):
+            parse_url(bad)
+
+
+def test_frames_roundtrip_with_pymavlink():
+    """Our packer's frames decode in pymavlink; pymavlink's frames decode in our scanner."""
+    pk = wire.Packer(3, 191)
+    frame = pk.message(wire.SET_POSITION_TARGET_LOCAL_NED, 1200, 0.0, 0.0, 0.0, 1.5, -2.0, 0.0,
+                       0.0, 0.0, 0.0, 0.0, 0.0, 3527, 3, 1, 1)
+    m = mav.MAVLink(None)
+    msg = m.parse_char(frame)
+    assert msg.get_type() == "SET_POSITION_TARGET_LOCAL_NED"
+    assert (msg.time_boot_ms, msg.vx, msg.vy, msg.type_mask) == (1200, 1.5, -2.0, 3527)
+    assert (msg.get_srcSystem(), msg.get_srcComponent()) == (3, 191)
+    src = mav.MAVLink(None, srcSystem=1, srcComponent=1)
+    buf = (src.local_position_ned_encode(400, 1.0, 2.0, -20.0, 0.5, 0.0, 0.0).pack(src)
+           + b"\x00garbage" + src.heartbeat_encode(18, 12, 0, 6 << 16, 4).pack(src))
+    got = list(wire.iter_frames(buf, wire.STRUCTS))
+    assert [g[0] for g in got] == [wire.LOCAL_POSITION_NED, wire.HEARTBEAT]
+    assert got[0][3][:4] == (400, 1.0, 2.0, -20.0)
+    broken = bytearray(buf)
+    broken[12] ^= 0xFF                                       # CRC failure: frame skipped
+    assert [g[0] for g in wire.iter_frames(bytes(broken), wire.STRUCTS)] == [wire.HEARTBEAT]
+
+
+def test_signing_matches_pymavlink():
+    key = bytes(range(32))
+    pk = wire.Packer(2, 191, signing_key=key)
+    frame = pk.message(wire.HEARTBEAT, 0, 18, 8, 0, 4, 3)
+    m = mav.MAVLink(None)
+    m.signing.secret_key = key
+    m.signing.allow_unsigned_callback = lambda *a: False
+    msg = m.parse_char(frame)
+    assert msg is not None and msg.get_type() == "HEARTBEAT" and msg.get_signed()
+
+
+def test_utm_wire_quantisation():
+    """pos → UTM_GLOBAL_POSITION → neighbour table: within the wire quantisation."""
+    a = Link(f"udpin:127.0.0.1:{free_port()}", target_sysid=1)
+    b_port = free_port()
+    b = Link(f"udpin:127.0.0.1:{b_port}", target_sysid=2)
+    try:
+        a.peer = ("127.0.0.1", b_port)
+        a.tel.t_ms, a.tel.unix_base_us = 1000, 1_700_000_000_000_000
+        pos, vel, tgt = [123.456, -78.9, -20.0], [3.21, -1.23, 0.0], [50.0, 60.0, -20.0]
+        a.send_utm(pos, vel, tgt)
+        time.sleep(0.05)
+        b.tel.t_ms = 1000
+        b.on_readable()
+        p, v, n = b.nb.current(1000, 200)
+        assert n == 1
+        assert np.allclose(p[0], pos, atol=0.012) and np.allclose(v[0], vel, atol=0.005)
+        assert np.allclose(b.nb.targets()[1], tgt, atol=0.012)
+        # the same conversion as logs.geo, up to quantisation
+        lla = np.array([DEFAULT_HOME[0] + 123.456 / (math.radians(1) * 6371000.0), DEFAULT_HOME[1], 488.0])
+        assert abs(geodetic_to_ned(lla, DEFAULT_HOME)[0] - 123.456) < 1e-6
+    finally:
+        a.close()
+        b.close()
+
+
+def test_neighbour_timeout_and_ordering():
+    nb = NeighbourTable(capacity=2)
+    for sid in (5, 6, 7):                                    # grows past capacity
+        nb.update(sid, 10, 1000, *([float(sid)] * 9))
+    assert nb.current(1000, 200)[2] == 3
+    assert nb.current(1400, 200)[2] == 3                     # heard 2 periods ago: kept
+    assert nb.current(1600, 200)[2] == 0                     # 3 periods: dropped
+    nb.update(5, 5, 1600, *([0.0] * 9))                      # older broadcast: ignored
+    assert nb.data[nb.slot[5], 0] == 5.0
+
+
+class FakeAutopilot(threading.Thread):
+    """A minimal pymavlink 'autopilot' answering on udpout to the link's udpin port."""
+
+    def __init__(self, port: int, arm_result: int = 0) -> None:
+        super().__init__(daemon=True)
+        self.conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=1,
+                                               source_component=1)
+        self.arm_result = arm_result
+        self.seen: list = []
+        self.running = True
+
+    def run(self) -> None:
+        c = self.conn
+        t = 0
+        while self.running:
+            c.mav.heartbeat_send(mav.MAV_TYPE_QUADROTOR, mav.MAV_AUTOPILOT_PX4, 0, 4 << 16 | 3 << 24, 3)
+            c.mav.home_position_send(int(DEFAULT_HOME[0] * 1e7), int(DEFAULT_HOME[1] * 1e7),
+                                     int(DEFAULT_HOME[2] * 1e3), 0, 0, 0, [1, 0, 0, 0], 0, 0, 0)
+            c.mav.local_position_ned_send(t, 1.0, 2.0, -0.0, 0, 0, 0)
+            t += 200
+            deadline = time.time() + 0.1
+            while time.time() < deadline:
+                m = c.recv_match(blocking=True, timeout=0.02)
+                if m is None:
+                    continue
+                self.seen.append(m)
+                if m.get_type() == "COMMAND_LONG" and m.command == CMD_ARM_DISARM:
+                    c.mav.command_ack_send(m.command, self.arm_result)
+
+
+def test_link_connects_identifies_and_reports_refusal():
+    port = free_port()
+    ap = FakeAutopilot(port, arm_result=mav.MAV_RESULT_DENIED)
+    link = Link(f"udpin:127.0.0.1:{port}")
+    ap.start()
+    try:
+        link.run(link.connect(5.0))
+        assert link.target == 1 and link.flavour == "px4"
+        assert link.tel.pos[:2] == [1.0, 2.0]
+        with pytest.raises(CommandError) as exc:
+            link.run(link.arm())
+        assert exc.value.result == mav.MAV_RESULT_DENIED and "DENIED" in str(exc.value)
+        link.spin(0.3)
+        hb = [m for m in ap.seen if m.get_type() == "HEARTBEAT"]
+        assert hb and hb[0].type == MAV_TYPE_ONBOARD_CONTROLLER
+        assert hb[0].get_srcComponent() == MAV_COMP_ID_ONBOARD_COMPUTER
+        assert hb[0].autopilot == mav.MAV_AUTOPILOT_INVALID
+    finally:
+        ap.running = False
+        ap.join(2)
+        link.close()
+
+
+def test_link_gives_up_on_silent_port():
+    link = Link(f"udpin:127.0.0.1:{free_port()}")
+    t = time.monotonic()
+    try:
+        with pytest.raises(ConnectTimeout, match="no autopilot heartbeat"):
+            link.run(link.connect(0.5))
+    finally:
+        link.close()
+    assert time.monotonic() - t < 2.0
