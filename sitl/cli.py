@@ -1,0 +1,121 @@
+"""``uavtraffic sitl``: host N simulated PX4/ArduPilot autopilots (see sitl.server)."""
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import sys
+
+from logs.geo import DEFAULT_HOME
+from sitl.radio import RadioParams
+from sitl.server import ServerConfig, SitlServer, write_ready_file
+from sitl.world import VehicleParams
+
+
+def _home(text: str) -> tuple[float, float, float]:
+    try:
+        lat, lon, alt = (float(x) for x in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--home wants LAT,LON,ALT, got {text!r}") from None
+    if not (-90 <= lat <= 90 and -180 <= lon <= 180):
+        raise argparse.ArgumentTypeError(f"--home out of range: {text!r}")
+    return (lat, lon, alt)
+
+
+def _key(text: str) -> bytes:
+    try:
+        key = bytes.fromhex(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError("--signing-key must be hex") from None
+    if len(key) != 32:
+        raise argparse.ArgumentTypeError("--signing-key must be 32 bytes (64 hex digits)")
+    return key
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser("sitl", help="run N simulated autopilots (MAVLink over UDP)",
+                              description=__doc__)
+    p.add_argument("--n", type=int, default=1, help="number of vehicles")
+    p.add_argument("--flavour", choices=("px4", "ardupilot"), default="px4")
+    clock = p.add_mutually_exclusive_group()
+    clock.add_argument("--speed", type=float, default=1.0, help="vehicle time / wall time")
+    clock.add_argument("--lockstep", action="store_true",
+                       help="advance a control period only when controlled vehicles answered")
+    p.add_argument("--lockstep-timeout", type=float, default=2.0, help="wall seconds per tick")
+    p.add_argument("--period", type=float, default=0.2, help="control period T (s)")
+    p.add_argument("--base-port", type=int, default=14580,
+                   help="offboard bind P+i, offboard remote P-40+i, gcs bind P+3990+i, gcs remote P-30")
+    p.add_argument("--home", type=_home, default=DEFAULT_HOME, help="LAT,LON,ALT of the NED origin")
+    p.add_argument("--bind", default="127.0.0.1", help="address to bind (default loopback only)")
+    p.add_argument("--remote", default="127.0.0.1", help="host the links send to")
+    p.add_argument("--signing-key", type=_key, default=None, help="32-byte MAVLink 2 key (hex)")
+    p.add_argument("--log", default=None, help="MCAP log file")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--spawn", default=None, help='JSON file {"pos_ned_m": [[n,e,d],...]}')
+    p.add_argument("--duration", type=float, default=None, help="stop after S vehicle-seconds")
+    p.add_argument("--ready-file", default=None, help="write endpoints JSON here once bound")
+    p.add_argument("--no-gcs", action="store_true", help="do not open the GCS links")
+    p.add_argument("--t-del", type=float, default=RadioParams.t_del_s, help="radio delay (s)")
+    p.add_argument("--r-c", type=float, default=RadioParams.r_c_m, help="radio range (m)")
+    p.add_argument("--loss-ratio", type=float, default=RadioParams.loss_ratio)
+    p.add_argument("--loss-distance", type=float, default=RadioParams.loss_distance_m)
+    p.add_argument("--quiet", action="store_true", help="do not print the endpoint table")
+    p.set_defaults(func=main)
+
+
+def build_config(args) -> ServerConfig:
+    spawn = None
+    if args.spawn:
+        try:
+            with open(args.spawn) as fh:
+                spawn = json.load(fh)["pos_ned_m"]
+        except (OSError, KeyError, TypeError, json.JSONDecodeError) as exc:
+            raise ValueError(f"cannot read --spawn {args.spawn}: {exc}") from None
+    radio = RadioParams(t_del_s=args.t_del, r_c_m=args.r_c, loss_ratio=args.loss_ratio,
+                        loss_distance_m=args.loss_distance, f_s_hz=1.0 / args.period)
+    vp = VehicleParams(f_s_hz=1.0 / args.period)
+    return ServerConfig(n=args.n, flavour=args.flavour, speed=args.speed, lockstep=args.lockstep,
+                        lockstep_timeout_s=args.lockstep_timeout, period_s=args.period,
+                        base_port=args.base_port, bind=args.bind, remote_host=args.remote,
+                        home=args.home, signing_key=args.signing_key, log=args.log,
+                        seed=args.seed, spawn_ned_m=spawn, duration_s=args.duration,
+                        gcs=not args.no_gcs, vehicle=vp, radio=radio)
+
+
+def open_log(cfg: ServerConfig):
+    if not cfg.log:
+        return None
+    from logs.mcap_log import RunLogWriter   # optional dependency chain (mcap, protobuf)
+    from sitl.flavours import BEHAVIOUR_NAMES
+    conf = cfg.log_config()
+    conf.update({"vehicle_params": conf.pop("vehicle"), "radio_params": conf.pop("radio")})
+    return RunLogWriter(cfg.log, conf, cfg.n, "sitl", mode_names=BEHAVIOUR_NAMES)
+
+
+def main(args) -> int:
+    cfg = build_config(args)
+    server = SitlServer(cfg)
+    server.open()                           # PortInUseError (ValueError) -> one line, exit 2
+    try:
+        server.log = open_log(cfg)
+        if not args.quiet:
+            print(server.endpoint_table(), flush=True)
+
+        def _stop(signum, frame):
+            server.stop = True
+        old = signal.signal(signal.SIGTERM, _stop)
+        old_int = signal.signal(signal.SIGINT, _stop)
+        try:
+            ready = (lambda: write_ready_file(args.ready_file, cfg)) if args.ready_file else None
+            server.run(ready)
+        finally:
+            signal.signal(signal.SIGTERM, old)
+            signal.signal(signal.SIGINT, old_int)
+    finally:
+        summary = server.close()
+    tot = summary["rejected_total"]
+    print(f"uavtraffic sitl: stopped at t={summary['t_end_s']:.1f} s; frames in "
+          f"{summary['frames_in']} out {summary['frames_out']}; rejected "
+          f"{sum(tot.values())}; lockstep timeouts {summary['lockstep_timeouts']}",
+          file=sys.stderr, flush=True)
+    return 0

@@ -1,0 +1,137 @@
+"""Telemetry of the simulated autopilots: default stream rates and payload packing.
+
+Rates are PX4-like defaults (Hz), applied per vehicle and link, changeable with
+SET_MESSAGE_INTERVAL and quantised to the control period (telemetry is produced at
+control ticks, so the highest rate is 1/T = 5 Hz by default).  Payloads are packed with
+``struct`` from fleet-wide arrays computed once per tick (MAVLink units only here).
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mav
+
+from logs.geo import ned_to_geodetic
+from sitl import flavours as fl
+from sitl.mavwire import PACKERS
+
+DEFAULT_RATES_HZ: dict[int, float] = {
+    mav.MAVLINK_MSG_ID_HEARTBEAT: 1.0,
+    mav.MAVLINK_MSG_ID_SYS_STATUS: 1.0,
+    mav.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 1.0,
+    mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 5.0,
+    mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 5.0,
+    mav.MAVLINK_MSG_ID_ATTITUDE: 5.0,
+    mav.MAVLINK_MSG_ID_GPS_RAW_INT: 1.0,
+    mav.MAVLINK_MSG_ID_HOME_POSITION: 0.5,
+    mav.MAVLINK_MSG_ID_SYSTEM_TIME: 1.0,
+}
+STREAMABLE = tuple(DEFAULT_RATES_HZ)
+_SENSORS = (mav.MAV_SYS_STATUS_SENSOR_3D_GYRO | mav.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+            | mav.MAV_SYS_STATUS_SENSOR_3D_MAG | mav.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
+            | mav.MAV_SYS_STATUS_SENSOR_GPS | mav.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
+            | mav.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION | mav.MAV_SYS_STATUS_SENSOR_YAW_POSITION
+            | mav.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL | mav.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
+            | mav.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | mav.MAV_SYS_STATUS_AHRS
+            | mav.MAV_SYS_STATUS_SENSOR_BATTERY | mav.MAV_SYS_STATUS_PREARM_CHECK)
+_LANDED = {fl.B_GROUND: mav.MAV_LANDED_STATE_ON_GROUND, fl.B_TAKEOFF: mav.MAV_LANDED_STATE_TAKEOFF,
+           fl.B_LAND: mav.MAV_LANDED_STATE_LANDING}
+
+
+def period_ticks(rate_hz: float, period_s: float) -> int:
+    """Ticks between two sends at ``rate_hz`` (0 = off)."""
+    if rate_hz <= 0:
+        return 0
+    return max(1, int(round(1.0 / (rate_hz * period_s))))
+
+
+def base_mode(v) -> int:
+    """HEARTBEAT base_mode flags of vehicle ``v``."""
+    m = mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mav.MAV_MODE_FLAG_STABILIZE_ENABLED
+    if v.armed:
+        m |= mav.MAV_MODE_FLAG_SAFETY_ARMED
+    if v.px4:
+        if v.mode[0] == fl.PX4_MAIN_AUTO:
+            m |= mav.MAV_MODE_FLAG_AUTO_ENABLED | mav.MAV_MODE_FLAG_GUIDED_ENABLED
+        elif v.mode[0] == fl.PX4_MAIN_OFFBOARD:
+            m |= mav.MAV_MODE_FLAG_GUIDED_ENABLED
+    elif v.mode in (fl.AP_GUIDED, fl.AP_AUTO, fl.AP_RTL, fl.AP_LAND, fl.AP_LOITER):
+        m |= mav.MAV_MODE_FLAG_GUIDED_ENABLED
+    return m
+
+
+class FleetTelemetry:
+    """Per-tick packed payloads ``payload(i, msgid)`` for every vehicle."""
+
+    def __init__(self, home: tuple[float, float, float], epoch_unix_s: float) -> None:
+        self.home = home
+        self.epoch_unix_s = epoch_unix_s
+        self._P = {k: PACKERS[k] for k in STREAMABLE}
+
+    def update(self, t_ms: int, p_est: np.ndarray, v_est: np.ndarray,
+               homes_ned: np.ndarray) -> None:
+        """Fleet-wide conversions to wire units, once per tick."""
+        self.t_ms = int(t_ms)
+        lla = ned_to_geodetic(p_est, self.home)
+        self.lat = np.round(lla[:, 0] * 1e7).astype(np.int64).tolist()
+        self.lon = np.round(lla[:, 1] * 1e7).astype(np.int64).tolist()
+        self.alt_mm = np.round(lla[:, 2] * 1e3).astype(np.int64).tolist()
+        self.rel_mm = np.round((homes_ned[:, 2] - p_est[:, 2]) * 1e3).astype(np.int64).tolist()
+        vcm = np.clip(np.round(v_est * 100.0), -32767, 32767).astype(np.int64)
+        self.vcm = vcm.tolist()
+        gs = np.hypot(v_est[:, 0], v_est[:, 1])
+        self.gs_cm = np.minimum(np.round(gs * 100), 65534).astype(np.int64).tolist()
+        cog = np.degrees(np.arctan2(v_est[:, 1], v_est[:, 0])) % 360.0
+        self.cog_cd = np.where(gs > 0.2, np.round(cog * 100) % 36000, 65535).astype(np.int64).tolist()
+        self.pos = p_est.tolist()
+        self.vel = v_est.tolist()
+        self.homes = homes_ned
+        hl = ned_to_geodetic(homes_ned, self.home)
+        self.home_lla = np.column_stack([np.round(hl[:, 0] * 1e7), np.round(hl[:, 1] * 1e7),
+                                         np.round(hl[:, 2] * 1e3)]).astype(np.int64).tolist()
+
+    def payload(self, i: int, msgid: int, v) -> bytes:
+        """The packed payload of streamable message ``msgid`` for vehicle ``i`` (state ``v``)."""
+        P = self._P[msgid]
+        t = self.t_ms
+        if msgid == 32:
+            x, y, z = self.pos[i]
+            vx, vy, vz = self.vel[i]
+            return P.pack(t, x, y, z, vx, vy, vz)
+        if msgid == 33:
+            hdg = int(round(math.degrees(v.yaw_rad) * 100)) % 36000
+            return P.pack(t, self.lat[i], self.lon[i], self.alt_mm[i], self.rel_mm[i],
+                          *self.vcm[i], hdg)
+        if msgid == 30:
+            return P.pack(t, 0.0, 0.0, v.yaw_rad, 0.0, 0.0, 0.0)
+        if msgid == 0:
+            return P.pack(v.custom_mode(), mav.MAV_TYPE_QUADROTOR, v.flavour.autopilot,
+                          base_mode(v), mav.MAV_STATE_ACTIVE if v.armed else mav.MAV_STATE_STANDBY, 3)
+        if msgid == 1:
+            return P.pack(_SENSORS, _SENSORS, _SENSORS, 100, 16200, -1, 0, 0, 0, 0, 0, 0, 100, 0, 0, 0)
+        if msgid == 245:
+            ls = _LANDED.get(v.behaviour, mav.MAV_LANDED_STATE_IN_AIR)
+            return P.pack(mav.MAV_VTOL_STATE_UNDEFINED, ls)
+        if msgid == 24:
+            return P.pack(t * 1000, self.lat[i], self.lon[i], self.alt_mm[i], 70, 100,
+                          self.gs_cm[i], self.cog_cd[i], 3, 12, 0, 700, 1000, 100, 0, 0)
+        if msgid == 242:
+            la, lo, al = self.home_lla[i]
+            hx, hy, hz = (float(c) for c in self.homes[i])
+            return P.pack(la, lo, al, hx, hy, hz, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, t * 1000)
+        if msgid == 2:
+            return P.pack(int(self.epoch_unix_s * 1e6) + t * 1000, t)
+        raise KeyError(msgid)
+
+
+def autopilot_version(v) -> bytes:
+    """AUTOPILOT_VERSION payload."""
+    f = v.flavour
+    uid = 0x5549_5400_0000_0000 | v.sysid
+    return PACKERS[148].pack(f.capabilities, uid, f.sw_version, 0, 0, 0, 0x26AC, 0x0011,
+                             *([0] * 8), *([0] * 8), *([0] * 8), *([0] * 18))
+
+
+def statustext(severity: int, text: str) -> bytes:
+    return PACKERS[253].pack(severity, text.encode()[:50], 0, 0)
