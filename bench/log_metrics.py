@@ -1,0 +1,62 @@
+"""Log bench: size of a 100-vehicle full-length MAVLink run's MCAP log and the time
+`uavtraffic metrics` needs to read it back (target ≤ 3 s, < ~150 MB).
+
+    python bench/log_metrics.py [--n 100] [--duration 625] [--sim] [--keep FILE]
+
+Default: a synthetic SITL-like run (fleet state + targets at 10 Hz, Foxglove channels,
+~55 real MAVLink frames/s per vehicle on offboard/gcs/radio links).  --sim instead logs a
+fast-path RANDOM run (`uavtraffic sim --log`), no MAVLink.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+import tempfile
+import time
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--n", type=int, default=100)
+    ap.add_argument("--duration", type=float, default=None,
+                    help="seconds (default: the RANDOM scenario's full length, 10·L/v0)")
+    ap.add_argument("--mfp", type=float, default=25.0)
+    ap.add_argument("--sim", action="store_true", help="log a fast-path run instead")
+    ap.add_argument("--keep", default=None, help="keep the log at this path")
+    args = ap.parse_args()
+    from logs.info import metrics_report
+    from logs.metrics import format_table
+    from logs.synth import DEFAULT_MAVLINK_RATES, synth_config, synth_fleet, write_synth_log
+
+    duration = args.duration or 10.0 * args.mfp * args.n ** 0.5 / 4.0
+    path = args.keep or os.path.join(tempfile.mkdtemp(), "bench.mcap")
+    t0 = time.perf_counter()
+    if args.sim:
+        cmd = [sys.executable, "-m", "uavtraffic", "sim", "--n", str(args.n), "--mfp",
+               str(args.mfp), "--duration", str(duration), "--json", "--log", path]
+        subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
+        frames = 0
+    else:
+        cfg = synth_config(args.n, duration, mfp_m=args.mfp)
+        run = write_synth_log(path, synth_fleet(cfg), mavlink_rates=DEFAULT_MAVLINK_RATES)
+        frames = run.frames
+    t_write = time.perf_counter() - t0
+    size = os.path.getsize(path)
+    t0 = time.perf_counter()
+    log, m = metrics_report(path)
+    t_read = time.perf_counter() - t0
+    veh_s = args.n * float(log.times_s[-1])
+    print(f"log: {path} ({'fast path' if args.sim else 'synthetic MAVLink run'}), "
+          f"N={args.n}, {log.times_s[-1]:.1f} s, {frames} MAVLink frames "
+          f"({frames / max(veh_s, 1e-9):.1f} /vehicle-s)")
+    print(f"write {t_write:.1f} s | size {size / 1e6:.1f} MB | "
+          f"{size / veh_s:.0f} bytes per vehicle-second")
+    print(f"uavtraffic metrics (read + metrics): {t_read:.2f} s  (target <= 3 s)")
+    print(format_table(m))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
