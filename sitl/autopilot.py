@@ -334,8 +334,8 @@ class Vehicle:
             out[:2] *= V_HOLD_MAX_M_S / h
         if b == B_TAKEOFF:
             climb = self.p("MPC_TKO_SPEED") if self.px4 else self.p("WPNAV_SPEED_UP") / 100.0
-            out[2] = max(-climb, min(climb, KP_POS_1_S * 2 * (-self.takeoff_alt_m - p_est[2])))
-            out[2] = min(out[2], -0.3) if -p_est[2] < self.takeoff_alt_m - 0.3 else out[2]
+            out[2] = max(-climb, min(climb, KP_POS_1_S * (-self.takeoff_alt_m - p_est[2])))
+            out[2] = min(out[2], -0.3) if -p_est[2] < self.takeoff_alt_m - 0.6 else out[2]
         elif b == B_LAND:
             out[2] = self.p("MPC_LAND_SPEED") if self.px4 else self.p("LAND_SPEED") / 100.0
         elif b == B_RTL:
@@ -354,10 +354,12 @@ class Vehicle:
             self.yaw_rad = math.atan2(out[1], out[0])
         return out
 
-    def post_tick(self, t: float, p_true: np.ndarray, p_est: np.ndarray) -> None:
+    def post_tick(self, t: float, p_true: np.ndarray, p_est: np.ndarray,
+                  v_est: np.ndarray) -> None:
         """Transitions that depend on where the airframe got to."""
         alt = -float(p_true[2])
-        if self.behaviour == B_TAKEOFF and -float(p_est[2]) >= self.takeoff_alt_m - 0.2:
+        if self.behaviour == B_TAKEOFF and -float(p_est[2]) >= self.takeoff_alt_m - 0.25 \
+                and abs(float(v_est[2])) < 0.3:
             hold = np.array([self.hold_ned_m[0], self.hold_ned_m[1], -self.takeoff_alt_m])
             self.behaviour = B_HOLD
             self.hold_ned_m = hold

@@ -59,7 +59,11 @@ def register(subparsers) -> None:
     p.add_argument("--r-c", type=float, default=RadioParams.r_c_m, help="radio range (m)")
     p.add_argument("--loss-ratio", type=float, default=RadioParams.loss_ratio)
     p.add_argument("--loss-distance", type=float, default=RadioParams.loss_distance_m)
+    p.add_argument("--summary", default=None, help="write the run summary (counters) as JSON here")
     p.add_argument("--quiet", action="store_true", help="do not print the endpoint table")
+    p.add_argument("--run-config", default=None, metavar="FILE",
+                   help="JSON object merged into the log's configuration (e.g. the scenario, "
+                        "v0_m_s, mfp_m, t0_s that `uavtraffic run` flies; used by metrics)")
     p.set_defaults(func=main)
 
 
@@ -89,11 +93,18 @@ def open_log(cfg: ServerConfig):
     from sitl.flavours import BEHAVIOUR_NAMES
     conf = cfg.log_config()
     conf.update({"vehicle_params": conf.pop("vehicle"), "radio_params": conf.pop("radio")})
+    conf.update(getattr(cfg, "run_config", None) or {})
     return RunLogWriter(cfg.log, conf, cfg.n, "sitl", mode_names=BEHAVIOUR_NAMES)
 
 
 def main(args) -> int:
     cfg = build_config(args)
+    if getattr(args, "run_config", None):
+        try:
+            with open(args.run_config) as fh:
+                cfg.run_config = dict(json.load(fh))
+        except (OSError, TypeError, ValueError) as exc:
+            raise ValueError(f"cannot read --run-config {args.run_config}: {exc}") from None
     server = SitlServer(cfg)
     server.open()                           # PortInUseError (ValueError) -> one line, exit 2
     try:
@@ -113,6 +124,9 @@ def main(args) -> int:
             signal.signal(signal.SIGINT, old_int)
     finally:
         summary = server.close()
+    if args.summary:
+        with open(args.summary, "w") as fh:
+            json.dump(summary, fh)
     tot = summary["rejected_total"]
     print(f"uavtraffic sitl: stopped at t={summary['t_end_s']:.1f} s; frames in "
           f"{summary['frames_in']} out {summary['frames_out']}; rejected "

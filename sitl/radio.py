@@ -72,6 +72,7 @@ def _cell_sort(pos, cell):
         y0 = min(y0, pos[i, 1])
         x1 = max(x1, pos[i, 0])
         y1 = max(y1, pos[i, 1])
+    cell = max(cell, max(x1 - x0, y1 - y0) / (2.0 * np.sqrt(n) + 1.0))  # ≤ ~4N cells
     nx = int((x1 - x0) / cell) + 1
     ny = int((y1 - y0) / cell) + 1
     cid = np.empty(n, dtype=np.int64)
@@ -87,7 +88,7 @@ def _cell_sort(pos, cell):
     for i in range(n):
         order[fill[cid[i]]] = i
         fill[cid[i]] += 1
-    return order, start, cid, nx, ny
+    return order, start, cid, nx, ny, cell
 
 
 @numba.njit(cache=True)
@@ -98,7 +99,7 @@ def build_rx_lists(pos, r_c, loss_ratio, loss_distance, rng, ptr, idx) -> int:
     entries written, or −needed if ``idx`` is too small (the caller grows it and retries).
     """
     n = pos.shape[0]
-    order, start, cid, nx, ny = _cell_sort(pos, r_c)
+    order, start, cid, nx, ny, _ = _cell_sort(pos, r_c)
     r2 = r_c * r_c
     m = 0
     overflow = False

@@ -328,6 +328,9 @@ class SitlServer:
         if np.isnan(self.targets_next[i]).all() or np.abs(nxt - self.targets_next[i]).max() > 1e-3:
             self.targets_last[i] = self.targets_next[i]
             self.targets_next[i] = nxt
+            if np.isnan(self.targets_last[i]).all():   # before the first target: where the
+                self.targets_last[i] = geodetic_to_ned(  # sender was (the fast path's rule)
+                    np.array([f[1] * 1e-7, f[2] * 1e-7, f[3] * 1e-3]), self.cfg.home)
 
     def _reply(self, i: int, link: _Link, msgid: int, payload: bytes) -> None:
         link.out.append(link.tx.frame(msgid, payload))
@@ -408,6 +411,11 @@ class SitlServer:
         """Vehicle events → log; STATUSTEXT notices → both links (rate-limited per text)."""
         v = self.vehicles[i]
         if v.events:
+            if any(kind in ("mode", "arming") for kind, _ in v.events):
+                self._refresh_telem()       # announce mode/arming changes at once
+                hb = self.telem.payload(i, 0, v)
+                for link in self.links[i]:
+                    self._reply(i, link, 0, hb)
             if self.log is not None:
                 for kind, text in v.events:
                     self.log.event(self.t, i, kind, text)
@@ -499,8 +507,9 @@ class SitlServer:
                 self._log_state(s * vp.dt_s)
         self.k += 1
         p_est = self.pos + self.gerr_p
+        v_est = self.vel + self.gerr_v
         for v in self.vehicles:
-            v.post_tick(self.t, self.pos[v.index], p_est[v.index])
+            v.post_tick(self.t, self.pos[v.index], p_est[v.index], v_est[v.index])
             self._drain_vehicle(v.index)
         self._deliver_radio()
         self._send_telemetry()

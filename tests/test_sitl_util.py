@@ -1,0 +1,144 @@
+"""Helpers for the SITL tests (no tests here): free port ranges, a server subprocess,
+and a small pymavlink client."""
+from __future__ import annotations
+
+import json
+import os
+import random
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from contextlib import contextmanager
+
+from pymavlink import mavutil
+
+PY = sys.executable
+GCS_BIND_OFFSET, GCS_REMOTE_OFFSET, REMOTE_OFFSET = 3990, -30, -40
+
+
+def _free(port: int) -> bool:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        s.bind(("127.0.0.1", port))
+        return True
+    except OSError:
+        return False
+    finally:
+        s.close()
+
+
+def free_base(n: int, tries: int = 200) -> int:
+    """A random base port whose whole layout (binds and remotes) is currently free."""
+    rng = random.Random(os.getpid() ^ time.time_ns())
+    for _ in range(tries):
+        p = rng.randrange(20000, 60000 - GCS_BIND_OFFSET - n)
+        ports = [p + i for i in range(n)] + [p + REMOTE_OFFSET + i for i in range(n)]
+        ports += [p + GCS_BIND_OFFSET + i for i in range(n)] + [p + GCS_REMOTE_OFFSET]
+        if all(_free(q) for q in ports):
+            return p
+    raise RuntimeError("no free port range")
+
+
+class Sitl:
+    """`uavtraffic sitl` in a subprocess."""
+
+    def __init__(self, n: int, *args: str, base: int | None = None) -> None:
+        self.n = n
+        self.tmp = tempfile.mkdtemp(prefix="sitl_test_")
+        self.ready = os.path.join(self.tmp, "ready.json")
+        self.summary_path = os.path.join(self.tmp, "summary.json")
+        for attempt in range(5):
+            self.base = base if base is not None else free_base(n)
+            cmd = [PY, "-m", "uavtraffic", "sitl", "--n", str(n), "--base-port", str(self.base),
+                   "--ready-file", self.ready, "--summary", self.summary_path, "--quiet", *args]
+            self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                         text=True)
+            t0 = time.monotonic()
+            while time.monotonic() - t0 < 30:
+                if os.path.exists(self.ready):
+                    return
+                if self.proc.poll() is not None:
+                    break
+                time.sleep(0.05)
+            out, err = self.proc.communicate(timeout=5) if self.proc.poll() is not None else ("", "")
+            if base is not None or "in use" not in err:
+                raise RuntimeError(f"sitl did not start: rc={self.proc.returncode} {err}")
+        raise RuntimeError("sitl did not start after retries")
+
+    def remote(self, i: int) -> int:
+        """The port a client of vehicle i's offboard link listens on."""
+        return self.base + REMOTE_OFFSET + i
+
+    def stop(self) -> dict:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+        self.out, self.err = self.proc.communicate(timeout=20)
+        with open(self.summary_path) as fh:
+            return json.load(fh)
+
+    def __enter__(self) -> "Sitl":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait()
+
+
+def connect(port: int, **kw) -> mavutil.mavfile:
+    """A pymavlink GCS-style client listening where the vehicle sends."""
+    m = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255,
+                                   source_component=190, dialect="common", **kw)
+    m.wait_heartbeat(timeout=10)
+    assert m.target_system > 0, "no heartbeat"
+    return m
+
+
+def ack(m, command: int, timeout: float = 5.0) -> int:
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout:
+        a = m.recv_match(type="COMMAND_ACK", blocking=True, timeout=0.2)
+        if a is not None and a.command == command:
+            return a.result
+    raise AssertionError(f"no COMMAND_ACK for {command}")
+
+
+def command(m, cmd: int, *params: float) -> int:
+    p = list(params) + [0.0] * (7 - len(params))
+    m.mav.command_long_send(m.target_system, 1, cmd, 0, *p)
+    return ack(m, cmd)
+
+
+def latest(m, mtype: str, timeout: float = 3.0):
+    """Drain the socket and return the newest message of ``mtype``."""
+    msg = m.recv_match(type=mtype, blocking=True, timeout=timeout)
+    while True:
+        nxt = m.recv_match(type=mtype, blocking=False)
+        if nxt is None:
+            return msg
+        msg = nxt
+
+
+VEL_MASK = 0b0000_1111_1100_0111   # ignore position, accel, yaw, yaw rate
+
+
+def send_velocity(m, vn: float, ve: float, vd: float, t_ms: int = 0) -> None:
+    m.mav.set_position_target_local_ned_send(t_ms, m.target_system, 1,
+                                             mavutil.mavlink.MAV_FRAME_LOCAL_NED, VEL_MASK,
+                                             0, 0, 0, vn, ve, vd, 0, 0, 0, 0, 0)
+
+
+@contextmanager
+def sitl(n: int, *args: str):
+    s = Sitl(n, *args)
+    try:
+        yield s
+    finally:
+        if s.proc.poll() is None:
+            try:
+                s.stop()
+            except Exception:
+                s.proc.kill()
