@@ -60,6 +60,7 @@ class Companion:
         self.hold_alt = scenario.dim == 2
         self.r2 = scenario.r_target_m ** 2
         self.land_at_end = land_at_end
+        self.give_up_s = GIVE_UP_S
         self.phase = SETUP
         self.error: Optional[str] = None
         self.streaming = False
@@ -81,18 +82,25 @@ class Companion:
 
     # ---------------------------------------------------------------- setup
     def _setup(self, connect_timeout_s: float) -> Action:
+        """PX4: stream setpoints, OFFBOARD, arm on the ground, climb in offboard (MAVSDK's
+        offboard example; the vehicle is under control, so it holds a lockstep clock, from
+        the moment it is armed).  ArduPilot: GUIDED, arm, take off, then setpoints."""
         ln = self.link
         yield from ln.connect(connect_timeout_s)
-        home_amsl = ln.tel.home_lla[2] if ln.tel.home_lla else ln.home[2]
-        alt = (ln.home[2] - self.start[2]) - home_amsl       # start altitude above vehicle home
         if ln.flavour == "ardupilot":
-            yield from ln.start_offboard()                   # GUIDED before arming
-        if not ln.tel.armed:
-            yield from ln.arm()
-        climb = min(alt, TAKEOFF_ALT_MAX_M)
-        if (ln.home[2] - ln.tel.pos[2]) - home_amsl < climb - 1.0:    # on the ground / low
-            yield from ln.takeoff(climb)
-        yield from self._enter_offboard()
+            home_amsl = ln.tel.home_lla[2] if ln.tel.home_lla else ln.home[2]
+            alt = (ln.home[2] - self.start[2]) - home_amsl    # start altitude above home
+            climb = min(alt, TAKEOFF_ALT_MAX_M)
+            yield from ln.start_offboard()                    # GUIDED before arming
+            if not ln.tel.armed:
+                yield from ln.arm()
+            if (ln.home[2] - ln.tel.pos[2]) - home_amsl < climb - 1.0:
+                yield from ln.takeoff(climb)
+            self.streaming = True
+        else:
+            yield from self._enter_offboard()
+            if not ln.tel.armed:
+                yield from ln.arm()
         self.phase = POSITION
 
     def _enter_offboard(self) -> Action:
@@ -163,27 +171,40 @@ class Companion:
             if self.streaming and now >= self._next_stream:   # keep the stream > 2 Hz in wall time
                 self._next_stream = now + 0.1
                 ln.send_velocity_ned(0.0, 0.0, 0.0)
-            try:
-                while True:
-                    if self._wait is None:
-                        self._wait = next(self._action)
-                    if self._wait.until():
-                        self._wait = None
-                        continue
-                    if now > self._wait.deadline:
-                        raise self._wait.error(self._wait.what)
-                    break
-            except StopIteration:
-                self._action = self._wait = None
-            except LinkError as exc:
-                self._fail(str(exc))
+            self.step(now)
             return
-        if now - ln.tel.last_rx > GIVE_UP_S:
-            self._fail(f"autopilot on {ln.ep} silent for {GIVE_UP_S:g} s (SITL gone?)")
+        if now - ln.tel.last_rx > self.give_up_s:
+            self._fail(f"autopilot on {ln.ep} silent for {self.give_up_s:g} s (SITL gone?)")
             return
         if not ln.in_offboard() and now >= self._next_reenter and now - ln.tel.last_rx < 1.0:
             self._next_reenter = now + REENTER_S
             self._action = self._enter_offboard()
+
+    @property
+    def busy(self) -> bool:
+        """An action (setup, offboard re-entry) is in progress."""
+        return self._action is not None
+
+    def step(self, now: float) -> None:
+        """Advance the current action as far as its conditions allow (cheap; the runner
+        calls it after every batch of datagrams so setup costs round trips, not polls)."""
+        if self._action is None or self.phase == FAILED:
+            return
+        try:
+            while True:
+                if self._wait is None:
+                    self._wait = next(self._action)
+                if self._wait.until():
+                    self._wait = None
+                    continue
+                if now > self._wait.deadline:
+                    raise self._wait.error(self._wait.what)
+                break
+        except StopIteration:
+            self._action = self._wait = None
+        except LinkError as exc:
+            self._action = self._wait = None
+            self._fail(str(exc))
 
     def _finish(self) -> None:
         self.phase = DONE

@@ -104,12 +104,17 @@ class Runner:
         while not self._stopped:
             now = time.monotonic()
             wait = max(0.0, next_service - now)
-            for key, _ in sel.select(wait):
+            events = sel.select(wait)
+            for key, _ in events:
                 try:
                     key.data.on_readable()
                 except OSError:
                     pass
             now = time.monotonic()
+            if events:
+                for c in self.companions:       # setup steps at round-trip speed
+                    if c.busy:
+                        c.step(now)
             if now < next_service:
                 continue
             next_service = now + SERVICE_PERIOD_S

@@ -1,0 +1,171 @@
+"""``uavtraffic companions`` (many companions, one process) and ``uavtraffic run`` (SITL +
+companions as subprocesses, metrics from the SITL's log)."""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from autopilot_bridge.runner import (FleetPlan, Runner, build_companions, install_signal_handlers,
+                                     report_failure)
+from logs.geo import DEFAULT_HOME
+from traffic_algos.cli import ALGOS, add_scenario_args, nonneg_float, positive_float, positive_int
+from traffic_algos.params import default_params, load_params
+from traffic_algos.scenarios import SCENARIOS, Scenario
+
+
+def parse_agents(text: str | None, n: int) -> list[int]:
+    """'0-9,12' → [0..9, 12]; None → all n agents."""
+    if text is None:
+        return list(range(n))
+    out: list[int] = []
+    try:
+        for part in text.split(","):
+            a, _, b = part.partition("-")
+            out.extend(range(int(a), int(b or a) + 1))
+    except ValueError:
+        raise ValueError(f"bad --agents {text!r}: expected e.g. 0-9,12") from None
+    if not out or len(set(out)) != len(out):
+        raise ValueError(f"bad --agents {text!r}: empty or repeated")
+    return out
+
+
+def parse_home(text: str) -> tuple[float, float, float]:
+    try:
+        lat, lon, alt = (float(x) for x in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--home wants LAT,LON,ALT, got {text!r}") from None
+    return lat, lon, alt
+
+
+def parse_faults(items: list[str] | None) -> dict[int, float]:
+    """--fault AGENT@T_S (repeatable) → {agent: vehicle time}."""
+    out = {}
+    for it in items or []:
+        a, _, t = it.partition("@")
+        try:
+            out[int(a)] = float(t)
+        except ValueError:
+            raise ValueError(f"bad --fault {it!r}: expected AGENT@SECONDS") from None
+    return out
+
+
+def plan_from_args(args: argparse.Namespace) -> FleetPlan:
+    params = load_params(args.params, args.algo) if args.params else default_params(args.algo)
+    sc = Scenario(name=args.scenario, dim=args.dim, n=args.n, mfp_m=args.mfp)
+    return FleetPlan(sc, params, seed=args.seed, start_s=args.start_s, home=args.home)
+
+
+def cmd_companions(args: argparse.Namespace) -> int:
+    from autopilot_bridge.wire import parse_signing_key
+
+    plan = plan_from_args(args)
+    agents = parse_agents(args.agents, plan.scenario.n)
+    end_s = None if args.duration is None else plan.start_time_s() + args.duration
+    comps = build_companions(plan, agents, args.connect_base, end_s=end_s,
+                             speed=None if args.lockstep else args.speed,
+                             connect_timeout_s=args.connect_timeout,
+                             signing_key=parse_signing_key(args.signing_key),
+                             land_at_end=end_s is not None, faults=parse_faults(args.fault))
+    for c in comps:
+        c.give_up_s = args.link_timeout
+    runner = Runner(comps)
+    runner.on_fail = report_failure
+    install_signal_handlers(runner)
+    if args.ready_file:                       # sockets are bound: the SITL may start
+        with open(args.ready_file, "w") as fh:
+            fh.write(json.dumps({"agents": agents}))
+    try:
+        runner.run()
+    finally:
+        runner.close()
+    summ = runner.summary()
+    summ["start_s"] = plan.start_time_s()
+    if args.json:
+        print(json.dumps(summ), flush=True)
+    else:
+        print(f"uavtraffic companions: {summ['companions']} companions, {summ['ticks']} ticks, "
+              f"late {100 * summ['late_fraction']:.2f} %, missed {summ['missed']}, "
+              f"failed {len(summ['failed'])}, frames in {summ['frames_in']} out {summ['frames_out']}",
+              file=sys.stderr)
+    connect_fail = [f for f in summ["failed"] if "no autopilot" in (f["error"] or "")]
+    return 1 if connect_fail and len(connect_fail) == len(comps) else (1 if summ["failed"] else 0)
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from autopilot_bridge.orchestrate import run_job
+
+    return run_job(args)
+
+
+def _common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--home", type=parse_home, default=DEFAULT_HOME,
+                   help="LAT,LON,ALT of the shared NED origin (the SITL's --home)")
+    p.add_argument("--start-s", type=nonneg_float, default=None,
+                   help="vehicle time at which the scenario starts (default: derived from the "
+                        "arena height, enough to take off and climb)")
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("companions", help="fly the traffic algorithm as offboard companions",
+                       description="Host one companion per vehicle link in one process: connect, "
+                       "arm, take off, offboard/GUIDED, then fly the scenario in vehicle time.")
+    p.add_argument("--n", type=positive_int, required=True, help="number of agents in the scenario")
+    p.add_argument("--algo", choices=ALGOS, default="cv")
+    p.add_argument("--scenario", choices=SCENARIOS, default="random")
+    p.add_argument("--dim", type=int, choices=(2, 3), default=2)
+    p.add_argument("--mfp", type=positive_float, default=25.0, help="mean free path (m)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--params", metavar="FILE", default=None)
+    p.add_argument("--agents", default=None, help="which agents to host, e.g. 0-9,12 (default all)")
+    p.add_argument("--connect-base", default="udpin:127.0.0.1:14540",
+                   help="connection string of agent 0; agent i uses port + i")
+    p.add_argument("--duration", type=positive_float, default=None,
+                   help="scenario seconds to fly, then land (default: until stopped)")
+    clock = p.add_mutually_exclusive_group()
+    clock.add_argument("--speed", type=positive_float, default=1.0,
+                       help="the SITL's vehicle/wall time ratio (for late-tick accounting)")
+    clock.add_argument("--lockstep", action="store_true", help="the SITL runs in lockstep")
+    p.add_argument("--connect-timeout", type=positive_float, default=10.0,
+                   help="give up if no autopilot answers within S seconds (default 10)")
+    p.add_argument("--link-timeout", type=positive_float, default=10.0,
+                   help="give up if a flying autopilot is silent for S seconds (default 10)")
+    p.add_argument("--signing-key", default=None, help="MAVLink 2 signing key (64 hex digits)")
+    p.add_argument("--fault", action="append", metavar="AGENT@T",
+                   help="fault injection: the companion of AGENT stops dead at vehicle time T")
+    p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    p.add_argument("--ready-file", default=None, help="write this file once the links are open")
+    _common(p)
+    p.set_defaults(func=cmd_companions)
+
+    p = sub.add_parser("run", help="the main job: SITL + companions over MAVLink, then metrics",
+                       description="Start the SITL (which writes the run log) and the companions "
+                       "as processes, fly the scenario over UDP on loopback, print the metrics.")
+    add_scenario_args(p)
+    p.set_defaults(n=20)
+    clock = p.add_mutually_exclusive_group()
+    clock.add_argument("--speed", type=positive_float, default=None,
+                       help="vehicle time runs K x wall time (default: lockstep)")
+    clock.add_argument("--lockstep", action="store_true", help="lockstep clock (the default)")
+    p.add_argument("--flavour", choices=("px4", "ardupilot"), default="px4")
+    p.add_argument("--log", metavar="FILE", default=None,
+                   help="MCAP run log (default runs/<time>-<scenario>.mcap)")
+    p.add_argument("--base-port", type=int, default=14580, help="the SITL's --base-port")
+    p.add_argument("--companion-procs", type=positive_int_or_one, default=1,
+                   help="split the companions over this many processes (default 1)")
+    p.add_argument("--fault", action="append", metavar="AGENT@T",
+                   help="fault injection: the companion of AGENT stops dead at vehicle time T")
+    p.add_argument("--ready-timeout", type=positive_float, default=60.0,
+                   help="seconds to wait for the SITL to bind its ports")
+    _common(p)
+    p.set_defaults(func=cmd_run)
+
+
+def positive_int_or_one(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {v}")
+    return v

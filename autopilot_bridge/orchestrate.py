@@ -1,0 +1,251 @@
+"""``uavtraffic run``: the SITL and the companions as subprocesses, then the metrics.
+
+The SITL writes the run log (with the scenario configuration merged in via
+``--run-config``, so ``uavtraffic metrics LOG`` gives the same numbers); the printed
+metrics are computed from that log with :func:`logs.info.metrics_from_log`.  Children run
+in their own sessions, so Ctrl-C reaches only this process, which then stops the
+companions and the SITL in order (the SITL closes its log) and exits 130.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from autopilot_bridge.cli import parse_faults, plan_from_args
+from autopilot_bridge.runner import FleetPlan
+from traffic_algos.scenarios import TRANSIENT_S
+
+R_COLL_M = 3.0
+OFFBOARD_REMOTE_OFFSET = -40      # SITL binds P+i and sends to P-40+i
+
+
+class JobError(Exception):
+    """The job could not complete (SITL died, …): one line, exit 1."""
+
+
+def _proc(cmd: list[str], **kw) -> subprocess.Popen:
+    return subprocess.Popen(cmd, start_new_session=True, **kw)
+
+
+def _stop(p: subprocess.Popen | None, sig: int = signal.SIGINT, wait_s: float = 10.0) -> None:
+    if p is None or p.poll() is not None:
+        return
+    try:
+        p.send_signal(sig)
+        p.wait(wait_s)
+    except subprocess.TimeoutExpired:
+        p.kill()
+        p.wait(5)
+    except ProcessLookupError:
+        pass
+
+
+def _exit_text(rc: int) -> str:
+    return f"signal {signal.Signals(-rc).name}" if rc < 0 else f"status {rc}"
+
+
+def default_log_path(scenario: str) -> str:
+    return str(Path("runs") / f"{time.strftime('%Y%m%d-%H%M%S')}-{scenario}.mcap")
+
+
+def run_config(plan: FleetPlan, args: argparse.Namespace, duration_s: float, start_s: float) -> dict:
+    """Keys the metrics readers need plus the scenario definition."""
+    sc = plan.scenario
+    return {"algo": plan.params.algo, "scenario": sc.name, "dim": sc.dim, "n": sc.n,
+            "mfp_m": sc.mfp_m, "arena_m": sc.arena_m, "seed": plan.seed,
+            "v0_m_s": plan.params.v0_m_s, "r_coll_m": R_COLL_M, "transient_s": TRANSIENT_S,
+            "t0_s": start_s, "scenario_duration_s": duration_s, "t_end_s": start_s + duration_s,
+            "params": plan.params.to_dict(), "r_target_m": sc.r_target_m,
+            "t_del_s": args.t_del, "flavour": args.flavour, "source": "run"}
+
+
+def run_job(args: argparse.Namespace) -> int:
+    plan = plan_from_args(args)
+    sc = plan.scenario
+    start_s = plan.start_time_s()
+    duration = args.duration or sc.duration_s(plan.params.v0_m_s)
+    lockstep = args.speed is None
+    log = args.log or default_log_path(sc.name)
+    Path(log).parent.mkdir(parents=True, exist_ok=True)
+    faults = parse_faults(args.fault)
+    tmp = tempfile.TemporaryDirectory(prefix="uavtraffic-run-")
+    td = Path(tmp.name)
+    spawn = plan.initial_positions()
+    spawn[:, 2] = 0.0                                  # on the ground below the start point
+    (td / "spawn.json").write_text(json.dumps({"pos_ned_m": spawn.tolist()}))
+    (td / "config.json").write_text(json.dumps(run_config(plan, args, duration, start_s)))
+    ready = td / "ready.json"
+    home = ",".join(f"{x:.9g}" for x in args.home)
+    py = [sys.executable, "-m", "uavtraffic"]
+    clock = ["--lockstep"] if lockstep else ["--speed", f"{args.speed:g}"]
+    sitl_cmd = py + ["sitl", "--n", str(sc.n), "--flavour", args.flavour, *clock,
+                     "--base-port", str(args.base_port), "--home", home, "--seed", str(args.seed),
+                     "--spawn", str(td / "spawn.json"), "--duration", f"{start_s + duration:.6g}",
+                     "--log", log, "--ready-file", str(ready), "--no-gcs", "--quiet",
+                     "--t-del", f"{args.t_del:g}", "--run-config", str(td / "config.json")]
+    sitl_err = open(td / "sitl.stderr", "w+")
+    interrupted = False
+    procs: list[tuple[subprocess.Popen, list[int]]] = []
+    sitl = None
+    wall0 = time.monotonic()
+
+    def on_int(*_: object) -> None:
+        nonlocal interrupted
+        interrupted = True
+
+    old = signal.signal(signal.SIGINT, on_int)
+    old_term = signal.signal(signal.SIGTERM, on_int)
+    try:
+        base = f"udpin:127.0.0.1:{args.base_port + OFFBOARD_REMOTE_OFFSET}"
+        k = args.companion_procs
+        shards = [list(range(sc.n))[j::k] for j in range(k)] if k > 1 else [list(range(sc.n))]
+        for j, agents in enumerate(shards):
+            if not agents:
+                continue
+            cmd = py + ["companions", "--n", str(sc.n), "--algo", plan.params.algo,
+                        "--scenario", sc.name, "--dim", str(sc.dim), "--mfp", f"{sc.mfp_m:g}",
+                        "--seed", str(args.seed), "--agents", ",".join(map(str, agents)),
+                        "--connect-base", base, "--home", home, "--start-s", f"{start_s:g}",
+                        "--ready-file", str(td / f"companions{j}.ready"),
+                        "--connect-timeout", f"{args.ready_timeout:g}", "--json",
+                        *(["--lockstep"] if lockstep else ["--speed", f"{args.speed:g}"])]
+            if args.params:
+                cmd += ["--params", args.params]
+            for a, t in faults.items():
+                if a in agents:
+                    cmd += ["--fault", f"{a}@{t:g}"]
+            procs.append((_proc(cmd, stdout=subprocess.PIPE, text=True), agents))
+        # companions first (their sockets must listen before the SITL's clock starts)
+        _wait_files([td / f"companions{j}.ready" for j in range(len(procs))],
+                    [p for p, _ in procs], args.ready_timeout, "companions", lambda: interrupted)
+        sitl = _proc(sitl_cmd, stdout=subprocess.DEVNULL, stderr=sitl_err)
+        _wait_files([ready], [sitl], args.ready_timeout, "SITL", lambda: interrupted, sitl_err)
+        while sitl.poll() is None and not interrupted:
+            time.sleep(0.1)
+        if interrupted:
+            raise KeyboardInterrupt
+        if sitl.returncode != 0:
+            raise JobError(f"SITL exited unexpectedly ({_exit_text(sitl.returncode)}); "
+                           f"log kept: {log}")
+    except KeyboardInterrupt:
+        _shutdown(procs, sitl)
+        sys.stderr.write(f"uavtraffic run: interrupted; log kept: {log}\n")
+        return 130
+    except JobError as exc:
+        _shutdown(procs, sitl)
+        sys.stderr.write(f"uavtraffic run: error: {exc}\n")
+        return 1
+    finally:
+        signal.signal(signal.SIGINT, old)
+        signal.signal(signal.SIGTERM, old_term)
+    wall = time.monotonic() - wall0
+    summaries, lost = _collect(procs)
+    sitl_err.seek(0)
+    sitl_line = sitl_err.read().strip().splitlines()[-1:] or [""]
+    tmp.cleanup()
+    return _report(args, plan, log, start_s, duration, wall, summaries, lost, sitl_line[0])
+
+
+def _wait_files(paths: list, procs: list, timeout_s: float, what: str, interrupted,
+                errfile=None) -> None:
+    """Until every file exists; a process exiting first or a timeout is a JobError."""
+    deadline = time.monotonic() + timeout_s
+    while not all(p.exists() for p in paths):
+        for pr in procs:
+            if pr.poll() is not None:
+                why = f": {_tail(errfile)}" if errfile is not None else ""
+                raise JobError(f"{what} failed to start ({_exit_text(pr.returncode)}){why}")
+        if interrupted():
+            raise KeyboardInterrupt
+        if time.monotonic() > deadline:
+            raise JobError(f"{what} not ready within {timeout_s:g} s")
+        time.sleep(0.02)
+
+
+def _tail(fh) -> str:
+    fh.flush()
+    fh.seek(0)
+    lines = [ln for ln in fh.read().strip().splitlines() if ln.strip()]
+    return lines[-1] if lines else "no output"
+
+
+def _shutdown(procs: list, sitl: subprocess.Popen | None) -> None:
+    for p, _ in procs:
+        _stop(p, signal.SIGINT, 5.0)
+    _stop(sitl, signal.SIGINT, 20.0)
+
+
+def _collect(procs: list) -> tuple[list[dict], list[dict]]:
+    """Stop the companions (the SITL has finished) and gather their summaries."""
+    for p, _ in procs:
+        if p.poll() is None:
+            p.send_signal(signal.SIGINT)
+    summaries, lost = [], []
+    for p, agents in procs:
+        try:
+            out, _ = p.communicate(timeout=10)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            out, _ = p.communicate()
+        s = None
+        for line in (out or "").splitlines()[::-1]:
+            if line.startswith("{"):
+                try:
+                    s = json.loads(line)
+                    break
+                except ValueError:
+                    pass
+        if s is None:
+            lost.append({"agents": agents, "why": f"companion process died ({_exit_text(p.returncode)})"})
+            continue
+        summaries.append(s)
+        for f in s["failed"]:
+            lost.append({"agents": [f["agent"]], "why": f["error"]})
+    return summaries, lost
+
+
+def _report(args, plan: FleetPlan, log: str, start_s: float, duration: float, wall: float,
+            summaries: list[dict], lost: list[dict], sitl_line: str) -> int:
+    from logs.info import metrics_from_log
+    from logs.metrics import format_table
+    from logs.reader import read_run
+
+    run = read_run(log)
+    metrics = metrics_from_log(run)
+    failsafes = sorted({e["vehicle"] for e in run.events if e.get("kind") == "failsafe"})
+    ticks = sum(s["ticks"] for s in summaries)
+    late = sum(s["late"] for s in summaries)
+    sim_s = float(run.times_s[-1] - start_s) if len(run.times_s) else 0.0
+    lost_agents = sorted({a for x in lost for a in x["agents"]})
+    out = {**metrics.to_dict(), "sim_s": round(sim_s, 3), "wall_s": round(wall, 3),
+           "algo": plan.params.algo, "scenario": plan.scenario.name, "dim": plan.scenario.dim,
+           "seed": plan.seed, "clock": "lockstep" if args.speed is None else f"speed {args.speed:g}",
+           "flavour": args.flavour, "t0_s": start_s, "log": log,
+           "losses": {"companions": lost_agents, "failsafe_vehicles": failsafes,
+                      "details": lost},
+           "ticks": ticks, "late_fraction": late / ticks if ticks else 0.0}
+    if args.json:
+        print(json.dumps(out))
+        return 0
+    sc = plan.scenario
+    rtf = (start_s + duration) / wall if wall > 0 else float("inf")
+    print(f"uavtraffic run: {plan.params.algo.upper()} {sc.name.upper()} {sc.dim}D, N={sc.n}, "
+          f"MFP={sc.mfp_m:g} m, t_del={args.t_del:g} s, seed={plan.seed}, {args.flavour}, "
+          f"{out['clock']}")
+    extra = {"simulated (s)": f"{sim_s:.1f}", "wall (s)": f"{wall:.1f}",
+             "real-time factor": f"{rtf:.1f}x", "companion ticks": str(ticks),
+             "late ticks": f"{100 * out['late_fraction']:.2f} %",
+             "lost companions": ",".join(map(str, lost_agents)) or "none",
+             "failsafe vehicles": ",".join(map(str, failsafes)) or "none"}
+    print(format_table(metrics, extra))
+    for x in lost:
+        print(f"  lost: agents {x['agents']}: {x['why']}")
+    print(f"log: {log}")
+    return 0
