@@ -118,8 +118,11 @@ class Vehicle:
             self.mode = mode
             self._event("mode", f"{old} -> {self.mode_name()}{' (' + why + ')' if why else ''}")
 
-    def _hold_here(self, p_est: np.ndarray) -> None:
+    def _hold_here(self, p_est: np.ndarray, v_est: np.ndarray | None = None) -> None:
+        """Brake and hold: the hold point is where a zero-velocity command stops (p + v·tau)."""
         self.hold_ned_m = np.array(p_est, dtype=float)
+        if v_est is not None:
+            self.hold_ned_m += np.asarray(v_est) * float(self.limits["SIM_TAU"])
         if self.behaviour != B_GROUND:
             self.behaviour = B_HOLD
 
@@ -254,7 +257,8 @@ class Vehicle:
         return R.MAV_RESULT_ACCEPTED
 
     # ------------------------------------------------------------------ setpoints
-    def setpoint(self, f: tuple, t: float, tg: float, p_est: np.ndarray) -> str | None:
+    def setpoint(self, f: tuple, t: float, tg: float, p_est: np.ndarray,
+                 v_est: np.ndarray | None = None) -> str | None:
         """SET_POSITION_TARGET_LOCAL_NED fields (wire order); returns a rejection text or None."""
         (stamp, x, y, z, vx, vy, vz, _ax, _ay, _az, yaw, _yr, mask, _ts, _tc, frame) = f
         self.sp_stamp_ms = max(self.sp_stamp_ms, int(stamp))
@@ -278,7 +282,7 @@ class Vehicle:
         if why is not None:
             self._event("rejected", f"setpoint rejected: {why}; holding", mav.MAV_SEVERITY_WARNING)
             if self.behaviour == B_CONTROL:
-                self._hold_here(p_est)
+                self._hold_here(p_est, v_est)
             return why
         if frame in (mav.MAV_FRAME_BODY_NED, mav.MAV_FRAME_BODY_OFFSET_NED):
             c, s = math.cos(self.yaw_rad), math.sin(self.yaw_rad)
@@ -301,17 +305,17 @@ class Vehicle:
         return None
 
     # ------------------------------------------------------------------ per tick
-    def pre_tick(self, t: float, tg: float, p_est: np.ndarray) -> None:
+    def pre_tick(self, t: float, tg: float, p_est: np.ndarray, v_est: np.ndarray) -> None:
         """Failsafes and timers evaluated at the start of a control period."""
         if self.behaviour == B_CONTROL:
             if self.px4 and t - self.last_sp_t > self.p("COM_OF_LOSS_T"):
                 self._set_mode((fl.PX4_MAIN_AUTO, fl.PX4_SUB_LOITER), "offboard lost")
-                self._hold_here(p_est)
+                self._hold_here(p_est, v_est)
                 self._event("failsafe", "Failsafe activated: no offboard signal, holding",
                             mav.MAV_SEVERITY_CRITICAL)
             elif not self.px4 and self.sp_is_velocity and \
                     t - self.last_sp_t > self.p("GUID_TIMEOUT"):
-                self._hold_here(p_est)
+                self._hold_here(p_est, v_est)
                 self._event("failsafe", "GUIDED velocity timeout: stopping")
         if self.armed and self.behaviour == B_GROUND:
             delay = self.p("COM_DISARM_PRFLT") if self.px4 else self.p("DISARM_DELAY")

@@ -297,7 +297,7 @@ class SitlServer:
                     continue
                 link.remote = addr
                 p_est = self.pos[i] + self.gerr_p[i]
-                if v.setpoint(f, self.t, self.tg(), p_est) is not None:
+                if v.setpoint(f, self.t, self.tg(), p_est, self.vel[i] + self.gerr_v[i]) is not None:
                     self._reject(i, "bad_setpoint")
                 self._drain_vehicle(i)
                 continue
@@ -349,7 +349,10 @@ class SitlServer:
             else:
                 prm = (msg.param1, msg.param2, msg.param3, msg.param4, float(msg.x),
                        float(msg.y), msg.z)
-            self._ack(i, link, fr, msg.command, self._command(i, link, msg.command, prm, p_est))
+            mark = len(link.out)
+            res = self._command(i, link, msg.command, prm, p_est)
+            self._ack(i, link, fr, msg.command, res)
+            link.out.insert(mark, link.out.pop())      # ACK first, then what was requested
         elif mid == mav.MAVLINK_MSG_ID_SET_MODE:
             if v.px4:
                 prm = (float(msg.base_mode), float((msg.custom_mode >> 16) & 0xFF),
@@ -484,10 +487,11 @@ class SitlServer:
                     self._radio_queue.append((due, sender, raw, rx))
             self._radio_pending = []
         p_est = self.pos + self.gerr_p
+        v_est = self.vel + self.gerr_v
         tg = self.tg()
         for v in self.vehicles:
             i = v.index
-            v.pre_tick(self.t, tg, p_est[i])
+            v.pre_tick(self.t, tg, p_est[i], v_est[i])
             self.vel_sp[i] = v.velocity_setpoint(p_est[i])
             self.active[i] = v.behaviour != fl.B_GROUND
         done = 0
