@@ -147,6 +147,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     clock.add_argument("--speed", type=positive_float, default=None,
                        help="vehicle time runs K x wall time (default: lockstep)")
     clock.add_argument("--lockstep", action="store_true", help="lockstep clock (the default)")
+    p.add_argument("--lockstep-timeout", type=positive_float, default=2.0,
+                   help="wall seconds the SITL waits for a silent companion per tick (default 2)")
     p.add_argument("--flavour", choices=("px4", "ardupilot"), default="px4")
     p.add_argument("--log", metavar="FILE", default=None,
                    help="MCAP run log (default runs/<time>-<scenario>.mcap)")

@@ -166,6 +166,8 @@ class Link:
         self.peer: tuple | None = None
         self.frames_in = 0
         self.frames_out = 0
+        self.send_errors = 0
+        self.closed = False
         self.on_position: Callable[[int], None] | None = None   # called per LOCAL_POSITION_NED
         self._acks: dict[int, int] = {}
         self._packer: wire.Packer | None = None
@@ -203,6 +205,7 @@ class Link:
         return self.sock.fileno()
 
     def close(self) -> None:
+        self.closed = True
         try:
             self.sock.close()
         except OSError:
@@ -210,7 +213,7 @@ class Link:
 
     def send(self, frame: bytes) -> None:
         """Send one packed frame to the autopilot (dropped silently if no peer yet)."""
-        if self.peer is None:
+        if self.peer is None or self.closed:
             return
         try:
             if self.ep.kind == "tcp":
@@ -220,6 +223,8 @@ class Link:
             self.frames_out += 1
         except (BlockingIOError, ConnectionRefusedError, InterruptedError):
             pass
+        except OSError:
+            self.send_errors += 1
 
     # --------------------------------------------------------------- receive
     def on_readable(self) -> int:

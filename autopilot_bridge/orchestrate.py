@@ -84,7 +84,8 @@ def run_job(args: argparse.Namespace) -> int:
     ready = td / "ready.json"
     home = ",".join(f"{x:.9g}" for x in args.home)
     py = [sys.executable, "-m", "uavtraffic"]
-    clock = ["--lockstep"] if lockstep else ["--speed", f"{args.speed:g}"]
+    clock = (["--lockstep", "--lockstep-timeout", f"{args.lockstep_timeout:g}"] if lockstep
+             else ["--speed", f"{args.speed:g}"])
     sitl_cmd = py + ["sitl", "--n", str(sc.n), "--flavour", args.flavour, *clock,
                      "--base-port", str(args.base_port), "--home", home, "--seed", str(args.seed),
                      "--spawn", str(td / "spawn.json"), "--duration", f"{start_s + duration:.6g}",

@@ -1,0 +1,190 @@
+"""`uavtraffic run` / `uavtraffic companions` end to end over loopback UDP, with faults.
+
+Small fleets and short scenarios keep this file at about a minute of CI time.
+"""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from logs.reader import read_run
+
+PY = [sys.executable, "-m", "uavtraffic"]
+_next = [0]
+
+
+def base_port() -> int:
+    """A block of ports no other test (or a default SITL) uses."""
+    _next[0] += 1
+    return 30000 + (os.getpid() % 200) * 100 + _next[0] * 10 % 100 + 40
+
+
+def run_cmd(*extra: str, port: int, log: Path) -> list[str]:
+    return PY + ["run", "--n", "4", "--mfp", "30", "--duration", "40", "--json",
+                 "--base-port", str(port), "--log", str(log), *extra]
+
+
+def children_of(pid: int, needle: str) -> list[int]:
+    out = []
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            stat = (d / "stat").read_text()
+            cmd = (d / "cmdline").read_bytes().replace(b"\0", b" ").decode()
+        except OSError:
+            continue
+        ppid = int(stat.rsplit(")", 1)[1].split()[1])
+        if ppid == pid and needle in cmd:
+            out.append(int(d.name))
+    return out
+
+
+def wait_for(pred, timeout_s: float) -> None:
+    end = time.monotonic() + timeout_s
+    while not pred():
+        assert time.monotonic() < end, "timed out"
+        time.sleep(0.05)
+
+
+def test_run_small_fleet_reports_metrics_and_log(tmp_path):
+    log = tmp_path / "run.mcap"
+    p = subprocess.run(run_cmd(port=base_port(), log=log), capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr
+    out = json.loads(p.stdout.strip().splitlines()[-1])
+    for key in ("v_eff", "collision_risk", "collisions", "flux", "fitness", "min_separation",
+                "mfp", "sim_s", "wall_s", "losses"):
+        assert key in out
+    assert out["losses"]["companions"] == [] and out["losses"]["failsafe_vehicles"] == []
+    assert abs(out["sim_s"] - 40.0) < 0.5
+    assert 1.0 < out["v_eff"] <= 4.0
+    assert out["late_fraction"] == 0.0
+    run = read_run(log)                        # the SITL's log carries the scenario config
+    assert run.config["t0_s"] == out["t0_s"] and run.config["v0_m_s"] == 4.0
+    m = subprocess.run(PY + ["metrics", str(log), "--json"], capture_output=True, text=True, timeout=60)
+    if m.returncode == 0:                      # same numbers from `uavtraffic metrics`
+        assert abs(json.loads(m.stdout.strip().splitlines()[-1])["v_eff"] - out["v_eff"]) < 1e-9
+
+
+def test_run_ardupilot_flavour(tmp_path):
+    p = subprocess.run(run_cmd("--flavour", "ardupilot", port=base_port(), log=tmp_path / "a.mcap"),
+                       capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr
+    out = json.loads(p.stdout.strip().splitlines()[-1])
+    assert out["flavour"] == "ardupilot" and out["v_eff"] > 1.0 and not out["losses"]["companions"]
+
+
+def test_killed_companion_fails_safe_and_is_reported(tmp_path):
+    """SIGKILL one of two companion processes mid-run: its vehicles hold (PX4 offboard-loss
+    failsafe), the others fly on, the summary names the lost agents."""
+    log = tmp_path / "k.mcap"
+    port = base_port()
+    job = subprocess.Popen(run_cmd("--companion-procs", "2", "--lockstep-timeout", "0.3",
+                                   "--duration", "60", port=port, log=log),
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        wait_for(lambda: children_of(job.pid, "--agents 1,3"), 30)
+        wait_for(lambda: log.exists() and log.stat().st_size > 200_000, 60)
+        for pid in children_of(job.pid, "--agents 1,3"):
+            os.kill(pid, signal.SIGKILL)
+        out, err = job.communicate(timeout=120)
+    finally:
+        if job.poll() is None:
+            job.kill()
+    assert job.returncode == 0, err
+    res = json.loads(out.strip().splitlines()[-1])
+    assert res["losses"]["companions"] == [1, 3]
+    assert res["losses"]["failsafe_vehicles"] == [1, 3]
+    assert abs(res["sim_s"] - 60.0) < 0.5
+
+
+def test_injected_companion_fault_continues(tmp_path):
+    p = subprocess.run(run_cmd("--fault", "2@35", "--lockstep-timeout", "0.3", port=base_port(),
+                               log=tmp_path / "f.mcap"), capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr
+    out = json.loads(p.stdout.strip().splitlines()[-1])
+    assert out["losses"]["companions"] == [2] and out["losses"]["failsafe_vehicles"] == [2]
+
+
+def test_killed_sitl_ends_run_with_clear_message_and_keeps_log(tmp_path):
+    log = tmp_path / "s.mcap"
+    job = subprocess.Popen(run_cmd("--duration", "600", port=base_port(), log=log),
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        wait_for(lambda: log.exists() and log.stat().st_size > 300_000, 60)
+        for pid in children_of(job.pid, " sitl "):
+            os.kill(pid, signal.SIGKILL)
+        out, err = job.communicate(timeout=60)
+    finally:
+        if job.poll() is None:
+            job.kill()
+    assert job.returncode == 1
+    assert "SITL exited unexpectedly (signal SIGKILL)" in err and str(log) in err
+    assert len(err.strip().splitlines()) == 1
+    run = read_run(log)                        # what was flushed is still readable
+    assert run.truncated and run.times_s[-1] > 10.0
+    assert not children_of(job.pid, "companions")
+
+
+def test_ctrl_c_stops_everything(tmp_path):
+    log = tmp_path / "c.mcap"
+    job = subprocess.Popen(run_cmd("--duration", "600", port=base_port(), log=log),
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        wait_for(lambda: log.exists() and log.stat().st_size > 100_000, 60)
+        kids = children_of(job.pid, "uavtraffic")
+        job.send_signal(signal.SIGINT)
+        out, err = job.communicate(timeout=60)
+    finally:
+        if job.poll() is None:
+            job.kill()
+    assert job.returncode == 130 and "interrupted; log kept" in err
+    assert all(not Path(f"/proc/{k}").exists() or "zombie" in Path(f"/proc/{k}/status").read_text()
+               for k in kids)
+    assert not read_run(log).truncated         # the SITL closed its log cleanly
+
+
+def test_companion_on_silent_port_gives_up_with_one_line():
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    t = time.monotonic()
+    p = subprocess.run(PY + ["companions", "--n", "2", "--agents", "0", "--connect-timeout", "1",
+                             "--connect-base", f"udpin:127.0.0.1:{port}"],
+                       capture_output=True, text=True, timeout=60)
+    assert p.returncode == 1
+    lines = [ln for ln in p.stderr.strip().splitlines() if "agent 0" in ln]
+    assert len(lines) == 1 and "no autopilot heartbeat" in lines[0] and str(port) in lines[0]
+    assert time.monotonic() - t < 20
+
+
+def test_companions_exit_when_sitl_dies(tmp_path):
+    port = base_port()
+    ready = tmp_path / "ready"
+    comp = subprocess.Popen(PY + ["companions", "--n", "2", "--lockstep", "--link-timeout", "1",
+                                  "--connect-base", f"udpin:127.0.0.1:{port - 40}",
+                                  "--ready-file", str(ready)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    sitl = None
+    try:
+        wait_for(ready.exists, 30)
+        sitl = subprocess.Popen(PY + ["sitl", "--n", "2", "--lockstep", "--base-port", str(port),
+                                      "--no-gcs", "--quiet"], stderr=subprocess.DEVNULL)
+        time.sleep(4)
+        sitl.kill()
+        out, err = comp.communicate(timeout=30)
+    finally:
+        for p in (comp, sitl):
+            if p is not None and p.poll() is None:
+                p.kill()
+    assert comp.returncode == 1
+    assert err.count("silent for 1 s") == 2
