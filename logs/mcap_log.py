@@ -37,6 +37,7 @@ from google.protobuf.timestamp_pb2 import Timestamp
 from mcap.writer import CompressionType, Writer
 from mcap_protobuf.schema import register_schema
 
+from logs.foxwire import FoxWire
 from logs.geo import DEFAULT_HOME, ned_to_geodetic
 
 FORMAT_VERSION = 1
@@ -132,6 +133,9 @@ class RunLogWriter:
         self._r_marker = float(self.config.get("r_coll_m", 3.0))
         self._v_marker = float(self.config.get("v0_m_s", 4.0))
         self._foxglove = foxglove
+        self._wire = FoxWire(self.n)
+        self._colors = [_color(i, self.n) for i in range(self.n)]
+        self._tgt_scene_dt = max(self._scene_dt, 1.0)
         self._file: BinaryIO = open(self.path, "wb")
         self._w = Writer(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD)
         self._w.start(profile="", library="uavtraffic.logs")
@@ -260,7 +264,7 @@ class RunLogWriter:
             self._scene_targets = (np.array(last, float), np.array(nxt, float))
             self._scene_targets_dirty = True
         if (self._foxglove and self._scene_targets_dirty
-                and float(t_s) - self._t_tgt_scene >= self._scene_dt - 1e-9):
+                and float(t_s) - self._t_tgt_scene >= self._tgt_scene_dt - 1e-9):
             self._t_tgt_scene = float(t_s)
             self._scene_targets_dirty = False
             self._write_target_scene(ns)
@@ -306,18 +310,9 @@ class RunLogWriter:
 
     # ---------------------------------------------------------------- foxglove
     def _write_tf(self, ns: int, pos: np.ndarray, vel: np.ndarray) -> None:
-        p = _ned_to_enu(pos)
-        q = heading_quaternions(_ned_to_enu(vel))
-        stamp = _stamp(ns)
-        msg = FrameTransforms()
-        for i in range(self.n):
-            tf = msg.transforms.add()
-            tf.timestamp.CopyFrom(stamp)
-            tf.parent_frame_id = "world"
-            tf.child_frame_id = f"v{i + 1}"
-            tf.translation.x, tf.translation.y, tf.translation.z = p[i]
-            tf.rotation.x, tf.rotation.y, tf.rotation.z, tf.rotation.w = q[i]
-        self._w.add_message(self._ch_tf, ns, msg.SerializeToString(), ns)
+        data = self._wire.frame_transforms(ns, _ned_to_enu(pos),
+                                           heading_quaternions(_ned_to_enu(vel)))
+        self._w.add_message(self._ch_tf, ns, data, ns)
 
     def _write_vehicle_markers(self, ns: int) -> None:
         """Frame-locked sphere + heading arrow + label per vehicle (re-sent every 10 s)."""
@@ -325,7 +320,7 @@ class RunLogWriter:
         upd = SceneUpdate()
         d = self._r_marker
         for i in range(self.n):
-            c = _color(i, self.n)
+            c = self._colors[i]
             upd.entities.append(SceneEntity(
                 timestamp=_stamp(ns), frame_id=f"v{i + 1}", id=f"v{i + 1}", frame_locked=True,
                 spheres=[SpherePrimitive(pose=ident, size=Vector3(x=d, y=d, z=d), color=c)],
@@ -346,18 +341,15 @@ class RunLogWriter:
             ent.cubes.append(CubePrimitive(
                 pose=Pose(position=Vector3(x=p[i, 0], y=p[i, 1], z=p[i, 2]),
                           orientation=Quaternion(w=1.0)),
-                size=Vector3(x=2.0, y=2.0, z=2.0), color=_color(i, self.n)))
+                size=Vector3(x=2.0, y=2.0, z=2.0), color=self._colors[i]))
         upd = SceneUpdate(entities=[ent])
         self._w.add_message(self._ch_tsc, ns, upd.SerializeToString(), ns)
 
     def _write_map(self, ns: int, pos: np.ndarray, vel: np.ndarray) -> None:
         lla = ned_to_geodetic(pos, self._home)
         heading = np.degrees(np.arctan2(vel[:, 1], vel[:, 0])) % 360.0
-        stamp = _stamp(ns)
-        for i in range(self.n):
-            msg = LocationFix(timestamp=stamp, frame_id=f"v{i + 1}", latitude=lla[i, 0],
-                              longitude=lla[i, 1], altitude=lla[i, 2], heading=heading[i])
-            self._w.add_message(self._ch_map[i], ns, msg.SerializeToString(), ns)
+        for ch, data in zip(self._ch_map, self._wire.location_fixes(ns, lla, heading)):
+            self._w.add_message(ch, ns, data, ns)
 
     # ---------------------------------------------------------------- close
     def close(self, summary: dict | None = None) -> None:

@@ -141,3 +141,28 @@ def test_float32_layout_and_bad_input(tmp_path):
     assert log.pos_ned_m[0, 0, 0] == pytest.approx(1.1, abs=1e-6)
     with pytest.raises(ValueError):
         RunLogWriter(str(tmp_path / "x.mcap"), {}, 3, "flight")
+
+
+def test_hand_encoded_foxglove_messages_equal_protobuf_built():
+    from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
+    from foxglove_schemas_protobuf.LocationFix_pb2 import LocationFix
+
+    from logs.foxwire import FoxWire
+    rng = np.random.default_rng(0)
+    n, ns = 130, 1_765_000_123_456_789_012
+    pos, quat = rng.normal(0, 300, (n, 3)), rng.normal(0, 1, (n, 4))
+    pos[0] = 0.0
+    wire = FoxWire(n)
+    want = FrameTransforms()
+    for i in range(n):
+        tf = want.transforms.add()
+        tf.timestamp.seconds, tf.timestamp.nanos = divmod(ns, 10**9)
+        tf.parent_frame_id, tf.child_frame_id = "world", f"v{i + 1}"
+        tf.translation.x, tf.translation.y, tf.translation.z = pos[i]
+        tf.rotation.x, tf.rotation.y, tf.rotation.z, tf.rotation.w = quat[i]
+    assert FrameTransforms.FromString(wire.frame_transforms(ns, pos, quat)) == want
+    lla, heading = rng.normal(45, 1, (n, 3)), rng.uniform(0, 360, n)
+    for i, data in enumerate(wire.location_fixes(0, lla, heading)):
+        fix = LocationFix.FromString(data)
+        assert fix == LocationFix(frame_id=f"v{i + 1}", latitude=lla[i, 0], longitude=lla[i, 1],
+                                  altitude=lla[i, 2], heading=heading[i], timestamp={})
