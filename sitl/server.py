@@ -76,6 +76,7 @@ class ServerConfig:
     spawn_ned_m: list | None = None
     duration_s: float | None = None
     gcs: bool = True
+    remote_base_port: int | None = None    # offboard remote of vehicle 0 (default P-40)
     vehicle: VehicleParams = field(default_factory=VehicleParams)
     radio: RadioParams = field(default_factory=RadioParams)
 
@@ -97,7 +98,8 @@ class ServerConfig:
 
     def ports(self, i: int) -> dict:
         P = self.base_port
-        return {"offboard_bind": P + i, "offboard_remote": P + OFFBOARD_REMOTE_OFFSET + i,
+        rb = P + OFFBOARD_REMOTE_OFFSET if self.remote_base_port is None else self.remote_base_port
+        return {"offboard_bind": P + i, "offboard_remote": rb + i,
                 "gcs_bind": P + GCS_BIND_OFFSET + i, "gcs_remote": P + GCS_REMOTE_OFFSET}
 
     def log_config(self) -> dict:
