@@ -72,6 +72,7 @@ class Vehicle:
     sp_stamp_ms: int = -1             # newest setpoint time_boot_ms seen (lockstep)
     armed_tg: float = 0.0
     landed_t: float = math.nan
+    alt_m: float = 0.0                # true height above ground (m), updated every tick
     events: list = field(default_factory=list)    # (kind, text) for the log
     notices: list = field(default_factory=list)   # (severity, text) STATUSTEXT to send
 
@@ -103,9 +104,13 @@ class Vehicle:
     def in_air(self) -> bool:
         return self.behaviour != B_GROUND
 
-    def under_control(self) -> bool:
-        """True while a client's setpoints drive the vehicle (blocks the lockstep clock)."""
-        return self.behaviour == B_CONTROL
+    def under_control(self, t: float) -> bool:
+        """Under offboard control (blocks the lockstep clock): PX4 in OFFBOARD (armed or
+        not); ArduPilot armed in GUIDED with a setpoint within GUID_TIMEOUT."""
+        if self.px4:
+            return self.mode == (fl.PX4_MAIN_OFFBOARD, 0)
+        return (self.mode == fl.AP_GUIDED and self.armed
+                and t - self.last_sp_t <= self.p("GUID_TIMEOUT"))
 
     def _event(self, kind: str, text: str, severity: int | None = None) -> None:
         self.events.append((kind, text))
@@ -183,7 +188,7 @@ class Vehicle:
             return R.MAV_RESULT_ACCEPTED
         if not self.armed:
             return R.MAV_RESULT_ACCEPTED
-        if self.in_air() and not force:
+        if self.in_air() and self.alt_m > 0.1 and not force:
             self._event("rejected", "Disarming denied: not landed", mav.MAV_SEVERITY_CRITICAL)
             return R.MAV_RESULT_TEMPORARILY_REJECTED if self.px4 else R.MAV_RESULT_FAILED
         self._disarm("command" + (", forced" if force else ""))
@@ -307,16 +312,16 @@ class Vehicle:
     # ------------------------------------------------------------------ per tick
     def pre_tick(self, t: float, tg: float, p_est: np.ndarray, v_est: np.ndarray) -> None:
         """Failsafes and timers evaluated at the start of a control period."""
-        if self.behaviour == B_CONTROL:
-            if self.px4 and t - self.last_sp_t > self.p("COM_OF_LOSS_T"):
-                self._set_mode((fl.PX4_MAIN_AUTO, fl.PX4_SUB_LOITER), "offboard lost")
-                self._hold_here(p_est, v_est)
-                self._event("failsafe", "Failsafe activated: no offboard signal, holding",
-                            mav.MAV_SEVERITY_CRITICAL)
-            elif not self.px4 and self.sp_is_velocity and \
-                    t - self.last_sp_t > self.p("GUID_TIMEOUT"):
-                self._hold_here(p_est, v_est)
-                self._event("failsafe", "GUIDED velocity timeout: stopping")
+        if self.px4 and self.mode == (fl.PX4_MAIN_OFFBOARD, 0) and \
+                t - self.last_sp_t > self.p("COM_OF_LOSS_T"):
+            self._set_mode((fl.PX4_MAIN_AUTO, fl.PX4_SUB_LOITER), "offboard lost")
+            self._hold_here(p_est, v_est)
+            self._event("failsafe", "Failsafe activated: no offboard signal, holding",
+                        mav.MAV_SEVERITY_CRITICAL)
+        if self.behaviour == B_CONTROL and not self.px4 and self.sp_is_velocity and \
+                t - self.last_sp_t > self.p("GUID_TIMEOUT"):
+            self._hold_here(p_est, v_est)
+            self._event("failsafe", "GUIDED velocity timeout: stopping")
         if self.armed and self.behaviour == B_GROUND:
             delay = self.p("COM_DISARM_PRFLT") if self.px4 else self.p("DISARM_DELAY")
             if math.isfinite(self.landed_t):
@@ -361,7 +366,7 @@ class Vehicle:
     def post_tick(self, t: float, p_true: np.ndarray, p_est: np.ndarray,
                   v_est: np.ndarray) -> None:
         """Transitions that depend on where the airframe got to."""
-        alt = -float(p_true[2])
+        alt = self.alt_m = -float(p_true[2])
         if self.behaviour == B_TAKEOFF and -float(p_est[2]) >= self.takeoff_alt_m - 0.25 \
                 and abs(float(v_est[2])) < 0.3:
             hold = np.array([self.hold_ned_m[0], self.hold_ned_m[1], -self.takeoff_alt_m])

@@ -42,6 +42,8 @@ def register(subparsers) -> None:
     clock.add_argument("--lockstep", action="store_true",
                        help="advance a control period only when controlled vehicles answered")
     p.add_argument("--lockstep-timeout", type=float, default=2.0, help="wall seconds per tick")
+    p.add_argument("--lockstep-wait-all", action="store_true",
+                   help="hold t=0 until every vehicle is under offboard control (reproducible starts)")
     p.add_argument("--period", type=float, default=0.2, help="control period T (s)")
     p.add_argument("--base-port", type=int, default=14580,
                    help="offboard bind P+i, offboard remote P-40+i, gcs bind P+3990+i, gcs remote P-30")
@@ -55,6 +57,7 @@ def register(subparsers) -> None:
     p.add_argument("--log", default=None, help="MCAP log file")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--spawn", default=None, help='JSON file {"pos_ned_m": [[n,e,d],...]}')
+    p.add_argument("--spawn-grid", type=float, default=5.0, help="default grid spacing (m)")
     p.add_argument("--duration", type=float, default=None, help="stop after S vehicle-seconds")
     p.add_argument("--ready-file", default=None, help="write endpoints JSON here once bound")
     p.add_argument("--no-gcs", action="store_true", help="do not open the GCS links")
@@ -83,9 +86,10 @@ def build_config(args) -> ServerConfig:
     vp = VehicleParams(f_s_hz=1.0 / args.period)
     return ServerConfig(n=args.n, flavour=args.flavour, speed=args.speed, lockstep=args.lockstep,
                         lockstep_timeout_s=args.lockstep_timeout, period_s=args.period,
+                        lockstep_wait_all=args.lockstep_wait_all,
                         base_port=args.base_port, bind=args.bind, remote_host=args.remote,
                         home=args.home, signing_key=args.signing_key, log=args.log,
-                        seed=args.seed, spawn_ned_m=spawn, duration_s=args.duration,
+                        seed=args.seed, spawn_ned_m=spawn, spawn_spacing_m=args.spawn_grid, duration_s=args.duration,
                         gcs=not args.no_gcs, vehicle=vp, radio=radio,
                         remote_base_port=getattr(args, "remote_base_port", None))
 

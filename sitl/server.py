@@ -65,6 +65,7 @@ class ServerConfig:
     speed: float = 1.0
     lockstep: bool = False
     lockstep_timeout_s: float = 2.0
+    lockstep_wait_all: bool = False
     period_s: float = 0.2
     base_port: int = 14580
     bind: str = "127.0.0.1"
@@ -74,6 +75,7 @@ class ServerConfig:
     log: str | None = None
     seed: int = 0
     spawn_ned_m: list | None = None
+    spawn_spacing_m: float = 5.0
     duration_s: float | None = None
     gcs: bool = True
     remote_base_port: int | None = None    # offboard remote of vehicle 0 (default P-40)
@@ -152,7 +154,8 @@ class SitlServer:
                 raise ValueError(f"--spawn must hold {n} finite [n, e, d] positions")
         else:
             side = int(math.ceil(math.sqrt(n)))
-            spawn = np.array([[5.0 * (i // side), 5.0 * (i % side), 0.0] for i in range(n)])
+            d = cfg.spawn_spacing_m
+            spawn = np.array([[d * (i // side), d * (i % side), 0.0] for i in range(n)])
         spawn[:, 2] = np.minimum(spawn[:, 2], 0.0)
         self.homes = spawn.copy()
         self.pos = spawn.copy()
@@ -475,7 +478,8 @@ class SitlServer:
     def waiting_for(self) -> list[int]:
         """Vehicles under control that have not answered the current tick."""
         t_ms = self.t_ms
-        return [v.index for v in self.vehicles if v.under_control() and v.sp_stamp_ms < t_ms]
+        t = self.t
+        return [v.index for v in self.vehicles if v.under_control(t) and v.sp_stamp_ms < t_ms]
 
     def advance(self) -> None:
         """Send pending radio frames at t_k, step the world T, then radio and telemetry."""
@@ -538,18 +542,19 @@ class SitlServer:
                     if self.log is not None:
                         self.log.mavlink(self.t, r, "radio", "in", raw)
 
-    def _send_telemetry(self) -> None:
+    def _send_telemetry(self, force: tuple = ()) -> None:
         self._refresh_telem()
         k = self.k
         tel = self.telem
         for i, pair in enumerate(self.links):
             v = self.vehicles[i]
-            ctl = v.under_control()
+            ctl = v.under_control(self.t)
             cache: dict[int, bytes] = {}
             for li, link in enumerate(pair):
                 out = link.out
                 for mid, per in link.rates.items():
-                    if (per and (k + i) % per == 0) or (li == 0 and ctl and mid == 32):
+                    if (per and (k + i) % per == 0) or (li == 0 and ctl and mid == 32) \
+                            or mid in force:
                         pl = cache.get(mid)
                         if pl is None:
                             pl = cache[mid] = tel.payload(i, mid, v)
@@ -567,6 +572,8 @@ class SitlServer:
         if ready is not None:
             ready()
         self._send_telemetry()
+        if cfg.lockstep and cfg.lockstep_wait_all:
+            self._hold_until_all_controlled()
         wall0 = time.monotonic()
         k0 = 0
         end_k = None if cfg.duration_s is None else int(round(cfg.duration_s / self.T))
@@ -598,6 +605,16 @@ class SitlServer:
                 break
             self.advance()
         return self.summary()
+
+    def _hold_until_all_controlled(self) -> None:
+        """Hold tick 0 until every vehicle is under control (telemetry re-sent every 0.5 s
+        wall), so a lockstep run starts identically whatever the clients' start-up timing."""
+        last = time.monotonic()
+        while not self.stop and not all(v.under_control(self.t) for v in self.vehicles):
+            self.poll(0.05)
+            if time.monotonic() - last >= 0.5:
+                last = time.monotonic()
+                self._send_telemetry(force=(0,))
 
     def summary(self) -> dict:
         tot = {k: sum(r[k] for r in self.rejected) for k in mw.REJECT_KINDS}
