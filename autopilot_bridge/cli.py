@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 
 from autopilot_bridge.runner import (FleetPlan, Runner, build_companions, install_signal_handlers,
@@ -75,8 +76,13 @@ def cmd_companions(args: argparse.Namespace) -> int:
     if args.ready_file:                       # sockets are bound: the SITL may start
         with open(args.ready_file, "w") as fh:
             fh.write(json.dumps({"agents": agents}))
+    prof = os.environ.get("UAVTRAFFIC_PROFILE")      # bench/mavlink_loop.py --profile
     try:
-        runner.run()
+        if prof:
+            import cProfile
+            cProfile.runctx("runner.run()", globals(), {"runner": runner}, prof)
+        else:
+            runner.run()
     finally:
         runner.close()
     summ = runner.summary()

@@ -83,11 +83,14 @@ def run_job(args: argparse.Namespace) -> int:
     (td / "config.json").write_text(json.dumps(run_config(plan, args, duration, start_s)))
     ready = td / "ready.json"
     home = ",".join(f"{x:.9g}" for x in args.home)
+    # PX4 layout (P-40+i) up to 40 vehicles; beyond, P-40+i would meet the SITL's P+i
+    remote = args.base_port + (OFFBOARD_REMOTE_OFFSET if sc.n <= 40 else sc.n)
     py = [sys.executable, "-m", "uavtraffic"]
     clock = (["--lockstep", "--lockstep-timeout", f"{args.lockstep_timeout:g}"] if lockstep
              else ["--speed", f"{args.speed:g}"])
     sitl_cmd = py + ["sitl", "--n", str(sc.n), "--flavour", args.flavour, *clock,
-                     "--base-port", str(args.base_port), "--home", home, "--seed", str(args.seed),
+                     "--base-port", str(args.base_port), "--remote-base-port", str(remote),
+                     "--home", home, "--seed", str(args.seed),
                      "--spawn", str(td / "spawn.json"), "--duration", f"{start_s + duration:.6g}",
                      "--log", log, "--ready-file", str(ready), "--no-gcs", "--quiet",
                      "--t-del", f"{args.t_del:g}", "--run-config", str(td / "config.json")]
@@ -104,7 +107,7 @@ def run_job(args: argparse.Namespace) -> int:
     old = signal.signal(signal.SIGINT, on_int)
     old_term = signal.signal(signal.SIGTERM, on_int)
     try:
-        base = f"udpin:127.0.0.1:{args.base_port + OFFBOARD_REMOTE_OFFSET}"
+        base = f"udpin:127.0.0.1:{remote}"
         k = args.companion_procs
         shards = [list(range(sc.n))[j::k] for j in range(k)] if k > 1 else [list(range(sc.n))]
         for j, agents in enumerate(shards):
@@ -231,7 +234,9 @@ def _report(args, plan: FleetPlan, log: str, start_s: float, duration: float, wa
            "flavour": args.flavour, "t0_s": start_s, "log": log,
            "losses": {"companions": lost_agents, "failsafe_vehicles": failsafes,
                       "details": lost},
-           "ticks": ticks, "late_fraction": late / ticks if ticks else 0.0}
+           "ticks": ticks, "late_fraction": late / ticks if ticks else 0.0,
+           "max_late_s": max((x["max_late_s"] for x in summaries), default=0.0),
+           **{k: sum(x[k] for x in summaries) for k in ("missed", "frames_in", "frames_out", "utm_in")}}
     if args.json:
         print(json.dumps(out))
         return 0

@@ -1,6 +1,6 @@
 """Fast path vs lockstep MAVLink (`uavtraffic sim` vs `uavtraffic run`) over seeds.
 
-    python bench/agreement.py [--n 20] [--seeds 0-7] [--algo cv] [--duration S] [--mfp 25]
+    python bench/agreement.py [--n 20] [--seeds 0-7] [--algo cv] [--duration S] [--mfp 25] [--t-del 1]
 
 Prints per-seed v_eff and collisions of both paths, the mean v_eff difference with its
 standard error, and a Poisson comparison of the collision totals (see docs/PATHS.md).
@@ -28,6 +28,7 @@ def run_pair(args: argparse.Namespace, seed: int, base_port: int, tmp: str) -> t
               "--mfp", f"{args.mfp:g}", "--seed", str(seed), "--dim", str(args.dim), "--json"]
     if args.duration:
         common += ["--duration", f"{args.duration:g}"]
+    common += ["--t-del", f"{args.t_del:g}"]
     sim = json.loads(subprocess.run(PY + ["sim", *common], check=True, capture_output=True,
                                     text=True).stdout.strip().splitlines()[-1])
     out = subprocess.run(PY + ["run", *common, "--base-port", str(base_port),
@@ -50,6 +51,7 @@ def main() -> None:
     p.add_argument("--dim", type=int, default=2)
     p.add_argument("--mfp", type=float, default=25.0)
     p.add_argument("--duration", type=float, default=None)
+    p.add_argument("--t-del", type=float, default=1.0)
     p.add_argument("--base-port", type=int, default=26580)
     args = p.parse_args()
     rows = []

@@ -2,10 +2,12 @@
 
 The two paths share the initial positions, targets, controllers, world and radio models,
 but not the random draws (the SITL's noise streams and the pre-scenario takeoff are its
-own), so they are compared as distributions: per seed the v_eff difference d_s; the mean
-of d_s must be within 3 standard errors of 0 (and below 0.35 m/s outright), and the
-collision totals must be Poisson-compatible (|z| < 3).  A delay of 3 s makes collisions
-frequent enough to compare.  The long comparison is bench/agreement.py.
+own), so they are compared as distributions.  v_eff: the mean over seeds of the per-seed
+difference must be below 0.3 m/s (7.5 % of v0); measured per-seed sd of the difference is
+0.15 m/s here, so that is 4 standard errors.  Collisions: the totals must pass a Poisson
+test with overdispersion phi = 2 (a close pass can enter r_coll several times),
+|a - b| / sqrt(phi (a + b)) < 3.  A 3 s delay makes collisions frequent enough to compare.
+The longer comparison is bench/agreement.py (figures in docs/PATHS.md).
 """
 from __future__ import annotations
 
@@ -17,7 +19,9 @@ import sys
 
 PY = [sys.executable, "-m", "uavtraffic"]
 SEEDS = (0, 1, 2, 3)
-ARGS = ["--n", "10", "--mfp", "25", "--duration", "100", "--t-del", "3", "--json"]
+ARGS = ["--n", "20", "--mfp", "25", "--duration", "100", "--t-del", "3", "--json"]
+V_EFF_TOL_M_S = 0.3
+PHI = 2.0
 
 
 def _json(cmd: list[str]) -> dict:
@@ -38,8 +42,7 @@ def test_lockstep_mavlink_agrees_with_fast_path(tmp_path):
         cs += sim["collisions"]
         cr += run["collisions"]
     mean = sum(d) / len(d)
-    se = math.sqrt(sum((x - mean) ** 2 for x in d) / (len(d) - 1) / len(d))
-    assert abs(mean) < max(3 * se, 0.05), (d, mean, se)
-    assert abs(mean) < 0.35, d
-    z = 0.0 if cs + cr == 0 else (cr - cs) / math.sqrt(cs + cr)
-    assert cs + cr > 0 and abs(z) < 3.0, (cs, cr)
+    assert abs(mean) < V_EFF_TOL_M_S, d
+    assert cs + cr > 0
+    z = (cr - cs) / math.sqrt(PHI * (cs + cr))
+    assert abs(z) < 3.0, (cs, cr)

@@ -1,0 +1,63 @@
+"""The whole MAVLink loop (SITL + companions over loopback UDP) at 100 and 200 vehicles.
+
+    python bench/mavlink_loop.py [--n 100 200] [--rt-duration 20] [--ls-duration 60] [--profile]
+
+Real time (`uavtraffic run --speed 1`): the fraction of companion control ticks answered
+later than one control period after their vehicle time (target < 1 % at 200 vehicles).
+Lockstep (`uavtraffic run`): the real-time factor, vehicle seconds (takeoff included) per
+wall second of the whole job including process start-up (target >= 2x at 100).  Also the
+frames per vehicle per tick each side handles.  --profile writes cProfile output of the
+companions process (UAVTRAFFIC_PROFILE) and prints its top entries.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import pstats
+import subprocess
+import sys
+import tempfile
+
+PY = [sys.executable, "-m", "uavtraffic"]
+
+
+def job(n: int, extra: list[str], port: int, tmp: str, env: dict | None = None) -> dict:
+    cmd = PY + ["run", "--n", str(n), "--json", "--base-port", str(port),
+                "--log", os.path.join(tmp, f"n{n}.mcap"), *extra]
+    p = subprocess.run(cmd, capture_output=True, text=True, env=env)
+    if p.returncode != 0:
+        raise SystemExit(f"{' '.join(cmd)} failed: {p.stderr.strip()}")
+    return json.loads(p.stdout.strip().splitlines()[-1])
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--n", type=int, nargs="+", default=[100, 200])
+    ap.add_argument("--rt-duration", type=float, default=20.0, help="scenario seconds, real time")
+    ap.add_argument("--ls-duration", type=float, default=60.0, help="scenario seconds, lockstep")
+    ap.add_argument("--base-port", type=int, default=41000)
+    ap.add_argument("--profile", action="store_true")
+    args = ap.parse_args()
+    with tempfile.TemporaryDirectory() as tmp:
+        for n in args.n:
+            env = None
+            prof = os.path.join(tmp, f"companions{n}.prof")
+            if args.profile:
+                env = {**os.environ, "UAVTRAFFIC_PROFILE": prof}
+            rt = job(n, ["--speed", "1", "--duration", f"{args.rt_duration:g}"], args.base_port,
+                     tmp)
+            ls = job(n, ["--duration", f"{args.ls_duration:g}"], args.base_port, tmp, env)
+            vt = ls["t0_s"] + args.ls_duration
+            ticks = max(1, ls["ticks"])
+            print(f"N={n:4d}  real time: {rt['ticks']} ticks, late {100 * rt['late_fraction']:.3f} % "
+                  f"(max lateness {rt['max_late_s'] * 1000:.0f} ms)  |  lockstep: {vt:.0f} vehicle-s "
+                  f"in {ls['wall_s']:.1f} s wall = {vt / ls['wall_s']:.2f}x real time  |  companion "
+                  f"frames/tick in {ls['frames_in'] / ticks:.1f} (UTM {ls['utm_in'] / ticks:.1f}) "
+                  f"out {ls['frames_out'] / ticks:.2f}", flush=True)
+            if args.profile and os.path.exists(prof):
+                pstats.Stats(prof).sort_stats("tottime").print_stats(12)
+
+
+if __name__ == "__main__":
+    main()
