@@ -29,7 +29,7 @@ enc = mav.MAVLink(None, srcSystem=255, srcComponent=190)
 socks = []
 for i in range(n):
     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", base - 40 + i)); s.setblocking(False); socks.append(s)
+    s.bind(("127.0.0.1", base + 5000 + i)); s.setblocking(False); socks.append(s)
 dst = [("127.0.0.1", base + i) for i in range(n)]
 nan = float("nan")
 def sp(i, t_ms):
@@ -68,9 +68,10 @@ def _cpu_s(pid: int) -> float:
 
 def _free_base(n: int) -> int:
     for _ in range(200):
-        p = random.randrange(20000, 60000 - 4000 - n)
+        p = random.randrange(20000, 60000 - 5000 - n)
         ok = True
-        for q in [*range(p - 40, p + n), *range(p + 3990, p + 3990 + n), p - 30]:
+        for q in [*range(p, p + n), *range(p + 3990, p + 3990 + n), *range(p + 5000, p + 5000 + n),
+                  p + 4900]:
             s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             try:
                 s.bind(("127.0.0.1", q))
@@ -91,6 +92,7 @@ def bench(n: int, seconds: float, warmup: float = 4.0) -> dict:
     ready = os.path.join(tmp, "ready")
     srv = subprocess.Popen([PY, "-m", "uavtraffic", "sitl", "--n", str(n), "--base-port", str(base),
                             "--quiet", "--ready-file", ready, "--spawn-grid", "20",
+                            "--remote-base", str(base + 5000), "--gcs-remote", str(base + 4900),
                             "--summary", os.path.join(tmp, "summary.json")],
                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     while not os.path.exists(ready):
@@ -127,7 +129,10 @@ def main() -> None:
     print(f"{'N':>5} {'server CPU s/sim s':>19} {'µs/vehicle/sim s':>17} {'frames out/s':>13} "
           f"{'in/s':>7} {'radio/s':>8} {'overruns':>8} {'loadgen CPU':>11}")
     for n in a.n:
-        r = bench(n, a.seconds)
+        for attempt in range(3):
+            r = bench(n, a.seconds)
+            if r["frames_in_per_s"] > 4 * n:
+                break
         print(f"{r['n']:>5} {r['cpu_s_per_sim_s']:>19.3f} {r['us_per_vehicle_per_sim_s']:>17.0f} "
               f"{r['frames_out_per_s']:>13.0f} {r['frames_in_per_s']:>7.0f} "
               f"{r['radio_relayed_per_s']:>8.0f} {r['overruns']:>8} {r['load_cpu_per_s']:>11.3f}",

@@ -47,6 +47,9 @@ def register(subparsers) -> None:
     p.add_argument("--period", type=float, default=0.2, help="control period T (s)")
     p.add_argument("--base-port", type=int, default=14580,
                    help="offboard bind P+i, offboard remote P-40+i, gcs bind P+3990+i, gcs remote P-30")
+    p.add_argument("--remote-base", type=int, default=None,
+                   help="offboard remote port of vehicle 0 (default P-40; needed for n > 40)")
+    p.add_argument("--gcs-remote", type=int, default=None, help="GCS remote port (default P-30)")
     p.add_argument("--home", type=_home, default=DEFAULT_HOME, help="LAT,LON,ALT of the NED origin")
     p.add_argument("--bind", default="127.0.0.1", help="address to bind (default loopback only)")
     p.add_argument("--remote", default="127.0.0.1", help="host the links send to")
@@ -87,7 +90,8 @@ def build_config(args) -> ServerConfig:
     return ServerConfig(n=args.n, flavour=args.flavour, speed=args.speed, lockstep=args.lockstep,
                         lockstep_timeout_s=args.lockstep_timeout, period_s=args.period,
                         lockstep_wait_all=args.lockstep_wait_all,
-                        base_port=args.base_port, bind=args.bind, remote_host=args.remote,
+                        base_port=args.base_port, remote_base=args.remote_base,
+                        gcs_remote=args.gcs_remote, bind=args.bind, remote_host=args.remote,
                         home=args.home, signing_key=args.signing_key, log=args.log,
                         seed=args.seed, spawn_ned_m=spawn, spawn_spacing_m=args.spawn_grid, duration_s=args.duration,
                         gcs=not args.no_gcs, vehicle=vp, radio=radio,
@@ -119,6 +123,9 @@ def main(args) -> int:
         server.log = open_log(cfg)
         if not args.quiet:
             print(server.endpoint_table(), flush=True)
+        if cfg.n > 10 and cfg.gcs and cfg.gcs_remote is None and cfg.remote_base is None:
+            print(f"uavtraffic sitl: note: the GCS port {cfg.ports(0)['gcs_remote']} is also vehicle "
+                  "11's offboard remote (as in PX4); use --gcs-remote or --no-gcs", file=sys.stderr)
 
         def _stop(signum, frame):
             server.stop = True

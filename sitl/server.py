@@ -68,6 +68,8 @@ class ServerConfig:
     lockstep_wait_all: bool = False
     period_s: float = 0.2
     base_port: int = 14580
+    remote_base: int | None = None     # offboard remote of vehicle 0 (default P-40)
+    gcs_remote: int | None = None      # GCS remote port (default P-30)
     bind: str = "127.0.0.1"
     remote_host: str = "127.0.0.1"
     home: tuple = DEFAULT_HOME
@@ -95,6 +97,11 @@ class ServerConfig:
         top = self.base_port + GCS_BIND_OFFSET + self.n - 1 if self.gcs else self.base_port + self.n - 1
         if self.base_port + OFFBOARD_REMOTE_OFFSET < 1 or top > 65535:
             raise ValueError(f"--base-port {self.base_port} puts ports outside 1..65535 for n={self.n}")
+        rb = self.base_port + OFFBOARD_REMOTE_OFFSET if self.remote_base is None else self.remote_base
+        if rb < self.base_port + self.n and rb + self.n > self.base_port:
+            raise ValueError(f"offboard remote ports {rb}..{rb + self.n - 1} overlap the bind ports "
+                             f"{self.base_port}..{self.base_port + self.n - 1} (PX4's layout only "
+                             "fits 40 vehicles): give --remote-base")
         if self.signing_key is not None and len(self.signing_key) != 32:
             raise ValueError("--signing-key must be 32 bytes (64 hex digits)")
 
