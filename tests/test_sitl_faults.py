@@ -170,7 +170,6 @@ print(sent)
 """
 
 
-@pytest.mark.slow
 def test_junk_flood_does_not_stop_the_others() -> None:
     """10,000 junk datagrams/s for 10 s at vehicle 1 (real time) while 2 and 3 track."""
     with sitl(3) as s:

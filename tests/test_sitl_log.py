@@ -1,0 +1,51 @@
+"""--log: the SITL writes one MCAP per run (true state at 10 Hz, events, targets, raw frames)."""
+from __future__ import annotations
+
+import math
+import os
+import time
+
+import numpy as np
+import pytest
+from pymavlink import mavutil
+
+from test_sitl_util import command, connect, latest, sitl
+
+M = mavutil.mavlink
+reader = pytest.importorskip("logs.reader")
+
+
+def test_log_holds_state_events_targets_and_frames(tmp_path) -> None:
+    path = str(tmp_path / "run.mcap")
+    with sitl(2, "--speed", "4", "--log", path, "--seed", "3") as s:
+        m = connect(s.remote(0))
+        assert command(m, M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED
+        assert command(m, M.MAV_CMD_NAV_TAKEOFF, *([math.nan] * 7)) == M.MAV_RESULT_ACCEPTED
+        utm = m.mav.utm_global_position_encode(
+            time=0, uas_id=bytes(18), lat=473977420, lon=85455940, alt=490000, relative_alt=0,
+            vx=0, vy=0, vz=0, h_acc=0, v_acc=0, vel_acc=0, next_lat=473978420, next_lon=85455940,
+            next_alt=498000, update_rate=20, flight_state=3, flags=0)
+        m.write(utm.pack(m.mav))
+        t0 = time.monotonic()
+        while latest(m, "LOCAL_POSITION_NED").z > -2.0:
+            assert time.monotonic() - t0 < 10
+        time.sleep(0.5)
+        s.stop()
+    assert os.path.getsize(path) > 0
+    run = reader.read_run(path)
+    assert run.n_vehicles == 2 and not run.truncated and run.summary is not None
+    dt = np.diff(run.times_s)
+    assert np.allclose(dt, 0.1, atol=1e-6)
+    assert run.pos_ned_m[-1, 0, 2] < -2.0 and run.pos_ned_m[-1, 1, 2] == 0.0   # true state
+    kinds = {e["kind"] for e in run.events if e["vehicle"] == 0}
+    assert {"arming", "takeoff", "mode"} <= kinds
+    cfg = run.config
+    for key in ("home", "flavour", "n", "seed", "clock", "radio_params", "vehicle_params"):
+        assert key in cfg, key
+    assert cfg["seed"] == 3 and cfg["flavour"] == "px4"
+    nxt = run.tgt_next_ned_m[-1, 0]
+    assert abs(nxt[0] - 11.1) < 0.2 and abs(nxt[2] + 10.0) < 0.1      # 1e-3 deg north, 498 m
+    from mcap.reader import make_reader
+    with open(path, "rb") as fh:
+        topics = {ch.topic for ch in make_reader(fh).get_summary().channels.values()}
+    assert {"/mavlink/v1/offboard/in", "/mavlink/v1/offboard/out"} <= topics
