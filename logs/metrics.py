@@ -55,6 +55,7 @@ def close_pairs(pos, r, cell, keys) -> tuple:
         y0 = min(y0, pos[i, 1])
         x1 = max(x1, pos[i, 0])
         y1 = max(y1, pos[i, 1])
+    cell = max(cell, max(x1 - x0, y1 - y0) / (2.0 * np.sqrt(n) + 1.0))  # ≤ ~4N cells
     nx = int((x1 - x0) / cell) + 1
     ny = int((y1 - y0) / cell) + 1
     head = -np.ones(nx * ny, dtype=np.int64)
@@ -159,7 +160,8 @@ class MetricsAccumulator:
         self.n, self.v0, self.mfp, self.r_coll = n, v0_m_s, mfp_m, r_coll_m
         self.t_start = t0_s + transient_s - 1e-9
         self._prev = np.empty(0, dtype=np.int64)
-        self._psi_sum = self._veff_sum = 0.0
+        self._close_sum = 0                    # exact, so chunking cannot change results
+        self._veff_parts: list[float] = []     # per-sample means, summed with fsum
         self._samples = self._collisions = 0
         self._dmin = math.inf
         self._t_first = self._t_last = math.nan
@@ -180,8 +182,8 @@ class MetricsAccumulator:
             return
         veff = effective_velocity(pos[w], np.asarray(vel_ned_m_s)[w],
                                   np.asarray(tgt_last_ned_m)[w], np.asarray(tgt_next_ned_m)[w])
-        self._psi_sum += float(close[w].sum()) / (self.n * (self.n - 1) / 2.0)  # eq. 13
-        self._veff_sum += float(veff.mean(axis=1).sum())
+        self._close_sum += int(close[w].sum())
+        self._veff_parts.extend(veff.mean(axis=1).tolist())
         self._collisions += int(new[w].sum())
         self._dmin = min(self._dmin, float(dmin[w].min()))
         if self._samples == 0:
@@ -192,8 +194,8 @@ class MetricsAccumulator:
     def result(self) -> Metrics:
         if self._samples == 0:
             raise ValueError("run too short: no samples after the transient")
-        risk = self._psi_sum / self._samples
-        veff = self._veff_sum / self._samples
+        risk = self._close_sum / (self.n * (self.n - 1) / 2.0) / self._samples   # eq. 13
+        veff = math.fsum(self._veff_parts) / self._samples
         return Metrics(v_eff=veff, collision_risk=risk, collisions=self._collisions,
                        flux=veff / self.mfp, fitness=fitness(risk, veff, self.v0),
                        min_separation=self._dmin, mfp=float(self.mfp), n=self.n,

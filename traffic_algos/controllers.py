@@ -61,25 +61,20 @@ def fifo_encounter(xi, vi, xj, vj, r_fifo, tau_fifo):
     """
     a = vi[0] * vi[0] + vi[1] * vi[1] + vi[2] * vi[2]
     c = vj[0] * vj[0] + vj[1] * vj[1] + vj[2] * vj[2]
-    if a <= 0.0 or c <= 0.0:
-        return False, 0.0, 0.0, 0.0, 0.0, 0.0
     b = vi[0] * vj[0] + vi[1] * vj[1] + vi[2] * vj[2]
-    cx = vi[1] * vj[2] - vi[2] * vj[1]
-    cy = vi[2] * vj[0] - vi[0] * vj[2]
-    cz = vi[0] * vj[1] - vi[1] * vj[0]
-    sin_a = math.sqrt(cx * cx + cy * cy + cz * cz) / math.sqrt(a * c)
-    if sin_a < PARALLEL_SIN:
+    denom = a * c - b * b                     # = |v_i × v_j|²
+    if a <= 0.0 or c <= 0.0 or denom < PARALLEL_SIN * PARALLEL_SIN * a * c:
         return False, 0.0, 0.0, 0.0, 0.0, 0.0
     w0 = xi[0] - xj[0]
     w1 = xi[1] - xj[1]
     w2 = xi[2] - xj[2]
     dd = vi[0] * w0 + vi[1] * w1 + vi[2] * w2
     e = vj[0] * w0 + vj[1] * w1 + vj[2] * w2
-    denom = a * c - b * b
     s = (b * e - c * dd) / denom
     t = (a * e - b * dd) / denom
     if s < 0.0 or t < 0.0 or s > tau_fifo or t > tau_fifo:
         return False, 0.0, 0.0, 0.0, 0.0, 0.0
+    sin_a = math.sqrt(denom / (a * c))
     g0 = w0 + s * vi[0] - t * vj[0]
     g1 = w1 + s * vi[1] - t * vj[1]
     g2 = w2 + s * vi[2] - t * vj[2]

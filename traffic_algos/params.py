@@ -26,16 +26,19 @@ def _p(default: float, lo: float, hi: float, unit: str, evolve: bool = True) -> 
 
 @dataclass(frozen=True)
 class AlgoParams:
-    """Parameters shared by CV and FIFO (paper eqs. 1–4 and the target term)."""
+    """Parameters shared by CV and FIFO (paper eqs. 1–4 and the target term).
+
+    Defaults are hand-tuned (fast path, N = 100, 2D RANDOM, MFP = 25 m, t_del = 1 s) to
+    fly the paper's conditions with a few collisions per run, until evolved sets ship."""
 
     algo: ClassVar[str] = ""
     v0_m_s: float = _p(4.0, 0.1, 20.0, "m/s", evolve=False)
-    v_rep_m_s: float = _p(0.6, 0.0, 10.0, "m/s")
-    r0_m: float = _p(25.0, 0.0, 80.0, "m")
-    gamma_rep_m: float = _p(20.0, 0.1, 80.0, "m")
+    v_rep_m_s: float = _p(8.0, 0.0, 16.0, "m/s")
+    r0_m: float = _p(30.0, 0.0, 80.0, "m")
+    gamma_rep_m: float = _p(30.0, 0.1, 80.0, "m")
     v_rep_max_m_s: float = _p(8.0, 0.0, 16.0, "m/s")
-    c_frict: float = _p(0.05, 0.0, 1.0, "1")
-    d_frict_m: float = _p(-5.0, -40.0, 40.0, "m")
+    c_frict: float = _p(0.3, 0.0, 1.0, "1")
+    d_frict_m: float = _p(-10.0, -40.0, 40.0, "m")
     gamma_frict_m: float = _p(10.0, 0.1, 80.0, "m")
     alpha_frict: float = _p(0.0, 0.0, 2.0, "1")
     v_frict_max_m_s: float = _p(2.0, 0.0, 16.0, "m/s")
@@ -99,13 +102,11 @@ class FIFOParams(AlgoParams):
     """First-in-first-out algorithm: shared terms plus braking and the yield rule."""
 
     algo: ClassVar[str] = "fifo"
-    v_rep_m_s: float = _p(0.4, 0.0, 10.0, "m/s")
-    r0_m: float = _p(22.0, 0.0, 80.0, "m")
-    gamma_rep_m: float = _p(16.0, 0.1, 80.0, "m")
+    v_rep_m_s: float = _p(6.0, 0.0, 16.0, "m/s")
     c_frict: float = _p(0.1, 0.0, 1.0, "1")
-    r_fifo_m: float = _p(10.0, 0.0, 80.0, "m")
+    r_fifo_m: float = _p(20.0, 0.0, 80.0, "m")
     tau_fifo_s: float = _p(6.0, 0.0, 30.0, "s")
-    alpha_fifo: float = _p(0.4, 0.0, 1.0, "1")
+    alpha_fifo: float = _p(0.2, 0.0, 1.0, "1")
     a_pref_m_s2: float = _p(2.0, 0.1, 10.0, "m/s²")
     p_brake_1_s: float = _p(0.5, 0.01, 5.0, "1/s", evolve=False)
 

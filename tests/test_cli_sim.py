@@ -1,0 +1,54 @@
+"""`uavtraffic sim` as a user runs it: JSON keys, table, and bad input → one line, exit 2."""
+import json
+import subprocess
+import sys
+
+import pytest
+
+from traffic_algos.params import default_params
+
+KEYS = {"v_eff", "collision_risk", "collisions", "flux", "fitness", "min_separation", "mfp",
+        "sim_s", "wall_s"}
+
+
+def uav(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "uavtraffic", *args], capture_output=True,
+                          text=True, timeout=300)
+
+
+def test_json_output_has_the_contract_keys():
+    r = uav("sim", "--n", "20", "--duration", "60", "--seed", "2", "--json", "--algo", "fifo")
+    assert r.returncode == 0, r.stderr
+    d = json.loads(r.stdout)
+    assert KEYS <= set(d)
+    assert d["sim_s"] == pytest.approx(60.0) and d["mfp"] == 25.0 and d["v_eff"] > 0
+
+
+def test_table_output_and_params_file(tmp_path):
+    f = tmp_path / "cv.json"
+    default_params("cv").save(f)
+    r = uav("sim", "--n", "10", "--duration", "40", "--params", str(f), "--scenario", "star",
+            "--dim", "3")
+    assert r.returncode == 0, r.stderr
+    assert "effective velocity" in r.stdout and "collisions" in r.stdout and "STAR 3D" in r.stdout
+
+
+@pytest.mark.parametrize("args, needle", [
+    (["--n", "-3"], "--n"), (["--scenario", "spiral"], "--scenario"), (["--mfp", "0"], "--mfp"),
+    (["--algo", "ant"], "--algo"), (["--duration", "nan"], "--duration"), (["--t-del", "-1"], "--t-del"),
+    (["--params", "/nonexistent.json"], "cannot read"), (["--n", "5000", "--mfp", "0.01"], "cannot place"),
+])
+def test_nonsense_gets_one_line_and_exit_2(args, needle):
+    r = uav("sim", *args)
+    assert r.returncode == 2
+    assert r.stderr.count("\n") == 1 and needle in r.stderr
+    assert "Traceback" not in r.stderr
+
+
+def test_out_of_range_param_file(tmp_path):
+    d = default_params("fifo").to_dict()
+    d["alpha_fifo"] = 3.0
+    f = tmp_path / "p.json"
+    f.write_text(json.dumps(d))
+    r = uav("sim", "--algo", "fifo", "--params", str(f))
+    assert r.returncode == 2 and "alpha_fifo" in r.stderr and r.stderr.count("\n") == 1

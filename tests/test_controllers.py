@@ -1,0 +1,91 @@
+"""CV and FIFO controllers: CV speed, FIFO impact-zone geometry and who yields."""
+import math
+
+import numpy as np
+import pytest
+
+from traffic_algos.controllers import desired_velocity, fifo_encounter
+from traffic_algos.params import CVParams, FIFOParams
+
+
+def test_cv_keeps_preferred_speed():
+    rng = np.random.default_rng(3)
+    p = CVParams()
+    for _ in range(200):
+        nb_pos = rng.uniform(-40, 40, (5, 3))
+        nb_vel = rng.uniform(-4, 4, (5, 3))
+        v = desired_velocity(p, rng.uniform(-5, 5, 3), rng.uniform(-4, 4, 3),
+                             rng.uniform(-100, 100, 3), nb_pos, nb_vel)
+        assert np.linalg.norm(v) == pytest.approx(p.v0_m_s)
+
+
+def test_cv_without_neighbours_heads_to_target():
+    v = desired_velocity(CVParams(), [0, 0, -20], [0, 0, 0], [30, 40, -20], np.zeros((0, 3)), np.zeros((0, 3)))
+    np.testing.assert_allclose(v, [2.4, 3.2, 0.0])
+
+
+def test_fifo_target_term_is_braked():
+    p = FIFOParams()
+    far = desired_velocity(p, [0, 0, 0], [0, 0, 0], [100, 0, 0], np.zeros((0, 3)), np.zeros((0, 3)))
+    near = desired_velocity(p, [0, 0, 0], [0, 0, 0], [2, 0, 0], np.zeros((0, 3)), np.zeros((0, 3)))
+    np.testing.assert_allclose(far, [p.v0_m_s, 0, 0])
+    np.testing.assert_allclose(near, [2 * p.p_brake_1_s, 0, 0])   # D = x·p below crossover
+
+
+def test_crossing_2d_geometry():
+    # i heads east from (-20, 0); j heads north from (0, -10): lines meet at the origin.
+    ok, tin_i, tout_i, tin_j, tout_j, d = fifo_encounter(
+        np.array([0.0, -20.0, 0.0]), np.array([0.0, 4.0, 0.0]),
+        np.array([-10.0, 0.0, 0.0]), np.array([4.0, 0.0, 0.0]), 8.0, 30.0)
+    assert ok and d == pytest.approx(0.0)
+    # sin α = 1 → r_zone = 8 m → ±2 s around the arrival times 5 s and 2.5 s
+    assert (tin_i, tout_i, tin_j, tout_j) == pytest.approx((3.0, 7.0, 0.5, 4.5))
+
+
+def test_later_agent_yields_earlier_does_not():
+    p = FIFOParams(r_fifo_m=8.0, tau_fifo_s=30.0, alpha_fifo=0.25, v_rep_m_s=0.0, c_frict=0.0)
+    i_pos, i_vel = np.array([0.0, -20.0, 0.0]), np.array([0.0, 4.0, 0.0])
+    j_pos, j_vel = np.array([-10.0, 0.0, 0.0]), np.array([4.0, 0.0, 0.0])
+    vi = desired_velocity(p, i_pos, i_vel, [0, 100, 0], [j_pos], [j_vel])
+    vj = desired_velocity(p, j_pos, j_vel, [100, 0, 0], [i_pos], [i_vel])
+    assert np.linalg.norm(vi) == pytest.approx(0.25 * p.v0_m_s)   # i arrives second: yields
+    assert np.linalg.norm(vj) == pytest.approx(p.v0_m_s)          # j arrives first
+
+
+def test_head_on_and_parallel_are_excluded():
+    x = np.array([0.0, 0.0, 0.0])
+    for vj in ([-4.0, 0.0, 0.0], [4.0, 0.0, 0.0], [8.0, 0.0, 0.0]):   # head-on, parallel
+        ok = fifo_encounter(x, np.array([4.0, 0.0, 0.0]), np.array([50.0, 0.0, 0.0]),
+                            np.array(vj), 8.0, 30.0)[0]
+        assert not ok
+
+
+def test_closest_points_beyond_horizon_are_ignored():
+    ok = fifo_encounter(np.array([0.0, -200.0, 0.0]), np.array([0.0, 4.0, 0.0]),
+                        np.array([-200.0, 0.0, 0.0]), np.array([4.0, 0.0, 0.0]), 8.0, 10.0)[0]
+    assert not ok
+
+
+@pytest.mark.parametrize("dz, inside", [(5.0, True), (12.0, False)])
+def test_skew_lines_3d(dz, inside):
+    # i along +y at z=0, j along +x at altitude offset dz: skew lines, distance dz.
+    ok, tin_i, tout_i, tin_j, tout_j, d = fifo_encounter(
+        np.array([0.0, -20.0, 0.0]), np.array([0.0, 4.0, 0.0]),
+        np.array([-10.0, 0.0, dz]), np.array([4.0, 0.0, 0.0]), 8.0, 30.0)
+    assert d == pytest.approx(dz)
+    assert ok is inside
+    if inside:
+        half = math.sqrt(64.0 - dz * dz) / 4.0   # r_zone / |v|, sin α = 1
+        assert (tin_i, tout_i) == pytest.approx((5.0 - half, 5.0 + half))
+        assert (tin_j, tout_j) == pytest.approx((2.5 - half, 2.5 + half))
+
+
+def test_oblique_crossing_zone_grows_with_small_angle():
+    # 30° crossing: r_zone = r_fifo / sin 30° = 2·r_fifo
+    a = math.radians(30)
+    ok, tin_i, tout_i, *_ = fifo_encounter(
+        np.array([-40.0, 0.0, 0.0]), np.array([4.0, 0.0, 0.0]),
+        np.array([-40 * math.cos(a), -40 * math.sin(a), 0.0]),
+        np.array([4 * math.cos(a), 4 * math.sin(a), 0.0]), 5.0, 30.0)
+    assert ok
+    assert (tout_i - tin_i) * 4.0 == pytest.approx(2 * 2 * 5.0)

@@ -1,0 +1,77 @@
+"""The fast path end to end: determinism, limits in flight, and the paper's headline."""
+import numpy as np
+import pytest
+from scipy.stats import mannwhitneyu
+
+from sitl.radio import RadioParams
+from traffic_algos.fastpath import FleetSim, SimConfig, run_sim
+from traffic_algos.params import default_params
+from traffic_algos.scenarios import SCENARIOS, Scenario
+
+
+def _cfg(algo="cv", name="random", dim=2, n=12, seed=3, duration=40.0, **kw) -> SimConfig:
+    mfp = 40.0 if name in ("line", "cross") else 25.0
+    return SimConfig(scenario=Scenario(name, dim=dim, n=n, mfp_m=mfp), params=default_params(algo),
+                     duration_s=duration, seed=seed, transient_s=10.0, **kw)
+
+
+@pytest.mark.parametrize("algo", ["cv", "fifo"])
+@pytest.mark.parametrize("name", SCENARIOS)
+@pytest.mark.parametrize("dim", [2, 3])
+def test_same_seed_same_result(algo, name, dim):
+    a, b = (FleetSim(_cfg(algo, name, dim)) for _ in range(2))
+    sa, sb = a.advance(200), b.advance(200)
+    np.testing.assert_array_equal(sa.pos_ned_m, sb.pos_ned_m)
+    np.testing.assert_array_equal(sa.tgt_next_ned_m, sb.tgt_next_ned_m)
+    c = FleetSim(_cfg(algo, name, dim, seed=4)).advance(200)
+    assert not np.array_equal(sa.pos_ned_m, c.pos_ned_m)
+    if dim == 2:
+        assert np.all(sa.pos_ned_m[..., 2] == sa.pos_ned_m[0, 0, 2])   # altitude held
+    else:
+        assert np.ptp(sa.pos_ned_m[..., 2]) > 1.0
+
+
+def test_run_metrics_are_reproducible_and_chunk_independent():
+    r1 = run_sim(_cfg(duration=60.0), chunk_s=7.0)
+    r2 = run_sim(_cfg(duration=60.0), chunk_s=13.0)
+    assert r1.metrics == r2.metrics
+    assert r1.sim_s == pytest.approx(60.0)
+
+
+def test_agents_reach_targets_and_respect_v_max():
+    sim = FleetSim(_cfg(n=10, duration=120.0))
+    s = sim.advance(600)
+    assert sim.tgt_idx.min() >= 2                      # everyone reached a target
+    assert np.linalg.norm(s.vel_ned_m_s, axis=-1).max() < sim.cfg.vehicle.v_max_m_s + 1.0
+    moved = np.linalg.norm(s.pos_ned_m[-1] - s.pos_ned_m[0], axis=-1)
+    assert moved.min() > 10.0
+
+
+def test_large_fleet_uses_grown_radio_lists():
+    cfg = SimConfig(scenario=Scenario(n=600, mfp_m=8.0), duration_s=4.0, seed=1)
+    sim = FleetSim(cfg)
+    cap0 = sim.idx.shape[1]
+    sim.advance(20)
+    assert sim.done and sim.idx.shape[1] >= cap0
+
+
+def _collisions(algo: str, mfp: float, t_del: float, seeds) -> list[int]:
+    out = []
+    for seed in seeds:
+        cfg = SimConfig(scenario=Scenario(n=100, mfp_m=mfp), params=default_params(algo),
+                        duration_s=300.0, seed=seed, radio=RadioParams(t_del_s=t_del))
+        out.append(run_sim(cfg).metrics.collisions)
+    return out
+
+
+def test_removing_delay_lowers_collisions():
+    """Paper Table II: with 100 agents, RANDOM 2D, t_del 1 s → 0 s cuts collisions."""
+    seeds = range(1, 7)
+    with_delay, without = [], []
+    for algo, mfp in (("cv", 20.0), ("fifo", 25.0)):
+        d1 = _collisions(algo, mfp, 1.0, seeds)
+        d0 = _collisions(algo, mfp, 0.0, seeds)
+        assert np.mean(d0) < np.mean(d1), (algo, d1, d0)
+        with_delay += d1
+        without += d0
+    assert mannwhitneyu(with_delay, without, alternative="greater").pvalue < 0.05

@@ -1,0 +1,105 @@
+"""Metrics on hand-made trajectories with known answers (SPEC §5)."""
+import numpy as np
+import pytest
+
+from logs.metrics import FITNESS_A, MetricsAccumulator, compute_metrics, effective_velocity, fitness
+
+
+def _two_agents(gap_of_t, times):
+    pos = np.zeros((len(times), 2, 3))
+    pos[:, 1, 0] = [gap_of_t(t) for t in times]
+    vel = np.zeros_like(pos)
+    last = np.zeros_like(pos)
+    nxt = np.zeros_like(pos)
+    nxt[:, :, 0] = 100.0
+    return pos, vel, last, nxt
+
+
+def test_collision_risk_and_events():
+    times = np.arange(0, 100, 1.0)
+    # inside r_coll (gap 2 m) during t ∈ [40, 50) and [70, 75): two events, 15 samples
+    gap = lambda t: 2.0 if 40 <= t < 50 or 70 <= t < 75 else 10.0
+    m = compute_metrics(times, *_two_agents(gap, times), v0_m_s=4.0, mfp_m=25.0, transient_s=30.0)
+    assert m.collisions == 2
+    assert m.samples == 70
+    assert m.collision_risk == pytest.approx(15 / 70)      # ψ = 1 for one pair of two
+    assert m.min_separation == pytest.approx(2.0)
+
+
+def test_pair_already_inside_when_window_opens_is_not_an_event():
+    times = np.arange(0, 60, 1.0)
+    gap = lambda t: 1.0 if 25 <= t < 35 else 20.0
+    m = compute_metrics(times, *_two_agents(gap, times), v0_m_s=4.0, mfp_m=25.0, transient_s=30.0)
+    assert m.collisions == 0
+    assert m.collision_risk == pytest.approx(5 / 30)
+
+
+def test_effective_velocity_sign_rule():
+    last = np.array([[0.0, 0, 0]])
+    nxt = np.array([[10.0, 0, 0]])
+    vel = np.array([[3.0, 4.0, 0.0]])
+    assert effective_velocity(np.array([[5.0, 0, 0]]), vel, last, nxt)[0] == pytest.approx(3.0)
+    # overshot the target along the line: the projection counts negative
+    assert effective_velocity(np.array([[12.0, 0, 0]]), vel, last, nxt)[0] == pytest.approx(-3.0)
+    back = np.array([[-2.0, 0, 0]])
+    assert effective_velocity(np.array([[5.0, 0, 0]]), back, last, nxt)[0] == pytest.approx(-2.0)
+
+
+def test_v_eff_flux_fitness_on_straight_flight():
+    times = np.arange(0, 50, 0.1)
+    n = 3
+    pos = np.zeros((len(times), n, 3))
+    pos[:, :, 1] = [0.0, 50.0, 100.0]
+    pos[:, :, 0] = 2.0 * times[:, None]
+    vel = np.zeros_like(pos)
+    vel[:, :, 0] = 2.0
+    last = np.zeros_like(pos)
+    last[:, :, 1] = pos[0, :, 1]
+    nxt = last.copy()
+    nxt[:, :, 0] = 1000.0
+    m = compute_metrics(times, pos, vel, last, nxt, v0_m_s=4.0, mfp_m=20.0, transient_s=10.0)
+    assert m.v_eff == pytest.approx(2.0)
+    assert m.flux == pytest.approx(0.1)
+    assert m.collisions == 0 and m.collision_risk == 0.0
+    assert m.fitness == pytest.approx(0.5)
+    assert m.min_separation == pytest.approx(50.0) or m.min_separation == float("inf")
+
+
+def test_fitness_formula():
+    assert fitness(0.0, 2.0, 4.0) == pytest.approx(0.5)
+    assert fitness(FITNESS_A, 4.0, 4.0) == pytest.approx(0.25)
+    assert fitness(0.0, -1.0, 4.0) == 0.0
+
+
+def test_streaming_equals_batch():
+    rng = np.random.default_rng(0)
+    t_n, n = 400, 30
+    times = np.arange(t_n) * 0.1
+    pos = np.cumsum(rng.normal(0, 1.0, (t_n, n, 3)), axis=0) + rng.uniform(0, 30, (1, n, 3))
+    vel = rng.normal(0, 1, (t_n, n, 3))
+    last = np.zeros((t_n, n, 3))
+    nxt = np.ones((t_n, n, 3)) * 50
+    batch = compute_metrics(times, pos, vel, last, nxt, v0_m_s=4, mfp_m=10, transient_s=5)
+    acc = MetricsAccumulator(n, v0_m_s=4, mfp_m=10, transient_s=5)
+    for a in range(0, t_n, 37):
+        sl = slice(a, a + 37)
+        acc.add(times[sl], pos[sl], vel[sl], last[sl], nxt[sl])
+    assert acc.result() == batch
+    assert batch.collisions > 0
+
+
+def test_grid_pairs_match_brute_force():
+    rng = np.random.default_rng(4)
+    t_n, n = 60, 200
+    times = np.arange(t_n, dtype=float)
+    pos = rng.uniform(0, 60, (t_n, n, 3))
+    pos[..., 2] = 0
+    z = np.zeros_like(pos)
+    m = compute_metrics(times, pos, z, z, z + 1, v0_m_s=4, mfp_m=5, transient_s=0)
+    d = np.linalg.norm(pos[:, :, None] - pos[:, None], axis=-1)
+    iu = np.triu_indices(n, 1)
+    close = (d[:, iu[0], iu[1]] < 3.0)
+    assert m.collision_risk == pytest.approx(close.mean())
+    assert m.min_separation == pytest.approx(d[:, iu[0], iu[1]].min())
+    entered = close[0].sum() + (close[1:] & ~close[:-1]).sum()
+    assert m.collisions == entered

@@ -1,0 +1,107 @@
+"""Scenario geometry and target rules (SPEC §4)."""
+import numpy as np
+import pytest
+
+from traffic_algos.scenarios import (LANE_HALF_WIDTH_M, SCENARIOS, Scenario, TargetSchedule,
+                                     initial_positions)
+
+
+def _inside(sc: Scenario, p: np.ndarray) -> bool:
+    d = np.abs(p - sc.centre_ned_m())
+    return bool(np.all(d[: sc.dim] <= sc.arena_m / 2 + 1e-9) and (sc.dim == 3 or d[2] == 0))
+
+
+def test_arena_and_length():
+    assert Scenario(n=100, mfp_m=25, dim=2).arena_m == pytest.approx(250.0)
+    assert Scenario(n=1000, mfp_m=10, dim=3).arena_m == pytest.approx(100.0)
+    assert Scenario(n=100, mfp_m=25).duration_s(4.0) == pytest.approx(625.0)
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_random_targets_fill_arena(dim):
+    sc = Scenario("random", dim=dim, n=10)
+    s = TargetSchedule(sc, 1)
+    pts = np.array([s.first(0)] + [s.after(0) for _ in range(300)])
+    assert all(_inside(sc, p) for p in pts)
+    spread = pts.std(axis=0)[:dim]
+    assert np.all(spread == pytest.approx(sc.arena_m / np.sqrt(12), rel=0.2))
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_line_alternates_endpoints(dim):
+    sc = Scenario("line", dim=dim, n=10)
+    a, b = sc.line_ends(0)
+    s = TargetSchedule(sc, 3)
+    seq = [s.first(4)] + [s.after(4) for _ in range(5)]
+    for k in range(len(seq) - 1):
+        assert {tuple(seq[k]), tuple(seq[k + 1])} == {tuple(a), tuple(b)}
+    assert np.linalg.norm(b - a) == pytest.approx(sc.arena_m)
+
+
+def test_cross_agents_stay_on_their_line():
+    sc = Scenario("cross", n=10)
+    s = TargetSchedule(sc, 0)
+    for agent in range(4):
+        ends = {tuple(e) for e in sc.line_ends(agent % 2)}
+        seq = [s.first(agent)] + [s.after(agent) for _ in range(4)]
+        assert {tuple(p) for p in seq} == ends
+    a0, b0 = sc.line_ends(0)
+    a1, b1 = sc.line_ends(1)
+    assert abs(np.dot(b0 - a0, b1 - a1)) < 1e-9          # perpendicular, same centre
+    np.testing.assert_allclose((a0 + b0) / 2, (a1 + b1) / 2)
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_star_alternates_centre_and_random(dim):
+    sc = Scenario("star", dim=dim, n=10)
+    s = TargetSchedule(sc, 5)
+    seq = [s.first(1)] + [s.after(1) for _ in range(9)]
+    is_c = [bool(np.allclose(p, sc.centre_ned_m())) for p in seq]
+    assert all(is_c[k] != is_c[k + 1] for k in range(len(seq) - 1))
+    assert all(_inside(sc, p) for p in seq)
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_edge_changes_edge_or_face(dim):
+    sc = Scenario("edge", dim=dim, n=10)
+    s = TargetSchedule(sc, 9)
+    seq = [s.first(2)] + [s.after(2) for _ in range(200)]
+    half = sc.arena_m / 2
+    sides = []
+    for p in seq:
+        d = np.abs(p - sc.centre_ned_m())[:dim]
+        assert np.isclose(d.max(), half) and _inside(sc, p)   # on the boundary
+        sides.append(sc.side_of(p))
+    assert all(sides[k] != sides[k + 1] for k in range(len(sides) - 1))
+    assert set(sides) == set(range(2 * dim))
+
+
+def test_schedules_are_per_agent_and_reproducible():
+    sc = Scenario("random", n=6)
+    full = TargetSchedule(sc, 21)
+    one = TargetSchedule(sc, 21, agents=[3])
+    np.testing.assert_array_equal(full.first(3), one.first(3))
+    np.testing.assert_array_equal(full.after(3), one.after(3))
+
+
+@pytest.mark.parametrize("name", SCENARIOS)
+@pytest.mark.parametrize("dim", [2, 3])
+def test_initial_placement(name, dim):
+    sc = Scenario(name, dim=dim, n=100, mfp_m=25.0 if name not in ("line", "cross") else 55.0)
+    pos = initial_positions(sc, np.random.default_rng(2))
+    d = np.linalg.norm(pos[:, None] - pos[None], axis=-1)
+    np.fill_diagonal(d, np.inf)
+    assert d.min() >= 6.0
+    assert all(_inside(sc, p) for p in pos)
+    if name in ("line", "cross"):
+        sched = TargetSchedule(sc, 0, agents=[])
+        for i, p in enumerate(pos):
+            axis = sched.line_of(i)
+            off = np.delete(p - sc.centre_ned_m(), axis)
+            assert np.linalg.norm(off) <= LANE_HALF_WIDTH_M + 1e-9
+
+
+@pytest.mark.parametrize("kw", [{"name": "spiral"}, {"dim": 4}, {"n": 1}, {"n": -3}, {"mfp_m": 0.0}])
+def test_bad_scenarios(kw):
+    with pytest.raises(ValueError):
+        Scenario(**kw)
