@@ -53,9 +53,6 @@ def register(subparsers) -> None:
     p.add_argument("--home", type=_home, default=DEFAULT_HOME, help="LAT,LON,ALT of the NED origin")
     p.add_argument("--bind", default="127.0.0.1", help="address to bind (default loopback only)")
     p.add_argument("--remote", default="127.0.0.1", help="host the links send to")
-    p.add_argument("--remote-base-port", type=int, default=None,
-                   help="offboard link of vehicle i sends to this port + i (default base-40; "
-                        "needed above 40 vehicles, where P-40+i meets P+i)")
     p.add_argument("--signing-key", type=_key, default=None, help="32-byte MAVLink 2 key (hex)")
     p.add_argument("--log", default=None, help="MCAP log file")
     p.add_argument("--seed", type=int, default=0)
@@ -94,8 +91,7 @@ def build_config(args) -> ServerConfig:
                         gcs_remote=args.gcs_remote, bind=args.bind, remote_host=args.remote,
                         home=args.home, signing_key=args.signing_key, log=args.log,
                         seed=args.seed, spawn_ned_m=spawn, spawn_spacing_m=args.spawn_grid, duration_s=args.duration,
-                        gcs=not args.no_gcs, vehicle=vp, radio=radio,
-                        remote_base_port=getattr(args, "remote_base_port", None))
+                        gcs=not args.no_gcs, vehicle=vp, radio=radio)
 
 
 def open_log(cfg: ServerConfig):

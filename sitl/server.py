@@ -80,7 +80,6 @@ class ServerConfig:
     spawn_spacing_m: float = 5.0
     duration_s: float | None = None
     gcs: bool = True
-    remote_base_port: int | None = None    # offboard remote of vehicle 0 (default P-40)
     vehicle: VehicleParams = field(default_factory=VehicleParams)
     radio: RadioParams = field(default_factory=RadioParams)
 
@@ -107,9 +106,10 @@ class ServerConfig:
 
     def ports(self, i: int) -> dict:
         P = self.base_port
-        rb = P + OFFBOARD_REMOTE_OFFSET if self.remote_base_port is None else self.remote_base_port
+        rb = P + OFFBOARD_REMOTE_OFFSET if self.remote_base is None else self.remote_base
+        gr = P + GCS_REMOTE_OFFSET if self.gcs_remote is None else self.gcs_remote
         return {"offboard_bind": P + i, "offboard_remote": rb + i,
-                "gcs_bind": P + GCS_BIND_OFFSET + i, "gcs_remote": P + GCS_REMOTE_OFFSET}
+                "gcs_bind": P + GCS_BIND_OFFSET + i, "gcs_remote": gr}
 
     def log_config(self) -> dict:
         d = {k: v for k, v in asdict(self).items() if k not in ("signing_key", "spawn_ned_m")}
