@@ -167,6 +167,7 @@ class Link:
         self.frames_in = 0
         self.frames_out = 0
         self.send_errors = 0
+        self.setpoints_sent = 0
         self.closed = False
         self.on_position: Callable[[int], None] | None = None   # called per LOCAL_POSITION_NED
         self._acks: dict[int, int] = {}
@@ -326,6 +327,7 @@ class Link:
         if self._packer is None:
             return
         stamp = self.tel.t_ms if t_ms is None else t_ms
+        self.setpoints_sent += 1
         self.send(self._packer.message(
             wire.SET_POSITION_TARGET_LOCAL_NED, max(stamp, 0), 0.0, 0.0, 0.0, vn, ve, vd,
             0.0, 0.0, 0.0, 0.0, 0.0, TYPE_MASK_VELOCITY, self.target, MAV_COMP_ID_AUTOPILOT1,
@@ -428,9 +430,9 @@ class Link:
             if (self.tel.custom_mode != APM_GUIDED):
                 yield from self.set_mode(APM_GUIDED, what="GUIDED mode")
             return
-        start = self.frames_out
+        start = self.setpoints_sent
         deadline = time.monotonic() + 5.0
-        yield Wait(lambda: self.frames_out - start >= 5, deadline,
+        yield Wait(lambda: self.setpoints_sent - start >= 5, deadline,
                    "offboard: setpoint stream not established (no telemetry?)")
         for attempt in range(3):
             try:

@@ -86,10 +86,10 @@ def run_job(args: argparse.Namespace) -> int:
     # PX4 layout (P-40+i) up to 40 vehicles; beyond, P-40+i would meet the SITL's P+i
     remote = args.base_port + (OFFBOARD_REMOTE_OFFSET if sc.n <= 40 else sc.n)
     py = [sys.executable, "-m", "uavtraffic"]
-    clock = (["--lockstep", "--lockstep-timeout", f"{args.lockstep_timeout:g}"] if lockstep
+    clock = (["--lockstep", "--lockstep-wait-all", "--lockstep-timeout", f"{args.lockstep_timeout:g}"] if lockstep
              else ["--speed", f"{args.speed:g}"])
     sitl_cmd = py + ["sitl", "--n", str(sc.n), "--flavour", args.flavour, *clock,
-                     "--base-port", str(args.base_port), "--remote-base-port", str(remote),
+                     "--base-port", str(args.base_port), "--remote-base", str(remote),
                      "--home", home, "--seed", str(args.seed),
                      "--spawn", str(td / "spawn.json"), "--duration", f"{start_s + duration:.6g}",
                      "--log", log, "--ready-file", str(ready), "--no-gcs", "--quiet",
@@ -133,6 +133,9 @@ def run_job(args: argparse.Namespace) -> int:
         _wait_files([ready], [sitl], args.ready_timeout, "SITL", lambda: interrupted, sitl_err)
         while sitl.poll() is None and not interrupted:
             time.sleep(0.1)
+            if all(p.poll() is not None for p, _ in procs):      # every companion gone
+                raise JobError("all companions exited early: "
+                               + "; ".join(_exit_text(p.returncode) for p, _ in procs))
         if interrupted:
             raise KeyboardInterrupt
         if sitl.returncode != 0:

@@ -188,3 +188,16 @@ def test_companions_exit_when_sitl_dies(tmp_path):
                 p.kill()
     assert comp.returncode == 1
     assert err.count("silent for 1 s") == 2
+
+
+def test_lockstep_run_is_deterministic(tmp_path):
+    """--lockstep-wait-all holds t=0 until every vehicle is under control, so the same seed
+    gives the same run whatever the processes' start-up timing."""
+    outs = []
+    for k in range(2):
+        p = subprocess.run(run_cmd("--seed", "3", port=base_port(), log=tmp_path / f"d{k}.mcap"),
+                           capture_output=True, text=True, timeout=120)
+        assert p.returncode == 0, p.stderr
+        outs.append(json.loads(p.stdout.strip().splitlines()[-1]))
+    for key in ("v_eff", "collision_risk", "collisions", "min_separation", "samples"):
+        assert outs[0][key] == outs[1][key]
