@@ -94,19 +94,28 @@ def test_nan_and_absurd_setpoints_hold_with_statustext() -> None:
         _stream([m], [(2.0, 0.0, 0.0)], 5.0 / SPEED)
         bad = [(math.nan, 0.0, 0.0), (math.inf, 0.0, 0.0), (1e6, 0.0, 0.0)]
         texts = []
-        t0 = time.monotonic()
-        while time.monotonic() - t0 < 8.0 / SPEED:
-            send_velocity(m, *bad[int(time.monotonic() * 10) % 3])
-            st = m.recv_match(type="STATUSTEXT", blocking=False)
-            if st is not None:
-                texts.append(st.text)
-            time.sleep(0.05)
+
+        def send_bad(seconds: float) -> None:
+            t0 = time.monotonic()
+            while time.monotonic() - t0 < seconds:
+                send_velocity(m, *bad[int(time.monotonic() * 20) % 3])
+                st = m.recv_match(type="STATUSTEXT", blocking=False)
+                if st is not None:
+                    texts.append(st.text)
+                time.sleep(0.03)
+        send_bad(0.4 / SPEED)               # < COM_OF_LOSS_T: holding, still in OFFBOARD
+        while m.recv_match(blocking=False) is not None:
+            pass
+        assert m.messages["HEARTBEAT"].custom_mode == 6 << 16
+        send_bad(8.0 / SPEED)               # only bad input for > COM_OF_LOSS_T: failsafe Hold
         a = latest(m, "LOCAL_POSITION_NED")
-        _stream([m], [None], 3.0 / SPEED)
+        send_bad(3.0 / SPEED)
         b = latest(m, "LOCAL_POSITION_NED")
         assert math.hypot(b.x - a.x, b.y - a.y) < 2.0          # holding (flying: ~6 m)
         assert any("setpoint rejected" in t for t in texts), texts
-        assert m.messages["HEARTBEAT"].custom_mode == 6 << 16    # still OFFBOARD
+        assert latest(m, "HEARTBEAT").custom_mode == (4 << 16) | (3 << 24)
+        _px4_reenter = [send_velocity(m, 0.0, 2.0, 0.0) for _ in range(3)]
+        assert command(m, M.MAV_CMD_DO_SET_MODE, 1, 6, 0) == M.MAV_RESULT_ACCEPTED
         _stream([m], [(0.0, 2.0, 0.0)], 4.0 / SPEED)             # valid again: flies on
         assert latest(m, "LOCAL_POSITION_NED").vy > 0.5
         summary = s.stop()
