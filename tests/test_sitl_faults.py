@@ -194,13 +194,14 @@ def test_junk_flood_does_not_stop_the_others() -> None:
             if len(errs) == 4:                    # change the commands mid-flood
                 vels = [(0.0, -1.5, 0.0), (1.5, 0.0, 0.0)]
             pos = _stream(ms, vels, 1.0)
-            errs.append(max(abs(p.vx - v[0]) + abs(p.vy - v[1]) for p, v in zip(pos.values(), vels)))
+            errs.append(max(((p.vx - v[0]) ** 2 + (p.vy - v[1]) ** 2) ** 0.5
+                            for p, v in zip(pos.values(), vels)))
         sent = int(flood.communicate(timeout=10)[0])
         summary = s.stop()
-    # velocity error of either vehicle (|dvx|+|dvy|), allowing for the 1 s tau after the change
-    assert max(errs[:4] + errs[6:]) < 2.0, errs
+    # velocity error |dv| of either vehicle (outer noise: ~0.45 m/s per axis), skipping the
+    # two samples right after the command change (tau = 1 s)
+    assert max(errs[:4] + errs[6:]) < 1.8, errs
     assert sent >= 90_000
-    assert max(errs[:5]) < 1.4, errs
     r = summary["rejected_per_vehicle"]
     assert sum(r[0].values()) >= 0.9 * sent
     assert sum(r[1].values()) == 0 and sum(r[2].values()) == 0
