@@ -576,6 +576,7 @@ class SitlServer:
         cfg = self.cfg
         if not self.links:
             self.open()
+        self._warm_up()
         if ready is not None:
             ready()
         self._send_telemetry()
@@ -612,6 +613,16 @@ class SitlServer:
                 break
             self.advance()
         return self.summary()
+
+    def _warm_up(self) -> None:
+        """Load/compile the numba kernels before the clock starts (no state changes)."""
+        vp = self.cfg.vehicle
+        z = np.zeros((1, 3))
+        advance_world(z.copy(), z.copy(), z.copy(), z.copy(), z.copy(), np.zeros(1, np.bool_),
+                      vp.v_max_m_s, vp.a_max_m_s2, vp.tau_s, vp.dt_s, self.outer_std, 1,
+                      np.random.default_rng(0))
+        gps_step_inplace(z.copy(), z.copy(), vp.sigma_gps(), 1.0 / vp.f_s_hz,
+                         np.random.default_rng(0))
 
     def _hold_until_all_controlled(self) -> None:
         """Hold tick 0 until every vehicle is under control (telemetry re-sent every 0.5 s
