@@ -41,10 +41,11 @@ class Metrics:
 
 
 @numba.njit(cache=True)
-def close_pairs(pos, r, cell, keys) -> tuple:
+def close_pairs(pos, r, cell, keys, head, nxt, cid) -> tuple:
     """Pairs closer than r (keys i*N+j, i<j, written sorted into ``keys``) and the
     minimum distance among pairs within one grid ``cell`` (≥ r) of each other (inf if none).
-    Returns (count, min_dist)."""
+    ``head`` (≥ (2√N+2)² ints), ``nxt`` and ``cid`` (N ints) are scratch.
+    Returns (count, min_dist); count > len(keys) means keys overflowed."""
     n = pos.shape[0]
     x0 = np.inf
     y0 = np.inf
@@ -58,9 +59,7 @@ def close_pairs(pos, r, cell, keys) -> tuple:
     cell = max(cell, max(x1 - x0, y1 - y0) / (2.0 * np.sqrt(n) + 1.0))  # ≤ ~4N cells
     nx = int((x1 - x0) / cell) + 1
     ny = int((y1 - y0) / cell) + 1
-    head = -np.ones(nx * ny, dtype=np.int64)
-    nxt = np.empty(n, dtype=np.int64)
-    cid = np.empty(n, dtype=np.int64)
+    head[: nx * ny] = -1
     for i in range(n):
         c = int((pos[i, 0] - x0) / cell) * ny + int((pos[i, 1] - y0) / cell)
         cid[i] = c
@@ -89,7 +88,8 @@ def close_pairs(pos, r, cell, keys) -> tuple:
                             m += 1
                     j = nxt[j]
     cnt = min(m, keys.shape[0])
-    keys[:cnt] = np.sort(keys[:cnt])
+    if cnt > 1:
+        keys[:cnt] = np.sort(keys[:cnt])
     return m, math.sqrt(dmin2)
 
 
@@ -103,25 +103,27 @@ def _collision_series(pos_t, r_coll, cell, prev):
     close = np.zeros(t_n, dtype=np.int64)
     new = np.zeros(t_n, dtype=np.int64)
     dmin = np.full(t_n, np.inf)
-    cap = 4 * n + 16
+    side = int(2.0 * np.sqrt(n) + 3.0)
+    head = np.empty(side * side, dtype=np.int64)
+    nxt = np.empty(n, dtype=np.int64)
+    cid = np.empty(n, dtype=np.int64)
+    keys = np.empty(4 * n + 16, dtype=np.int64)
     for t in range(t_n):
-        keys = np.empty(cap, dtype=np.int64)
-        m, dm = close_pairs(pos_t[t], r_coll, cell, keys)
-        while m > cap:
-            cap = 2 * m
-            keys = np.empty(cap, dtype=np.int64)
-            m, dm = close_pairs(pos_t[t], r_coll, cell, keys)
-        cur = keys[:m].copy()
+        m, dm = close_pairs(pos_t[t], r_coll, cell, keys, head, nxt, cid)
+        while m > keys.shape[0]:
+            keys = np.empty(2 * m, dtype=np.int64)
+            m, dm = close_pairs(pos_t[t], r_coll, cell, keys, head, nxt, cid)
         close[t] = m
         dmin[t] = dm
         hits = 0
         if prev.shape[0] > 0 and m > 0:
-            loc = np.searchsorted(prev, cur)
             for q in range(m):
-                if loc[q] < prev.shape[0] and prev[loc[q]] == cur[q]:
+                loc = np.searchsorted(prev, keys[q])
+                if loc < prev.shape[0] and prev[loc] == keys[q]:
                     hits += 1
         new[t] = m - hits
-        prev = cur
+        if m > 0 or prev.shape[0] > 0:
+            prev = keys[:m].copy()
     return close, new, dmin, prev
 
 

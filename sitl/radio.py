@@ -177,7 +177,7 @@ class RadioRing:
         self.valid[s] = True
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def gather_neighbours(i, tick, delay, timeout, snap, ptr, idx, valid, stamp, stamp_val,
                       nb_pos, nb_vel, nb_tgt) -> int:
     """Receiver i's neighbour table at ``tick``: newest delivered packet per sender.

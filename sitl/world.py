@@ -100,17 +100,6 @@ class FleetState:
         return self.vel_ned_m_s + self.gps_err_vel_m_s
 
 
-@numba.njit(cache=True, inline="always")
-def clamp_norm(v: np.ndarray, limit: float) -> None:
-    """Scale the 3-vector ``v`` in place so that |v| <= limit."""
-    n2 = v[0] * v[0] + v[1] * v[1] + v[2] * v[2]
-    if n2 > limit * limit:
-        s = limit / np.sqrt(n2)
-        v[0] *= s
-        v[1] *= s
-        v[2] *= s
-
-
 @numba.njit(cache=True)
 def vehicle_step_inplace(pos, vel, gps_err_vel, vel_sp, active, v_max, a_max, tau, dt,
                          outer_std, rng) -> None:
@@ -118,24 +107,38 @@ def vehicle_step_inplace(pos, vel, gps_err_vel, vel_sp, active, v_max, a_max, ta
 
     ``vel_sp`` is clamped to v_max before use; the tracking change is capped at a_max·dt;
     ``outer_std`` is sqrt(2·sigma_outer·dt) per axis.  Inactive vehicles do not move.
+    Scalar code, no allocation: this is the innermost loop of every simulation.
     """
-    dv = np.empty(3)
-    sp = np.empty(3)
-    dv_max = a_max * dt
+    dv_max2 = (a_max * dt) ** 2
+    gain = dt / tau
+    o0, o1, o2 = outer_std[0], outer_std[1], outer_std[2]
     for i in range(pos.shape[0]):
         if not active[i]:
             continue
-        for k in range(3):
-            pos[i, k] += vel[i, k] * dt
-            sp[k] = vel_sp[i, k]
-        clamp_norm(sp, v_max)
-        for k in range(3):
-            dv[k] = (dt / tau) * (sp[k] - (vel[i, k] + gps_err_vel[i, k]))
-        clamp_norm(dv, dv_max)
-        for k in range(3):
-            vel[i, k] += dv[k]
-            if outer_std[k] > 0.0:
-                vel[i, k] += outer_std[k] * rng.standard_normal()
+        pos[i, 0] += vel[i, 0] * dt
+        pos[i, 1] += vel[i, 1] * dt
+        pos[i, 2] += vel[i, 2] * dt
+        s0, s1, s2 = vel_sp[i, 0], vel_sp[i, 1], vel_sp[i, 2]
+        n2 = s0 * s0 + s1 * s1 + s2 * s2
+        if n2 > v_max * v_max:
+            k = v_max / np.sqrt(n2)
+            s0, s1, s2 = s0 * k, s1 * k, s2 * k
+        d0 = gain * (s0 - (vel[i, 0] + gps_err_vel[i, 0]))
+        d1 = gain * (s1 - (vel[i, 1] + gps_err_vel[i, 1]))
+        d2 = gain * (s2 - (vel[i, 2] + gps_err_vel[i, 2]))
+        n2 = d0 * d0 + d1 * d1 + d2 * d2
+        if n2 > dv_max2:
+            k = np.sqrt(dv_max2 / n2)
+            d0, d1, d2 = d0 * k, d1 * k, d2 * k
+        vel[i, 0] += d0
+        vel[i, 1] += d1
+        vel[i, 2] += d2
+        if o0 > 0.0:
+            vel[i, 0] += o0 * rng.standard_normal()
+        if o1 > 0.0:
+            vel[i, 1] += o1 * rng.standard_normal()
+        if o2 > 0.0:
+            vel[i, 2] += o2 * rng.standard_normal()
 
 
 @numba.njit(cache=True)

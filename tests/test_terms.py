@@ -38,10 +38,9 @@ def test_cap_norm_scales_long_vectors_only():
 def test_repulsion_two_neighbours_and_cap():
     pos = np.zeros(3)
     nb = np.array([[5.0, 0.0, 0.0], [0.0, 8.0, 0.0], [50.0, 0.0, 0.0]])
-    out = np.zeros(3)
-    repulsion(pos, nb, 3, 2.0, 10.0, 4.0, 100.0, out)   # S(5)=1, S(8)=0.5, S(50)=0
+    out = repulsion(pos, nb, 3, 2.0, 10.0, 4.0, 100.0)   # S(5)=1, S(8)=0.5, S(50)=0
     np.testing.assert_allclose(out, [-2.0, -1.0, 0.0])
-    repulsion(pos, nb, 3, 2.0, 10.0, 4.0, 1.0, out)
+    out = repulsion(pos, nb, 3, 2.0, 10.0, 4.0, 1.0)
     np.testing.assert_allclose(out, np.array([-2.0, -1.0, 0.0]) / math.sqrt(5.0))
 
 
@@ -50,9 +49,8 @@ def test_friction_aligns_with_velocity_difference():
     vel = np.array([1.0, 0.0, 0.0])
     nb_pos = np.array([[3.0, 0.0, 0.0]])
     nb_vel = np.array([[1.0, 2.0, 0.0]])
-    out = np.zeros(3)
     # range r0+d = 10, gamma 4: S(3)=1; alpha=1, v_ref=1: |dv|=2 → 0.5·1·2·(0,2,0)
-    friction(pos, vel, nb_pos, nb_vel, 1, 0.5, 10.0, 4.0, 1.0, 1.0, 100.0, out)
+    out = friction(pos, vel, nb_pos, nb_vel, 1, 0.5, 10.0, 4.0, 1.0, 1.0, 100.0)
     np.testing.assert_allclose(out, [0.0, 2.0, 0.0])
-    friction(pos, vel, nb_pos, nb_vel, 1, 0.5, 10.0, 4.0, 0.0, 1.0, 100.0, out)  # viscous
+    out = friction(pos, vel, nb_pos, nb_vel, 1, 0.5, 10.0, 4.0, 0.0, 1.0, 100.0)  # viscous
     np.testing.assert_allclose(out, [0.0, 1.0, 0.0])

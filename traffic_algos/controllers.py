@@ -23,35 +23,70 @@ PARALLEL_SIN = 1e-6  # sin α below this counts as parallel (excluded from FIFO)
 
 
 @numba.njit(cache=True)
-def _interaction(prm, pos, vel, nb_pos, nb_vel, n_nb, out) -> None:
-    """v_rep + v_frict (both capped) into ``out``."""
-    rep = np.empty(3)
-    fr = np.empty(3)
-    repulsion(pos, nb_pos, n_nb, prm[IDX_V_REP], prm[IDX_R0], prm[IDX_GAMMA_REP],
-              prm[IDX_V_REP_MAX], rep)
-    friction(pos, vel, nb_pos, nb_vel, n_nb, prm[IDX_C_FRICT], prm[IDX_R0] + prm[IDX_D_FRICT],
-             prm[IDX_GAMMA_FRICT], prm[IDX_ALPHA_FRICT], prm[IDX_V_REF], prm[IDX_V_FRICT_MAX], fr)
-    for k in range(3):
-        out[k] = rep[k] + fr[k]
+def _interaction(prm, pos, vel, nb_pos, nb_vel, n_nb) -> tuple:
+    """v_rep + v_frict (each capped), as (x, y, z)."""
+    r0, r1, r2 = repulsion(pos, nb_pos, n_nb, prm[IDX_V_REP], prm[IDX_R0], prm[IDX_GAMMA_REP],
+                           prm[IDX_V_REP_MAX])
+    f0, f1, f2 = friction(pos, vel, nb_pos, nb_vel, n_nb, prm[IDX_C_FRICT],
+                          prm[IDX_R0] + prm[IDX_D_FRICT], prm[IDX_GAMMA_FRICT],
+                          prm[IDX_ALPHA_FRICT], prm[IDX_V_REF], prm[IDX_V_FRICT_MAX])
+    return r0 + f0, r1 + f1, r2 + f2
 
 
 @numba.njit(cache=True)
 def cv_control(prm, pos, vel, target, nb_pos, nb_vel, n_nb, out) -> None:
     """CV (eq. 7): v0 · unit(v_rep + v_frict + v0·unit(x_t − x)); zero if they cancel."""
     v0 = prm[IDX_V0]
-    _interaction(prm, pos, vel, nb_pos, nb_vel, n_nb, out)
-    tdir = np.empty(3)
-    target_direction(pos, target, tdir)
-    for k in range(3):
-        out[k] += v0 * tdir[k]
-    n = math.sqrt(out[0] * out[0] + out[1] * out[1] + out[2] * out[2])
-    if n > 0.0:
-        for k in range(3):
-            out[k] *= v0 / n
+    x, y, z = _interaction(prm, pos, vel, nb_pos, nb_vel, n_nb)
+    _, t0, t1, t2 = target_direction(pos, target)
+    x += v0 * t0
+    y += v0 * t1
+    z += v0 * t2
+    n = math.sqrt(x * x + y * y + z * z)
+    s = v0 / n if n > 0.0 else 0.0
+    out[0] = x * s
+    out[1] = y * s
+    out[2] = z * s
 
 
 @numba.njit(cache=True)
-def fifo_encounter(xi, vi, xj, vj, r_fifo, tau_fifo):
+def _encounter(x0, x1, x2, v0, v1, v2, y0, y1, y2, u0, u1, u2, r_fifo, tau_fifo):
+    """FIFO geometry of agent i (x, v) against j (y, u); see :func:`fifo_encounter`.
+
+    Scalars only (array arguments would cost reference counting per call) and s, t are
+    tested undivided: this runs for every neighbour of every agent."""
+    nothing = (False, 0.0, 0.0, 0.0, 0.0, 0.0)
+    a = v0 * v0 + v1 * v1 + v2 * v2
+    c = u0 * u0 + u1 * u1 + u2 * u2
+    b = v0 * u0 + v1 * u1 + v2 * u2
+    denom = a * c - b * b                     # = |v_i × v_j|²
+    if a <= 0.0 or c <= 0.0 or denom < PARALLEL_SIN * PARALLEL_SIN * a * c:
+        return nothing
+    w0 = x0 - y0
+    w1 = x1 - y1
+    w2 = x2 - y2
+    dd = v0 * w0 + v1 * w1 + v2 * w2
+    e = u0 * w0 + u1 * w1 + u2 * w2
+    s_num = b * e - c * dd                    # s = s_num/denom, t = t_num/denom
+    t_num = a * e - b * dd
+    lim = tau_fifo * denom
+    if s_num < 0.0 or t_num < 0.0 or s_num > lim or t_num > lim:
+        return nothing
+    s = s_num / denom
+    t = t_num / denom
+    g0 = w0 + s * v0 - t * u0
+    g1 = w1 + s * v1 - t * u1
+    g2 = w2 + s * v2 - t * u2
+    d2 = g0 * g0 + g1 * g1 + g2 * g2
+    if d2 > r_fifo * r_fifo:
+        return (False, 0.0, 0.0, 0.0, 0.0, math.sqrt(d2))
+    r_zone = math.sqrt((r_fifo * r_fifo - d2) * a * c / denom)   # sqrt(r² − d²)/sin α
+    hi = r_zone / math.sqrt(a)
+    hj = r_zone / math.sqrt(c)
+    return (True, s - hi, s + hi, t - hj, t + hj, math.sqrt(d2))
+
+
+def fifo_encounter(xi, vi, xj, vj, r_fifo: float, tau_fifo: float) -> tuple:
     """FIFO geometry of one pair: (valid, τ_in_i, τ_out_i, τ_in_j, τ_out_j, d_ij).
 
     Closest points of the two extrapolated lines (the intersection in 2D), reached at
@@ -59,40 +94,19 @@ def fifo_encounter(xi, vi, xj, vj, r_fifo, tau_fifo):
     both closest points lie ahead within τ_fifo.  The impact zone has radius
     r_zone = sqrt(r_fifo² − d²)/sin α along each trajectory.
     """
-    a = vi[0] * vi[0] + vi[1] * vi[1] + vi[2] * vi[2]
-    c = vj[0] * vj[0] + vj[1] * vj[1] + vj[2] * vj[2]
-    b = vi[0] * vj[0] + vi[1] * vj[1] + vi[2] * vj[2]
-    denom = a * c - b * b                     # = |v_i × v_j|²
-    if a <= 0.0 or c <= 0.0 or denom < PARALLEL_SIN * PARALLEL_SIN * a * c:
-        return False, 0.0, 0.0, 0.0, 0.0, 0.0
-    w0 = xi[0] - xj[0]
-    w1 = xi[1] - xj[1]
-    w2 = xi[2] - xj[2]
-    dd = vi[0] * w0 + vi[1] * w1 + vi[2] * w2
-    e = vj[0] * w0 + vj[1] * w1 + vj[2] * w2
-    s = (b * e - c * dd) / denom
-    t = (a * e - b * dd) / denom
-    if s < 0.0 or t < 0.0 or s > tau_fifo or t > tau_fifo:
-        return False, 0.0, 0.0, 0.0, 0.0, 0.0
-    sin_a = math.sqrt(denom / (a * c))
-    g0 = w0 + s * vi[0] - t * vj[0]
-    g1 = w1 + s * vi[1] - t * vj[1]
-    g2 = w2 + s * vi[2] - t * vj[2]
-    d = math.sqrt(g0 * g0 + g1 * g1 + g2 * g2)
-    if d > r_fifo:
-        return False, 0.0, 0.0, 0.0, 0.0, d
-    r_zone = math.sqrt(r_fifo * r_fifo - d * d) / sin_a
-    hi = r_zone / math.sqrt(a)
-    hj = r_zone / math.sqrt(c)
-    return True, s - hi, s + hi, t - hj, t + hj, d
+    args = [float(x) for vec in (xi, vi, xj, vj) for x in vec]
+    return _encounter(*args, float(r_fifo), float(tau_fifo))
 
 
 @numba.njit(cache=True)
 def fifo_yields(prm, pos, vel, nb_pos, nb_vel, n_nb) -> bool:
     """True if some neighbour j is in the impact zone first: τ_in_i ∈ [τ_in_j, τ_out_j]."""
+    r_fifo = prm[IDX_R_FIFO]
+    tau = prm[IDX_TAU_FIFO]
     for j in range(n_nb):
-        ok, tin_i, tout_i, tin_j, tout_j, d = fifo_encounter(
-            pos, vel, nb_pos[j], nb_vel[j], prm[IDX_R_FIFO], prm[IDX_TAU_FIFO])
+        ok, tin_i, tout_i, tin_j, tout_j, d = _encounter(
+            pos[0], pos[1], pos[2], vel[0], vel[1], vel[2], nb_pos[j, 0], nb_pos[j, 1],
+            nb_pos[j, 2], nb_vel[j, 0], nb_vel[j, 1], nb_vel[j, 2], r_fifo, tau)
         if ok and tin_j <= tin_i <= tout_j:
             return True
     return False
@@ -102,14 +116,14 @@ def fifo_yields(prm, pos, vel, nb_pos, nb_vel, n_nb) -> bool:
 def fifo_control(prm, pos, vel, target, nb_pos, nb_vel, n_nb, out) -> None:
     """FIFO (eq. 10): v_rep + v_frict + v̂_target, the braked target term scaled by α_fifo
     when yielding.  The braked term is D(|x_t − x|, a, p, v0)·unit(x_t − x) (SPEC §3)."""
-    _interaction(prm, pos, vel, nb_pos, nb_vel, n_nb, out)
-    tdir = np.empty(3)
-    dist = target_direction(pos, target, tdir)
+    x, y, z = _interaction(prm, pos, vel, nb_pos, nb_vel, n_nb)
+    dist, t0, t1, t2 = target_direction(pos, target)
     speed = braking(dist, prm[IDX_A_PREF], prm[IDX_P_BRAKE], prm[IDX_V0])
     if fifo_yields(prm, pos, vel, nb_pos, nb_vel, n_nb):
         speed *= prm[IDX_ALPHA_FIFO]
-    for k in range(3):
-        out[k] += speed * tdir[k]
+    out[0] = x + speed * t0
+    out[1] = y + speed * t1
+    out[2] = z + speed * t2
 
 
 CONTROLLERS = {"cv": cv_control, "fifo": fifo_control}

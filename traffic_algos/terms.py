@@ -31,67 +31,77 @@ def braking(x: float, a: float, p: float, v0: float) -> float:
 @numba.njit(cache=True, inline="always")
 def cap_norm(v: np.ndarray, limit: float) -> None:
     """Eq. 4: scale v in place to magnitude ``limit`` if it is longer."""
-    n = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
-    if n > limit and n > 0.0:
-        s = limit / n
-        v[0] *= s
-        v[1] *= s
-        v[2] *= s
+    x, y, z = cap3(v[0], v[1], v[2], limit)
+    v[0] = x
+    v[1] = y
+    v[2] = z
+
+
+@numba.njit(cache=True, inline="always")
+def cap3(x: float, y: float, z: float, limit: float) -> tuple:
+    """Eq. 4 on a vector given as scalars."""
+    n2 = x * x + y * y + z * z
+    if n2 > limit * limit and n2 > 0.0:
+        s = limit / math.sqrt(n2)
+        return x * s, y * s, z * s
+    return x, y, z
 
 
 @numba.njit(cache=True)
-def repulsion(pos, nb_pos, n_nb, v_rep, r0, gamma_rep, v_rep_max, out) -> None:
-    """Eq. 1 + cap: v_rep·Σ S(|x_j − x_i|, r0, γ_rep)·unit(x_i − x_j), written to ``out``."""
-    out[:] = 0.0
+def repulsion(pos, nb_pos, n_nb, v_rep, r0, gamma_rep, v_rep_max) -> tuple:
+    """Eq. 1 + cap: v_rep·Σ S(|x_j − x_i|, r0, γ_rep)·unit(x_i − x_j), as (x, y, z)."""
+    o0 = o1 = o2 = 0.0
+    r0_2 = r0 * r0
     for j in range(n_nb):
         d0 = pos[0] - nb_pos[j, 0]
         d1 = pos[1] - nb_pos[j, 1]
         d2 = pos[2] - nb_pos[j, 2]
-        dist = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
-        if dist <= 0.0 or dist >= r0:
+        q = d0 * d0 + d1 * d1 + d2 * d2
+        if q <= 0.0 or q >= r0_2:
             continue
+        dist = math.sqrt(q)
         w = v_rep * sigmoid(dist, r0, gamma_rep) / dist
-        out[0] += w * d0
-        out[1] += w * d1
-        out[2] += w * d2
-    cap_norm(out, v_rep_max)
+        o0 += w * d0
+        o1 += w * d1
+        o2 += w * d2
+    return cap3(o0, o1, o2, v_rep_max)
 
 
 @numba.njit(cache=True)
 def friction(pos, vel, nb_pos, nb_vel, n_nb, c_frict, r_frict, gamma_frict, alpha_frict,
-             v_ref, v_frict_max, out) -> None:
+             v_ref, v_frict_max) -> tuple:
     """Eq. 3 + cap: C·Σ S(|x_j − x_i|, r0+d, γ_f)·(|v_j − v_i|/v_ref)^α·(v_j − v_i)."""
-    out[:] = 0.0
+    o0 = o1 = o2 = 0.0
+    if c_frict == 0.0:
+        return o0, o1, o2
+    rf2 = r_frict * r_frict
     for j in range(n_nb):
         d0 = pos[0] - nb_pos[j, 0]
         d1 = pos[1] - nb_pos[j, 1]
         d2 = pos[2] - nb_pos[j, 2]
-        dist = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
-        if dist >= r_frict:
+        q = d0 * d0 + d1 * d1 + d2 * d2
+        if q >= rf2:
             continue
-        s = sigmoid(dist, r_frict, gamma_frict)
+        s = sigmoid(math.sqrt(q), r_frict, gamma_frict)
         u0 = nb_vel[j, 0] - vel[0]
         u1 = nb_vel[j, 1] - vel[1]
         u2 = nb_vel[j, 2] - vel[2]
-        du = math.sqrt(u0 * u0 + u1 * u1 + u2 * u2)
-        w = c_frict * s * (du / v_ref) ** alpha_frict
-        out[0] += w * u0
-        out[1] += w * u1
-        out[2] += w * u2
-    cap_norm(out, v_frict_max)
+        w = c_frict * s
+        if alpha_frict != 0.0:
+            w *= (math.sqrt(u0 * u0 + u1 * u1 + u2 * u2) / v_ref) ** alpha_frict
+        o0 += w * u0
+        o1 += w * u1
+        o2 += w * u2
+    return cap3(o0, o1, o2, v_frict_max)
 
 
 @numba.njit(cache=True)
-def target_direction(pos, target, out) -> float:
-    """Unit vector from pos to target in ``out``; returns the distance (0 → out = 0)."""
+def target_direction(pos, target) -> tuple:
+    """(distance, unit vector x, y, z) from pos to target; a zero vector at the target."""
     t0 = target[0] - pos[0]
     t1 = target[1] - pos[1]
     t2 = target[2] - pos[2]
     dist = math.sqrt(t0 * t0 + t1 * t1 + t2 * t2)
     if dist > 0.0:
-        out[0] = t0 / dist
-        out[1] = t1 / dist
-        out[2] = t2 / dist
-    else:
-        out[:] = 0.0
-    return dist
+        return dist, t0 / dist, t1 / dist, t2 / dist
+    return 0.0, 0.0, 0.0, 0.0

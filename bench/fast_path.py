@@ -1,0 +1,50 @@
+"""Real-time factor of the fast path (simulated s per wall s, one process, one thread).
+
+    python bench/fast_path.py [--repeat 3] [--big-duration 120]
+
+N = 100, 2D RANDOM, MFP = 25 m, full length (625 s) for CV and FIFO, and N = 5000 at the
+same density (the full 4419 s would take minutes, so a shorter run; the factor is per
+simulated second either way).  Compile/cache-load time is measured and excluded.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import time
+
+os.environ.setdefault("NUMBA_NUM_THREADS", "1")
+
+from traffic_algos.fastpath import SimConfig, run_sim, warm_up  # noqa: E402
+from traffic_algos.params import default_params  # noqa: E402
+from traffic_algos.scenarios import Scenario  # noqa: E402
+
+
+def measure(algo: str, n: int, duration: float | None, repeat: int) -> tuple[float, float, int]:
+    best, res = float("inf"), None
+    for seed in range(repeat):
+        cfg = SimConfig(scenario=Scenario(n=n, mfp_m=25.0), params=default_params(algo),
+                        duration_s=duration, seed=seed)
+        res = run_sim(cfg)
+        best = min(best, res.wall_s)
+    return res.sim_s, best, res.metrics.collisions
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeat", type=int, default=3, help="runs per case; the best is reported")
+    ap.add_argument("--big-duration", type=float, default=120.0, help="simulated s at N = 5000")
+    args = ap.parse_args()
+    t = time.perf_counter()
+    compile_s = warm_up()
+    print(f"compile/cache load: {compile_s:.2f} s (first call; excluded below)")
+    print(f"{'case':<34} {'sim s':>8} {'wall s':>8} {'RTF':>9}")
+    for algo, n, dur in (("cv", 100, None), ("fifo", 100, None),
+                         ("cv", 5000, args.big_duration), ("fifo", 5000, args.big_duration)):
+        sim_s, wall, _ = measure(algo, n, dur, args.repeat if n <= 100 else 1)
+        case = f"{algo.upper()} N={n} 2D RANDOM MFP=25"
+        print(f"{case:<34} {sim_s:8.0f} {wall:8.3f} {sim_s / wall:8.0f}x", flush=True)
+    print(f"total bench time {time.perf_counter() - t:.1f} s")
+
+
+if __name__ == "__main__":
+    main()
