@@ -626,13 +626,17 @@ class SitlServer:
 
     def _hold_until_all_controlled(self) -> None:
         """Hold tick 0 until every vehicle is under control (telemetry re-sent every 0.5 s
-        wall), so a lockstep run starts identically whatever the clients' start-up timing."""
+        wall), so a lockstep run starts identically whatever the clients' start-up timing;
+        then tick 0 is asked for afresh (LOCAL_POSITION_NED t=0 again)."""
         last = time.monotonic()
         while not self.stop and not all(v.under_control(self.t) for v in self.vehicles):
             self.poll(0.05)
             if time.monotonic() - last >= 0.5:
                 last = time.monotonic()
                 self._send_telemetry(force=(0,))
+        for v in self.vehicles:         # setpoints streamed before entering control do not
+            v.sp_stamp_ms = -1          # answer tick 0: ask again
+        self._send_telemetry()
 
     def summary(self) -> dict:
         tot = {k: sum(r[k] for r in self.rejected) for k in mw.REJECT_KINDS}

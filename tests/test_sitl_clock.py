@@ -40,9 +40,9 @@ def _lockstep_companions(s, n: int, t_end_ms: int) -> dict:
             if kind != "LOCAL_POSITION_NED" or msg.get_srcSystem() != i + 1:
                 continue
             t = msg.time_boot_ms
-            if track[i] and track[i][-1][0] == t:
-                continue
-            track[i].append((t, msg.x, msg.y, msg.z))
+            if not track[i] or track[i][-1][0] != t:
+                track[i].append((t, msg.x, msg.y, msg.z))
+            # answer every LOCAL_POSITION_NED, also a repeated one (tick 0 is asked again)
             if t >= t_end_ms:
                 done[i] = True
             goal = (30.0 * (i + 1), -10.0 * i)
@@ -56,7 +56,7 @@ def _lockstep_companions(s, n: int, t_end_ms: int) -> dict:
                 next_lat=lat + 1000 * i, next_lon=85455940, next_alt=491000, update_rate=20,
                 flight_state=3, flags=0)
             raw = bytes(utm.pack(m.mav))
-            sent_utm[i][t * 1000] = raw
+            sent_utm[i][raw] = t * 1000
             m.write(raw)                            # UTM first, then the tick's setpoint
             m.mav.set_position_target_local_ned_send(t, i + 1, 1, M.MAV_FRAME_LOCAL_NED,
                                                      VEL_MASK, 0, 0, 0, 3 * vn / d, 3 * ve / d,
@@ -85,8 +85,8 @@ def test_lockstep_deterministic_radio_relayed_unchanged_after_t_del() -> None:
     assert a["track"][0] != c["track"][0]                 # another seed, another trajectory
     assert sa["lockstep_timeouts"] == 0
     # radio: vehicle 1 hears vehicle 2's frames byte-for-byte, delivered t_del = 1 s later
-    sent2 = {raw: t_us for t_us, raw in a["sent"][1].items()}
-    sent1 = set(a["sent"][0].values())
+    sent2 = a["sent"][1]                                   # raw bytes -> time (µs)
+    sent1 = set(a["sent"][0])
     heard = a["heard"][0]
     assert len(heard) >= 30
     assert all(raw in sent2 and sent2[raw] == t_us for _, t_us, raw in heard)
