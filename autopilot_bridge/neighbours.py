@@ -10,13 +10,14 @@ import numpy as np
 
 
 class NeighbourTable:
-    """Preallocated rows: pos (3), vel (3), next target (3) per neighbour sysid."""
+    """Rows (pos 3, vel 3, next target 3) per neighbour sysid, kept as Python tuples: a
+    frame costs a dict lookup and two list stores; arrays are built once per tick."""
 
-    def __init__(self, capacity: int = 64) -> None:
+    def __init__(self) -> None:
         self.slot: dict[int, int] = {}
-        self.data = np.zeros((capacity, 9))
-        self.rx_ms = np.full(capacity, -1e18)
-        self.sent_us = [0] * capacity
+        self.rows: list[tuple] = []
+        self.rx_ms: list[float] = []
+        self.sent_us: list[int] = []
         self.frames = 0
 
     def update(self, sysid: int, sent_us: int, rx_ms: float, *row: float) -> None:
@@ -24,34 +25,32 @@ class NeighbourTable:
         self.frames += 1
         s = self.slot.get(sysid)
         if s is None:
-            s = len(self.slot)
-            if s == self.data.shape[0]:
-                self._grow()
-            self.slot[sysid] = s
-        elif sent_us and sent_us < self.sent_us[s]:
+            self.slot[sysid] = len(self.rows)
+            self.rows.append(row)
+            self.rx_ms.append(rx_ms)
+            self.sent_us.append(sent_us)
+            return
+        if sent_us and sent_us < self.sent_us[s]:
             return
         self.sent_us[s] = sent_us
-        self.data[s] = row
+        self.rows[s] = row
         self.rx_ms[s] = rx_ms
-
-    def _grow(self) -> None:
-        cap = 2 * self.data.shape[0]
-        data = np.zeros((cap, 9))
-        data[: self.data.shape[0]] = self.data
-        rx = np.full(cap, -1e18)
-        rx[: self.rx_ms.shape[0]] = self.rx_ms
-        self.data, self.rx_ms = data, rx
-        self.sent_us += [0] * (cap - len(self.sent_us))
 
     def current(self, now_ms: float, period_ms: float, timeout_periods: int = 3
                 ) -> tuple[np.ndarray, np.ndarray, int]:
         """(positions, velocities, count) of neighbours heard within the last
-        ``timeout_periods`` periods (received at ≥ now − (timeout−1)·period)."""
-        m = len(self.slot)
-        idx = np.flatnonzero(self.rx_ms[:m] > now_ms - timeout_periods * period_ms + 0.5)
-        rows = self.data[idx]
-        return np.ascontiguousarray(rows[:, 0:3]), np.ascontiguousarray(rows[:, 3:6]), idx.shape[0]
+        ``timeout_periods`` periods (received at > now − timeout·period)."""
+        lim = now_ms - timeout_periods * period_ms + 0.5
+        rx = self.rx_ms
+        rows = [r for r, t in zip(self.rows, rx) if t > lim]
+        if not rows:
+            return _EMPTY, _EMPTY, 0
+        a = np.array(rows)
+        return np.ascontiguousarray(a[:, 0:3]), np.ascontiguousarray(a[:, 3:6]), len(rows)
 
     def targets(self) -> dict[int, np.ndarray]:
         """Latest announced next target of each neighbour (by sysid)."""
-        return {sid: self.data[s, 6:9].copy() for sid, s in self.slot.items()}
+        return {sid: np.array(self.rows[s][6:9]) for sid, s in self.slot.items()}
+
+
+_EMPTY = np.zeros((0, 3))

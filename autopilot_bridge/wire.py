@@ -16,6 +16,11 @@ from typing import Iterator
 from pymavlink.dialects.v20 import common as mavlink
 from pymavlink.generator.mavcrc import x25crc
 
+try:                                   # the accelerator pymavlink itself uses
+    from fastcrc.crc16 import mcrf4xx as _mcrf4xx
+except ImportError:                    # pragma: no cover
+    _mcrf4xx = None
+
 STX_V2 = 0xFD
 STX_V1 = 0xFE
 IFLAG_SIGNED = 0x01
@@ -55,10 +60,15 @@ STRUCTS[STATUSTEXT] = struct.Struct("<B50s")
 _ZEROS = bytes(256)
 
 
+_EXTRA_BYTE = [bytes((i,)) for i in range(256)]
+
+
 def crc16(data: bytes, extra: int) -> int:
     """MAVLink CRC-16/MCRF4XX over ``data`` then the message's CRC_EXTRA byte."""
+    if _mcrf4xx is not None:
+        return _mcrf4xx(_EXTRA_BYTE[extra], _mcrf4xx(data, 0xFFFF))
     c = x25crc(data)
-    c.accumulate(bytes((extra,)))
+    c.accumulate(_EXTRA_BYTE[extra])
     return c.crc
 
 

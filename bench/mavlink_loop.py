@@ -1,6 +1,6 @@
 """The whole MAVLink loop (SITL + companions over loopback UDP) at 100 and 200 vehicles.
 
-    python bench/mavlink_loop.py [--n 100 200] [--rt-duration 20] [--ls-duration 60] [--profile]
+    python bench/mavlink_loop.py [--n 100 200] [--rt-duration 35] [--ls-duration 60] [--profile]
 
 Real time (`uavtraffic run --speed 1`): the fraction of companion control ticks answered
 later than one control period after their vehicle time (target < 1 % at 200 vehicles).
@@ -34,9 +34,9 @@ def job(n: int, extra: list[str], port: int, tmp: str, env: dict | None = None) 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, nargs="+", default=[100, 200])
-    ap.add_argument("--rt-duration", type=float, default=20.0, help="scenario seconds, real time")
+    ap.add_argument("--rt-duration", type=float, default=35.0, help="scenario seconds, real time (>= 30 s transient)")
     ap.add_argument("--ls-duration", type=float, default=60.0, help="scenario seconds, lockstep")
-    ap.add_argument("--base-port", type=int, default=41000)
+    ap.add_argument("--base-port", type=int, default=52000)
     ap.add_argument("--profile", action="store_true")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:

@@ -96,14 +96,14 @@ def test_utm_wire_quantisation():
 
 
 def test_neighbour_timeout_and_ordering():
-    nb = NeighbourTable(capacity=2)
-    for sid in (5, 6, 7):                                    # grows past capacity
+    nb = NeighbourTable()
+    for sid in (5, 6, 7):
         nb.update(sid, 10, 1000, *([float(sid)] * 9))
     assert nb.current(1000, 200)[2] == 3
     assert nb.current(1400, 200)[2] == 3                     # heard 2 periods ago: kept
     assert nb.current(1600, 200)[2] == 0                     # 3 periods: dropped
     nb.update(5, 5, 1600, *([0.0] * 9))                      # older broadcast: ignored
-    assert nb.data[nb.slot[5], 0] == 5.0
+    assert nb.rows[nb.slot[5]][0] == 5.0
 
 
 class FakeAutopilot(threading.Thread):
