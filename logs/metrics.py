@@ -96,8 +96,8 @@ def close_pairs(pos, r, cell, keys, head, nxt, cid) -> tuple:
 @numba.njit(cache=True)
 def _collision_series(pos_t, r_coll, cell, prev):
     """Per sample: close-pair count, pairs newly entering r_coll (vs the previous sample,
-    ``prev`` = sorted keys of the sample before the first), min distance; and the keys of
-    the last sample."""
+    ``prev`` = sorted keys of the sample before the first), min distance; the keys of the
+    last sample; and the entering pairs as rows (sample index, key)."""
     t_n = pos_t.shape[0]
     n = pos_t.shape[1]
     close = np.zeros(t_n, dtype=np.int64)
@@ -108,6 +108,8 @@ def _collision_series(pos_t, r_coll, cell, prev):
     nxt = np.empty(n, dtype=np.int64)
     cid = np.empty(n, dtype=np.int64)
     keys = np.empty(4 * n + 16, dtype=np.int64)
+    ev = np.empty((16, 2), dtype=np.int64)
+    n_ev = 0
     for t in range(t_n):
         m, dm = close_pairs(pos_t[t], r_coll, cell, keys, head, nxt, cid)
         while m > keys.shape[0]:
@@ -116,15 +118,22 @@ def _collision_series(pos_t, r_coll, cell, prev):
         close[t] = m
         dmin[t] = dm
         hits = 0
-        if prev.shape[0] > 0 and m > 0:
-            for q in range(m):
-                loc = np.searchsorted(prev, keys[q])
-                if loc < prev.shape[0] and prev[loc] == keys[q]:
-                    hits += 1
+        for q in range(m):
+            loc = np.searchsorted(prev, keys[q]) if prev.shape[0] > 0 else 0
+            if loc < prev.shape[0] and prev[loc] == keys[q]:
+                hits += 1
+            else:                                  # a pair entering r_coll: an event
+                if n_ev == ev.shape[0]:
+                    grown = np.empty((2 * n_ev + 16, 2), dtype=np.int64)
+                    grown[:n_ev] = ev[:n_ev]
+                    ev = grown
+                ev[n_ev, 0] = t
+                ev[n_ev, 1] = keys[q]
+                n_ev += 1
         new[t] = m - hits
         if m > 0 or prev.shape[0] > 0:
             prev = keys[:m].copy()
-    return close, new, dmin, prev
+    return close, new, dmin, prev, ev[:n_ev]
 
 
 def effective_velocity(pos: np.ndarray, vel: np.ndarray, last: np.ndarray,
@@ -167,6 +176,7 @@ class MetricsAccumulator:
         self._samples = self._collisions = 0
         self._dmin = math.inf
         self._t_first = self._t_last = math.nan
+        self.last_events: list[tuple[float, int, int]] = []   # (t_s, i, j) of the last add()
 
     def add(self, times_s: np.ndarray, pos_ned_m: np.ndarray, vel_ned_m_s: np.ndarray,
             tgt_last_ned_m: np.ndarray, tgt_next_ned_m: np.ndarray) -> None:
@@ -177,9 +187,11 @@ class MetricsAccumulator:
             raise ValueError(f"positions must be shaped (T, {self.n}, 3) matching times, got {pos.shape}")
         if times.shape[0] == 0:
             return
-        close, new, dmin, self._prev = _collision_series(
+        close, new, dmin, self._prev, ev = _collision_series(
             pos, self.r_coll, max(4.0 * self.r_coll, 10.0), self._prev)
         w = times >= self.t_start
+        self.last_events = [(float(times[t]), int(k // self.n), int(k % self.n))
+                            for t, k in ev.tolist() if w[t]]
         if not w.any():
             return
         veff = effective_velocity(pos[w], np.asarray(vel_ned_m_s)[w],

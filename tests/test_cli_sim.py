@@ -52,3 +52,16 @@ def test_out_of_range_param_file(tmp_path):
     f.write_text(json.dumps(d))
     r = uav("sim", "--algo", "fifo", "--params", str(f))
     assert r.returncode == 2 and "alpha_fifo" in r.stderr and r.stderr.count("\n") == 1
+
+
+def test_log_records_collision_events(tmp_path):
+    from logs.reader import read_run
+
+    f = tmp_path / "dense.mcap"
+    r = uav("sim", "--n", "30", "--mfp", "10", "--duration", "100", "--seed", "0", "--json",
+            "--log", str(f))
+    assert r.returncode == 0, r.stderr
+    printed = json.loads(r.stdout)
+    events = [e for e in read_run(f).events if e["kind"] == "collision"]
+    assert printed["collisions"] >= 1 and len(events) == printed["collisions"]
+    assert all(e["t_s"] >= 30.0 for e in events)

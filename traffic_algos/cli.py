@@ -99,13 +99,14 @@ def cmd_sim(args: argparse.Namespace) -> int:
         from logs.mcap_log import RunLogWriter
 
         writer = RunLogWriter(args.log, cfg.to_dict(), cfg.scenario.n, "sim")
+    result = None
     try:
         on_samples = _log_samples(writer) if writer else None
         result = run_sim(cfg, on_samples=on_samples,
                          progress=None if args.json else progress_bar())
-    finally:
+    finally:   # an interrupted run keeps what it recorded
         if writer is not None:
-            writer.close(None)
+            writer.close({"metrics": result.metrics.to_dict()} if result else None)
     out = {**result.metrics.to_dict(), "sim_s": result.sim_s, "wall_s": round(result.wall_s, 3),
            "compile_s": round(result.compile_s, 3), "algo": cfg.params.algo,
            "scenario": cfg.scenario.name, "dim": cfg.scenario.dim, "seed": cfg.seed}
@@ -129,11 +130,17 @@ def _log_samples(writer):
     """Feed fast-path samples to a run log: state and targets at the sample rate."""
     import numpy as np
 
-    def write(samples) -> None:
+    def write(samples, collisions) -> None:
         mode = np.zeros(samples.pos_ned_m.shape[1], dtype=np.uint8)
+        pending = iter(collisions)
+        event = next(pending, None)
         for k, t in enumerate(samples.times_s):
             writer.state(float(t), samples.pos_ned_m[k], samples.vel_ned_m_s[k], mode)
             writer.targets(float(t), samples.tgt_last_ned_m[k], samples.tgt_next_ned_m[k])
+            while event is not None and event[0] <= t:
+                writer.event(event[0], event[1], "collision",
+                             f"vehicles {event[1] + 1} and {event[2] + 1} closer than r_coll")
+                event = next(pending, None)
 
     return write
 

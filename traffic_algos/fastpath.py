@@ -257,9 +257,11 @@ def warm_up() -> float:
     return time.perf_counter() - t
 
 
-def run_sim(cfg: SimConfig, on_samples: Callable[[Samples], None] | None = None,
+def run_sim(cfg: SimConfig,
+            on_samples: Callable[[Samples, list[tuple[float, int, int]]], None] | None = None,
             progress: Callable[[float], None] | None = None, chunk_s: float = 10.0) -> SimResult:
-    """Run the whole scenario; ``on_samples`` sees every chunk (e.g. a log writer)."""
+    """Run the whole scenario; ``on_samples`` sees every chunk and the collision events
+    (t_s, i, j) counted in it (e.g. a log writer)."""
     compile_s = warm_up()
     t0 = time.perf_counter()
     sim = FleetSim(cfg)
@@ -271,7 +273,7 @@ def run_sim(cfg: SimConfig, on_samples: Callable[[Samples], None] | None = None,
         acc.add(samples.times_s, samples.pos_ned_m, samples.vel_ned_m_s,
                 samples.tgt_last_ned_m, samples.tgt_next_ned_m)
         if on_samples is not None:
-            on_samples(samples)
+            on_samples(samples, acc.last_events)
         if progress is not None:
             progress(sim.tick / sim.n_ticks)
     wall = time.perf_counter() - t0

@@ -49,3 +49,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         sys.stderr.write(f"uavtraffic {args.command}: interrupted\n")
         return 130
+    except BrokenPipeError:  # e.g. `uavtraffic log info F | head`: not an error
+        import os
+
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
