@@ -65,3 +65,13 @@ def test_vector_round_trip_clips_to_ranges():
     assert p.r_fifo_m == hi[FIFOParams.evolvable().index("r_fifo_m")]
     q = params_from_vector("fifo", [getattr(FIFOParams(), n) for n in FIFOParams.evolvable()])
     assert q == FIFOParams()
+
+
+@pytest.mark.parametrize("algo", ["cv", "fifo"])
+def test_shipped_default_files_match_defaults(algo):
+    from pathlib import Path
+
+    import traffic_algos
+
+    f = Path(traffic_algos.__file__).parent / "paramsets" / f"{algo}_default.json"
+    assert load_params(f, algo) == default_params(algo)
