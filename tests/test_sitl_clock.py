@@ -94,3 +94,15 @@ def test_lockstep_deterministic_radio_relayed_unchanged_after_t_del() -> None:
     # the frame sent at t arrives just before the LOCAL_POSITION_NED of t + 1000 ms
     track_t = [p[0] for p in a["track"][0]]
     assert {h[1] // 1000 + 1000 for h in heard} <= set(track_t)
+
+
+def test_speed_factor_runs_vehicle_time_faster() -> None:
+    with sitl(1, "--speed", "5") as s:
+        m = connect(s.remote(0))
+        a = latest(m, "SYSTEM_TIME")
+        w0 = time.monotonic()
+        time.sleep(2.0)
+        b = latest(m, "SYSTEM_TIME")
+        w1 = time.monotonic()
+    ratio = (b.time_boot_ms - a.time_boot_ms) / 1000.0 / (w1 - w0)
+    assert 4.0 < ratio < 5.6, ratio
