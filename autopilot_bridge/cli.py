@@ -3,6 +3,7 @@ companions as subprocesses, metrics from the SITL's log)."""
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import os
 import sys
@@ -70,6 +71,7 @@ def cmd_companions(args: argparse.Namespace) -> int:
                              land_at_end=end_s is not None, faults=parse_faults(args.fault))
     for c in comps:
         c.give_up_s = args.link_timeout
+    gc.freeze()                               # long-lived setup objects: out of the collector's way
     runner = Runner(comps)
     runner.on_fail = report_failure
     install_signal_handlers(runner)

@@ -71,6 +71,7 @@ class Companion:
         self.out = np.zeros(3)
         self.next_tick_ms = 0
         self.last_k = -1
+        self.last_t_ms = -1
         self.ticks = self.late = self.missed = 0
         self.max_late_s = 0.0
         self._wall0 = math.inf                 # wall time of vehicle time 0 (min filter)
@@ -110,7 +111,12 @@ class Companion:
     # ------------------------------------------------------------ per frame
     def on_position(self, t_ms: int) -> None:
         """A LOCAL_POSITION_NED arrived: run a control tick if one is due."""
-        if not self.streaming or t_ms < self.next_tick_ms:
+        if not self.streaming:
+            return
+        if t_ms < self.next_tick_ms:
+            if t_ms == self.last_t_ms:        # the same tick asked again (lockstep): answer it
+                out = self.out
+                self.link.send_velocity_ned(out[0], out[1], out[2], t_ms)
             return
         if self.fail_ms is not None and t_ms >= self.fail_ms:
             self._die()
@@ -118,6 +124,7 @@ class Companion:
         period = self.period_ms
         k = t_ms // period
         self.next_tick_ms = (k + 1) * period
+        self.last_t_ms = t_ms
         if self.last_k >= 0 and k > self.last_k + 1:
             self.missed += k - self.last_k - 1
         self.last_k = k

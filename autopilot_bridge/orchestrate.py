@@ -93,7 +93,8 @@ def run_job(args: argparse.Namespace) -> int:
                      "--home", home, "--seed", str(args.seed),
                      "--spawn", str(td / "spawn.json"), "--duration", f"{start_s + duration:.6g}",
                      "--log", log, "--ready-file", str(ready), "--no-gcs", "--quiet",
-                     "--t-del", f"{args.t_del:g}", "--run-config", str(td / "config.json")]
+                     "--t-del", f"{args.t_del:g}", "--run-config", str(td / "config.json"),
+                     "--summary", str(td / "sitl.json")]
     sitl_err = open(td / "sitl.stderr", "w+")
     interrupted = False
     procs: list[tuple[subprocess.Popen, list[int]]] = []
@@ -154,10 +155,12 @@ def run_job(args: argparse.Namespace) -> int:
         signal.signal(signal.SIGTERM, old_term)
     wall = time.monotonic() - wall0
     summaries, lost = _collect(procs)
-    sitl_err.seek(0)
-    sitl_line = sitl_err.read().strip().splitlines()[-1:] or [""]
+    try:
+        sitl_summary = json.loads((td / "sitl.json").read_text())
+    except (OSError, ValueError):
+        sitl_summary = {}
     tmp.cleanup()
-    return _report(args, plan, log, start_s, duration, wall, summaries, lost, sitl_line[0])
+    return _report(args, plan, log, start_s, duration, wall, summaries, lost, sitl_summary)
 
 
 def _wait_files(paths: list, procs: list, timeout_s: float, what: str, interrupted,
@@ -219,7 +222,7 @@ def _collect(procs: list) -> tuple[list[dict], list[dict]]:
 
 
 def _report(args, plan: FleetPlan, log: str, start_s: float, duration: float, wall: float,
-            summaries: list[dict], lost: list[dict], sitl_line: str) -> int:
+            summaries: list[dict], lost: list[dict], sitl: dict) -> int:
     from logs.info import metrics_from_log
     from logs.metrics import format_table
     from logs.reader import read_run
@@ -239,7 +242,9 @@ def _report(args, plan: FleetPlan, log: str, start_s: float, duration: float, wa
                       "details": lost},
            "ticks": ticks, "late_fraction": late / ticks if ticks else 0.0,
            "max_late_s": max((x["max_late_s"] for x in summaries), default=0.0),
-           **{k: sum(x[k] for x in summaries) for k in ("missed", "frames_in", "frames_out", "utm_in")}}
+           **{k: sum(x[k] for x in summaries) for k in ("missed", "frames_in", "frames_out", "utm_in")},
+           "sitl": {k: sitl.get(k) for k in ("ticks", "frames_in", "frames_out", "radio_relayed",
+                                              "lockstep_timeouts", "overruns")}}
     if args.json:
         print(json.dumps(out))
         return 0
@@ -252,7 +257,8 @@ def _report(args, plan: FleetPlan, log: str, start_s: float, duration: float, wa
              "real-time factor": f"{rtf:.1f}x", "companion ticks": str(ticks),
              "late ticks": f"{100 * out['late_fraction']:.2f} %",
              "lost companions": ",".join(map(str, lost_agents)) or "none",
-             "failsafe vehicles": ",".join(map(str, failsafes)) or "none"}
+             "failsafe vehicles": ",".join(map(str, failsafes)) or "none",
+             "SITL overruns/timeouts": f"{sitl.get('overruns')}/{sitl.get('lockstep_timeouts')}"}
     print(format_table(metrics, extra))
     for x in lost:
         print(f"  lost: agents {x['agents']}: {x['why']}")

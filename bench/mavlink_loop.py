@@ -54,7 +54,10 @@ def main() -> None:
                   f"(max lateness {rt['max_late_s'] * 1000:.0f} ms)  |  lockstep: {vt:.0f} vehicle-s "
                   f"in {ls['wall_s']:.1f} s wall = {vt / ls['wall_s']:.2f}x real time  |  companion "
                   f"frames/tick in {ls['frames_in'] / ticks:.1f} (UTM {ls['utm_in'] / ticks:.1f}) "
-                  f"out {ls['frames_out'] / ticks:.2f}", flush=True)
+                  f"out {ls['frames_out'] / ticks:.2f}; SITL frames/vehicle/tick in "
+                  f"{ls['sitl']['frames_in'] / max(1, ls['sitl']['ticks']) / n:.1f} out "
+                  f"{ls['sitl']['frames_out'] / max(1, ls['sitl']['ticks']) / n:.1f}; real-time "
+                  f"SITL overruns {rt['sitl']['overruns']}", flush=True)
             if args.profile and os.path.exists(prof):
                 pstats.Stats(prof).sort_stats("tottime").print_stats(12)
 
