@@ -14,6 +14,8 @@ from dataclasses import asdict, dataclass
 import numba
 import numpy as np
 
+from logs.grid import grid_layout
+
 FITNESS_A = 2e-6
 
 
@@ -47,18 +49,7 @@ def close_pairs(pos, r, cell, keys, head, nxt, cid) -> tuple:
     ``head`` (≥ (2√N+2)² ints), ``nxt`` and ``cid`` (N ints) are scratch.
     Returns (count, min_dist); count > len(keys) means keys overflowed."""
     n = pos.shape[0]
-    x0 = np.inf
-    y0 = np.inf
-    x1 = -np.inf
-    y1 = -np.inf
-    for i in range(n):
-        x0 = min(x0, pos[i, 0])
-        y0 = min(y0, pos[i, 1])
-        x1 = max(x1, pos[i, 0])
-        y1 = max(y1, pos[i, 1])
-    cell = max(cell, max(x1 - x0, y1 - y0) / (2.0 * np.sqrt(n) + 1.0))  # ≤ ~4N cells
-    nx = int((x1 - x0) / cell) + 1
-    ny = int((y1 - y0) / cell) + 1
+    x0, y0, cell, nx, ny = grid_layout(pos, cell)
     head[: nx * ny] = -1
     for i in range(n):
         c = int((pos[i, 0] - x0) / cell) * ny + int((pos[i, 1] - y0) / cell)

@@ -17,6 +17,8 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
+from logs.grid import grid_layout
+
 SNAP_WIDTH = 9  # broadcast content: est pos (3), est vel (3), next target (3)
 
 
@@ -61,20 +63,9 @@ def loss_probability(d2: float, loss_ratio: float, loss_distance: float) -> floa
 
 @numba.njit(cache=True)
 def _cell_sort(pos, cell):
-    """Counting-sort vehicles into a square xy grid of side ``cell``."""
+    """Counting-sort vehicles into an xy grid of side ≥ ``cell`` (see grid_layout)."""
     n = pos.shape[0]
-    x0 = np.inf
-    y0 = np.inf
-    x1 = -np.inf
-    y1 = -np.inf
-    for i in range(n):
-        x0 = min(x0, pos[i, 0])
-        y0 = min(y0, pos[i, 1])
-        x1 = max(x1, pos[i, 0])
-        y1 = max(y1, pos[i, 1])
-    cell = max(cell, max(x1 - x0, y1 - y0) / (2.0 * np.sqrt(n) + 1.0))  # ≤ ~4N cells
-    nx = int((x1 - x0) / cell) + 1
-    ny = int((y1 - y0) / cell) + 1
+    x0, y0, cell, nx, ny = grid_layout(pos, cell)
     cid = np.empty(n, dtype=np.int64)
     start = np.zeros(nx * ny + 1, dtype=np.int64)
     for i in range(n):

@@ -25,7 +25,8 @@ class _Parser(argparse.ArgumentParser):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="uavtraffic", description=__doc__.splitlines()[0])
+    parser = _Parser(prog="uavtraffic", description="MAVLink SITL testbed for dense, "
+                     "self-organized multirotor traffic (CV and FIFO algorithms).")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
     for name in COMMAND_MODULES:
