@@ -12,7 +12,8 @@ import argparse
 import os
 import time
 
-os.environ.setdefault("NUMBA_NUM_THREADS", "1")
+for _var in ("NUMBA_NUM_THREADS", "OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
 
 from traffic_algos.fastpath import SimConfig, run_sim, warm_up  # noqa: E402
 from traffic_algos.params import default_params  # noqa: E402

@@ -127,6 +127,16 @@ def _collision_series(pos_t, r_coll, cell, prev):
     return close, new, dmin, prev, ev[:n_ev]
 
 
+def separation_series(pos_ned_m: np.ndarray, r_coll_m: float = 3.0) -> tuple[np.ndarray, np.ndarray]:
+    """Per sample of (T, N, 3) positions: ψ(t) (eq. 13) and the minimum separation
+    (NaN where no pair is within max(4·r_coll, 10 m))."""
+    pos = np.ascontiguousarray(pos_ned_m, dtype=np.float64)
+    n = pos.shape[1]
+    close, _, dmin, _, _ = _collision_series(pos, r_coll_m, max(4.0 * r_coll_m, 10.0),
+                                             np.empty(0, dtype=np.int64))
+    return close / max(n * (n - 1) / 2.0, 1.0), np.where(np.isfinite(dmin), dmin, np.nan)
+
+
 def effective_velocity(pos: np.ndarray, vel: np.ndarray, last: np.ndarray,
                        nxt: np.ndarray) -> np.ndarray:
     """Eq. 14 per agent: velocity projected on unit(next − last), negated once the agent

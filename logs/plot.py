@@ -11,21 +11,9 @@ from logs.reader import RunLog
 
 def time_series(log: RunLog) -> dict[str, np.ndarray]:
     """Per sample: ψ (close-pair fraction), mean v_eff (eq. 14), minimum separation."""
-    from logs.metrics import close_pairs, effective_velocity
+    from logs.metrics import effective_velocity, separation_series
 
-    cfg = log.config
-    r = float(cfg.get("r_coll_m", 3.0))
-    cell = max(4.0 * r, 10.0)
-    t_n, n = log.pos_ned_m.shape[:2]
-    psi = np.zeros(t_n)
-    dmin = np.full(t_n, np.nan)
-    keys = np.empty(4 * n + 16, dtype=np.int64)
-    pairs = max(n * (n - 1) / 2.0, 1.0)
-    for k in range(t_n):
-        pos = np.ascontiguousarray(log.pos_ned_m[k])
-        m, d = close_pairs(pos, r, cell, keys)
-        psi[k] = m / pairs
-        dmin[k] = d if np.isfinite(d) else np.nan
+    psi, dmin = separation_series(log.pos_ned_m, float(log.config.get("r_coll_m", 3.0)))
     veff = effective_velocity(log.pos_ned_m, log.vel_ned_m_s, log.tgt_last_ned_m,
                               log.tgt_next_ned_m).mean(axis=1)
     return {"t": log.times_s, "psi": psi, "v_eff": veff, "min_sep": dmin}

@@ -215,7 +215,7 @@ class FleetSim:
         k1 = min(self.tick + n_ticks, self.n_ticks)
         cap = (k1 - self.tick) * self.steps_per_tick // self.sample_every + 1
         n = self.cfg.scenario.n
-        buf = Samples(np.zeros(cap), *(np.zeros((cap, n, 3)) for _ in range(4)))
+        buf = Samples(np.empty(cap), *(np.empty((cap, n, 3)) for _ in range(4)))
         written = 0
         rad = self.cfg.radio
         while self.tick < k1:
