@@ -72,14 +72,17 @@ class Companion:
         self.next_tick_ms = 0
         self.last_k = -1
         self.last_t_ms = -1
-        self.ticks = self.late = self.missed = 0
+        self.ticks = self.late = self.missed = self.late_scenario = 0
         self.max_late_s = 0.0
+        self.late_ticks_ms: list[int] = []
         self._wall0 = math.inf                 # wall time of vehicle time 0 (min filter)
         self._action: Optional[Action] = self._setup(connect_timeout_s)
         self._wait: Optional[Wait] = None
         self._next_reenter = 0.0
         self._next_stream = 0.0
         link.on_position = self.on_position
+        z = np.zeros((1, 3))                   # compile/load the controller now, not at t0
+        self.ctrl(self.prm, self.est_p, self.est_v, self.start, z, z, 0, self.out)
 
     # ---------------------------------------------------------------- setup
     def _setup(self, connect_timeout_s: float) -> Action:
@@ -165,6 +168,10 @@ class Companion:
             late = wall - (self._wall0 + k * period / 1000.0 / self.speed)
             if late > period / 1000.0 / self.speed:
                 self.late += 1
+                if self.phase == SCENARIO:
+                    self.late_scenario += 1
+                if len(self.late_ticks_ms) < 20:
+                    self.late_ticks_ms.append(k * period)
             self.max_late_s = max(self.max_late_s, late)
 
     # ------------------------------------------------------------ periodic
@@ -234,6 +241,7 @@ class Companion:
         ln = self.link
         return {"agent": self.agent, "phase": self.phase, "error": self.error,
                 "ticks": self.ticks, "late": self.late, "missed": self.missed,
+                "late_scenario": self.late_scenario, "late_ticks_ms": self.late_ticks_ms,
                 "max_late_s": round(self.max_late_s, 4), "targets_reached": self.targets_reached,
                 "frames_in": ln.frames_in, "frames_out": ln.frames_out,
                 "utm_in": ln.nb.frames}

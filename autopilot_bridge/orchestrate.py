@@ -242,7 +242,8 @@ def _report(args, plan: FleetPlan, log: str, start_s: float, duration: float, wa
                       "details": lost},
            "ticks": ticks, "late_fraction": late / ticks if ticks else 0.0,
            "max_late_s": max((x["max_late_s"] for x in summaries), default=0.0),
-           **{k: sum(x[k] for x in summaries) for k in ("missed", "frames_in", "frames_out", "utm_in")},
+           "late_ticks_s": sorted({t / 1000 for x in summaries for t in x.get("late_ticks_ms", [])})[:50],
+           **{k: sum(x[k] for x in summaries) for k in ("missed", "late", "late_scenario", "frames_in", "frames_out", "utm_in")},
            "sitl": {k: sitl.get(k) for k in ("ticks", "frames_in", "frames_out", "radio_relayed",
                                               "lockstep_timeouts", "overruns")}}
     if args.json:

@@ -149,11 +149,12 @@ class Runner:
     def summary(self) -> dict:
         """Totals over the companions plus the failures (agent, error)."""
         per = [c.summary() for c in self.companions]
-        tot = {k: sum(p[k] for p in per) for k in ("ticks", "late", "missed", "frames_in",
+        tot = {k: sum(p[k] for p in per) for k in ("ticks", "late", "late_scenario", "missed", "frames_in",
                                                     "frames_out", "utm_in", "targets_reached")}
         return {"companions": len(per), **tot,
                 "late_fraction": tot["late"] / tot["ticks"] if tot["ticks"] else 0.0,
                 "max_late_s": max((p["max_late_s"] for p in per), default=0.0),
+                "late_ticks_ms": sorted({t for p in per for t in p["late_ticks_ms"]})[:50],
                 "wall_s": round(self.wall_s, 3),
                 "phases": {ph: sum(p["phase"] == ph for p in per) for ph in {p["phase"] for p in per}},
                 "failed": [{"agent": p["agent"], "error": p["error"]} for p in per
