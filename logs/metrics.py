@@ -137,16 +137,35 @@ def separation_series(pos_ned_m: np.ndarray, r_coll_m: float = 3.0) -> tuple[np.
     return close / max(n * (n - 1) / 2.0, 1.0), np.where(np.isfinite(dmin), dmin, np.nan)
 
 
+@numba.njit(cache=True)
+def _veff_kernel(pos, vel, last, nxt, out) -> None:
+    """Eq. 14 for every (sample, agent) of (T, N, 3) arrays into out (T, N)."""
+    for t in range(pos.shape[0]):
+        for i in range(pos.shape[1]):
+            a0 = nxt[t, i, 0] - last[t, i, 0]
+            a1 = nxt[t, i, 1] - last[t, i, 1]
+            a2 = nxt[t, i, 2] - last[t, i, 2]
+            norm = math.sqrt(a0 * a0 + a1 * a1 + a2 * a2)
+            if norm == 0.0:
+                out[t, i] = 0.0
+                continue
+            proj = (vel[t, i, 0] * a0 + vel[t, i, 1] * a1 + vel[t, i, 2] * a2) / norm
+            ahead = ((nxt[t, i, 0] - pos[t, i, 0]) * a0 + (nxt[t, i, 1] - pos[t, i, 1]) * a1
+                     + (nxt[t, i, 2] - pos[t, i, 2]) * a2)
+            out[t, i] = proj if ahead > 0.0 else -proj
+
+
 def effective_velocity(pos: np.ndarray, vel: np.ndarray, last: np.ndarray,
                        nxt: np.ndarray) -> np.ndarray:
     """Eq. 14 per agent: velocity projected on unit(next − last), negated once the agent
-    has passed its target along that line.  Agents with last == next count as 0."""
-    axis = nxt - last
-    norm = np.linalg.norm(axis, axis=-1, keepdims=True)
-    unit = np.divide(axis, norm, out=np.zeros_like(axis), where=norm > 0)
-    proj = np.sum(vel * unit, axis=-1)
-    sign = np.where(np.sum((nxt - pos) * axis, axis=-1) > 0, 1.0, -1.0)
-    return proj * sign
+    has passed its target along that line.  Agents with last == next count as 0.
+    Arrays (..., N, 3) → (..., N)."""
+    arrs = [np.ascontiguousarray(np.asarray(a, dtype=np.float64)) for a in (pos, vel, last, nxt)]
+    shape = np.broadcast_shapes(*(a.shape for a in arrs))
+    arrs = [np.ascontiguousarray(np.broadcast_to(a, shape)).reshape(-1, shape[-2], 3) for a in arrs]
+    out = np.empty(arrs[0].shape[:2])
+    _veff_kernel(*arrs, out)
+    return out.reshape(shape[:-1])
 
 
 def fitness(collision_risk: float, v_eff: float, v0_m_s: float, a: float = FITNESS_A) -> float:

@@ -170,11 +170,12 @@ class RadioRing:
 
 @numba.njit(cache=True, inline="always")
 def gather_neighbours(i, tick, delay, timeout, snap, ptr, idx, valid, stamp, stamp_val,
-                      nb_pos, nb_vel, nb_tgt) -> int:
+                      nb_pos, nb_vel) -> int:
     """Receiver i's neighbour table at ``tick``: newest delivered packet per sender.
 
     ``stamp`` (N ints) marks senders already taken; ``stamp_val`` must be unique per call.
-    Writes rows of ``nb_pos``/``nb_vel``/``nb_tgt`` and returns their count.
+    Writes the senders' positions and velocities to rows of ``nb_pos``/``nb_vel`` (what
+    the controllers use; the broadcast target stays in ``snap``) and returns their count.
     """
     slots = snap.shape[0]
     m = 0
@@ -193,6 +194,5 @@ def gather_neighbours(i, tick, delay, timeout, snap, ptr, idx, valid, stamp, sta
             for k in range(3):
                 nb_pos[m, k] = snap[s, j, k]
                 nb_vel[m, k] = snap[s, j, 3 + k]
-                nb_tgt[m, k] = snap[s, j, 6 + k]
             m += 1
     return m

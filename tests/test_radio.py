@@ -7,7 +7,7 @@ from sitl.radio import RadioParams, RadioRing, gather_neighbours, receivers_of
 
 def _table(ring: RadioRing, i: int, tick: int, n: int):
     prm = ring.prm
-    out = [np.zeros((n, 3)) for _ in range(3)]
+    out = [np.zeros((n, 3)) for _ in range(2)]
     m = gather_neighbours(i, tick, prm.delay_periods(), prm.timeout_periods, ring.snap,
                           ring.ptr, ring.idx, ring.valid, np.zeros(n, dtype=np.int64),
                           tick * n + i + 1, *out)

@@ -97,7 +97,7 @@ def _control(algo, prm, pos, vel, target, nb_pos, nb_vel, n_nb, out) -> None:
 @numba.njit(cache=True)
 def _run_ticks(k0, k1, algo, prm, hold_alt, pos, vel, gerr_p, gerr_v, vsp, active,
                veh, outer_std, sigma_gps, steps_per_tick, r_target, tgt_table, tgt_idx,
-               snap, ptr, idx, valid, delay, timeout, radio, stamp, nb_pos, nb_vel, nb_tgt,
+               snap, ptr, idx, valid, delay, timeout, radio, stamp, nb_pos, nb_vel,
                sample_every, s_t, s_pos, s_vel, s_last, s_next, rng):
     """Advance ticks k0..k1−1 in place; returns (next tick, samples written, status)."""
     n = pos.shape[0]
@@ -131,7 +131,7 @@ def _run_ticks(k0, k1, algo, prm, hold_alt, pos, vel, gerr_p, gerr_v, vsp, activ
                 continue
             stamp_val = k * n + i + 1
             n_nb = gather_neighbours(i, k, delay, timeout, snap, ptr, idx, valid, stamp,
-                                     stamp_val, nb_pos, nb_vel, nb_tgt)
+                                     stamp_val, nb_pos, nb_vel)
             for c in range(3):
                 est_p[c] = snap[s, i, c]
                 est_v[c] = snap[s, i, 3 + c]
@@ -186,7 +186,7 @@ class FleetSim:
         self.idx = np.zeros((slots, cap), dtype=np.int64)
         self.valid = np.zeros(slots, dtype=np.bool_)
         self.stamp = np.zeros(n, dtype=np.int64)
-        self.nb = [np.zeros((n, 3)) for _ in range(3)]
+        self.nb = [np.zeros((n, 3)) for _ in range(2)]
         self.veh = np.array([veh.v_max_m_s, veh.a_max_m_s2, veh.tau_s, veh.dt_s, 1.0 / veh.f_s_hz])
         self.outer_std = np.sqrt(2.0 * veh.sigma_outer() * veh.dt_s)
         self.radio = np.array([rad.r_c_m, rad.loss_ratio, rad.loss_distance_m])
