@@ -88,7 +88,8 @@ class Companion:
     def _setup(self, connect_timeout_s: float) -> Action:
         """PX4: stream setpoints, OFFBOARD, arm on the ground, climb in offboard (MAVSDK's
         offboard example; the vehicle is under control, so it holds a lockstep clock, from
-        the moment it is armed).  ArduPilot: GUIDED, arm, take off, then setpoints."""
+        the moment it is armed).  ArduPilot: GUIDED, arm, take off, then velocity setpoints
+        right away (they take over the climb)."""
         ln = self.link
         yield from ln.connect(connect_timeout_s)
         if ln.flavour == "ardupilot":
@@ -99,7 +100,9 @@ class Companion:
             if not ln.tel.armed:
                 yield from ln.arm()
             if (ln.home[2] - ln.tel.pos[2]) - home_amsl < climb - 1.0:
-                yield from ln.takeoff(climb)
+                # do not wait for the climb: a lockstep clock may be held until our
+                # velocity setpoints (accepted once airborne in GUIDED) take over
+                yield from ln.takeoff(climb, wait=False)
             self.streaming = True
         else:
             yield from self._enter_offboard()

@@ -408,8 +408,8 @@ class Link:
         yield from self.command(CMD_DO_SET_MODE, float(MAV_MODE_FLAG_CUSTOM_MODE_ENABLED),
                                 float(custom_main), float(custom_sub), what=what or "set mode")
 
-    def takeoff(self, alt_m: float, timeout_s: float | None = None) -> Action:
-        """Take off to ``alt_m`` above home and wait until within 1 m of it.
+    def takeoff(self, alt_m: float, timeout_s: float | None = None, wait: bool = True) -> Action:
+        """Take off to ``alt_m`` above home and (``wait``) until within 1 m of it.
         PX4: NAV_TAKEOFF with param7 = AMSL altitude; ArduPilot: GUIDED, then relative."""
         home_alt = self.tel.home_lla[2] if self.tel.home_lla else self.home[2]
         if self.flavour == "ardupilot":
@@ -417,6 +417,8 @@ class Link:
         else:
             yield from self.command(CMD_NAV_TAKEOFF, -1, 0, 0, math.nan, math.nan, math.nan,
                                     home_alt + alt_m, what="takeoff")
+        if not wait:
+            return
         goal_d = self.home[2] - (home_alt + alt_m)
         deadline = time.monotonic() + (timeout_s or 30.0 + alt_m)
         yield Wait(lambda: self.tel.pos[2] <= goal_d + 1.0, deadline,
