@@ -44,8 +44,8 @@ class Metrics:
 
 @numba.njit(cache=True)
 def close_pairs(pos, r, cell, keys, head, nxt, cid) -> tuple:
-    """Pairs closer than r (keys i*N+j, i<j, written sorted into ``keys``) and the
-    minimum distance among pairs within one grid ``cell`` (≥ r) of each other (inf if none).
+    """Pairs closer than r (keys i*N+j, i<j, written sorted into ``keys``) and the exact
+    minimum pairwise distance if it is below the grid ``cell`` (≥ r), else inf.
     ``head`` (≥ (2√N+2)² ints), ``nxt`` and ``cid`` (N ints) are scratch.
     Returns (count, min_dist); count > len(keys) means keys overflowed."""
     n = pos.shape[0]
@@ -81,6 +81,8 @@ def close_pairs(pos, r, cell, keys, head, nxt, cid) -> tuple:
     cnt = min(m, keys.shape[0])
     if cnt > 1:
         keys[:cnt] = np.sort(keys[:cnt])
+    if dmin2 >= cell * cell:       # pairs beyond one cell were not all examined
+        return m, np.inf
     return m, math.sqrt(dmin2)
 
 

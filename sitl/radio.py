@@ -44,7 +44,7 @@ class RadioParams:
             raise ValueError(f"loss_distance_m must be > 0, got {self.loss_distance_m!r}")
         if not math.isfinite(self.f_s_hz) or self.f_s_hz <= 0:
             raise ValueError(f"f_s_hz must be > 0, got {self.f_s_hz!r}")
-        if self.timeout_periods < 1:
+        if not isinstance(self.timeout_periods, int) or self.timeout_periods < 1:
             raise ValueError(f"timeout_periods must be >= 1, got {self.timeout_periods!r}")
 
     def delay_periods(self) -> int:
@@ -83,19 +83,16 @@ def _cell_sort(pos, cell):
 
 
 @numba.njit(cache=True)
-def build_rx_lists(pos, r_c, loss_ratio, loss_distance, rng, ptr, idx) -> int:
-    """Fill CSR lists: ``idx[ptr[i]:ptr[i+1]]`` are the senders whose packet i receives.
-
-    Uses an xy cell grid of side r_c, so cost is O(N·neighbours).  Returns the number of
-    entries written, or −needed if ``idx`` is too small (the caller grows it and retries).
-    """
+def _rx_scan(pos, r_c, loss_ratio, loss_distance, rng, ptr, idx, fill) -> int:
+    """Pairs within r_c on an xy grid of side r_c (O(N·neighbours)).  With ``fill``, draw
+    the losses and write the CSR lists; without, only count the in-range pairs."""
     n = pos.shape[0]
     order, start, cid, nx, ny, _ = _cell_sort(pos, r_c)
     r2 = r_c * r_c
     m = 0
-    overflow = False
     for i in range(n):
-        ptr[i] = m
+        if fill:
+            ptr[i] = m
         cx = cid[i] // ny
         cy = cid[i] % ny
         for gx in range(max(cx - 1, 0), min(cx + 2, nx)):
@@ -111,15 +108,30 @@ def build_rx_lists(pos, r_c, loss_ratio, loss_distance, rng, ptr, idx) -> int:
                         d2 += dd * dd
                     if d2 > r2:
                         continue
-                    if loss_ratio > 0.0 and rng.random() < loss_probability(d2, loss_ratio, loss_distance):
-                        continue
-                    if m < idx.shape[0]:
+                    if fill:
+                        if loss_ratio > 0.0 and rng.random() < loss_probability(d2, loss_ratio, loss_distance):
+                            continue
                         idx[m] = j
-                    else:
-                        overflow = True
                     m += 1
-    ptr[n] = m
-    return -m if overflow else m
+    if fill:
+        ptr[n] = m
+    return m
+
+
+@numba.njit(cache=True)
+def build_rx_lists(pos, r_c, loss_ratio, loss_distance, rng, ptr, idx) -> int:
+    """Fill CSR lists: ``idx[ptr[i]:ptr[i+1]]`` are the senders whose packet i receives.
+
+    Returns the number of entries, or −needed if ``idx`` might be too small; then nothing
+    was written and no random number drawn, so the caller grows ``idx`` and calls again
+    with the same result as if it had been big enough.
+    """
+    n = pos.shape[0]
+    if n * (n - 1) > idx.shape[0]:
+        need = _rx_scan(pos, r_c, loss_ratio, loss_distance, rng, ptr, idx, False)
+        if need > idx.shape[0]:
+            return -need
+    return _rx_scan(pos, r_c, loss_ratio, loss_distance, rng, ptr, idx, True)
 
 
 def receivers_of(sender: int, pos_true_ned_m: np.ndarray, prm: RadioParams,
@@ -149,22 +161,23 @@ class RadioRing:
         self.slots = prm.ring_slots()
         self.snap = np.zeros((self.slots, n, SNAP_WIDTH))
         self.ptr = np.zeros((self.slots, n + 1), dtype=np.int64)
-        self.idx = np.zeros((self.slots, max(16, 64 * n) if n > 64 else n * n + 1), dtype=np.int64)
+        self.idx = np.zeros((self.slots, n * (n - 1) + 1 if n <= 400 else 64 * n), dtype=np.int64)
         self.valid = np.zeros(self.slots, dtype=np.bool_)
+
+    def grow(self, needed: int) -> None:
+        """Make room for ``needed`` receptions per slot, keeping every slot's lists."""
+        grown = np.zeros((self.slots, max(needed, 2 * self.idx.shape[1])), dtype=np.int64)
+        grown[:, : self.idx.shape[1]] = self.idx
+        self.idx = grown
 
     def broadcast(self, tick: int, snap: np.ndarray, pos_true: np.ndarray,
                   rng: np.random.Generator) -> None:
         """Record tick's broadcast and its receptions (Python entry; the fast path inlines it)."""
         s = tick % self.slots
         self.snap[s] = snap
-        while True:
-            m = build_rx_lists(pos_true, self.prm.r_c_m, self.prm.loss_ratio,
-                               self.prm.loss_distance_m, rng, self.ptr[s], self.idx[s])
-            if m >= 0:
-                break
-            grown = np.zeros((self.slots, 2 * -m), dtype=np.int64)
-            grown[:, : self.idx.shape[1]] = self.idx
-            self.idx = grown
+        while (m := build_rx_lists(pos_true, self.prm.r_c_m, self.prm.loss_ratio,
+                                   self.prm.loss_distance_m, rng, self.ptr[s], self.idx[s])) < 0:
+            self.grow(-m)
         self.valid[s] = True
 
 

@@ -47,12 +47,24 @@ def test_agents_reach_targets_and_respect_v_max():
     assert moved.min() > 10.0
 
 
-def test_large_fleet_uses_grown_radio_lists():
-    cfg = SimConfig(scenario=Scenario(n=600, mfp_m=8.0), duration_s=4.0, seed=1)
-    sim = FleetSim(cfg)
-    cap0 = sim.idx.shape[1]
-    sim.advance(20)
-    assert sim.done and sim.idx.shape[1] >= cap0
+def test_radio_capacity_never_changes_the_result():
+    """Growing the reception lists mid-run (dense fleet, lossy radio) must not alter a
+    single packet or random draw: a run that starts tiny equals one that starts big."""
+    cfg = SimConfig(scenario=Scenario(n=500, mfp_m=10.0), duration_s=2.0, seed=1,
+                    radio=RadioParams(loss_ratio=0.5, t_del_s=0.0))
+    big, small = FleetSim(cfg), FleetSim(cfg)
+    small.ring.idx = np.zeros((small.ring.slots, 10), dtype=np.int64)
+    a, b = big.advance(10), small.advance(10)
+    assert small.ring.idx.shape[1] > 10
+    np.testing.assert_array_equal(a.pos_ned_m, b.pos_ned_m)
+    s = 9 % big.ring.slots
+    n_rx = big.ring.ptr[s, -1]
+    np.testing.assert_array_equal(big.ring.idx[s, :n_rx], small.ring.idx[s, :n_rx])
+
+
+def test_t_del_must_be_whole_periods():
+    with pytest.raises(ValueError, match="multiple of the broadcast period"):
+        SimConfig(radio=RadioParams(t_del_s=0.5))
 
 
 def _collisions(algo: str, mfp: float, t_del: float, seeds) -> list[int]:

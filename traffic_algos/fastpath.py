@@ -17,7 +17,7 @@ import numba
 import numpy as np
 
 from logs.metrics import Metrics, MetricsAccumulator
-from sitl.radio import SNAP_WIDTH, RadioParams, build_rx_lists, gather_neighbours
+from sitl.radio import RadioParams, RadioRing, build_rx_lists, gather_neighbours
 from sitl.world import VehicleParams, gps_step_inplace, vehicle_step_inplace
 from traffic_algos.controllers import cv_control, fifo_control
 from traffic_algos.params import AlgoParams, default_params
@@ -47,9 +47,13 @@ class SimConfig:
             raise ValueError(f"duration must be > 0 s, got {self.duration_s!r}")
         if self.radio.f_s_hz != self.vehicle.f_s_hz:
             raise ValueError("radio and vehicle f_s must agree")
-        steps = 1.0 / (self.sample_rate_hz * self.vehicle.dt_s)
-        if self.sample_rate_hz <= 0 or abs(steps - round(steps)) > 1e-6:
-            raise ValueError("sample period must be a multiple of dt")
+        if not self.sample_rate_hz > 0 or abs(1.0 / (self.sample_rate_hz * self.vehicle.dt_s)
+                                              - round(1.0 / (self.sample_rate_hz * self.vehicle.dt_s))) > 1e-6:
+            raise ValueError("the sample period must be a positive multiple of dt")
+        periods = self.radio.t_del_s * self.radio.f_s_hz
+        if abs(periods - round(periods)) > 1e-6:
+            raise ValueError(f"t_del must be a multiple of the broadcast period 1/f_s = "
+                             f"{1.0 / self.radio.f_s_hz:g} s in the fast path, got {self.radio.t_del_s:g} s")
 
     @property
     def length_s(self) -> float:
@@ -99,7 +103,9 @@ def _run_ticks(k0, k1, algo, prm, hold_alt, pos, vel, gerr_p, gerr_v, vsp, activ
                veh, outer_std, sigma_gps, steps_per_tick, r_target, tgt_table, tgt_idx,
                snap, ptr, idx, valid, delay, timeout, radio, stamp, nb_pos, nb_vel,
                sample_every, s_t, s_pos, s_vel, s_last, s_next, rng):
-    """Advance ticks k0..k1−1 in place; returns (next tick, samples written, status)."""
+    """Advance ticks k0..k1−1 in place; returns (next tick, samples written, status, radio
+    capacity needed).  A tick that needs more targets or radio room returns before it
+    changes anything, so Python can make room and resume at the same tick."""
     n = pos.shape[0]
     v_max, a_max, tau, dt, period = veh[0], veh[1], veh[2], veh[3], veh[4]
     r2 = r_target * r_target
@@ -111,8 +117,11 @@ def _run_ticks(k0, k1, algo, prm, hold_alt, pos, vel, gerr_p, gerr_v, vsp, activ
     for k in range(k0, k1):
         for i in range(n):                      # targets: never run out mid-tick
             if tgt_idx[i] + 1 >= tgt_table.shape[1]:
-                return k, ns, 1
+                return k, ns, 1, 0
         s = k % slots
+        m = build_rx_lists(pos, radio[0], radio[1], radio[2], rng, ptr[s], idx[s])
+        if m < 0:                               # nothing done yet this tick: grow, redo
+            return k, ns, 2, -m
         for i in range(n):                      # arrivals, then the broadcast snapshot
             d2 = 0.0
             for c in range(3):
@@ -124,7 +133,6 @@ def _run_ticks(k0, k1, algo, prm, hold_alt, pos, vel, gerr_p, gerr_v, vsp, activ
                 snap[s, i, c] = pos[i, c] + gerr_p[i, c]
                 snap[s, i, 3 + c] = vel[i, c] + gerr_v[i, c]
                 snap[s, i, 6 + c] = tgt_table[i, tgt_idx[i], c]
-        m = build_rx_lists(pos, radio[0], radio[1], radio[2], rng, ptr[s], idx[s])
         valid[s] = True
         for i in range(n):                      # controllers on delayed neighbour tables
             if not active[i]:
@@ -154,9 +162,7 @@ def _run_ticks(k0, k1, algo, prm, hold_alt, pos, vel, gerr_p, gerr_v, vsp, activ
                         s_next[ns, i, c] = tgt_table[i, tgt_idx[i], c]
                 ns += 1
         gps_step_inplace(gerr_p, gerr_v, sigma_gps, period, rng)
-        if m < 0 or 2 * m > idx.shape[1]:
-            return k + 1, ns, 2
-    return k1, ns, 0
+    return k1, ns, 0, 0
 
 
 class FleetSim:
@@ -179,12 +185,7 @@ class FleetSim:
         self._extend_targets(first=True)
         self.steps_per_tick = veh.gps_period_steps()
         self.sample_every = int(round(1.0 / (cfg.sample_rate_hz * veh.dt_s)))
-        slots = rad.ring_slots()
-        cap = n * (n - 1) + 1 if n <= 400 else 64 * n
-        self.snap = np.zeros((slots, n, SNAP_WIDTH))
-        self.ptr = np.zeros((slots, n + 1), dtype=np.int64)
-        self.idx = np.zeros((slots, cap), dtype=np.int64)
-        self.valid = np.zeros(slots, dtype=np.bool_)
+        self.ring = RadioRing(n, rad)
         self.stamp = np.zeros(n, dtype=np.int64)
         self.nb = [np.zeros((n, 3)) for _ in range(2)]
         self.veh = np.array([veh.v_max_m_s, veh.a_max_m_s2, veh.tau_s, veh.dt_s, 1.0 / veh.f_s_hz])
@@ -220,12 +221,13 @@ class FleetSim:
         rad = self.cfg.radio
         while self.tick < k1:
             o = written
-            k, ns, status = _run_ticks(
+            k, ns, status, need = _run_ticks(
                 self.tick, k1, self.algo, self.prm, self.cfg.scenario.dim == 2, self.pos,
                 self.vel, self.gerr_p, self.gerr_v, self.vsp, self.active, self.veh,
                 self.outer_std, self.cfg.vehicle.sigma_gps(), self.steps_per_tick,
-                self.cfg.scenario.r_target_m, self.tgt_table, self.tgt_idx, self.snap,
-                self.ptr, self.idx, self.valid, rad.delay_periods(), rad.timeout_periods,
+                self.cfg.scenario.r_target_m, self.tgt_table, self.tgt_idx, self.ring.snap,
+                self.ring.ptr, self.ring.idx, self.ring.valid, rad.delay_periods(),
+                rad.timeout_periods,
                 self.radio, self.stamp, *self.nb, self.sample_every, buf.times_s[o:],
                 buf.pos_ned_m[o:], buf.vel_ned_m_s[o:], buf.tgt_last_ned_m[o:],
                 buf.tgt_next_ned_m[o:], self.rng)
@@ -233,9 +235,7 @@ class FleetSim:
             if status == NEED_TARGETS:
                 self._extend_targets()
             elif status == NEED_RADIO:
-                grown = np.zeros((self.idx.shape[0], 2 * self.idx.shape[1]), dtype=np.int64)
-                grown[:, : self.idx.shape[1]] = self.idx
-                self.idx = grown
+                self.ring.grow(need)
         return Samples(*(a[:written] for a in (buf.times_s, buf.pos_ned_m, buf.vel_ned_m_s,
                                                buf.tgt_last_ned_m, buf.tgt_next_ned_m)))
 
@@ -244,8 +244,16 @@ class FleetSim:
         return self.tick >= self.n_ticks
 
 
+_WARM = False
+
+
 def warm_up() -> float:
-    """Compile (or load from cache) the kernels on a tiny run; returns seconds spent."""
+    """Compile (or load from cache) the kernels on a tiny run, once per process; returns
+    the seconds it took (0 after the first call)."""
+    global _WARM
+    if _WARM:
+        return 0.0
+    _WARM = True
     t = time.perf_counter()
     for algo in ALGO_IDS:
         cfg = SimConfig(scenario=Scenario(n=4, mfp_m=30.0), params=default_params(algo),
