@@ -165,6 +165,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="split the companions over this many processes (default 1)")
     p.add_argument("--fault", action="append", metavar="AGENT@T",
                    help="fault injection: the companion of AGENT stops dead at vehicle time T")
+    p.add_argument("--signing-key", default=None,
+                   help="MAVLink 2 signing on every link (64 hex digits; SITL and companions)")
     p.add_argument("--ready-timeout", type=positive_float, default=60.0,
                    help="seconds to wait for the SITL to bind its ports")
     _common(p)

@@ -74,6 +74,9 @@ def run_job(args: argparse.Namespace) -> int:
     log = args.log or default_log_path(sc.name)
     Path(log).parent.mkdir(parents=True, exist_ok=True)
     faults = parse_faults(args.fault)
+    from autopilot_bridge.wire import parse_signing_key
+    key = parse_signing_key(args.signing_key)            # ValueError -> one line, exit 2
+    signing = ["--signing-key", key.hex()] if key else []
     tmp = tempfile.TemporaryDirectory(prefix="uavtraffic-run-")
     td = Path(tmp.name)
     spawn = plan.initial_positions()
@@ -93,7 +96,7 @@ def run_job(args: argparse.Namespace) -> int:
                      "--spawn", str(td / "spawn.json"), "--duration", f"{start_s + duration:.6g}",
                      "--log", log, "--ready-file", str(ready), "--no-gcs", "--quiet",
                      "--t-del", f"{args.t_del:g}", "--run-config", str(td / "config.json"),
-                     "--summary", str(td / "sitl.json")]
+                     "--summary", str(td / "sitl.json"), *signing]
     sitl_err = open(td / "sitl.stderr", "w+")
     interrupted = False
     procs: list[tuple[subprocess.Popen, list[int]]] = []
@@ -118,7 +121,7 @@ def run_job(args: argparse.Namespace) -> int:
                         "--seed", str(args.seed), "--agents", ",".join(map(str, agents)),
                         "--connect-base", base, "--home", home, "--start-s", f"{start_s:g}",
                         "--ready-file", str(td / f"companions{j}.ready"),
-                        "--connect-timeout", f"{args.ready_timeout:g}", "--json",
+                        "--connect-timeout", f"{args.ready_timeout:g}", "--json", *signing,
                         *(["--lockstep"] if lockstep else ["--speed", f"{args.speed:g}"])]
             if args.params:
                 cmd += ["--params", args.params]

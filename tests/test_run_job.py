@@ -81,6 +81,14 @@ def test_run_ardupilot_flavour(tmp_path):
     assert out["flavour"] == "ardupilot" and out["v_eff"] > 1.0 and not out["losses"]["companions"]
 
 
+def test_run_with_signing(tmp_path):
+    p = subprocess.run(run_cmd("--signing-key", "ab" * 32, port=base_port(), log=tmp_path / "s.mcap"),
+                       capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr
+    out = json.loads(p.stdout.strip().splitlines()[-1])
+    assert out["v_eff"] > 1.0 and not out["losses"]["companions"]
+
+
 def test_killed_companion_fails_safe_and_is_reported(tmp_path):
     """SIGKILL one of two companion processes mid-run: its vehicles hold (PX4 offboard-loss
     failsafe), the others fly on, the summary names the lost agents."""
