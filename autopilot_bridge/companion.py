@@ -108,7 +108,8 @@ class Companion:
             yield from self._enter_offboard()
             if not ln.tel.armed:
                 yield from ln.arm()
-        self.phase = POSITION
+        if self.phase == SETUP:
+            self.phase = POSITION
 
     def _enter_offboard(self) -> Action:
         self.streaming = True
@@ -139,11 +140,11 @@ class Companion:
         p[0], p[1], p[2] = tel.pos
         v[0], v[1], v[2] = tel.vel
         out = self.out
-        if self.phase == SCENARIO or (self.phase == POSITION and t_ms >= self.start_ms):
+        if self.phase == SCENARIO or t_ms >= self.start_ms:
             if self.end_ms is not None and t_ms >= self.end_ms:
                 self._finish()
                 return
-            if self.phase == POSITION:
+            if self.phase != SCENARIO:
                 self.phase = SCENARIO
                 self.target = self.schedule.first(self.agent)
             tgt = self.target
@@ -157,7 +158,9 @@ class Companion:
             if self.hold_alt:
                 out[2] = KP_POSITION_1_S * (self.start[2] - p[2])
         else:
-            out[:] = KP_POSITION_1_S * (self.start - p) if self.phase == POSITION else 0.0
+            # to the start point, also while setup still runs: what a tick sends must not
+            # depend on when (in wall time) an action completed — lockstep determinism
+            out[:] = KP_POSITION_1_S * (self.start - p)
             n = math.sqrt(float(out @ out))
             if n > self.v0:
                 out *= self.v0 / n
@@ -187,7 +190,8 @@ class Companion:
         if self._action is not None:
             if self.streaming and now >= self._next_stream:   # keep the stream > 2 Hz in wall time
                 self._next_stream = now + 0.1
-                ln.send_velocity_ned(0.0, 0.0, 0.0)
+                o = self.out                  # the last setpoint again: idempotent
+                ln.send_velocity_ned(o[0], o[1], o[2])
             self.step(now)
             return
         if now - ln.tel.last_rx > self.give_up_s:

@@ -202,7 +202,8 @@ def test_lockstep_run_is_deterministic(tmp_path):
     gives the same run whatever the processes' start-up timing."""
     outs = []
     for k in range(2):
-        p = subprocess.run(run_cmd("--seed", "3", port=base_port(), log=tmp_path / f"d{k}.mcap"),
+        p = subprocess.run(run_cmd("--seed", "3", "--n", "12", port=base_port(),
+                                   log=tmp_path / f"d{k}.mcap"),
                            capture_output=True, text=True, timeout=120)
         assert p.returncode == 0, p.stderr
         outs.append(json.loads(p.stdout.strip().splitlines()[-1]))
