@@ -86,9 +86,8 @@ class Companion:
 
     # ---------------------------------------------------------------- setup
     def _setup(self, connect_timeout_s: float) -> Action:
-        """PX4: stream setpoints, OFFBOARD, arm on the ground, climb in offboard (MAVSDK's
-        offboard example; the vehicle is under control, so it holds a lockstep clock, from
-        the moment it is armed).  ArduPilot: GUIDED, arm, take off, then velocity setpoints
+        """PX4: arm on the ground, stream setpoints, OFFBOARD, climb in offboard (MAVSDK's
+        offboard example; under control, so holding a lockstep clock, from OFFBOARD on).  ArduPilot: GUIDED, arm, take off, then velocity setpoints
         right away (they take over the climb)."""
         ln = self.link
         yield from ln.connect(connect_timeout_s)
@@ -105,9 +104,9 @@ class Companion:
                 yield from ln.takeoff(climb, wait=False)
             self.streaming = True
         else:
-            yield from self._enter_offboard()
-            if not ln.tel.armed:
-                yield from ln.arm()
+            if not ln.tel.armed:              # arm first: then entering OFFBOARD is entering
+                yield from ln.arm()           # control, and a held lockstep clock is only
+            yield from self._enter_offboard()  # released once every vehicle is set up
         if self.phase == SETUP:
             self.phase = POSITION
 
