@@ -258,7 +258,8 @@ def _report(args, plan: FleetPlan, log: str, start_s: float, duration: float, wa
           f"{out['clock']}")
     extra = {"simulated (s)": f"{sim_s:.1f}", "wall (s)": f"{wall:.1f}",
              "real-time factor": f"{rtf:.1f}x", "companion ticks": str(ticks),
-             "late ticks": f"{100 * out['late_fraction']:.2f} %",
+             "late ticks": (f"{100 * out['late_fraction']:.2f} %" if args.speed is not None
+                            else "n/a (lockstep)"),
              "lost companions": ",".join(map(str, lost_agents)) or "none",
              "failsafe vehicles": ",".join(map(str, failsafes)) or "none",
              "SITL overruns/timeouts": f"{sitl.get('overruns')}/{sitl.get('lockstep_timeouts')}"}
