@@ -174,6 +174,8 @@ class Link:
         self._packer: wire.Packer | None = None
         self._key = signing_key
         self._next_hb = 0.0
+        self._stream: tuple | None = None
+        self._next_stream = 0.0
         self._tcp_buf = b""
         self._klat = math.radians(1.0) * EARTH_RADIUS_M          # m per degree latitude
         self._klon = self._klat * math.cos(math.radians(self.home[0]))
@@ -315,11 +317,23 @@ class Link:
 
     # ------------------------------------------------------------------ send
     def service(self, now: float) -> None:
-        """Periodic duties: own HEARTBEAT at 1 Hz (wall)."""
+        """Periodic duties: own HEARTBEAT at 1 Hz (wall); the :meth:`set_velocity_ned`
+        stream at 20 Hz (wall), as MAVSDK's offboard plugin does."""
+        if self._stream is not None and now >= self._next_stream:
+            self._next_stream = now + 0.05
+            self.send_velocity_ned(*self._stream)
         if now >= self._next_hb and self._packer is not None and self.peer is not None:
             self._next_hb = now + 1.0
             self.send(self._packer.message(wire.HEARTBEAT, 0, MAV_TYPE_ONBOARD_CONTROLLER,
                                            MAV_AUTOPILOT_INVALID, 0, 4, 3))
+
+    def set_velocity_ned(self, vn: float, ve: float, vd: float) -> None:
+        """MAVSDK-style: send now and keep streaming this setpoint (None to stop: stop_stream)."""
+        self._stream = (float(vn), float(ve), float(vd))
+        self.send_velocity_ned(*self._stream)
+
+    def stop_stream(self) -> None:
+        self._stream = None
 
     def send_velocity_ned(self, vn: float, ve: float, vd: float, t_ms: int | None = None) -> None:
         """SET_POSITION_TARGET_LOCAL_NED, velocity only (m/s), stamped ``t_ms`` (default: the
@@ -364,7 +378,8 @@ class Link:
 
     # --------------------------------------------------------------- actions
     def command(self, command: int, *params: float, what: str = "") -> Action:
-        """Send a command, retry like MAVSDK, raise :class:`CommandError` unless accepted."""
+        """Send a command, retry like MAVSDK, raise :class:`CommandError` unless accepted
+        (IN_PROGRESS is waited out for up to 5 s without resending)."""
         what = what or f"command {command}"
         for attempt in range(COMMAND_RETRIES):
             self.send_command(command, *params)
@@ -372,6 +387,11 @@ class Link:
             yield Wait(lambda: self._acks.get(command, 5) != 5 or time.monotonic() > deadline,
                        deadline + 60.0, what, CommandTimeout)
             result = self._acks.get(command)
+            if result == 5:
+                later = time.monotonic() + 5.0
+                yield Wait(lambda: self._acks.get(command) != 5, later,
+                           f"{what}: still in progress after 5 s", CommandTimeout)
+                result = self._acks.get(command)
             if result is not None:
                 if result != 0:
                     raise CommandError(command, result, what)
@@ -415,7 +435,7 @@ class Link:
         if self.flavour == "ardupilot":
             yield from self.command(CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, 0, 0, alt_m, what="takeoff")
         else:
-            yield from self.command(CMD_NAV_TAKEOFF, -1, 0, 0, math.nan, math.nan, math.nan,
+            yield from self.command(CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan, math.nan,
                                     home_alt + alt_m, what="takeoff")
         if not wait:
             return

@@ -168,3 +168,37 @@ def test_link_gives_up_on_silent_port():
     finally:
         link.close()
     assert time.monotonic() - t < 2.0
+
+
+def test_mavsdk_shaped_flight_against_the_sitl(tmp_path):
+    """connect → arm → takeoff → offboard (streamed setpoint) → move → land, on our SITL."""
+    import os
+    import subprocess
+    import sys
+    base = 38580 + (os.getpid() % 40) * 10
+    ready = tmp_path / "ready"
+    sitl = subprocess.Popen([sys.executable, "-m", "uavtraffic", "sitl", "--n", "1", "--speed", "5",
+                             "--base-port", str(base), "--no-gcs", "--quiet", "--ready-file", str(ready)],
+                            stderr=subprocess.DEVNULL)
+    link = Link(f"udpin:127.0.0.1:{base - 40}")
+    try:
+        link.run(link.connect(20.0))
+        assert link.flavour == "px4" and link.target == 1
+        link.run(link.arm())
+        link.run(link.takeoff(5.0))
+        assert link.tel.pos[2] < -4.0
+        link.set_velocity_ned(2.0, 0.0, 0.0)
+        link.run(link.start_offboard())
+        assert link.in_offboard()
+        n0 = link.tel.pos[0]
+        link.spin(1.0)                                   # 5 s of vehicle time
+        assert link.tel.pos[0] - n0 > 4.0
+        link.stop_stream()
+        link.run(link.land())
+        z0 = link.tel.pos[2]
+        link.spin(0.6)
+        assert link.tel.pos[2] > z0 + 1.0                # descending
+    finally:
+        link.close()
+        sitl.terminate()
+        sitl.wait(10)
