@@ -73,7 +73,14 @@ def cmd_companions(args: argparse.Namespace) -> int:
         c.give_up_s = args.link_timeout
     gc.freeze()                               # long-lived setup objects: out of the collector's way
     runner = Runner(comps)
-    runner.on_fail = report_failure
+
+    def on_fail(c) -> None:
+        report_failure(c)
+        if args.strict_setup and c.failed_in_setup:   # a held lockstep clock would wait forever
+            runner.stop()
+            runner.setup_failed = True
+    runner.setup_failed = False
+    runner.on_fail = on_fail
     install_signal_handlers(runner)
     if args.ready_file:                       # sockets are bound: the SITL may start
         with open(args.ready_file, "w") as fh:
@@ -96,6 +103,8 @@ def cmd_companions(args: argparse.Namespace) -> int:
               f"late {100 * summ['late_fraction']:.2f} %, missed {summ['missed']}, "
               f"failed {len(summ['failed'])}, frames in {summ['frames_in']} out {summ['frames_out']}",
               file=sys.stderr)
+    if runner.setup_failed:
+        return 3
     connect_fail = [f for f in summ["failed"] if "no autopilot" in (f["error"] or "")]
     return 1 if connect_fail and len(connect_fail) == len(comps) else (1 if summ["failed"] else 0)
 
@@ -143,6 +152,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="fault injection: the companion of AGENT stops dead at vehicle time T")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     p.add_argument("--ready-file", default=None, help="write this file once the links are open")
+    p.add_argument("--strict-setup", action="store_true",
+                   help="exit (status 3) as soon as any companion fails before flying")
     _common(p)
     p.set_defaults(func=cmd_companions)
 

@@ -61,6 +61,7 @@ class Companion:
         self.r2 = scenario.r_target_m ** 2
         self.land_at_end = land_at_end
         self.give_up_s = GIVE_UP_S
+        self.failed_in_setup = False
         self.phase = SETUP
         self.error: Optional[str] = None
         self.streaming = False
@@ -233,6 +234,7 @@ class Companion:
             self.link.send_command(21, 0, 0, 0, math.nan, math.nan, math.nan, math.nan)
 
     def _fail(self, why: str) -> None:
+        self.failed_in_setup = self.phase == SETUP
         self.phase = FAILED
         self.streaming = False
         self.error = why

@@ -122,6 +122,7 @@ def run_job(args: argparse.Namespace) -> int:
                         "--connect-base", base, "--home", home, "--start-s", f"{start_s:g}",
                         "--ready-file", str(td / f"companions{j}.ready"),
                         "--connect-timeout", f"{args.ready_timeout:g}", "--json", *signing,
+                        "--strict-setup",
                         *(["--lockstep"] if lockstep else ["--speed", f"{args.speed:g}"])]
             if args.params:
                 cmd += ["--params", args.params]
@@ -136,6 +137,9 @@ def run_job(args: argparse.Namespace) -> int:
         _wait_files([ready], [sitl], args.ready_timeout, "SITL", lambda: interrupted, sitl_err)
         while sitl.poll() is None and not interrupted:
             time.sleep(0.1)
+            if any(p.poll() == 3 for p, _ in procs):
+                raise JobError("a companion could not set its vehicle up (see above); "
+                               f"log kept: {log}")
             if all(p.poll() is not None for p, _ in procs):      # every companion gone
                 raise JobError("all companions exited early: "
                                + "; ".join(_exit_text(p.returncode) for p, _ in procs))

@@ -209,3 +209,12 @@ def test_lockstep_run_is_deterministic(tmp_path):
         outs.append(json.loads(p.stdout.strip().splitlines()[-1]))
     for key in ("v_eff", "collision_risk", "collisions", "min_separation", "samples"):
         assert outs[0][key] == outs[1][key]
+
+
+def test_companion_failing_setup_ends_run_instead_of_hanging(tmp_path):
+    """The lockstep clock is held until every vehicle is set up: a companion that dies in
+    setup must end the job with a clear line, not leave it waiting."""
+    p = subprocess.run(run_cmd("--fault", "1@0", port=base_port(), log=tmp_path / "h.mcap"),
+                       capture_output=True, text=True, timeout=60)
+    assert p.returncode == 1
+    assert "could not set its vehicle up" in p.stderr and "agent 1" in p.stderr
