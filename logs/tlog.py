@@ -9,9 +9,8 @@ import os
 import struct
 from typing import Iterator
 
-from logs.info import channels_and_counts
-from logs.mcap_log import MAVLINK_ENCODING
-from logs.reader import chunk_records, messages_of, run_metadata, scan
+from logs.info import mavlink_channels
+from logs.reader import chunk_records, messages_of, scan
 
 _TLOG_STAMP = struct.Struct(">Q")
 
@@ -36,17 +35,9 @@ def split_frames(buf: bytes) -> list[bytes]:
 def select_channels(path: str, vehicles: list[int] | None, links: tuple[str, ...],
                     directions: tuple[str, ...]) -> dict[int, dict]:
     """MAVLink channels of the given sysids (None = all) on the given links/directions."""
-    sc, mm = scan(path)
-    try:
-        run_metadata(sc)
-        channels, _ = channels_and_counts(sc, mm)
-    finally:
-        mm.close()
     out = {}
-    for cid, ch in channels.items():
+    for cid, ch in mavlink_channels(path).items():
         md = ch["metadata"]
-        if ch["encoding"] != MAVLINK_ENCODING:
-            continue
         if vehicles is not None and int(md.get("sysid", -1)) not in vehicles:
             continue
         if md.get("link") in links and md.get("direction") in directions:
