@@ -118,15 +118,15 @@ class Companion:
     # ------------------------------------------------------------ per frame
     def on_position(self, t_ms: int) -> None:
         """A LOCAL_POSITION_NED arrived: run a control tick if one is due."""
+        if self.fail_ms is not None and t_ms >= self.fail_ms and self.phase != FAILED:
+            self._die()                       # also in setup (t = 0 is held until all are up)
+            return
         if not self.streaming:
             return
         if t_ms < self.next_tick_ms:
             if t_ms == self.last_t_ms:        # the same tick asked again (lockstep): answer it
                 out = self.out
                 self.link.send_velocity_ned(out[0], out[1], out[2], t_ms)
-            return
-        if self.fail_ms is not None and t_ms >= self.fail_ms:
-            self._die()
             return
         period = self.period_ms
         k = t_ms // period
