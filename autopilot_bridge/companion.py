@@ -17,7 +17,7 @@ from typing import Optional
 import numpy as np
 
 from autopilot_bridge.link import Action, Link, LinkError, Wait
-from traffic_algos.controllers import controller_for
+from traffic_algos.controllers import controller_for, floor_guard
 from traffic_algos.params import AlgoParams
 from traffic_algos.scenarios import Scenario, TargetSchedule
 
@@ -58,6 +58,7 @@ class Companion:
         self.fail_ms = None if fail_at_s is None else int(round(fail_at_s * 1000))
         self.speed = speed                     # vehicle/wall time ratio; None = lockstep
         self.hold_alt = scenario.dim == 2
+        self.floor_z = scenario.floor_z_ned_m
         self.r2 = scenario.r_target_m ** 2
         self.land_at_end = land_at_end
         self.give_up_s = GIVE_UP_S
@@ -157,6 +158,8 @@ class Companion:
             self.ctrl(self.prm, p, v, tgt, nb_pos, nb_vel, n_nb, out)
             if self.hold_alt:
                 out[2] = KP_POSITION_1_S * (self.start[2] - p[2])
+            else:
+                floor_guard(out, p, self.floor_z)
         else:
             # to the start point, also while setup still runs: what a tick sends must not
             # depend on when (in wall time) an action completed — lockstep determinism

@@ -4,7 +4,7 @@ import math
 import numpy as np
 import pytest
 
-from traffic_algos.controllers import desired_velocity, fifo_encounter
+from traffic_algos.controllers import desired_velocity, fifo_encounter, floor_guard
 from traffic_algos.params import CVParams, FIFOParams
 
 
@@ -89,3 +89,16 @@ def test_oblique_crossing_zone_grows_with_small_angle():
         np.array([4 * math.cos(a), 4 * math.sin(a), 0.0]), 5.0, 30.0)
     assert ok
     assert (tout_i - tin_i) * 4.0 == pytest.approx(2 * 2 * 5.0)
+
+
+def test_floor_guard_limits_descent_and_lifts_from_below():
+    floor = -10.0                                   # NED z of a 10 m floor
+    out = np.array([1.0, 2.0, 3.0])
+    floor_guard(out, np.array([0.0, 0.0, -14.0]), floor)   # 4 m above: descend ≤ 2 m/s
+    np.testing.assert_allclose(out, [1.0, 2.0, 2.0])
+    out = np.array([0.0, 0.0, 1.0])
+    floor_guard(out, np.array([0.0, 0.0, -8.0]), floor)    # 2 m below: climb at 1 m/s
+    np.testing.assert_allclose(out, [0.0, 0.0, -1.0])
+    out = np.array([0.0, 0.0, -3.0])
+    floor_guard(out, np.array([0.0, 0.0, -30.0]), floor)   # climbing is never limited
+    np.testing.assert_allclose(out, [0.0, 0.0, -3.0])

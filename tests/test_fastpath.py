@@ -87,3 +87,13 @@ def test_removing_delay_lowers_collisions():
         with_delay += d1
         without += d0
     assert mannwhitneyu(with_delay, without, alternative="greater").pvalue < 0.05
+
+
+@pytest.mark.parametrize("name", ["random", "edge"])
+def test_3d_flight_stays_above_the_floor(name):
+    sc = Scenario(name, dim=3, n=60, mfp_m=20.0)
+    sim = FleetSim(SimConfig(scenario=sc, duration_s=200.0, seed=2))
+    alt = []
+    while not sim.done:
+        alt.append(float((-sim.advance(100).pos_ned_m[..., 2]).min()))
+    assert min(alt) > -sc.floor_z_ned_m - 1.5

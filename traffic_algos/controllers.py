@@ -126,6 +126,18 @@ def fifo_control(prm, pos, vel, target, nb_pos, nb_vel, n_nb, out) -> None:
     out[2] = z + speed * t2
 
 
+FLOOR_GAIN_1_S = 0.5   # descent limit per metre above the 3D arena's floor
+
+
+@numba.njit(cache=True)
+def floor_guard(out, pos, floor_z_ned_m) -> None:
+    """3D arenas have a floor: descend no faster than FLOOR_GAIN·(height above it), climb
+    back when below.  Applied to every 3D setpoint, in the fast path and the companions."""
+    lim = FLOOR_GAIN_1_S * (floor_z_ned_m - pos[2])
+    if out[2] > lim:
+        out[2] = lim
+
+
 CONTROLLERS = {"cv": cv_control, "fifo": fifo_control}
 
 

@@ -19,7 +19,7 @@ import numpy as np
 from logs.metrics import Metrics, MetricsAccumulator
 from sitl.radio import RadioParams, RadioRing, build_rx_lists, gather_neighbours
 from sitl.world import VehicleParams, gps_step_inplace, vehicle_step_inplace
-from traffic_algos.controllers import cv_control, fifo_control
+from traffic_algos.controllers import cv_control, fifo_control, floor_guard
 from traffic_algos.params import AlgoParams, default_params
 from traffic_algos.scenarios import TRANSIENT_S, Scenario, TargetSchedule, initial_positions
 
@@ -99,7 +99,7 @@ def _control(algo, prm, pos, vel, target, nb_pos, nb_vel, n_nb, out) -> None:
 
 
 @numba.njit(cache=True)
-def _run_ticks(k0, k1, algo, prm, hold_alt, pos, vel, gerr_p, gerr_v, vsp, active,
+def _run_ticks(k0, k1, algo, prm, hold_alt, floor_z, pos, vel, gerr_p, gerr_v, vsp, active,
                veh, outer_std, sigma_gps, steps_per_tick, r_target, tgt_table, tgt_idx,
                snap, ptr, idx, valid, delay, timeout, radio, stamp, nb_pos, nb_vel,
                sample_every, s_t, s_pos, s_vel, s_last, s_next, rng):
@@ -148,6 +148,8 @@ def _run_ticks(k0, k1, algo, prm, hold_alt, pos, vel, gerr_p, gerr_v, vsp, activ
                 vsp[i, c] = out[c]
             if hold_alt:
                 vsp[i, 2] = 0.0
+            else:
+                floor_guard(vsp[i], est_p, floor_z)
         for st in range(steps_per_tick):
             vehicle_step_inplace(pos, vel, gerr_v, vsp, active, v_max, a_max, tau, dt,
                                  outer_std, rng)
@@ -222,7 +224,8 @@ class FleetSim:
         while self.tick < k1:
             o = written
             k, ns, status, need = _run_ticks(
-                self.tick, k1, self.algo, self.prm, self.cfg.scenario.dim == 2, self.pos,
+                self.tick, k1, self.algo, self.prm, self.cfg.scenario.dim == 2,
+                self.cfg.scenario.floor_z_ned_m, self.pos,
                 self.vel, self.gerr_p, self.gerr_v, self.vsp, self.active, self.veh,
                 self.outer_std, self.cfg.vehicle.sigma_gps(), self.steps_per_tick,
                 self.cfg.scenario.r_target_m, self.tgt_table, self.tgt_idx, self.ring.snap,

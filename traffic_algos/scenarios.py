@@ -51,6 +51,11 @@ class Scenario:
         """Run length: the time to travel 10·L at v0."""
         return 10.0 * self.arena_m / v0_m_s
 
+    @property
+    def floor_z_ned_m(self) -> float:
+        """NED z of the 3D arena's floor (2D runs hold their altitude instead)."""
+        return -FLOOR_3D_M
+
     def centre_ned_m(self) -> np.ndarray:
         alt = ALTITUDE_2D_M if self.dim == 2 else FLOOR_3D_M + self.arena_m / 2
         return np.array([0.0, 0.0, -alt])
