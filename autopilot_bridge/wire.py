@@ -3,30 +3,21 @@ outgoing frames by hand (optionally signed).
 
 pymavlink's parser decodes every message into an object (~10–20 µs each); a companion
 hears dozens of relayed UTM frames per tick, so here a frame costs a header unpack, a CRC
-(fastcrc through pymavlink when installed) and one ``struct.unpack_from`` of a wanted id.
+and one ``struct.unpack_from`` of a wanted id.  The framing primitives (CRC, constants,
+signing, packing) are shared with the SITL in :mod:`sitl.mavframe`.
 Units on the wire are MAVLink's; conversion to SI happens in :mod:`autopilot_bridge.link`.
 """
 from __future__ import annotations
 
-import hashlib
 import struct
-import time
 from typing import Iterator
 
 from pymavlink.dialects.v20 import common as mavlink
-from pymavlink.generator.mavcrc import x25crc
 
-try:                                   # the accelerator pymavlink itself uses
-    from fastcrc.crc16 import mcrf4xx as _mcrf4xx
-except ImportError:                    # pragma: no cover
-    _mcrf4xx = None
-
-STX_V2 = 0xFD
-STX_V1 = 0xFE
-IFLAG_SIGNED = 0x01
-SIGNATURE_LEN = 13
-_HDR2 = struct.Struct("<BBBBBBBHB")   # stx len incompat compat seq sys comp msgid(lo16, hi8)
-_SIGN_EPOCH_S = 1420070400.0          # 2015-01-01, MAVLink signing timestamp origin
+from sitl.mavframe import CRC_EXTRA as _ALL_CRC_EXTRA
+from sitl.mavframe import IFLAG_SIGNED, SIGNATURE_LEN, FrameTx, Signer, crc16
+from sitl.mavframe import STX1 as STX_V1
+from sitl.mavframe import STX2 as STX_V2
 
 # ids decoded by companions (others are skipped after the header)
 HEARTBEAT, SYS_STATUS, SYSTEM_TIME, PARAM_VALUE = 0, 1, 2, 22
@@ -50,7 +41,7 @@ _MSG_CLASSES = {
     STATUSTEXT: mavlink.MAVLink_statustext_message,
     UTM_GLOBAL_POSITION: mavlink.MAVLink_utm_global_position_message,
 }
-CRC_EXTRA = {i: c.crc_extra for i, c in _MSG_CLASSES.items()}
+CRC_EXTRA = {i: _ALL_CRC_EXTRA[i] for i in _MSG_CLASSES}
 # payload layouts in wire order (same as pymavlink's; UTM's uas_id kept as one bytes field)
 STRUCTS = {i: c.unpacker for i, c in _MSG_CLASSES.items()}
 STRUCTS[UTM_GLOBAL_POSITION] = struct.Struct("<QiiiiiiihhhHHHH18sBB")
@@ -58,18 +49,6 @@ STRUCTS[SYS_STATUS] = struct.Struct("<IIIHHhHHHHHHb")     # base fields only
 STRUCTS[HOME_POSITION] = struct.Struct("<iiifff4ffff")    # without time_usec extension
 STRUCTS[STATUSTEXT] = struct.Struct("<B50s")
 _ZEROS = bytes(256)
-
-
-_EXTRA_BYTE = [bytes((i,)) for i in range(256)]
-
-
-def crc16(data: bytes, extra: int) -> int:
-    """MAVLink CRC-16/MCRF4XX over ``data`` then the message's CRC_EXTRA byte."""
-    if _mcrf4xx is not None:
-        return _mcrf4xx(_EXTRA_BYTE[extra], _mcrf4xx(data, 0xFFFF))
-    c = x25crc(data)
-    c.accumulate(_EXTRA_BYTE[extra])
-    return c.crc
 
 
 def iter_frames(buf: bytes, wanted: dict[int, struct.Struct]) -> Iterator[tuple[int, int, int, tuple]]:
@@ -126,41 +105,26 @@ def iter_frames(buf: bytes, wanted: dict[int, struct.Struct]) -> Iterator[tuple[
             i = min(cands)
 
 
-class Packer:
+class Packer(FrameTx):
     """Packs outgoing MAVLink 2 frames of one source (sysid, compid); optional signing."""
+
+    __slots__ = ()
 
     def __init__(self, sysid: int, compid: int, signing_key: bytes | None = None,
                  link_id: int = 0) -> None:
-        self.sysid = sysid
-        self.compid = compid
-        self.seq = 0
-        self.key = signing_key
-        self.link_id = link_id
-        self._sign_ts = 0
+        super().__init__(sysid, compid, None if signing_key is None else Signer(signing_key),
+                         link_id)
 
-    def pack(self, msgid: int, payload: bytes) -> bytes:
-        """One frame; trailing zero bytes of the payload are trimmed as MAVLink 2 requires."""
-        plen = len(payload)
-        while plen > 1 and payload[plen - 1] == 0:
-            plen -= 1
-        signed = self.key is not None
-        hdr = _HDR2.pack(STX_V2, plen, IFLAG_SIGNED if signed else 0, 0, self.seq, self.sysid,
-                         self.compid, msgid & 0xFFFF, msgid >> 16)
-        self.seq = (self.seq + 1) & 0xFF
-        body = hdr[1:] + payload[:plen]
-        crc = crc16(body, CRC_EXTRA[msgid])
-        frame = hdr[:1] + body + struct.pack("<H", crc)
-        if signed:
-            ts = max(int((time.time() - _SIGN_EPOCH_S) * 1e5), self._sign_ts + 1)
-            self._sign_ts = ts
-            tail = bytes((self.link_id,)) + ts.to_bytes(6, "little")
-            sig = hashlib.sha256(self.key + frame + tail).digest()[:6]
-            frame += tail + sig
-        return frame
+    @property
+    def key(self) -> bytes | None:
+        """The signing key (None when unsigned)."""
+        return None if self.signer is None else self.signer.key
+
+    pack = FrameTx.frame   # pack(msgid, payload): one frame from a packed payload
 
     def message(self, msgid: int, *fields: object) -> bytes:
         """Pack a frame from field values in wire order (see :data:`STRUCTS`)."""
-        return self.pack(msgid, STRUCTS[msgid].pack(*fields))
+        return self.frame(msgid, STRUCTS[msgid].pack(*fields))
 
 
 def parse_signing_key(text: str | None) -> bytes | None:
