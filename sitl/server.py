@@ -22,6 +22,7 @@ Frames due on one link at one tick are concatenated into datagrams of <= 1400 by
 from __future__ import annotations
 
 import errno
+import itertools
 import json
 import math
 import os
@@ -135,11 +136,12 @@ def advance_world(pos, vel, gerr_p, gerr_v, vel_sp, active, v_max, a_max, tau, d
 
 
 class _Link:
-    __slots__ = ("sock", "remote", "tx", "rates", "out", "name")
+    __slots__ = ("sock", "remote", "tx", "rates", "out", "relay", "name")
 
     def __init__(self, sock, remote, tx, rates, name) -> None:
         self.sock, self.remote, self.tx, self.rates, self.name = sock, remote, tx, rates, name
         self.out: list[bytes] = []
+        self.relay: list[bytes] = []   # radio frames to deliver: logged once, as radio/in
 
 
 class SitlServer:
@@ -449,23 +451,26 @@ class SitlServer:
     def _flush_replies(self) -> None:
         for i, pair in enumerate(self.links):
             for link in pair:
-                if link.out:
+                if link.out or link.relay:
                     self._send(i, link, link.out)
                     link.out = []
 
     def _send(self, i: int, link: _Link, frames: list[bytes]) -> None:
+        """Send pending radio deliveries, then ``frames`` (logged as {link}/out), packed
+        into datagrams of at most MAX_DATAGRAM bytes."""
+        relay, link.relay = link.relay, []
+        if self.log is not None:
+            for f in frames:
+                self.log.mavlink(self.t, i, link.name, "out", f)
         buf = b""
-        log = self.log
-        for f in frames:
-            if log is not None:
-                log.mavlink(self.t, i, link.name, "out", f)
+        for f in itertools.chain(relay, frames):
             if len(buf) + len(f) > MAX_DATAGRAM and buf:
                 self._sendto(link, buf)
                 buf = b""
             buf += f
         if buf:
             self._sendto(link, buf)
-        self.frames_out += len(frames)
+        self.frames_out += len(frames) + len(relay)
 
     @staticmethod
     def _sendto(link: _Link, buf: bytes) -> None:
@@ -544,7 +549,7 @@ class SitlServer:
             for r in rx.tolist():
                 pair = self.links[r]
                 if pair:
-                    pair[0].out.append(raw)
+                    pair[0].relay.append(raw)
                     self.radio_relayed += 1
                     if self.log is not None:
                         self.log.mavlink(self.t, r, "radio", "in", raw)
@@ -566,7 +571,7 @@ class SitlServer:
                         if pl is None:
                             pl = cache[mid] = tel.payload(i, mid, v)
                         out.append(link.tx.frame(mid, pl))
-                if out:
+                if out or link.relay:
                     self._send(i, link, out)
                     link.out = []
 

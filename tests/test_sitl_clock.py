@@ -65,8 +65,9 @@ def _lockstep_companions(s, n: int, t_end_ms: int) -> dict:
 
 
 def _run(seed: int) -> tuple[dict, dict]:
-    with sitl(2, "--lockstep", "--lockstep-wait-all", "--seed", str(seed),
-              "--spawn-grid", "20") as s:
+    # a generous tick timeout: a stall under CI load must not advance time unanswered
+    with sitl(2, "--lockstep", "--lockstep-wait-all", "--lockstep-timeout", "10",
+              "--seed", str(seed), "--spawn-grid", "20") as s:
         out = _lockstep_companions(s, 2, 8000)
         summary = s.stop()
     return out, summary
