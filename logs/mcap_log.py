@@ -1,6 +1,6 @@
 """One MCAP file per run: compact fleet state, targets, events, Foxglove channels, raw MAVLink.
 
-Layout (see README, "Run logs"): ``/uavtraffic/fleet_state`` and ``/uavtraffic/targets`` hold one
+Layout (README, "Run logs"): ``/uavtraffic/fleet_state`` and ``/uavtraffic/targets`` hold one
 message per sample with all vehicles as little-endian arrays behind a 24-byte header (message
 encoding ``uavtraffic.raw``); ``/uavtraffic/events`` JSON; ``/tf`` (foxglove.FrameTransforms),
 ``/scene/vehicles`` and ``/scene/targets`` (foxglove.SceneUpdate), ``/map/v{sysid}``

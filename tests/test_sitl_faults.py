@@ -8,12 +8,11 @@ import socket
 import subprocess
 import time
 
-import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v10 import common as mav1
 from pymavlink.dialects.v20 import common as mav2
 
-from test_sitl_util import PY, Sitl, ack, command, connect, free_base, latest, send_velocity, sitl
+from test_sitl_util import PY, command, connect, free_base, latest, send_velocity, sitl
 
 M = mavutil.mavlink
 SPEED = 4.0
