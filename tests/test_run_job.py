@@ -94,12 +94,15 @@ def test_killed_companion_fails_safe_and_is_reported(tmp_path):
     failsafe), the others fly on, the summary names the lost agents."""
     log = tmp_path / "k.mcap"
     port = base_port()
-    job = subprocess.Popen(run_cmd("--companion-procs", "2", "--lockstep-timeout", "0.3",
+    # paced in vehicle time (--speed 4: 22 s start + 60 s scenario ≈ 20 s wall), so the kill
+    # lands mid-scenario however fast the machine is; lockstep would race past it
+    job = subprocess.Popen(run_cmd("--companion-procs", "2", "--speed", "4",
                                    "--duration", "60", port=port, log=log),
                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         wait_for(lambda: children_of(job.pid, "--agents 1,3"), 30)
-        wait_for(lambda: log.exists() and log.stat().st_size > 200_000, 60)
+        wait_for(lambda: log.exists(), 30)
+        time.sleep(10.0)                          # ≈ 40 s of vehicle time: mid-scenario
         for pid in children_of(job.pid, "--agents 1,3"):
             os.kill(pid, signal.SIGKILL)
         out, err = job.communicate(timeout=120)
