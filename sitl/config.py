@@ -1,0 +1,90 @@
+"""Configuration of a SITL run and the PX4 multi-vehicle port layout.
+
+Vehicle i (0-based, sysid i+1), base P = 14580 by default: the offboard link binds P+i and
+sends to P−40+i; the GCS link binds P+3990+i and sends to P−30 (18570+i → 14550).  Above
+40 vehicles the offboard remotes collide with the binds, so ``remote_base`` must be given.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+
+from logs.geo import DEFAULT_HOME
+from sitl import flavours as fl
+from sitl.radio import RadioParams
+from sitl.world import VehicleParams
+
+GCS_BIND_OFFSET = 3990     # 18570 - 14580
+GCS_REMOTE_OFFSET = -30    # 14550 - 14580
+OFFBOARD_REMOTE_OFFSET = -40
+MAX_DATAGRAM = 1400
+MAX_READS_PER_SOCKET = 256
+LINKS = ("offboard", "gcs")
+
+
+class PortInUseError(ValueError):
+    """A UDP port the server must bind is taken."""
+
+
+@dataclass
+class ServerConfig:
+    """Everything a SITL run is configured with (also written to the log)."""
+
+    n: int = 1
+    flavour: str = "px4"
+    speed: float = 1.0
+    lockstep: bool = False
+    lockstep_timeout_s: float = 2.0
+    lockstep_wait_all: bool = False
+    period_s: float = 0.2
+    base_port: int = 14580
+    remote_base: int | None = None     # offboard remote of vehicle 0 (default P-40)
+    gcs_remote: int | None = None      # GCS remote port (default P-30)
+    bind: str = "127.0.0.1"
+    remote_host: str = "127.0.0.1"
+    home: tuple = DEFAULT_HOME
+    signing_key: bytes | None = None
+    log: str | None = None
+    seed: int = 0
+    spawn_ned_m: list | None = None
+    spawn_spacing_m: float = 5.0
+    duration_s: float | None = None
+    gcs: bool = True
+    vehicle: VehicleParams = field(default_factory=VehicleParams)
+    radio: RadioParams = field(default_factory=RadioParams)
+
+    def __post_init__(self) -> None:
+        if self.n < 1:
+            raise ValueError("--n must be >= 1")
+        if self.flavour not in fl.FLAVOURS:
+            raise ValueError(f"unknown flavour {self.flavour!r} (px4|ardupilot)")
+        if not (math.isfinite(self.speed) and self.speed > 0):
+            raise ValueError("--speed must be > 0")
+        steps = self.period_s / self.vehicle.dt_s
+        if abs(steps - round(steps)) > 1e-6 or round(steps) < 1:
+            raise ValueError("control period must be a multiple of dt")
+        top = self.base_port + GCS_BIND_OFFSET + self.n - 1 if self.gcs else self.base_port + self.n - 1
+        if self.base_port + OFFBOARD_REMOTE_OFFSET < 1 or top > 65535:
+            raise ValueError(f"--base-port {self.base_port} puts ports outside 1..65535 for n={self.n}")
+        rb = self.base_port + OFFBOARD_REMOTE_OFFSET if self.remote_base is None else self.remote_base
+        if rb < self.base_port + self.n and rb + self.n > self.base_port:
+            raise ValueError(f"offboard remote ports {rb}..{rb + self.n - 1} overlap the bind ports "
+                             f"{self.base_port}..{self.base_port + self.n - 1} (PX4's layout only "
+                             "fits 40 vehicles): give --remote-base")
+        if self.signing_key is not None and len(self.signing_key) != 32:
+            raise ValueError("--signing-key must be 32 bytes (64 hex digits)")
+
+    def ports(self, i: int) -> dict:
+        P = self.base_port
+        rb = P + OFFBOARD_REMOTE_OFFSET if self.remote_base is None else self.remote_base
+        gr = P + GCS_REMOTE_OFFSET if self.gcs_remote is None else self.gcs_remote
+        return {"offboard_bind": P + i, "offboard_remote": rb + i,
+                "gcs_bind": P + GCS_BIND_OFFSET + i, "gcs_remote": gr}
+
+    def log_config(self) -> dict:
+        d = {k: v for k, v in asdict(self).items() if k not in ("signing_key", "spawn_ned_m")}
+        d["home"] = list(self.home)
+        d["signing"] = self.signing_key is not None
+        d["clock"] = "lockstep" if self.lockstep else f"speed {self.speed:g}"
+        d["source"] = "sitl"
+        return d
