@@ -65,3 +65,21 @@ def test_log_records_collision_events(tmp_path):
     events = [e for e in read_run(f).events if e["kind"] == "collision"]
     assert printed["collisions"] >= 1 and len(events) == printed["collisions"]
     assert all(e["t_s"] >= 30.0 for e in events)
+
+
+def test_progress_bar_on_a_terminal_only():
+    import io
+
+    from traffic_algos.cli import progress_bar
+
+    class Tty(io.StringIO):
+        def isatty(self) -> bool:
+            return True
+
+    tty, pipe = Tty(), io.StringIO()
+    for stream in (tty, pipe):
+        show = progress_bar(stream, after_s=0.0)
+        for frac in (0.25, 0.5, 1.0):
+            show(frac)
+    assert "50.0 %" in tty.getvalue() and tty.getvalue().endswith("100.0 %\n")
+    assert pipe.getvalue() == ""
