@@ -6,7 +6,7 @@ streams a velocity setpoint plus a UTM_GLOBAL_POSITION radio frame per vehicle a
 (pre-packed frames, one socket per vehicle).  Reports the server's CPU time (user+sys from
 /proc) over a measurement window, per vehicle per simulated second, and the real-time lag.
 
-    /work/venv/bin/python bench/sitl_server.py [--n 10 100 200] [--seconds 20]
+    python bench/sitl_server.py [--n 10 100 200] [--seconds 20]
 """
 from __future__ import annotations
 
