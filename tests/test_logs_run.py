@@ -26,7 +26,7 @@ def mavlink_run(tmp_path_factory):
             return path, json.loads(p.stdout.strip().splitlines()[-1])
         if "in use" not in p.stderr:
             break
-    pytest.skip(f"uavtraffic run failed: {p.stderr.strip()[-300:]}")
+    pytest.fail(f"uavtraffic run failed: {p.stderr.strip()[-300:]}")
 
 
 def test_metrics_from_mavlink_run_log_equal_the_run(mavlink_run):

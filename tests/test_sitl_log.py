@@ -6,13 +6,12 @@ import os
 import time
 
 import numpy as np
-import pytest
 from pymavlink import mavutil
 
+from logs import reader
 from test_sitl_util import command, connect, latest, sitl
 
 M = mavutil.mavlink
-reader = pytest.importorskip("logs.reader")
 
 
 def test_log_holds_state_events_targets_and_frames(tmp_path) -> None:

@@ -5,17 +5,14 @@ import asyncio
 import math
 import time
 
-import pytest
+from mavsdk.asyncio import ComponentType, Configuration, Mavsdk   # a test dependency: no skip
+from mavsdk.asyncio.plugins.action import ActionAsync
+from mavsdk.asyncio.plugins.offboard import OffboardAsync
+from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+from mavsdk.plugins.offboard import VelocityNedYaw
+from mavsdk.plugins.telemetry import FlightMode
 
-mavsdk = pytest.importorskip("mavsdk")
-from mavsdk.asyncio import ComponentType, Configuration, Mavsdk  # noqa: E402
-from mavsdk.asyncio.plugins.action import ActionAsync  # noqa: E402
-from mavsdk.asyncio.plugins.offboard import OffboardAsync  # noqa: E402
-from mavsdk.asyncio.plugins.telemetry import TelemetryAsync  # noqa: E402
-from mavsdk.plugins.offboard import VelocityNedYaw  # noqa: E402
-from mavsdk.plugins.telemetry import FlightMode  # noqa: E402
-
-from test_sitl_util import sitl  # noqa: E402
+from test_sitl_util import sitl
 
 SPEED = 2.0   # MAVSDK streams setpoints at 20 Hz wall = 10 Hz vehicle time
 
