@@ -11,7 +11,8 @@ import sys
 from autopilot_bridge.runner import (FleetPlan, Runner, build_companions, install_signal_handlers,
                                      report_failure)
 from logs.geo import DEFAULT_HOME
-from traffic_algos.cli import ALGOS, add_scenario_args, nonneg_float, positive_float, positive_int
+from traffic_algos.cli import (ALGOS, add_scenario_args, int_at_least, nonneg_float,
+                                positive_float, positive_int)
 from traffic_algos.params import default_params, load_params
 from traffic_algos.scenarios import SCENARIOS, Scenario
 
@@ -172,7 +173,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--log", metavar="FILE", default=None,
                    help="MCAP run log (default runs/<time>-<scenario>.mcap)")
     p.add_argument("--base-port", type=int, default=14580, help="the SITL's --base-port")
-    p.add_argument("--companion-procs", type=positive_int_or_one, default=1,
+    p.add_argument("--companion-procs", type=int_at_least(1), default=1,
                    help="split the companions over this many processes (default 1)")
     p.add_argument("--fault", action="append", metavar="AGENT@T",
                    help="fault injection: the companion of AGENT stops dead at vehicle time T")
@@ -182,13 +183,3 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="seconds to wait for the SITL to bind its ports")
     _common(p)
     p.set_defaults(func=cmd_run)
-
-
-def positive_int_or_one(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {v}")
-    return v

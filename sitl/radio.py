@@ -56,8 +56,8 @@ class RadioParams:
 
 
 @numba.njit(cache=True, inline="always")
-def loss_probability(d2: float, loss_ratio: float, loss_distance: float) -> float:
-    """p = loss_ratio·d²/loss_distance², for squared distance d2."""
+def loss_probability(d2, loss_ratio: float, loss_distance: float):
+    """p = loss_ratio·d²/loss_distance², for squared distance d2 (a float or an array)."""
     return loss_ratio * d2 / (loss_distance * loss_distance)
 
 
@@ -143,7 +143,7 @@ def receivers_of(sender: int, pos_true_ned_m: np.ndarray, prm: RadioParams,
     ok[sender] = False
     cand = np.flatnonzero(ok)
     if prm.loss_ratio > 0 and cand.size:
-        p = prm.loss_ratio * d2[cand] / prm.loss_distance_m ** 2
+        p = loss_probability(d2[cand], prm.loss_ratio, prm.loss_distance_m)
         cand = cand[rng.random(cand.size) >= p]
     return cand
 

@@ -47,13 +47,18 @@ class SimConfig:
             raise ValueError(f"duration must be > 0 s, got {self.duration_s!r}")
         if self.radio.f_s_hz != self.vehicle.f_s_hz:
             raise ValueError("radio and vehicle f_s must agree")
-        if not self.sample_rate_hz > 0 or abs(1.0 / (self.sample_rate_hz * self.vehicle.dt_s)
-                                              - round(1.0 / (self.sample_rate_hz * self.vehicle.dt_s))) > 1e-6:
+        steps = 1.0 / (self.sample_rate_hz * self.vehicle.dt_s) if self.sample_rate_hz > 0 else 0.0
+        if steps < 1.0 or abs(steps - round(steps)) > 1e-6:
             raise ValueError("the sample period must be a positive multiple of dt")
         periods = self.radio.t_del_s * self.radio.f_s_hz
         if abs(periods - round(periods)) > 1e-6:
             raise ValueError(f"t_del must be a multiple of the broadcast period 1/f_s = "
                              f"{1.0 / self.radio.f_s_hz:g} s in the fast path, got {self.radio.t_del_s:g} s")
+
+    @property
+    def sample_every_steps(self) -> int:
+        """Integration steps between two samples."""
+        return int(round(1.0 / (self.sample_rate_hz * self.vehicle.dt_s)))
 
     @property
     def length_s(self) -> float:
@@ -186,7 +191,7 @@ class FleetSim:
         self.tgt_idx = np.ones(n, dtype=np.int64)
         self._extend_targets(first=True)
         self.steps_per_tick = veh.gps_period_steps()
-        self.sample_every = int(round(1.0 / (cfg.sample_rate_hz * veh.dt_s)))
+        self.sample_every = cfg.sample_every_steps
         self.ring = RadioRing(n, rad)
         self.stamp = np.zeros(n, dtype=np.int64)
         self.nb = [np.zeros((n, 3)) for _ in range(2)]
