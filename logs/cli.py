@@ -52,9 +52,8 @@ def cmd_export_tlog(args: argparse.Namespace) -> int:
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
-    from logs.replay import parse_udp, parse_vehicles, replay
+    from logs.replay import parse_vehicles, replay
 
-    parse_udp(args.gcs)
     sent = replay(args.file, gcs=args.gcs, speed=args.speed,
                   vehicles=parse_vehicles(args.vehicles), base_port=args.base_port,
                   links=(args.link,) if args.link else None)

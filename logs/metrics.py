@@ -17,6 +17,8 @@ import numpy as np
 from logs.grid import grid_layout
 
 FITNESS_A = 2e-6
+R_COLL_M = 3.0          # collision distance r_coll (SPEC §2)
+TRANSIENT_S = 30.0      # statistics skip the first 30 s (SPEC §4)
 
 
 @dataclass(frozen=True)
@@ -129,7 +131,7 @@ def _collision_series(pos_t, r_coll, cell, prev):
     return close, new, dmin, prev, ev[:n_ev]
 
 
-def separation_series(pos_ned_m: np.ndarray, r_coll_m: float = 3.0) -> tuple[np.ndarray, np.ndarray]:
+def separation_series(pos_ned_m: np.ndarray, r_coll_m: float = R_COLL_M) -> tuple[np.ndarray, np.ndarray]:
     """Per sample of (T, N, 3) positions: ψ(t) (eq. 13) and the minimum separation
     (NaN where no pair is within max(4·r_coll, 10 m))."""
     pos = np.ascontiguousarray(pos_ned_m, dtype=np.float64)
@@ -184,8 +186,8 @@ class MetricsAccumulator:
     Samples before t0 + transient only seed the collision state (a pair already inside
     r_coll when the window opens is not a new event)."""
 
-    def __init__(self, n: int, *, v0_m_s: float, mfp_m: float, r_coll_m: float = 3.0,
-                 transient_s: float = 30.0, t0_s: float = 0.0) -> None:
+    def __init__(self, n: int, *, v0_m_s: float, mfp_m: float, r_coll_m: float = R_COLL_M,
+                 transient_s: float = TRANSIENT_S, t0_s: float = 0.0) -> None:
         if n < 2:
             raise ValueError("metrics need at least two agents")
         if v0_m_s <= 0 or mfp_m <= 0 or r_coll_m <= 0:
@@ -240,7 +242,7 @@ class MetricsAccumulator:
 
 def compute_metrics(times_s: np.ndarray, pos_ned_m: np.ndarray, vel_ned_m_s: np.ndarray,
                     tgt_last_ned_m: np.ndarray, tgt_next_ned_m: np.ndarray, *, v0_m_s: float,
-                    mfp_m: float, r_coll_m: float = 3.0, transient_s: float = 30.0,
+                    mfp_m: float, r_coll_m: float = R_COLL_M, transient_s: float = TRANSIENT_S,
                     t0_s: float = 0.0) -> Metrics:
     """Metrics over samples with time ≥ t0 + transient (arrays shaped (T, N, 3)).
 

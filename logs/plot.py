@@ -6,14 +6,13 @@ from pathlib import Path
 
 import numpy as np
 
+from logs.metrics import R_COLL_M, effective_velocity, separation_series
 from logs.reader import RunLog
 
 
 def time_series(log: RunLog) -> dict[str, np.ndarray]:
     """Per sample: ψ (close-pair fraction), mean v_eff (eq. 14), minimum separation."""
-    from logs.metrics import effective_velocity, separation_series
-
-    psi, dmin = separation_series(log.pos_ned_m, float(log.config.get("r_coll_m", 3.0)))
+    psi, dmin = separation_series(log.pos_ned_m, float(log.config.get("r_coll_m", R_COLL_M)))
     veff = effective_velocity(log.pos_ned_m, log.vel_ned_m_s, log.tgt_last_ned_m,
                               log.tgt_next_ned_m).mean(axis=1)
     return {"t": log.times_s, "psi": psi, "v_eff": veff, "min_sep": dmin}
@@ -84,7 +83,7 @@ def plot_run(log: RunLog, out_dir: str | os.PathLike, *, animate: bool = False,
         axs[1].legend(fontsize=8)
     axs[1].set_ylabel("v_eff (m/s)")
     axs[2].plot(ts["t"], ts["min_sep"], lw=0.8)
-    axs[2].axhline(float(cfg.get("r_coll_m", 3.0)), color="r", ls="--", lw=0.8, label="r_coll")
+    axs[2].axhline(float(cfg.get("r_coll_m", R_COLL_M)), color="r", ls="--", lw=0.8, label="r_coll")
     axs[2].legend(fontsize=8)
     axs[2].set_ylabel("min separation (m)")
     axs[2].set_xlabel("time (s)")

@@ -94,29 +94,31 @@ def build_config(args) -> ServerConfig:
                         gcs=not args.no_gcs, vehicle=vp, radio=radio)
 
 
-def open_log(cfg: ServerConfig):
+def open_log(cfg: ServerConfig, run_config: dict | None = None):
+    """The run log, its configuration extended by what `uavtraffic run` flies."""
     if not cfg.log:
         return None
     from logs.mcap_log import RunLogWriter   # optional dependency chain (mcap, protobuf)
     from sitl.flavours import BEHAVIOUR_NAMES
     conf = cfg.log_config()
     conf.update({"vehicle_params": conf.pop("vehicle"), "radio_params": conf.pop("radio")})
-    conf.update(getattr(cfg, "run_config", None) or {})
+    conf.update(run_config or {})
     return RunLogWriter(cfg.log, conf, cfg.n, "sitl", mode_names=BEHAVIOUR_NAMES)
 
 
 def main(args) -> int:
     cfg = build_config(args)
-    if getattr(args, "run_config", None):
+    run_config = None
+    if args.run_config:
         try:
             with open(args.run_config) as fh:
-                cfg.run_config = dict(json.load(fh))
+                run_config = dict(json.load(fh))
         except (OSError, TypeError, ValueError) as exc:
             raise ValueError(f"cannot read --run-config {args.run_config}: {exc}") from None
     server = SitlServer(cfg)
     server.open()                           # PortInUseError (ValueError) -> one line, exit 2
     try:
-        server.log = open_log(cfg)
+        server.log = open_log(cfg, run_config)
         if not args.quiet:
             print(server.endpoint_table(), flush=True)
         if cfg.n > 10 and cfg.gcs and cfg.gcs_remote is None and cfg.remote_base is None:

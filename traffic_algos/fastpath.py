@@ -16,7 +16,7 @@ from typing import Callable
 import numba
 import numpy as np
 
-from logs.metrics import Metrics, MetricsAccumulator
+from logs.metrics import R_COLL_M, Metrics, MetricsAccumulator
 from sitl.radio import RadioParams, RadioRing, build_rx_lists, gather_neighbours
 from sitl.world import VehicleParams, gps_step_inplace, vehicle_step_inplace
 from traffic_algos.controllers import cv_control, fifo_control, floor_guard
@@ -38,7 +38,7 @@ class SimConfig:
     seed: int = 0
     vehicle: VehicleParams = field(default_factory=VehicleParams)
     radio: RadioParams = field(default_factory=RadioParams)
-    r_coll_m: float = 3.0
+    r_coll_m: float = R_COLL_M
     transient_s: float = TRANSIENT_S
     sample_rate_hz: float = 10.0
 

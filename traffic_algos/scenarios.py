@@ -12,12 +12,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from logs.metrics import TRANSIENT_S  # noqa: F401  (re-exported: the scenario clock skips it)
+
 SCENARIOS = ("random", "line", "cross", "star", "edge")
 ALTITUDE_2D_M = 20.0    # flight altitude of 2D runs
 FLOOR_3D_M = 10.0       # lowest altitude of the 3D arena
 MIN_SPACING_M = 6.0     # initial pairwise distance
 LANE_HALF_WIDTH_M = 20.0  # LINE/CROSS initial placement around the lines
-TRANSIENT_S = 30.0
 
 
 @dataclass(frozen=True)
