@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from logs.metrics import R_COLL_M, effective_velocity, separation_series
+from logs.metrics import R_COLL_M, TRANSIENT_S, effective_velocity, separation_series
 from logs.reader import RunLog
 
 
@@ -66,7 +66,7 @@ def plot_run(log: RunLog, out_dir: str | os.PathLike, *, animate: bool = False,
     plt.close(fig)
 
     ts = time_series(log)
-    t0 = float(cfg.get("t0_s", 0.0)) + float(cfg.get("transient_s", 30.0))
+    t0 = float(cfg.get("t0_s", 0.0)) + float(cfg.get("transient_s", TRANSIENT_S))
     fig, axs = plt.subplots(3, 1, figsize=(9, 8), sharex=True)
     axs[0].plot(ts["t"], ts["psi"], lw=0.8)
     w = ts["t"] >= t0
