@@ -11,7 +11,7 @@ from typing import Callable
 
 from logs.metrics import format_table
 from sitl.radio import RadioParams
-from traffic_algos.params import default_params, load_params
+from traffic_algos.params import AlgoParams, default_params, load_params
 from traffic_algos.scenarios import SCENARIOS, Scenario
 
 ALGOS = ("cv", "fifo")
@@ -65,12 +65,17 @@ def add_scenario_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="print one JSON object")
 
 
+def scenario_and_params(args: argparse.Namespace) -> tuple[Scenario, AlgoParams]:
+    """The scenario and parameter set the shared flags name (ValueError on bad content)."""
+    params = load_params(args.params, args.algo) if args.params else default_params(args.algo)
+    return Scenario(name=args.scenario, dim=args.dim, n=args.n, mfp_m=args.mfp), params
+
+
 def sim_config_from_args(args: argparse.Namespace):
     """SimConfig from the shared flags (ValueError on bad content)."""
     from traffic_algos.fastpath import SimConfig
 
-    params = load_params(args.params, args.algo) if args.params else default_params(args.algo)
-    sc = Scenario(name=args.scenario, dim=args.dim, n=args.n, mfp_m=args.mfp)
+    sc, params = scenario_and_params(args)
     return SimConfig(scenario=sc, params=params, duration_s=args.duration, seed=args.seed,
                      radio=replace(RadioParams(), t_del_s=args.t_del))
 
