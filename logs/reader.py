@@ -207,6 +207,17 @@ def messages_of(mm: Any, c: Chunk, data: bytes, channel_ids: set[int]) -> Iterat
                 yield ch, log_time, data[body + _MSG.size:body + length]
 
 
+def iter_messages(sc: Scan, mm: Any, channel_ids: set[int], validate_crc: bool = True
+                  ) -> Iterator[tuple[int, int, bytes]]:
+    """(channel, log_time, payload) of the wanted channels over all chunks, in file order;
+    chunks whose complete index holds none of them are not decompressed."""
+    for c in sc.chunks:
+        if c.index_complete and not any(ch in c.index for ch in channel_ids):
+            continue
+        data = chunk_records(mm, c, sc.path, validate_crc)
+        yield from messages_of(mm, c, data, channel_ids)
+
+
 def _arrays(payloads: list[bytes], magic: bytes, parts: tuple[str, ...], path: str
             ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     """Decode same-layout raw array messages in one go."""
@@ -265,12 +276,8 @@ def read_run(path: str | os.PathLike, *, validate_crc: bool = True) -> RunLog:
         run = run_metadata(sc)
         ids = {int(v): k for k, v in json.loads(run["channels"]).items()}
         by_topic: dict[str, list[bytes]] = {STATE_TOPIC: [], TARGETS_TOPIC: [], EVENTS_TOPIC: []}
-        for c in sc.chunks:
-            if c.index_complete and not any(ch in c.index for ch in ids):
-                continue
-            data = chunk_records(mm, c, sc.path, validate_crc)
-            for ch, _, payload in messages_of(mm, c, data, set(ids)):
-                by_topic[ids[ch]].append(payload)
+        for ch, _, payload in iter_messages(sc, mm, set(ids), validate_crc):
+            by_topic[ids[ch]].append(payload)
     finally:
         mm.close()
     config = json.loads(run.get("config", "{}"))

@@ -10,7 +10,7 @@ import socket
 import time
 from typing import Callable
 
-from logs.tlog import iter_frames, select_channels
+from logs.tlog import iter_frames, pick_link, select_channels
 
 
 def parse_udp(addr: str) -> tuple[str, int]:
@@ -57,7 +57,7 @@ def replay(path: str, *, gcs: str = "udp:127.0.0.1:14550", speed: float = 1.0,
         by_vehicle: dict[int, set[str]] = {}
         for ch in chans.values():
             by_vehicle.setdefault(int(ch["metadata"]["sysid"]), set()).add(ch["metadata"]["link"])
-        pick = {v: ("gcs" if "gcs" in ls else "offboard") for v, ls in by_vehicle.items()}
+        pick = {v: pick_link(ls) for v, ls in by_vehicle.items()}
         chans = {k: c for k, c in chans.items()
                  if c["metadata"]["link"] == pick[int(c["metadata"]["sysid"])]}
     else:

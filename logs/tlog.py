@@ -10,7 +10,7 @@ import struct
 from typing import Iterator
 
 from logs.info import mavlink_channels
-from logs.reader import chunk_records, messages_of, scan
+from logs.reader import iter_messages, scan
 
 _TLOG_STAMP = struct.Struct(">Q")
 
@@ -32,15 +32,16 @@ def split_frames(buf: bytes) -> list[bytes]:
     return out
 
 
-def select_channels(path: str, vehicles: list[int] | None, links: tuple[str, ...],
+def select_channels(path: str, vehicles: list[int] | None, links: tuple[str, ...] | None,
                     directions: tuple[str, ...]) -> dict[int, dict]:
-    """MAVLink channels of the given sysids (None = all) on the given links/directions."""
+    """MAVLink channels of the given sysids (None = all) on the given links (None = all)
+    and directions."""
     out = {}
     for cid, ch in mavlink_channels(path).items():
         md = ch["metadata"]
         if vehicles is not None and int(md.get("sysid", -1)) not in vehicles:
             continue
-        if md.get("link") in links and md.get("direction") in directions:
+        if (links is None or md.get("link") in links) and md.get("direction") in directions:
             out[cid] = ch
     return out
 
@@ -49,34 +50,33 @@ def iter_frames(path: str, channel_ids: set[int]) -> Iterator[tuple[int, int, by
     """(log_time_ns, channel id, frame) in recorded order; tolerates truncated files."""
     sc, mm = scan(path)
     try:
-        for c in sc.chunks:
-            if c.index_complete and not any(ch in c.index for ch in channel_ids):
-                continue
-            data = chunk_records(mm, c, sc.path)
-            for ch, log_time, payload in messages_of(mm, c, data, channel_ids):
-                for frame in split_frames(payload):
-                    yield log_time, ch, frame
+        for ch, log_time, payload in iter_messages(sc, mm, channel_ids):
+            for frame in split_frames(payload):
+                yield log_time, ch, frame
     finally:
         mm.close()
 
 
-def default_link(path: str, sysid: int) -> str:
-    """The link a ground station would have seen: gcs if recorded, else offboard/radio."""
-    present = {ch["metadata"].get("link")
-               for ch in select_channels(path, [sysid], ("offboard", "gcs", "radio"),
-                                         ("in", "out")).values()}
-    for link in ("gcs", "offboard", "radio"):
-        if link in present:
-            return link
-    raise ValueError(f"{path}: no MAVLink frames recorded for vehicle {sysid}")
+def pick_link(present) -> str:
+    """The link a ground station would have seen among ``present``: gcs if recorded, else
+    offboard."""
+    return "gcs" if "gcs" in present else "offboard"
 
 
 def export_tlog(path: str, sysid: int, out: str | os.PathLike, link: str | None = None
                 ) -> tuple[int, str]:
     """Write one vehicle's link (both directions) as a .tlog (8-byte big-endian µs unix
     timestamp + frame).  Returns (frames written, link)."""
-    link = link or default_link(path, sysid)
-    chans = select_channels(path, [sysid], (link,), ("in", "out"))
+    every = select_channels(path, [sysid], None, ("in", "out"))
+    if not link:
+        present = {ch["metadata"].get("link") for ch in every.values()}
+        if present & {"gcs", "offboard"}:
+            link = pick_link(present)
+        elif "radio" in present:
+            link = "radio"
+        else:
+            raise ValueError(f"{path}: no MAVLink frames recorded for vehicle {sysid}")
+    chans = {k: ch for k, ch in every.items() if ch["metadata"].get("link") == link}
     if not chans:
         raise ValueError(f"{path}: no MAVLink frames for vehicle {sysid} on link {link!r}")
     count = 0
@@ -88,4 +88,4 @@ def export_tlog(path: str, sysid: int, out: str | os.PathLike, link: str | None 
     return count, link
 
 
-__all__ = ["split_frames", "select_channels", "iter_frames", "export_tlog"]
+__all__ = ["split_frames", "select_channels", "iter_frames", "pick_link", "export_tlog"]

@@ -66,7 +66,7 @@ class ServerConfig:
         top = self.base_port + GCS_BIND_OFFSET + self.n - 1 if self.gcs else self.base_port + self.n - 1
         if self.base_port + OFFBOARD_REMOTE_OFFSET < 1 or top > 65535:
             raise ValueError(f"--base-port {self.base_port} puts ports outside 1..65535 for n={self.n}")
-        rb = self.base_port + OFFBOARD_REMOTE_OFFSET if self.remote_base is None else self.remote_base
+        rb = self.offboard_remote_base
         if rb < self.base_port + self.n and rb + self.n > self.base_port:
             raise ValueError(f"offboard remote ports {rb}..{rb + self.n - 1} overlap the bind ports "
                              f"{self.base_port}..{self.base_port + self.n - 1} (PX4's layout only "
@@ -74,9 +74,14 @@ class ServerConfig:
         if self.signing_key is not None and len(self.signing_key) != 32:
             raise ValueError("--signing-key must be 32 bytes (64 hex digits)")
 
+    @property
+    def offboard_remote_base(self) -> int:
+        """Offboard remote port of vehicle 0 (``remote_base``, default P-40)."""
+        return self.base_port + OFFBOARD_REMOTE_OFFSET if self.remote_base is None else self.remote_base
+
     def ports(self, i: int) -> dict:
         P = self.base_port
-        rb = P + OFFBOARD_REMOTE_OFFSET if self.remote_base is None else self.remote_base
+        rb = self.offboard_remote_base
         gr = P + GCS_REMOTE_OFFSET if self.gcs_remote is None else self.gcs_remote
         return {"offboard_bind": P + i, "offboard_remote": rb + i,
                 "gcs_bind": P + GCS_BIND_OFFSET + i, "gcs_remote": gr}

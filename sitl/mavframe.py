@@ -50,10 +50,10 @@ def crc16(data: bytes | memoryview, extra: int) -> int:
     return mcrf4xx(EXTRA_BYTE[extra], mcrf4xx(data))
 
 
-def crc_ok(frame: memoryview | bytes, body_end: int, msgid: int) -> bool:
-    """Check the CRC of a frame whose CRC starts at ``body_end``."""
-    crc = frame[body_end] | (frame[body_end + 1] << 8)
-    return crc16(frame[1:body_end], CRC_EXTRA[msgid]) == crc
+def crc_ok(data: bytes, body_end: int, extra: int, start: int = 0) -> bool:
+    """Check the CRC of the frame at ``data[start:]`` whose CRC starts at ``body_end``."""
+    crc = data[body_end] | (data[body_end + 1] << 8)
+    return crc16(data[start + 1:body_end], extra) == crc
 
 
 def signing_now() -> int:

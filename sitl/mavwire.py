@@ -6,8 +6,8 @@ accelerator pymavlink itself uses); incoming datagrams are split and validated h
 pymavlink's decoder, and the hot messages (SET_POSITION_TARGET_LOCAL_NED, UTM_GLOBAL_POSITION)
 are unpacked directly.  One UDP datagram may carry several frames, as PX4 sends them.
 
-Framing primitives (CRC, header constants, signing, packing) live in :mod:`sitl.mavframe`
-and are re-exported here.
+Framing primitives (CRC, header constants, signing, packing) live in :mod:`sitl.mavframe`;
+``PACKERS``, ``Signer`` and ``FrameTx`` are re-exported here for the server.
 """
 from __future__ import annotations
 
@@ -16,12 +16,11 @@ from typing import Callable
 
 from pymavlink.dialects.v20 import common as mav
 
-from sitl.mavframe import (CRC, CRC_EXTRA, EPOCH_2015, FULL_LEN, HDR, IFLAG_SIGNED, PACKERS,
-                           STX1, STX2, TS48, FrameTx, Signer, crc16, crc_ok, signing_now)
+from sitl.mavframe import (CRC_EXTRA, FULL_LEN, IFLAG_SIGNED, PACKERS, STX1, STX2, FrameTx,
+                           Signer, crc_ok)
 
-__all__ = ["CRC", "CRC_EXTRA", "EPOCH_2015", "FULL_LEN", "HDR", "IFLAG_SIGNED", "PACKERS",
-           "STX1", "STX2", "TS48", "Signer", "crc16", "crc_ok", "signing_now", "LinkTx",
-           "Frame", "split_frames", "decode", "SPT", "UTM", "MSG_SPT", "MSG_UTM", "REJECT_KINDS"]
+__all__ = ["PACKERS", "Signer", "FrameTx", "Frame", "split_frames", "decode", "SPT", "UTM",
+           "MSG_SPT", "MSG_UTM", "REJECT_KINDS"]
 
 # the two hot incoming messages, unpacked without pymavlink
 SPT = mav.MAVLink_set_position_target_local_ned_message.unpacker   # SET_POSITION_TARGET_LOCAL_NED
@@ -30,16 +29,6 @@ MSG_SPT = 84
 MSG_UTM = 340
 REJECT_KINDS = ("garbage", "truncated", "crc", "mavlink1", "unknown_msg", "unsigned",
                 "bad_signature", "wrong_target", "bad_setpoint", "bad_command")
-
-
-class LinkTx(FrameTx):
-    """Outgoing side of one link of one vehicle (its :class:`Signer` shared by its links)."""
-
-    __slots__ = ()
-
-    def pack(self, msgid: int, *fields) -> bytes:
-        """Frame of message ``msgid`` from its fields in wire (pymavlink ``ordered_fieldnames``) order."""
-        return self.frame(msgid, PACKERS[msgid].pack(*fields))
 
 
 @dataclass(slots=True)
@@ -51,7 +40,6 @@ class Frame:
     compid: int
     payload: bytes      # zero-padded to the message's full length
     raw: bytes          # the exact bytes received (for relays and logs)
-    signed: bool
 
 
 def split_frames(data: bytes, signer: Signer | None,
@@ -97,7 +85,7 @@ def split_frames(data: bytes, signer: Signer | None,
             pos = end
             continue
         body_end = pos + 10 + plen
-        if crc16(data[pos + 1:body_end], extra) != data[body_end] | (data[body_end + 1] << 8):
+        if not crc_ok(data, body_end, extra, pos):
             reject("crc")
             nxt = data.find(b"\xfd", pos + 1)
             if nxt < 0:
@@ -121,7 +109,7 @@ def split_frames(data: bytes, signer: Signer | None,
             payload = payload + bytes(full - plen)
         elif plen > full:
             payload = payload[:full]
-        out.append(Frame(msgid, sysid, compid, payload, raw, signed))
+        out.append(Frame(msgid, sysid, compid, payload, raw))
         pos = end
     return out
 

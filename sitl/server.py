@@ -96,6 +96,8 @@ class SitlServer:
         self.vel = np.zeros((n, 3))
         self.gerr_p = np.zeros((n, 3))
         self.gerr_v = np.zeros((n, 3))
+        self._pe = self.pos + self.gerr_p    # estimated state; changes only in advance()
+        self._ve = self.vel + self.gerr_v
         self.vel_sp = np.zeros((n, 3))
         self.active = np.zeros(n, dtype=np.bool_)
         self.outer_std = np.sqrt(2.0 * vp.sigma_outer() * vp.dt_s)
@@ -110,6 +112,7 @@ class SitlServer:
         self.rejected = [dict.fromkeys(mw.REJECT_KINDS, 0) for _ in range(n)]
         self.targets_last = np.full((n, 3), np.nan)
         self.targets_next = np.full((n, 3), np.nan)
+        self._utm_next_raw: list = [None] * n   # last raw (lat, lon, alt) of next per vehicle
         self.k = 0
         self.lockstep_timeouts = 0
         self.overruns = 0
@@ -122,7 +125,8 @@ class SitlServer:
         self._radio_pending: list[tuple[int, bytes]] = []
         self._radio_queue: deque = deque()
         self._notice_wall: dict = {}
-        self.telem = FleetTelemetry(cfg.home, time.time())
+        self._pending_links: list[tuple[int, _Link]] = []   # links with replies in .out
+        self.telem = FleetTelemetry(cfg.home, time.time(), self.homes)
         self.log = log_writer
         self._started_wall = time.monotonic()
 
@@ -152,7 +156,7 @@ class SitlServer:
                     s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
                     rates = {m: period_ticks(r, self.T) for m, r in DEFAULT_RATES_HZ.items()}
                     link = _Link(s, (cfg.remote_host, ports[f"{name}_remote"]),
-                                 mw.LinkTx(i + 1, 1, self.signers[i], li), rates, name)
+                                 mw.FrameTx(i + 1, 1, self.signers[i], li), rates, name)
                     self._sel.register(s, selectors.EVENT_READ, (i, link))
                     pair.append(link)
                 self.links.append(pair)
@@ -169,6 +173,7 @@ class SitlServer:
                     pass
                 link.sock.close()
         self.links = []
+        self._pending_links = []
 
     def endpoint_table(self) -> str:
         c = self.cfg
@@ -196,9 +201,6 @@ class SitlServer:
     def tg(self) -> float:
         """Grace clock: wall time in lockstep, vehicle time otherwise."""
         return time.monotonic() if self.cfg.lockstep else self.t
-
-    def p_est(self) -> np.ndarray:
-        return self.pos + self.gerr_p
 
     # ------------------------------------------------------------------ receive
     def poll(self, timeout: float) -> None:
@@ -235,8 +237,7 @@ class SitlServer:
                     self._reject(i, "wrong_target")
                     continue
                 link.remote = addr
-                p_est = self.pos[i] + self.gerr_p[i]
-                if v.setpoint(f, self.t, self.tg(), p_est, self.vel[i] + self.gerr_v[i]) is not None:
+                if v.setpoint(f, self.t, self.tg(), self._pe[i], self._ve[i]) is not None:
                     self._reject(i, "bad_setpoint")
                 self._drain_vehicle(i)
                 continue
@@ -260,6 +261,10 @@ class SitlServer:
             self._message(i, link, fr, msg)
 
     def _note_target(self, i: int, f: tuple) -> None:
+        raw = f[5:8]
+        if raw == self._utm_next_raw[i]:
+            return
+        self._utm_next_raw[i] = raw
         nxt_lla = np.array([f[5] * 1e-7, f[6] * 1e-7, f[7] * 1e-3])
         nxt = geodetic_to_ned(nxt_lla, self.cfg.home)
         if not np.isfinite(nxt).all():
@@ -272,6 +277,8 @@ class SitlServer:
                     np.array([f[1] * 1e-7, f[2] * 1e-7, f[3] * 1e-3]), self.cfg.home)
 
     def _reply(self, i: int, link: _Link, msgid: int, payload: bytes) -> None:
+        if not link.out:
+            self._pending_links.append((i, link))
         link.out.append(link.tx.frame(msgid, payload))
 
     def _ack(self, i, link, fr, cmd: int, result: int) -> None:
@@ -280,7 +287,7 @@ class SitlServer:
     def _message(self, i: int, link: _Link, fr: mw.Frame, msg) -> None:
         v = self.vehicles[i]
         mid = fr.msgid
-        p_est = self.pos[i] + self.gerr_p[i]
+        p_est = self._pe[i]
         if mid in (mav.MAVLINK_MSG_ID_COMMAND_LONG, mav.MAVLINK_MSG_ID_COMMAND_INT):
             if mid == mav.MAVLINK_MSG_ID_COMMAND_LONG:
                 prm = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6,
@@ -374,11 +381,13 @@ class SitlServer:
             v.notices.clear()
 
     def _flush_replies(self) -> None:
-        for i, pair in enumerate(self.links):
-            for link in pair:
-                if link.out or link.relay:
-                    self._send(i, link, link.out)
-                    link.out = []
+        pending, self._pending_links = self._pending_links, []
+        if len(pending) > 1:
+            pending.sort(key=lambda p: (p[0], p[1].name == "gcs"))   # vehicle, link order
+        for i, link in pending:
+            if link.out:
+                self._send(i, link, link.out)
+                link.out = []
 
     def _send(self, i: int, link: _Link, frames: list[bytes]) -> None:
         """Send pending radio deliveries, then ``frames`` (logged as {link}/out), packed
@@ -409,7 +418,7 @@ class SitlServer:
 
     def _refresh_telem(self) -> None:
         if self._telem_k != self.k:
-            self.telem.update(self.t_ms, self.pos + self.gerr_p, self.vel + self.gerr_v, self.homes)
+            self.telem.update(self.t_ms, self._pe, self._ve)
             self._telem_k = self.k
 
     def waiting_for(self) -> list[int]:
@@ -429,8 +438,7 @@ class SitlServer:
                 if rx.size:
                     self._radio_queue.append((due, sender, raw, rx))
             self._radio_pending = []
-        p_est = self.pos + self.gerr_p
-        v_est = self.vel + self.gerr_v
+        p_est, v_est = self._pe, self._ve
         tg = self.tg()
         for v in self.vehicles:
             i = v.index
@@ -453,8 +461,8 @@ class SitlServer:
             if self.log is not None and s % self.log_every == 0:
                 self._log_state(s * vp.dt_s)
         self.k += 1
-        p_est = self.pos + self.gerr_p
-        v_est = self.vel + self.gerr_v
+        p_est = self._pe = self.pos + self.gerr_p
+        v_est = self._ve = self.vel + self.gerr_v
         for v in self.vehicles:
             v.post_tick(self.t, self.pos[v.index], p_est[v.index], v_est[v.index])
             self._drain_vehicle(v.index)
@@ -481,6 +489,7 @@ class SitlServer:
 
     def _send_telemetry(self, force: tuple = ()) -> None:
         self._refresh_telem()
+        self._pending_links = []       # every link's .out is sent below
         k = self.k
         tel = self.telem
         for i, pair in enumerate(self.links):

@@ -64,20 +64,25 @@ def base_mode(v) -> int:
 class FleetTelemetry:
     """Per-tick packed payloads ``payload(i, msgid)`` for every vehicle."""
 
-    def __init__(self, home: tuple[float, float, float], epoch_unix_s: float) -> None:
+    def __init__(self, home: tuple[float, float, float], epoch_unix_s: float,
+                 homes_ned: np.ndarray) -> None:
         self.home = home
         self.epoch_unix_s = epoch_unix_s
         self._P = {k: PACKERS[k] for k in STREAMABLE}
+        self.homes = homes_ned      # fixed for the run: converted once
+        hl = ned_to_geodetic(homes_ned, home)
+        self.home_lla = np.column_stack([np.round(hl[:, 0] * 1e7), np.round(hl[:, 1] * 1e7),
+                                         np.round(hl[:, 2] * 1e3)]).astype(np.int64).tolist()
+        self._home_d = homes_ned[:, 2]
 
-    def update(self, t_ms: int, p_est: np.ndarray, v_est: np.ndarray,
-               homes_ned: np.ndarray) -> None:
+    def update(self, t_ms: int, p_est: np.ndarray, v_est: np.ndarray) -> None:
         """Fleet-wide conversions to wire units, once per tick."""
         self.t_ms = int(t_ms)
         lla = ned_to_geodetic(p_est, self.home)
         self.lat = np.round(lla[:, 0] * 1e7).astype(np.int64).tolist()
         self.lon = np.round(lla[:, 1] * 1e7).astype(np.int64).tolist()
         self.alt_mm = np.round(lla[:, 2] * 1e3).astype(np.int64).tolist()
-        self.rel_mm = np.round((homes_ned[:, 2] - p_est[:, 2]) * 1e3).astype(np.int64).tolist()
+        self.rel_mm = np.round((self._home_d - p_est[:, 2]) * 1e3).astype(np.int64).tolist()
         vcm = np.clip(np.round(v_est * 100.0), -32767, 32767).astype(np.int64)
         self.vcm = vcm.tolist()
         gs = np.hypot(v_est[:, 0], v_est[:, 1])
@@ -86,10 +91,6 @@ class FleetTelemetry:
         self.cog_cd = np.where(gs > 0.2, np.round(cog * 100) % 36000, 65535).astype(np.int64).tolist()
         self.pos = p_est.tolist()
         self.vel = v_est.tolist()
-        self.homes = homes_ned
-        hl = ned_to_geodetic(homes_ned, self.home)
-        self.home_lla = np.column_stack([np.round(hl[:, 0] * 1e7), np.round(hl[:, 1] * 1e7),
-                                         np.round(hl[:, 2] * 1e3)]).astype(np.int64).tolist()
 
     def payload(self, i: int, msgid: int, v) -> bytes:
         """The packed payload of streamable message ``msgid`` for vehicle ``i`` (state ``v``)."""
