@@ -12,9 +12,8 @@ from autopilot_bridge.runner import (FleetPlan, Runner, build_companions, instal
                                      report_failure)
 from logs.geo import DEFAULT_HOME
 from traffic_algos.cli import (ALGOS, add_scenario_args, int_at_least, nonneg_float,
-                                positive_float, positive_int)
-from traffic_algos.params import default_params, load_params
-from traffic_algos.scenarios import SCENARIOS, Scenario
+                                positive_float, positive_int, scenario_and_params)
+from traffic_algos.scenarios import SCENARIOS
 
 
 def parse_agents(text: str | None, n: int) -> list[int]:
@@ -54,8 +53,7 @@ def parse_faults(items: list[str] | None) -> dict[int, float]:
 
 
 def plan_from_args(args: argparse.Namespace) -> FleetPlan:
-    params = load_params(args.params, args.algo) if args.params else default_params(args.algo)
-    sc = Scenario(name=args.scenario, dim=args.dim, n=args.n, mfp_m=args.mfp)
+    sc, params = scenario_and_params(args)
     return FleetPlan(sc, params, seed=args.seed, start_s=args.start_s, home=args.home)
 
 
@@ -69,9 +67,8 @@ def cmd_companions(args: argparse.Namespace) -> int:
                              speed=None if args.lockstep else args.speed,
                              connect_timeout_s=args.connect_timeout,
                              signing_key=parse_signing_key(args.signing_key),
-                             land_at_end=end_s is not None, faults=parse_faults(args.fault))
-    for c in comps:
-        c.give_up_s = args.link_timeout
+                             land_at_end=end_s is not None, faults=parse_faults(args.fault),
+                             give_up_s=args.link_timeout)
     gc.freeze()                               # long-lived setup objects: out of the collector's way
     runner = Runner(comps)
 
@@ -106,8 +103,7 @@ def cmd_companions(args: argparse.Namespace) -> int:
               file=sys.stderr)
     if runner.setup_failed:
         return 3
-    connect_fail = [f for f in summ["failed"] if "no autopilot" in (f["error"] or "")]
-    return 1 if connect_fail and len(connect_fail) == len(comps) else (1 if summ["failed"] else 0)
+    return 1 if summ["failed"] else 0
 
 
 def cmd_run(args: argparse.Namespace) -> int:
@@ -122,6 +118,10 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--start-s", type=nonneg_float, default=None,
                    help="vehicle time at which the scenario starts (default: derived from the "
                         "arena height, enough to take off and climb)")
+    p.add_argument("--fault", action="append", metavar="AGENT@T",
+                   help="fault injection: the companion of AGENT stops dead at vehicle time T")
+    p.add_argument("--signing-key", default=None,
+                   help="MAVLink 2 signing key (64 hex digits; on every link of a run)")
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -148,9 +148,6 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="give up if no autopilot answers within S seconds (default 10)")
     p.add_argument("--link-timeout", type=positive_float, default=10.0,
                    help="give up if a flying autopilot is silent for S seconds (default 10)")
-    p.add_argument("--signing-key", default=None, help="MAVLink 2 signing key (64 hex digits)")
-    p.add_argument("--fault", action="append", metavar="AGENT@T",
-                   help="fault injection: the companion of AGENT stops dead at vehicle time T")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     p.add_argument("--ready-file", default=None, help="write this file once the links are open")
     p.add_argument("--strict-setup", action="store_true",
@@ -175,10 +172,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--base-port", type=int, default=14580, help="the SITL's --base-port")
     p.add_argument("--companion-procs", type=int_at_least(1), default=1,
                    help="split the companions over this many processes (default 1)")
-    p.add_argument("--fault", action="append", metavar="AGENT@T",
-                   help="fault injection: the companion of AGENT stops dead at vehicle time T")
-    p.add_argument("--signing-key", default=None,
-                   help="MAVLink 2 signing on every link (64 hex digits; SITL and companions)")
     p.add_argument("--ready-timeout", type=positive_float, default=60.0,
                    help="seconds to wait for the SITL to bind its ports")
     _common(p)

@@ -16,7 +16,7 @@ from typing import Optional
 
 import numpy as np
 
-from autopilot_bridge.link import Action, Link, LinkError, Wait
+from autopilot_bridge.link import CMD_NAV_LAND, Action, Link, LinkError, Wait
 from traffic_algos.controllers import controller_for, floor_guard
 from traffic_algos.params import AlgoParams
 from traffic_algos.scenarios import Scenario, TargetSchedule
@@ -43,10 +43,9 @@ class Companion:
                  schedule: TargetSchedule, start_ned_m: np.ndarray, start_s: float,
                  end_s: float | None = None, speed: float | None = 1.0,
                  connect_timeout_s: float = 10.0, land_at_end: bool = False,
-                 fail_at_s: float | None = None) -> None:
+                 fail_at_s: float | None = None, give_up_s: float = GIVE_UP_S) -> None:
         self.agent = agent
         self.link = link
-        self.sc = scenario
         self.schedule = schedule
         self.prm = params.to_vector()
         self.v0 = params.v0_m_s
@@ -57,11 +56,14 @@ class Companion:
         self.end_ms = None if end_s is None else int(round(end_s * 1000))
         self.fail_ms = None if fail_at_s is None else int(round(fail_at_s * 1000))
         self.speed = speed                     # vehicle/wall time ratio; None = lockstep
+        if speed:                              # wall seconds per vehicle ms / per tick
+            self._wall_per_ms = 1.0 / 1000.0 / speed
+            self._tick_wall_s = self.period_ms * self._wall_per_ms
         self.hold_alt = scenario.dim == 2
         self.floor_z = scenario.floor_z_ned_m
         self.r2 = scenario.r_target_m ** 2
         self.land_at_end = land_at_end
-        self.give_up_s = GIVE_UP_S
+        self.give_up_s = give_up_s
         self.failed_in_setup = False
         self.phase = SETUP
         self.error: Optional[str] = None
@@ -94,7 +96,7 @@ class Companion:
         ln = self.link
         yield from ln.connect(connect_timeout_s)
         if ln.flavour == "ardupilot":
-            home_amsl = ln.tel.home_lla[2] if ln.tel.home_lla else ln.home[2]
+            home_amsl = ln.home_amsl
             alt = (ln.home[2] - self.start[2]) - home_amsl    # start altitude above home
             climb = min(alt, TAKEOFF_ALT_MAX_M)
             yield from ln.start_offboard()                    # GUIDED before arming
@@ -171,11 +173,12 @@ class Companion:
         self.ticks += 1
         if self.speed:
             wall = time.monotonic()
-            w0 = wall - t_ms / 1000.0 / self.speed
+            w0 = wall - t_ms * self._wall_per_ms
             if w0 < self._wall0:
                 self._wall0 = w0
-            late = wall - (self._wall0 + k * period / 1000.0 / self.speed)
-            if late > period / 1000.0 / self.speed:
+            tick_s = self._tick_wall_s
+            late = wall - (self._wall0 + k * tick_s)
+            if late > tick_s:
                 self.late += 1
                 if self.phase == SCENARIO:
                     self.late_scenario += 1
@@ -234,7 +237,7 @@ class Companion:
         self.phase = DONE
         self.streaming = False
         if self.land_at_end:
-            self.link.send_command(21, 0, 0, 0, math.nan, math.nan, math.nan, math.nan)
+            self.link.send_command(CMD_NAV_LAND, 0, 0, 0, math.nan, math.nan, math.nan, math.nan)
 
     def _fail(self, why: str) -> None:
         self.failed_in_setup = self.phase == SETUP

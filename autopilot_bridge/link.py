@@ -24,7 +24,7 @@ import numpy as np
 
 from autopilot_bridge import wire
 from autopilot_bridge.neighbours import NeighbourTable
-from logs.geo import DEFAULT_HOME, EARTH_RADIUS_M
+from logs.geo import DEFAULT_HOME, EARTH_RADIUS_M, geodetic_to_ned
 
 MAV_TYPE_ONBOARD_CONTROLLER = 18
 MAV_AUTOPILOT_INVALID, MAV_AUTOPILOT_ARDUPILOTMEGA, MAV_AUTOPILOT_PX4 = 8, 3, 12
@@ -33,14 +33,13 @@ MAV_MODE_FLAG_SAFETY_ARMED, MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 128, 1
 MAV_FRAME_LOCAL_NED = 1
 CMD_NAV_LAND, CMD_NAV_TAKEOFF, CMD_DO_SET_MODE, CMD_ARM_DISARM = 21, 22, 176, 400
 CMD_SET_MESSAGE_INTERVAL, CMD_REQUEST_MESSAGE = 511, 512
-PX4_MAIN_OFFBOARD, PX4_MAIN_AUTO, PX4_SUB_LOITER = 6, 4, 3
-APM_GUIDED, APM_LOITER, APM_LAND = 4, 5, 9
+PX4_MAIN_OFFBOARD = 6
+APM_GUIDED = 4
 TYPE_MASK_VELOCITY = 0b0000_1101_1100_0111   # ignore position, acceleration, yaw, yaw rate
 MAV_RESULT = {0: "ACCEPTED", 1: "TEMPORARILY_REJECTED", 2: "DENIED", 3: "UNSUPPORTED",
               4: "FAILED", 5: "IN_PROGRESS", 6: "CANCELLED"}
 UTM_FLAGS_ALL = 0xFF
 UTM_GROUND, UTM_AIRBORNE = 2, 3
-LANDED_ON_GROUND, LANDED_IN_AIR = 1, 2
 SENSOR_GPS = 0x20
 OFFSET_SNAP_M = 0.02                            # HOME_POSITION lat/lon quantisation ~1 cm
 UNUSED_STREAMS = (24, 30, 33)                  # GPS_RAW_INT, ATTITUDE, GLOBAL_POSITION_INT
@@ -48,8 +47,7 @@ COMMAND_TIMEOUT_S, COMMAND_RETRIES = 0.5, 3     # MAVSDK's defaults
 
 WANTED = {k: wire.STRUCTS[k] for k in (
     wire.HEARTBEAT, wire.SYS_STATUS, wire.SYSTEM_TIME, wire.LOCAL_POSITION_NED,
-    wire.COMMAND_ACK, wire.HOME_POSITION, wire.EXTENDED_SYS_STATE, wire.STATUSTEXT,
-    wire.PARAM_VALUE, wire.UTM_GLOBAL_POSITION)}
+    wire.COMMAND_ACK, wire.HOME_POSITION, wire.STATUSTEXT, wire.UTM_GLOBAL_POSITION)}
 
 
 class LinkError(Exception):
@@ -129,11 +127,8 @@ class Telemetry:
     pos: list = field(default_factory=lambda: [0.0, 0.0, 0.0])
     vel: list = field(default_factory=lambda: [0.0, 0.0, 0.0])
     heartbeats: int = 0
-    autopilot: int = 0
     base_mode: int = 0
     custom_mode: int = 0
-    system_status: int = 0
-    landed_state: int = 0
     home_lla: Optional[tuple] = None                       # deg, deg, m AMSL
     offset: Optional[tuple] = None                         # shared NED − local NED
     gps_healthy: Optional[bool] = None
@@ -182,6 +177,12 @@ class Link:
         self.sock = self._open()
         if target_sysid is not None:
             self._packer = wire.Packer(target_sysid, compid, signing_key)
+
+    @property
+    def home_amsl(self) -> float:
+        """The autopilot's home altitude (m AMSL) once reported, else the shared origin's."""
+        lla = self.tel.home_lla
+        return lla[2] if lla else self.home[2]
 
     # ---------------------------------------------------------------- socket
     def _open(self) -> socket.socket:
@@ -241,7 +242,9 @@ class Link:
                     if not data:
                         raise ConnectionResetError("autopilot closed the TCP connection")
                     data = self._tcp_buf + data
-                    self._tcp_buf = b""
+                    cut = wire.complete_len(data)   # keep a frame split across reads
+                    self._tcp_buf = data[cut:]
+                    data = data[:cut]
                 else:
                     data, addr = sock.recvfrom(65536)
                     if self.ep.kind == "udpin":
@@ -282,19 +285,16 @@ class Link:
                     self.on_position(f[0])
             elif msgid == wire.HEARTBEAT:
                 tel.heartbeats += 1
-                tel.custom_mode, tel.autopilot, tel.base_mode, tel.system_status = f[0], f[2], f[3], f[4]
+                tel.custom_mode, tel.base_mode = f[0], f[3]
                 if self.flavour is None:
                     self.flavour = "ardupilot" if f[2] == MAV_AUTOPILOT_ARDUPILOTMEGA else "px4"
             elif msgid == wire.COMMAND_ACK:
                 self._acks[f[0]] = f[1]
-            elif msgid == wire.EXTENDED_SYS_STATE:
-                tel.landed_state = f[1]
             elif msgid == wire.HOME_POSITION:
                 lla = (f[0] * 1e-7, f[1] * 1e-7, f[2] * 1e-3)
                 tel.home_lla = lla
-                n = math.radians(lla[0] - self.home[0]) * EARTH_RADIUS_M
-                e = math.radians(lla[1] - self.home[1]) * EARTH_RADIUS_M * math.cos(math.radians(self.home[0]))
-                off = (n - f[3], e - f[4], (self.home[2] - lla[2]) - f[5])
+                n, e, d = geodetic_to_ned(lla, self.home).tolist()
+                off = (n - f[3], e - f[4], d - f[5])
                 # our SITL reports local = shared frame; within wire quantisation call it 0
                 tel.offset = (0.0, 0.0, 0.0) if max(map(abs, off)) < OFFSET_SNAP_M else off
             elif msgid == wire.SYS_STATUS:
@@ -355,7 +355,7 @@ class Link:
         h = self.home
         tel = self.tel
         t_us = (tel.unix_base_us or 0) + max(tel.t_ms, 0) * 1000
-        home_alt = tel.home_lla[2] if tel.home_lla else h[2]
+        home_alt = self.home_amsl
         alt = h[2] - pos[2]
         self.send(self._packer.message(
             wire.UTM_GLOBAL_POSITION, t_us,
@@ -431,7 +431,7 @@ class Link:
     def takeoff(self, alt_m: float, timeout_s: float | None = None, wait: bool = True) -> Action:
         """Take off to ``alt_m`` above home and (``wait``) until within 1 m of it.
         PX4: NAV_TAKEOFF with param7 = AMSL altitude; ArduPilot: GUIDED, then relative."""
-        home_alt = self.tel.home_lla[2] if self.tel.home_lla else self.home[2]
+        home_alt = self.home_amsl
         if self.flavour == "ardupilot":
             yield from self.command(CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, 0, 0, alt_m, what="takeoff")
         else:

@@ -18,11 +18,10 @@ import time
 from pathlib import Path
 
 from autopilot_bridge.cli import parse_faults, plan_from_args
-from autopilot_bridge.runner import FleetPlan
+from autopilot_bridge.runner import FleetPlan, merge_summaries
+from logs.metrics import R_COLL_M
+from sitl.config import OFFBOARD_REMOTE_OFFSET      # SITL binds P+i and sends to P-40+i
 from traffic_algos.scenarios import TRANSIENT_S
-
-R_COLL_M = 3.0
-OFFBOARD_REMOTE_OFFSET = -40      # SITL binds P+i and sends to P-40+i
 
 
 class JobError(Exception):
@@ -112,7 +111,7 @@ def run_job(args: argparse.Namespace) -> int:
     try:
         base = f"udpin:127.0.0.1:{remote}"
         k = args.companion_procs
-        shards = [list(range(sc.n))[j::k] for j in range(k)] if k > 1 else [list(range(sc.n))]
+        shards = [list(range(j, sc.n, k)) for j in range(k)]
         for j, agents in enumerate(shards):
             if not agents:
                 continue
@@ -236,8 +235,8 @@ def _report(args, plan: FleetPlan, log: str, start_s: float, duration: float, wa
     run = read_run(log)
     metrics = metrics_from_log(run)
     failsafes = sorted({e["vehicle"] for e in run.events if e.get("kind") == "failsafe"})
-    ticks = sum(s["ticks"] for s in summaries)
-    late = sum(s["late"] for s in summaries)
+    tot = merge_summaries(summaries)
+    ticks = tot["ticks"]
     sim_s = float(run.times_s[-1] - start_s) if len(run.times_s) else 0.0
     lost_agents = sorted({a for x in lost for a in x["agents"]})
     out = {**metrics.to_dict(), "sim_s": round(sim_s, 3), "wall_s": round(wall, 3),
@@ -246,10 +245,9 @@ def _report(args, plan: FleetPlan, log: str, start_s: float, duration: float, wa
            "flavour": args.flavour, "t0_s": start_s, "log": log,
            "losses": {"companions": lost_agents, "failsafe_vehicles": failsafes,
                       "details": lost},
-           "ticks": ticks, "late_fraction": late / ticks if ticks else 0.0,
-           "max_late_s": max((x["max_late_s"] for x in summaries), default=0.0),
-           "late_ticks_s": sorted({t / 1000 for x in summaries for t in x.get("late_ticks_ms", [])})[:50],
-           **{k: sum(x[k] for x in summaries) for k in ("missed", "late", "late_scenario", "frames_in", "frames_out", "utm_in")},
+           "ticks": ticks, "late_fraction": tot["late_fraction"], "max_late_s": tot["max_late_s"],
+           "late_ticks_s": [t / 1000 for t in tot["late_ticks_ms"]],
+           **{k: tot[k] for k in ("missed", "late", "late_scenario", "frames_in", "frames_out", "utm_in")},
            "sitl": {k: sitl.get(k) for k in ("ticks", "frames_in", "frames_out", "radio_relayed",
                                               "lockstep_timeouts", "overruns")}}
     if args.json:

@@ -16,7 +16,7 @@ from typing import Callable, Optional
 
 import numpy as np
 
-from autopilot_bridge.companion import DONE, FAILED, Companion, default_start_s
+from autopilot_bridge.companion import DONE, FAILED, GIVE_UP_S, Companion, default_start_s
 from autopilot_bridge.link import Link, parse_url
 from logs.geo import DEFAULT_HOME
 from traffic_algos.params import AlgoParams
@@ -55,8 +55,8 @@ def agent_url(base: str, agent: int) -> str:
 def build_companions(plan: FleetPlan, agents: list[int], connect_base: str, *,
                      end_s: float | None = None, speed: float | None = 1.0,
                      connect_timeout_s: float = 10.0, signing_key: bytes | None = None,
-                     land_at_end: bool = False, faults: dict[int, float] | None = None
-                     ) -> list[Companion]:
+                     land_at_end: bool = False, faults: dict[int, float] | None = None,
+                     give_up_s: float = GIVE_UP_S) -> list[Companion]:
     """One companion per agent, agent i on ``connect_base`` port + i, autopilot sysid i+1."""
     sc = plan.scenario
     bad = [a for a in agents if not 0 <= a < sc.n]
@@ -71,7 +71,7 @@ def build_companions(plan: FleetPlan, agents: list[int], connect_base: str, *,
                         signing_key=signing_key)
             out.append(Companion(a, link, plan.params, sc, schedule, start[a], plan.start_time_s(),
                                  end_s=end_s, speed=speed, connect_timeout_s=connect_timeout_s,
-                                 land_at_end=land_at_end,
+                                 land_at_end=land_at_end, give_up_s=give_up_s,
                                  fail_at_s=(faults or {}).get(a)))
     except Exception:
         for c in out:
@@ -87,7 +87,7 @@ class Runner:
         self.companions = companions
         self.sel = selectors.DefaultSelector()
         for c in companions:
-            self.sel.register(c.link.sock, selectors.EVENT_READ, c.link)
+            self.sel.register(c.link.sock, selectors.EVENT_READ, c)
         self._stopped = False
         self._unregistered: set[int] = set()
         self.wall_s = 0.0
@@ -107,14 +107,14 @@ class Runner:
             events = sel.select(wait)
             for key, _ in events:
                 try:
-                    key.data.on_readable()
+                    key.data.link.on_readable()
                 except OSError:
                     pass
             now = time.monotonic()
-            if events:
-                for c in self.companions:       # setup steps at round-trip speed
-                    if c.busy:
-                        c.step(now)
+            for key, _ in events:               # setup steps of the woken, at round-trip speed
+                c = key.data                    # (time-outs: the service pass below)
+                if c.busy:
+                    c.step(now)
             if now < next_service:
                 continue
             next_service = now + SERVICE_PERIOD_S
@@ -149,16 +149,24 @@ class Runner:
     def summary(self) -> dict:
         """Totals over the companions plus the failures (agent, error)."""
         per = [c.summary() for c in self.companions]
-        tot = {k: sum(p[k] for p in per) for k in ("ticks", "late", "late_scenario", "missed", "frames_in",
-                                                    "frames_out", "utm_in", "targets_reached")}
-        return {"companions": len(per), **tot,
-                "late_fraction": tot["late"] / tot["ticks"] if tot["ticks"] else 0.0,
-                "max_late_s": max((p["max_late_s"] for p in per), default=0.0),
-                "late_ticks_ms": sorted({t for p in per for t in p["late_ticks_ms"]})[:50],
+        return {"companions": len(per), **merge_summaries(per),
                 "wall_s": round(self.wall_s, 3),
                 "phases": {ph: sum(p["phase"] == ph for p in per) for ph in {p["phase"] for p in per}},
                 "failed": [{"agent": p["agent"], "error": p["error"]} for p in per
                            if p["phase"] == FAILED]}
+
+
+SUMMED = ("ticks", "late", "late_scenario", "missed", "frames_in", "frames_out", "utm_in",
+          "targets_reached")
+
+
+def merge_summaries(parts: list[dict]) -> dict:
+    """Tick/frame totals, late fraction, worst lateness and the first 50 late ticks of
+    companion (or per-process runner) summaries."""
+    tot = {k: sum(p[k] for p in parts) for k in SUMMED}
+    return {**tot, "late_fraction": tot["late"] / tot["ticks"] if tot["ticks"] else 0.0,
+            "max_late_s": max((p["max_late_s"] for p in parts), default=0.0),
+            "late_ticks_ms": sorted({t for p in parts for t in p.get("late_ticks_ms", ())})[:50]}
 
 
 def install_signal_handlers(runner: Runner) -> None:

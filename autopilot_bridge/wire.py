@@ -20,24 +20,20 @@ from sitl.mavframe import STX1 as STX_V1
 from sitl.mavframe import STX2 as STX_V2
 
 # ids decoded by companions (others are skipped after the header)
-HEARTBEAT, SYS_STATUS, SYSTEM_TIME, PARAM_VALUE = 0, 1, 2, 22
-LOCAL_POSITION_NED, GLOBAL_POSITION_INT, COMMAND_LONG, COMMAND_ACK = 32, 33, 76, 77
-SET_POSITION_TARGET_LOCAL_NED, HOME_POSITION, EXTENDED_SYS_STATE = 84, 242, 245
-STATUSTEXT, UTM_GLOBAL_POSITION, PARAM_SET = 253, 340, 23
+HEARTBEAT, SYS_STATUS, SYSTEM_TIME = 0, 1, 2
+LOCAL_POSITION_NED, COMMAND_LONG, COMMAND_ACK = 32, 76, 77
+SET_POSITION_TARGET_LOCAL_NED, HOME_POSITION = 84, 242
+STATUSTEXT, UTM_GLOBAL_POSITION = 253, 340
 
 _MSG_CLASSES = {
     HEARTBEAT: mavlink.MAVLink_heartbeat_message,
     SYS_STATUS: mavlink.MAVLink_sys_status_message,
     SYSTEM_TIME: mavlink.MAVLink_system_time_message,
-    PARAM_VALUE: mavlink.MAVLink_param_value_message,
-    PARAM_SET: mavlink.MAVLink_param_set_message,
     LOCAL_POSITION_NED: mavlink.MAVLink_local_position_ned_message,
-    GLOBAL_POSITION_INT: mavlink.MAVLink_global_position_int_message,
     COMMAND_LONG: mavlink.MAVLink_command_long_message,
     COMMAND_ACK: mavlink.MAVLink_command_ack_message,
     SET_POSITION_TARGET_LOCAL_NED: mavlink.MAVLink_set_position_target_local_ned_message,
     HOME_POSITION: mavlink.MAVLink_home_position_message,
-    EXTENDED_SYS_STATE: mavlink.MAVLink_extended_sys_state_message,
     STATUSTEXT: mavlink.MAVLink_statustext_message,
     UTM_GLOBAL_POSITION: mavlink.MAVLink_utm_global_position_message,
 }
@@ -105,6 +101,36 @@ def iter_frames(buf: bytes, wanted: dict[int, struct.Struct]) -> Iterator[tuple[
             i = min(cands)
 
 
+def complete_len(buf: bytes) -> int:
+    """Offset just past the last whole frame in ``buf`` (headers walked as in
+    :func:`iter_frames`): ``buf[complete_len(buf):]`` is a truncated frame to keep for
+    the next read of a stream (TCP); leading junk with no frame start counts as consumed."""
+    n = len(buf)
+    i = 0
+    while i < n:
+        stx = buf[i]
+        if stx == STX_V2:
+            if i + 12 > n:
+                return i
+            end = i + 12 + buf[i + 1] + (SIGNATURE_LEN if buf[i + 2] & IFLAG_SIGNED else 0)
+        elif stx == STX_V1:
+            if i + 8 > n:
+                return i
+            end = i + 8 + buf[i + 1]
+        else:
+            j = buf.find(b"\xfd", i + 1)
+            k = buf.find(b"\xfe", i + 1)
+            cands = [x for x in (j, k) if x >= 0]
+            if not cands:
+                return n
+            i = min(cands)
+            continue
+        if end > n:
+            return i
+        i = end
+    return n
+
+
 class Packer(FrameTx):
     """Packs outgoing MAVLink 2 frames of one source (sysid, compid); optional signing."""
 
@@ -114,13 +140,6 @@ class Packer(FrameTx):
                  link_id: int = 0) -> None:
         super().__init__(sysid, compid, None if signing_key is None else Signer(signing_key),
                          link_id)
-
-    @property
-    def key(self) -> bytes | None:
-        """The signing key (None when unsigned)."""
-        return None if self.signer is None else self.signer.key
-
-    pack = FrameTx.frame   # pack(msgid, payload): one frame from a packed payload
 
     def message(self, msgid: int, *fields: object) -> bytes:
         """Pack a frame from field values in wire order (see :data:`STRUCTS`)."""

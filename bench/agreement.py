@@ -15,12 +15,14 @@ import subprocess
 import sys
 import tempfile
 
+from autopilot_bridge.cli import parse_agents
+
 PY = [sys.executable, "-m", "uavtraffic"]
 
 
 def seeds(text: str) -> list[int]:
-    a, _, b = text.partition("-")
-    return list(range(int(a), int(b or a) + 1))
+    """'0-7' (or '0-3,9') → the seed list."""
+    return parse_agents(text, 0)
 
 
 def run_pair(args: argparse.Namespace, seed: int, base_port: int, tmp: str) -> tuple[dict, dict]:

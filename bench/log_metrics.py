@@ -34,7 +34,11 @@ def main() -> int:
     from logs.metrics import format_table
     from logs.synth import DEFAULT_MAVLINK_RATES, synth_config, synth_fleet, write_synth_log
 
-    duration = args.duration or 10.0 * args.mfp * args.n ** 0.5 / 4.0
+    from traffic_algos.params import default_params
+    from traffic_algos.scenarios import Scenario
+
+    duration = args.duration or Scenario(n=args.n, mfp_m=args.mfp).duration_s(
+        default_params("cv").v0_m_s)
     path = args.keep or os.path.join(tempfile.mkdtemp(), "bench.mcap")
     t0 = time.perf_counter()
     if args.sim or args.run:

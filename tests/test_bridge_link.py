@@ -202,3 +202,31 @@ def test_mavsdk_shaped_flight_against_the_sitl(tmp_path):
         link.close()
         sitl.terminate()
         sitl.wait(10)
+
+
+def test_tcp_frame_split_across_reads_is_kept():
+    """A frame cut in two TCP reads is decoded once the rest arrives (tail kept)."""
+    srv = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    srv.bind(("127.0.0.1", 0))
+    srv.listen(1)
+    link = Link(f"tcp:127.0.0.1:{srv.getsockname()[1]}")
+    peer, _ = srv.accept()
+    try:
+        src = mav.MAVLink(None, srcSystem=1, srcComponent=1)
+        hb = src.heartbeat_encode(2, 12, 0, 0, 3).pack(src)
+        buf = hb + hb
+        cut = len(hb) + 7
+        assert wire.complete_len(buf[:cut]) == len(hb)
+        assert wire.complete_len(buf) == len(buf)
+        for chunk in (buf[:cut], buf[cut:]):
+            peer.sendall(chunk)
+            deadline = time.monotonic() + 2.0
+            before = link.frames_in
+            while link.frames_in == before and time.monotonic() < deadline:
+                link.on_readable()
+                time.sleep(0.01)
+        assert link.frames_in == 2 and link.tel.heartbeats == 2 and link.target == 1
+    finally:
+        link.close()
+        peer.close()
+        srv.close()
