@@ -11,6 +11,7 @@ import sys
 from autopilot_bridge.runner import (FleetPlan, Runner, build_companions, install_signal_handlers,
                                      report_failure)
 from logs.geo import DEFAULT_HOME
+from sitl.cli import parse_home
 from traffic_algos.cli import (ALGOS, add_scenario_args, int_at_least, nonneg_float,
                                 positive_float, positive_int, scenario_and_params)
 from traffic_algos.scenarios import SCENARIOS
@@ -32,14 +33,6 @@ def parse_agents(text: str | None, n: int) -> list[int]:
     return out
 
 
-def parse_home(text: str) -> tuple[float, float, float]:
-    try:
-        lat, lon, alt = (float(x) for x in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--home wants LAT,LON,ALT, got {text!r}") from None
-    return lat, lon, alt
-
-
 def parse_faults(items: list[str] | None) -> dict[int, float]:
     """--fault AGENT@T_S (repeatable) → {agent: vehicle time}."""
     out = {}
@@ -58,7 +51,7 @@ def plan_from_args(args: argparse.Namespace) -> FleetPlan:
 
 
 def cmd_companions(args: argparse.Namespace) -> int:
-    from autopilot_bridge.wire import parse_signing_key
+    from sitl.mavframe import parse_signing_key
 
     plan = plan_from_args(args)
     agents = parse_agents(args.agents, plan.scenario.n)

@@ -73,7 +73,7 @@ def run_job(args: argparse.Namespace) -> int:
     log = args.log or default_log_path(sc.name)
     Path(log).parent.mkdir(parents=True, exist_ok=True)
     faults = parse_faults(args.fault)
-    from autopilot_bridge.wire import parse_signing_key
+    from sitl.mavframe import parse_signing_key
     key = parse_signing_key(args.signing_key)            # ValueError -> one line, exit 2
     signing = ["--signing-key", key.hex()] if key else []
     tmp = tempfile.TemporaryDirectory(prefix="uavtraffic-run-")

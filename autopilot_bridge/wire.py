@@ -144,16 +144,3 @@ class Packer(FrameTx):
     def message(self, msgid: int, *fields: object) -> bytes:
         """Pack a frame from field values in wire order (see :data:`STRUCTS`)."""
         return self.frame(msgid, STRUCTS[msgid].pack(*fields))
-
-
-def parse_signing_key(text: str | None) -> bytes | None:
-    """A 32-byte key from 64 hex digits (or None)."""
-    if text is None:
-        return None
-    try:
-        key = bytes.fromhex(text)
-    except ValueError:
-        raise ValueError("signing key must be 64 hex digits") from None
-    if len(key) != 32:
-        raise ValueError("signing key must be 64 hex digits (32 bytes)")
-    return key

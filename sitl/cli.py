@@ -7,12 +7,13 @@ import signal
 import sys
 
 from logs.geo import DEFAULT_HOME
+from sitl.mavframe import parse_signing_key
 from sitl.radio import RadioParams
 from sitl.server import ServerConfig, SitlServer, write_ready_file
 from sitl.world import VehicleParams
 
 
-def _home(text: str) -> tuple[float, float, float]:
+def parse_home(text: str) -> tuple[float, float, float]:
     try:
         lat, lon, alt = (float(x) for x in text.split(","))
     except ValueError:
@@ -24,12 +25,9 @@ def _home(text: str) -> tuple[float, float, float]:
 
 def _key(text: str) -> bytes:
     try:
-        key = bytes.fromhex(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError("--signing-key must be hex") from None
-    if len(key) != 32:
-        raise argparse.ArgumentTypeError("--signing-key must be 32 bytes (64 hex digits)")
-    return key
+        return parse_signing_key(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def register(subparsers) -> None:
@@ -50,7 +48,7 @@ def register(subparsers) -> None:
     p.add_argument("--remote-base", type=int, default=None,
                    help="offboard remote port of vehicle 0 (default P-40; needed for n > 40)")
     p.add_argument("--gcs-remote", type=int, default=None, help="GCS remote port (default P-30)")
-    p.add_argument("--home", type=_home, default=DEFAULT_HOME, help="LAT,LON,ALT of the NED origin")
+    p.add_argument("--home", type=parse_home, default=DEFAULT_HOME, help="LAT,LON,ALT of the NED origin")
     p.add_argument("--bind", default="127.0.0.1", help="address to bind (default loopback only)")
     p.add_argument("--remote", default="127.0.0.1", help="host the links send to")
     p.add_argument("--signing-key", type=_key, default=None, help="32-byte MAVLink 2 key (hex)")

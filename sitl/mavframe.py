@@ -120,3 +120,16 @@ class FrameTx:
         if signer is not None:
             out = signer.sign(out, self.link_id)
         return out
+
+
+def parse_signing_key(text: str | None) -> bytes | None:
+    """A 32-byte MAVLink 2 signing key from 64 hex digits (None stays None)."""
+    if text is None:
+        return None
+    try:
+        key = bytes.fromhex(text)
+    except ValueError:
+        raise ValueError("signing key must be 64 hex digits") from None
+    if len(key) != 32:
+        raise ValueError("signing key must be 64 hex digits (32 bytes)")
+    return key
