@@ -47,6 +47,22 @@ STRUCTS[STATUSTEXT] = struct.Struct("<B50s")
 _ZEROS = bytes(256)
 
 
+def _next_start(buf: bytes, i: int) -> int:
+    """Index of the next MAVLink 1/2 start byte after ``i`` (−1 if none): resync on junk."""
+    j = buf.find(b"\xfd", i + 1)
+    k = buf.find(b"\xfe", i + 1)
+    return min(j, k) if j >= 0 and k >= 0 else max(j, k)
+
+
+def _frame_end(buf: bytes, i: int, n: int) -> int:
+    """End offset of the frame starting at ``i`` (> n: truncated; −1: header incomplete)."""
+    if buf[i] == STX_V2:
+        if i + 12 > n:
+            return -1
+        return i + 12 + buf[i + 1] + (SIGNATURE_LEN if buf[i + 2] & IFLAG_SIGNED else 0)
+    return -1 if i + 8 > n else i + 8 + buf[i + 1]
+
+
 def iter_frames(buf: bytes, wanted: dict[int, struct.Struct]) -> Iterator[tuple[int, int, int, tuple]]:
     """Yield (msgid, sysid, compid, fields) for each valid frame of a wanted id in ``buf``.
 
@@ -58,47 +74,30 @@ def iter_frames(buf: bytes, wanted: dict[int, struct.Struct]) -> Iterator[tuple[
     i = 0
     while i < n:
         stx = buf[i]
+        if stx != STX_V2 and stx != STX_V1:
+            i = _next_start(buf, i)
+            if i < 0:
+                return
+            continue
+        end = _frame_end(buf, i, n)
+        if end < 0 or end > n:
+            return
         if stx == STX_V2:
-            if i + 12 > n:
-                return
-            plen = buf[i + 1]
-            end = i + 12 + plen + (SIGNATURE_LEN if buf[i + 2] & IFLAG_SIGNED else 0)
-            if end > n:
-                return
+            hdr, src = 10, i + 5
             msgid = buf[i + 7] | (buf[i + 8] << 8) | (buf[i + 9] << 16)
-            st = wanted.get(msgid)
-            if st is not None:
-                body_end = i + 10 + plen
-                if crc16(buf[i + 1:body_end], CRC_EXTRA[msgid]) == (buf[body_end] | (buf[body_end + 1] << 8)):
-                    payload = buf[i + 10:body_end]
-                    if plen < st.size:
-                        payload = payload + _ZEROS[: st.size - plen]
-                    yield msgid, buf[i + 5], buf[i + 6], st.unpack_from(payload)
-            i = end
-        elif stx == STX_V1:
-            if i + 8 > n:
-                return
-            plen = buf[i + 1]
-            end = i + 8 + plen
-            if end > n:
-                return
-            msgid = buf[i + 5]
-            st = wanted.get(msgid)
-            if st is not None:
-                body_end = i + 6 + plen
-                if crc16(buf[i + 1:body_end], CRC_EXTRA[msgid]) == (buf[body_end] | (buf[body_end + 1] << 8)):
-                    payload = buf[i + 6:body_end]
-                    if plen < st.size:
-                        payload = payload + _ZEROS[: st.size - plen]
-                    yield msgid, buf[i + 3], buf[i + 4], st.unpack_from(payload)
-            i = end
         else:
-            j = buf.find(b"\xfd", i + 1)
-            k = buf.find(b"\xfe", i + 1)
-            cands = [x for x in (j, k) if x >= 0]
-            if not cands:
-                return
-            i = min(cands)
+            hdr, src = 6, i + 3
+            msgid = buf[i + 5]
+        st = wanted.get(msgid)
+        if st is not None:
+            plen = buf[i + 1]
+            body_end = i + hdr + plen
+            if crc16(buf[i + 1:body_end], CRC_EXTRA[msgid]) == (buf[body_end] | (buf[body_end + 1] << 8)):
+                payload = buf[i + hdr:body_end]
+                if plen < st.size:
+                    payload = payload + _ZEROS[: st.size - plen]
+                yield msgid, buf[src], buf[src + 1], st.unpack_from(payload)
+        i = end
 
 
 def complete_len(buf: bytes) -> int:
@@ -108,24 +107,13 @@ def complete_len(buf: bytes) -> int:
     n = len(buf)
     i = 0
     while i < n:
-        stx = buf[i]
-        if stx == STX_V2:
-            if i + 12 > n:
-                return i
-            end = i + 12 + buf[i + 1] + (SIGNATURE_LEN if buf[i + 2] & IFLAG_SIGNED else 0)
-        elif stx == STX_V1:
-            if i + 8 > n:
-                return i
-            end = i + 8 + buf[i + 1]
-        else:
-            j = buf.find(b"\xfd", i + 1)
-            k = buf.find(b"\xfe", i + 1)
-            cands = [x for x in (j, k) if x >= 0]
-            if not cands:
+        if buf[i] != STX_V2 and buf[i] != STX_V1:
+            i = _next_start(buf, i)
+            if i < 0:
                 return n
-            i = min(cands)
             continue
-        if end > n:
+        end = _frame_end(buf, i, n)
+        if end < 0 or end > n:
             return i
         i = end
     return n
