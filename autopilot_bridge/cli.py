@@ -10,7 +10,9 @@ import sys
 
 from autopilot_bridge.runner import (FleetPlan, Runner, build_companions, install_signal_handlers,
                                      report_failure)
+from logs.argtypes import port_number
 from logs.geo import DEFAULT_HOME
+from logs.paths import output_file
 from sitl.cli import parse_home
 from traffic_algos.cli import (ALGOS, add_scenario_args, int_at_least, nonneg_float,
                                 positive_float, positive_int, scenario_and_params)
@@ -74,6 +76,7 @@ def cmd_companions(args: argparse.Namespace) -> int:
     runner.on_fail = on_fail
     install_signal_handlers(runner)
     if args.ready_file:                       # sockets are bound: the SITL may start
+        output_file(args.ready_file, "--ready-file")
         with open(args.ready_file, "w") as fh:
             fh.write(json.dumps({"agents": agents}))
     prof = os.environ.get("UAVTRAFFIC_PROFILE")      # bench/mavlink_loop.py --profile
@@ -151,8 +154,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("run", help="the main job: SITL + companions over MAVLink, then metrics",
                        description="Start the SITL (which writes the run log) and the companions "
                        "as processes, fly the scenario over UDP on loopback, print the metrics.")
-    add_scenario_args(p)
-    p.set_defaults(n=20)
+    add_scenario_args(p, default_n=20)
     clock = p.add_mutually_exclusive_group()
     clock.add_argument("--speed", type=positive_float, default=None,
                        help="vehicle time runs K x wall time (default: lockstep)")
@@ -162,7 +164,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--flavour", choices=("px4", "ardupilot"), default="px4")
     p.add_argument("--log", metavar="FILE", default=None,
                    help="MCAP run log (default runs/<time>-<scenario>.mcap)")
-    p.add_argument("--base-port", type=int, default=14580, help="the SITL's --base-port")
+    p.add_argument("--base-port", type=port_number, default=14580,
+                   help="the SITL's --base-port (default 14580)")
     p.add_argument("--companion-procs", type=int_at_least(1), default=1,
                    help="split the companions over this many processes (default 1)")
     p.add_argument("--ready-timeout", type=positive_float, default=60.0,

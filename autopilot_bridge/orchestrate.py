@@ -19,13 +19,20 @@ from pathlib import Path
 
 from autopilot_bridge.cli import parse_faults, plan_from_args
 from autopilot_bridge.runner import FleetPlan, merge_summaries
+from traffic_algos.cli import check_duration
 from logs.metrics import R_COLL_M
+from logs.paths import output_file
 from sitl.config import OFFBOARD_REMOTE_OFFSET      # SITL binds P+i and sends to P-40+i
 from traffic_algos.scenarios import TRANSIENT_S
 
 
 class JobError(Exception):
-    """The job could not complete (SITL died, …): one line, exit 1."""
+    """The job could not complete (SITL died, …): one line, exit 1 — or 2 when a child
+    refused its input (a port in use, …), as README promises for bad input."""
+
+    def __init__(self, text: str, status: int = 1) -> None:
+        super().__init__(text)
+        self.status = status
 
 
 def _proc(cmd: list[str], **kw) -> subprocess.Popen:
@@ -53,6 +60,22 @@ def default_log_path(scenario: str) -> str:
     return str(Path("runs") / f"{time.strftime('%Y%m%d-%H%M%S')}-{scenario}.mcap")
 
 
+def check_capacity(n: int, base_port: int) -> None:
+    """Refuse up front a fleet whose UDP ports or sockets this machine cannot provide."""
+    import resource
+
+    remote = base_port + (OFFBOARD_REMOTE_OFFSET if n <= 40 else n)
+    top = max(base_port, remote) + n - 1
+    if top > 65535:
+        most = (65535 - base_port + 1) // 2
+        raise ValueError(f"--n {n} needs UDP ports up to {top} (> 65535); with --base-port "
+                         f"{base_port} at most {most} vehicles")
+    soft, _ = resource.getrlimit(resource.RLIMIT_NOFILE)
+    if soft != resource.RLIM_INFINITY and n + 64 > soft:
+        raise ValueError(f"--n {n} needs {n + 64} open files per process but the limit is "
+                         f"{soft} (raise it with `ulimit -n`)")
+
+
 def run_config(plan: FleetPlan, args: argparse.Namespace, duration_s: float, start_s: float) -> dict:
     """Keys the metrics readers need plus the scenario definition."""
     sc = plan.scenario
@@ -65,13 +88,14 @@ def run_config(plan: FleetPlan, args: argparse.Namespace, duration_s: float, sta
 
 
 def run_job(args: argparse.Namespace) -> int:
+    check_duration(args)
     plan = plan_from_args(args)
     sc = plan.scenario
     start_s = plan.start_time_s()
     duration = args.duration or sc.duration_s(plan.params.v0_m_s)
     lockstep = args.speed is None
-    log = args.log or default_log_path(sc.name)
-    Path(log).parent.mkdir(parents=True, exist_ok=True)
+    log = output_file(args.log or default_log_path(sc.name), "--log")
+    check_capacity(sc.n, args.base_port)
     faults = parse_faults(args.fault)
     from sitl.mavframe import parse_signing_key
     key = parse_signing_key(args.signing_key)            # ValueError -> one line, exit 2
@@ -154,7 +178,7 @@ def run_job(args: argparse.Namespace) -> int:
     except JobError as exc:
         _shutdown(procs, sitl)
         sys.stderr.write(f"uavtraffic run: error: {exc}\n")
-        return 1
+        return exc.status
     finally:
         signal.signal(signal.SIGINT, old)
         signal.signal(signal.SIGTERM, old_term)
@@ -175,8 +199,9 @@ def _wait_files(paths: list, procs: list, timeout_s: float, what: str, interrupt
     while not all(p.exists() for p in paths):
         for pr in procs:
             if pr.poll() is not None:
-                why = f": {_tail(errfile)}" if errfile is not None else ""
-                raise JobError(f"{what} failed to start ({_exit_text(pr.returncode)}){why}")
+                why = f": {_tail(errfile)}" if errfile is not None else " (see above)"
+                raise JobError(f"{what} failed to start ({_exit_text(pr.returncode)}){why}",
+                               2 if pr.returncode == 2 else 1)
         if interrupted():
             raise KeyboardInterrupt
         if time.monotonic() > deadline:

@@ -6,12 +6,21 @@ import json
 import sys
 from pathlib import Path
 
+from logs.paths import output_dir, output_file
+from logs.argtypes import int_at_least, nonneg_float, port_number, positive_float
+
+
+def default_output(log: str, suffix: str) -> str:
+    """Next to the log: its name without .mcap plus ``suffix``."""
+    p = Path(log)
+    return str(p.with_suffix("") if p.suffix == ".mcap" else p) + suffix
+
 
 def cmd_metrics(args: argparse.Namespace) -> int:
     from logs.info import metrics_report
     from logs.metrics import format_table
 
-    log, m = metrics_report(args.file)
+    log, m = metrics_report(args.file, {"v0_m_s": args.v0, "mfp_m": args.mfp, "t0_s": args.t0})
     if args.json:
         out = {**m.to_dict(), "sim_s": float(log.times_s[-1]), "complete": not log.truncated}
         for key in ("algo", "scenario", "dim", "seed"):
@@ -45,15 +54,16 @@ def cmd_export_tlog(args: argparse.Namespace) -> int:
 
     if args.vehicle < 1:
         raise ValueError("--vehicle is a MAVLink sysid (1 … N)")
-    out = args.out or str(Path(args.file).with_suffix("")) + f"-v{args.vehicle}.tlog"
+    out = output_file(args.out or default_output(args.file, f"-v{args.vehicle}.tlog"), "--out")
     count, link = export_tlog(args.file, args.vehicle, out, args.link)
     print(f"wrote {out}: {count} frames of vehicle {args.vehicle} ({link} link, in+out)")
     return 0
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
-    from logs.replay import parse_vehicles, replay
+    from logs.replay import parse_udp, parse_vehicles, replay
 
+    parse_udp(args.gcs)                   # a bad address fails before the log is read
     sent = replay(args.file, gcs=args.gcs, speed=args.speed,
                   vehicles=parse_vehicles(args.vehicles), base_port=args.base_port,
                   links=(args.link,) if args.link else None)
@@ -65,28 +75,38 @@ def cmd_plot(args: argparse.Namespace) -> int:
     from logs.plot import plot_run
     from logs.reader import read_run
 
+    out = output_dir(args.out or default_output(args.file, "-plots"), "--out")
     log = read_run(args.file)
-    out = args.out or str(Path(args.file).with_suffix("")) + "-plots"
     for p in plot_run(log, out, animate=args.animate):
         print(p)
     return 0
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("metrics", help="SPEC §5 metrics from an MCAP run log",
-                       description="Compute the paper's metrics from a run log alone.")
+    p = sub.add_parser("metrics", help="the paper's metrics from an MCAP run log",
+                       description="Compute the paper's metrics from a run log alone. Logs of "
+                       "`sim` and `run` carry everything needed; a bare `sitl --log` file needs "
+                       "--v0 and --mfp (or was recorded with `sitl --run-config`).")
     p.add_argument("file", metavar="FILE")
     p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--v0", type=positive_float, default=None, metavar="M/S",
+                   help="preferred speed v0 of the flown algorithm (default: from the log)")
+    p.add_argument("--mfp", type=positive_float, default=None, metavar="M",
+                   help="mean free path the scenario was laid out for (default: from the log)")
+    p.add_argument("--t0", type=nonneg_float, default=None, metavar="S",
+                   help="vehicle time the scenario started; statistics skip the 30 s after "
+                        "it (default: from the log, else 0)")
     p.set_defaults(func=cmd_metrics)
 
     p = sub.add_parser("replay", help="re-emit a log's MAVLink to a ground station",
                        description="Re-send each vehicle's recorded outgoing MAVLink at the "
                                    "recorded timing from per-vehicle UDP endpoints.")
     p.add_argument("file", metavar="FILE")
-    p.add_argument("--speed", type=float, default=1.0, help="time scale (default 1)")
-    p.add_argument("--gcs", default="udp:127.0.0.1:14550", help="destination udp:HOST:PORT")
+    p.add_argument("--speed", type=positive_float, default=1.0, help="time scale (default 1)")
+    p.add_argument("--gcs", default="udp:127.0.0.1:14550",
+                   help="destination udp:HOST:PORT (default udp:127.0.0.1:14550)")
     p.add_argument("--vehicles", default=None, help="sysids, e.g. 1,2,5-7 (default all)")
-    p.add_argument("--base-port", type=int, default=14580,
+    p.add_argument("--base-port", type=port_number, default=14580,
                    help="vehicle i (sysid) sends from base+i-1 (default 14580)")
     p.add_argument("--link", choices=("offboard", "gcs", "radio"), default=None,
                    help="recorded link to replay (default gcs if recorded, else offboard)")
@@ -94,7 +114,9 @@ def register(sub: argparse._SubParsersAction) -> None:
 
     p = sub.add_parser("plot", help="PNG plots (and a GIF) of a run log")
     p.add_argument("file", metavar="FILE")
-    p.add_argument("--out", default=None, help="output directory (default FILE-plots/)")
+    p.add_argument("--out", default=None, metavar="DIR",
+                   help="output directory, created if missing (default: FILE without .mcap "
+                        "plus -plots/, e.g. runs/x.mcap → runs/x-plots/)")
     p.add_argument("--animate", action="store_true", help="also write run.gif")
     p.set_defaults(func=cmd_plot)
 
@@ -108,8 +130,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     q.set_defaults(func=cmd_info)
     q = logsub.add_parser("export-tlog", help="one vehicle's MAVLink link as a .tlog")
     q.add_argument("file", metavar="FILE")
-    q.add_argument("--vehicle", type=int, required=True, help="MAVLink sysid (1 … N)")
-    q.add_argument("--out", default=None, help="output .tlog (default FILE-v{I}.tlog)")
+    q.add_argument("--vehicle", type=int_at_least(1), required=True, help="MAVLink sysid (1 … N)")
+    q.add_argument("--out", default=None, metavar="FILE",
+                   help="output .tlog, missing directories created (default: FILE without "
+                        ".mcap plus -v{I}.tlog, e.g. runs/x-v1.tlog)")
     q.add_argument("--link", choices=("offboard", "gcs", "radio"), default=None,
                    help="default: gcs if recorded, else offboard")
     q.set_defaults(func=cmd_export_tlog)

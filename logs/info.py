@@ -114,15 +114,23 @@ def format_info(info: dict) -> str:
     return "\n".join(lines)
 
 
-def metrics_from_log(log: RunLog) -> Any:
-    """SPEC §5 metrics of a loaded run, with the parameters its configuration recorded."""
+def metrics_from_log(log: RunLog, overrides: dict | None = None) -> Any:
+    """The paper's metrics of a loaded run, with the parameters its configuration recorded
+    (``overrides``: v0_m_s / mfp_m / t0_s given on the command line, None = from the log)."""
     from logs.metrics import compute_metrics
 
-    cfg = log.config
+    cfg = dict(log.config)
+    cfg.update({k: v for k, v in (overrides or {}).items() if v is not None})
+    missing = [k for k in ("v0_m_s", "mfp_m") if k not in cfg]
+    if missing:
+        flags = " ".join({"v0_m_s": "--v0 M/S", "mfp_m": "--mfp M"}[k] for k in missing)
+        raise ValueError(f"the log ({log.metadata.get('source')}) does not record "
+                         f"{' and '.join(missing)}; give {flags} (and --t0 S, the scenario "
+                         "start), or record with `uavtraffic sitl --run-config FILE`")
     try:
         v0, mfp = float(cfg["v0_m_s"]), float(cfg["mfp_m"])
-    except (KeyError, TypeError, ValueError):
-        raise ValueError("log configuration lacks v0_m_s / mfp_m; cannot compute metrics") from None
+    except (TypeError, ValueError):
+        raise ValueError("log configuration has a malformed v0_m_s / mfp_m") from None
     if log.n_vehicles < 2:
         raise ValueError("metrics need at least two vehicles")
     return compute_metrics(log.times_s, log.pos_ned_m, log.vel_ned_m_s, log.tgt_last_ned_m,
@@ -132,6 +140,6 @@ def metrics_from_log(log: RunLog) -> Any:
                            t0_s=float(cfg.get("t0_s", 0.0)))
 
 
-def metrics_report(path: str | os.PathLike) -> tuple[RunLog, Any]:
+def metrics_report(path: str | os.PathLike, overrides: dict | None = None) -> tuple[RunLog, Any]:
     log = read_run(path)
-    return log, metrics_from_log(log)
+    return log, metrics_from_log(log, overrides)

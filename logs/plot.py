@@ -25,6 +25,24 @@ def _axes_pairs(dim: int) -> list[tuple[int, int, str, str]]:
     return [(1, 0, "east (m)", "north (m)")]
 
 
+def infer_dim(pos_ned_m: np.ndarray) -> int:
+    """3 if the fleet spreads over more than 5 m of altitude for most of the run, else 2
+    (take-off and landing do not make a 2D run 3D)."""
+    spread = np.ptp(pos_ned_m[..., 2], axis=1)
+    return 3 if np.median(spread) > 5.0 else 2
+
+
+def plot_title(cfg: dict, dim: int, n: int, source: str) -> str:
+    """What the log says about the run; unknown parts are left out rather than shown as ?."""
+    head = " ".join(str(cfg[k]).upper() for k in ("algo", "scenario") if cfg.get(k))
+    parts = [f"{head} {dim}D".strip() if head else f"{source} log, {dim}D".strip(), f"N={n}"]
+    if "mfp_m" in cfg:
+        parts.append(f"MFP={cfg['mfp_m']:g} m")
+    if cfg.get("seed") is not None:
+        parts.append(f"seed={cfg['seed']}")
+    return ", ".join(parts)
+
+
 def plot_run(log: RunLog, out_dir: str | os.PathLike, *, animate: bool = False,
              max_frames: int = 100) -> list[Path]:
     """Write trajectories.png, timeseries.png (and run.gif); return the paths."""
@@ -35,9 +53,8 @@ def plot_run(log: RunLog, out_dir: str | os.PathLike, *, animate: bool = False,
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     cfg = log.config
-    dim = int(cfg.get("dim", 3 if np.ptp(log.pos_ned_m[..., 2]) > 1.0 else 2))
-    title = (f"{str(cfg.get('algo', '')).upper()} {str(cfg.get('scenario', '')).upper()} "
-             f"{dim}D, N={log.n_vehicles}, MFP={cfg.get('mfp_m', '?')} m, seed={cfg.get('seed')}")
+    dim = int(cfg["dim"]) if "dim" in cfg else infer_dim(log.pos_ned_m)
+    title = plot_title(cfg, dim, log.n_vehicles, str(log.metadata.get("source", "")))
     n = log.n_vehicles
     colors = plt.cm.hsv(np.linspace(0, 1, n, endpoint=False))
     paths = []

@@ -23,6 +23,8 @@ def parse_udp(addr: str) -> tuple[str, int]:
     host, sep, port = s.rpartition(":")
     if not sep or not port.isdigit() or not host:
         raise ValueError(f"bad UDP address {addr!r} (expected udp:HOST:PORT)")
+    if not 0 < int(port) < 65536:
+        raise ValueError(f"bad UDP address {addr!r}: port must be 1 … 65535")
     return host, int(port)
 
 
@@ -69,6 +71,9 @@ def replay(path: str, *, gcs: str = "udp:127.0.0.1:14550", speed: float = 1.0,
     sent: dict[int, int] = {}
     try:
         for sysid in sorted(set(sysid_of.values())):
+            if base_port + sysid - 1 > 65535:
+                raise ValueError(f"--base-port {base_port}: vehicle {sysid} would need port "
+                                 f"{base_port + sysid - 1} (> 65535)")
             s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             try:
                 s.bind((bind_host, base_port + sysid - 1))

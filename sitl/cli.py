@@ -6,7 +6,9 @@ import json
 import signal
 import sys
 
+from logs.argtypes import int_at_least, nonneg_float, port_number, positive_float
 from logs.geo import DEFAULT_HOME
+from logs.paths import output_file
 from sitl.mavframe import parse_signing_key
 from sitl.radio import RadioParams
 from sitl.server import ServerConfig, SitlServer, write_ready_file
@@ -33,41 +35,58 @@ def _key(text: str) -> bytes:
 def register(subparsers) -> None:
     p = subparsers.add_parser("sitl", help="run N simulated autopilots (MAVLink over UDP)",
                               description=__doc__)
-    p.add_argument("--n", type=int, default=1, help="number of vehicles")
-    p.add_argument("--flavour", choices=("px4", "ardupilot"), default="px4")
+    p.add_argument("--n", type=int_at_least(1), default=1, help="number of vehicles (default 1)")
+    p.add_argument("--flavour", choices=("px4", "ardupilot"), default="px4",
+                   help="autopilot behaviour and MAVLink dialect to mimic (default px4)")
     clock = p.add_mutually_exclusive_group()
-    clock.add_argument("--speed", type=float, default=1.0, help="vehicle time / wall time")
+    clock.add_argument("--speed", type=positive_float, default=1.0,
+                       help="vehicle time / wall time (default 1: real time)")
     clock.add_argument("--lockstep", action="store_true",
                        help="advance a control period only when controlled vehicles answered")
-    p.add_argument("--lockstep-timeout", type=float, default=2.0, help="wall seconds per tick")
+    p.add_argument("--lockstep-timeout", type=positive_float, default=2.0,
+                   help="wall seconds a lockstep tick waits for silent vehicles (default 2)")
     p.add_argument("--lockstep-wait-all", action="store_true",
                    help="hold t=0 until every vehicle is under offboard control (reproducible starts)")
-    p.add_argument("--period", type=float, default=0.2, help="control period T (s)")
-    p.add_argument("--base-port", type=int, default=14580,
+    p.add_argument("--period", type=positive_float, default=0.2,
+                   help="control period T in s (default 0.2)")
+    p.add_argument("--base-port", type=port_number, default=14580,
                    help="offboard bind P+i, offboard remote P-40+i, gcs bind P+3990+i, gcs remote P-30")
-    p.add_argument("--remote-base", type=int, default=None,
+    p.add_argument("--remote-base", type=port_number, default=None,
                    help="offboard remote port of vehicle 0 (default P-40; needed for n > 40)")
-    p.add_argument("--gcs-remote", type=int, default=None, help="GCS remote port (default P-30)")
+    p.add_argument("--gcs-remote", type=port_number, default=None,
+                   help="GCS remote port (default P-30)")
     p.add_argument("--home", type=parse_home, default=DEFAULT_HOME, help="LAT,LON,ALT of the NED origin")
     p.add_argument("--bind", default="127.0.0.1", help="address to bind (default loopback only)")
-    p.add_argument("--remote", default="127.0.0.1", help="host the links send to")
+    p.add_argument("--remote", default="127.0.0.1",
+                   help="host the links send to (default 127.0.0.1)")
     p.add_argument("--signing-key", type=_key, default=None, help="32-byte MAVLink 2 key (hex)")
-    p.add_argument("--log", default=None, help="MCAP log file")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--log", metavar="FILE", default=None,
+                   help="write an MCAP run log (missing directories are created)")
+    p.add_argument("--seed", type=int, default=0,
+                   help="seed of the vehicle and radio noise (default 0)")
     p.add_argument("--spawn", default=None, help='JSON file {"pos_ned_m": [[n,e,d],...]}')
-    p.add_argument("--spawn-grid", type=float, default=5.0, help="default grid spacing (m)")
-    p.add_argument("--duration", type=float, default=None, help="stop after S vehicle-seconds")
+    p.add_argument("--spawn-grid", type=positive_float, default=5.0,
+                   help="spacing of the default spawn grid in m (default 5)")
+    p.add_argument("--duration", type=positive_float, default=None,
+                   help="stop after S vehicle-seconds (default: until Ctrl-C)")
     p.add_argument("--ready-file", default=None, help="write endpoints JSON here once bound")
     p.add_argument("--no-gcs", action="store_true", help="do not open the GCS links")
-    p.add_argument("--t-del", type=float, default=RadioParams.t_del_s, help="radio delay (s)")
-    p.add_argument("--r-c", type=float, default=RadioParams.r_c_m, help="radio range (m)")
-    p.add_argument("--loss-ratio", type=float, default=RadioParams.loss_ratio)
-    p.add_argument("--loss-distance", type=float, default=RadioParams.loss_distance_m)
-    p.add_argument("--summary", default=None, help="write the run summary (counters) as JSON here")
+    p.add_argument("--t-del", type=nonneg_float, default=RadioParams.t_del_s,
+                   help=f"radio delay in s (default {RadioParams.t_del_s:g})")
+    p.add_argument("--r-c", type=positive_float, default=RadioParams.r_c_m,
+                   help=f"radio range in m (default {RadioParams.r_c_m:g})")
+    p.add_argument("--loss-ratio", type=nonneg_float, default=RadioParams.loss_ratio,
+                   help="radio loss probability at --loss-distance; p = ratio·d²/d_loss² "
+                        f"(default {RadioParams.loss_ratio:g})")
+    p.add_argument("--loss-distance", type=positive_float, default=RadioParams.loss_distance_m,
+                   help=f"d_loss of the loss model in m (default {RadioParams.loss_distance_m:g})")
+    p.add_argument("--summary", metavar="FILE", default=None,
+                   help="write the run summary (counters) as JSON here")
     p.add_argument("--quiet", action="store_true", help="do not print the endpoint table")
     p.add_argument("--run-config", default=None, metavar="FILE",
-                   help="JSON object merged into the log's configuration (e.g. the scenario, "
-                        "v0_m_s, mfp_m, t0_s that `uavtraffic run` flies; used by metrics)")
+                   help="JSON object merged into the log's configuration: v0_m_s, mfp_m "
+                        "(and t0_s, the scenario start) let `uavtraffic metrics` read the log; "
+                        "`uavtraffic run` passes its whole scenario this way")
     p.set_defaults(func=main)
 
 
@@ -105,6 +124,9 @@ def open_log(cfg: ServerConfig, run_config: dict | None = None):
 
 
 def main(args) -> int:
+    for flag, path in (("--log", args.log), ("--summary", args.summary)):
+        if path:
+            output_file(path, flag)          # one rule for every output path (logs.paths)
     cfg = build_config(args)
     run_config = None
     if args.run_config:

@@ -10,9 +10,10 @@ from dataclasses import replace
 from typing import Callable
 
 from logs.metrics import format_table
+from logs.paths import output_file
 from sitl.radio import RadioParams
 from traffic_algos.params import AlgoParams, default_params, load_params
-from traffic_algos.scenarios import SCENARIOS, Scenario
+from traffic_algos.scenarios import MAX_AGENTS, SCENARIOS, Scenario
 
 ALGOS = ("cv", "fifo")
 
@@ -33,6 +34,14 @@ def int_at_least(minimum: int):
 positive_int = int_at_least(2)   # fleet sizes: metrics need two agents
 
 
+def fleet_size(text: str) -> int:
+    """An argparse type: a fleet size, 2 … MAX_AGENTS (placement's stated limit)."""
+    n = positive_int(text)
+    if n > MAX_AGENTS:
+        raise argparse.ArgumentTypeError(f"at most {MAX_AGENTS} agents, got {n}")
+    return n
+
+
 def _float_type(ok, what: str):
     """An argparse type: a finite float satisfying ``ok``."""
     def parse(text: str) -> float:
@@ -50,12 +59,13 @@ positive_float = _float_type(lambda v: v > 0, "a positive number")
 nonneg_float = _float_type(lambda v: v >= 0, ">= 0")
 
 
-def add_scenario_args(p: argparse.ArgumentParser) -> None:
-    """The flags `sim` and `run` share."""
+def add_scenario_args(p: argparse.ArgumentParser, default_n: int = 100) -> None:
+    """The flags `sim` and `run` share (``default_n``: the command's default fleet size)."""
     p.add_argument("--algo", choices=ALGOS, default="cv", help="traffic algorithm (default cv)")
     p.add_argument("--scenario", choices=SCENARIOS, default="random", help="default random")
     p.add_argument("--dim", type=int, choices=(2, 3), default=2, help="2 or 3 (default 2)")
-    p.add_argument("--n", type=positive_int, default=100, help="number of agents (default 100)")
+    p.add_argument("--n", type=fleet_size, default=default_n,
+                   help=f"number of agents, 2 … {MAX_AGENTS} (default {default_n})")
     p.add_argument("--mfp", type=positive_float, default=25.0, help="mean free path in m (default 25)")
     p.add_argument("--duration", type=positive_float, default=None,
                    help="simulated seconds (default: the time to travel 10·L at v0)")
@@ -90,7 +100,9 @@ def progress_bar(stream=sys.stderr, after_s: float = 2.0) -> Callable[[float], N
             return
         width = 30
         fill = int(frac * width)
-        stream.write(f"\r  [{'#' * fill}{'.' * (width - fill)}] {100 * frac:5.1f} %")
+        spent = time.perf_counter() - t0
+        eta = f"  ~{_duration_text(spent * (1 - frac) / frac)} left" if 0 < frac < 1 else ""
+        stream.write(f"\r\x1b[K  [{'#' * fill}{'.' * (width - fill)}] {100 * frac:5.1f} %{eta}")
         if frac >= 1.0:
             stream.write("\n")
         stream.flush()
@@ -98,12 +110,30 @@ def progress_bar(stream=sys.stderr, after_s: float = 2.0) -> Callable[[float], N
     return show
 
 
+def _duration_text(s: float) -> str:
+    return f"{s:.0f} s" if s < 120 else (f"{s / 60:.0f} min" if s < 7200 else f"{s / 3600:.1f} h")
+
+
+def check_duration(args: argparse.Namespace) -> None:
+    """Refuse up front a run too short to have statistics (they skip the transient)."""
+    from logs.metrics import TRANSIENT_S
+
+    if args.duration is not None and args.duration <= TRANSIENT_S:
+        raise ValueError(f"--duration {args.duration:g}: statistics skip the first "
+                         f"{TRANSIENT_S:g} s, so give more than {TRANSIENT_S:g} s")
+
+
 def cmd_sim(args: argparse.Namespace) -> int:
     from traffic_algos.fastpath import run_sim
 
+    check_duration(args)
     cfg = sim_config_from_args(args)
+    if cfg.scenario.n > 5000 and not args.json:
+        print(f"uavtraffic sim: setting up {cfg.scenario.n} agents (seconds per 10 000; a "
+              "progress bar follows)", file=sys.stderr, flush=True)
     writer = None
     if args.log:
+        output_file(args.log, "--log")
         from logs.mcap_log import RunLogWriter
 
         writer = RunLogWriter(args.log, cfg.to_dict(), cfg.scenario.n, "sim")

@@ -7,6 +7,7 @@ companion of the same agent draw the same sequence.
 """
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass
 
@@ -19,6 +20,7 @@ ALTITUDE_2D_M = 20.0    # flight altitude of 2D runs
 FLOOR_3D_M = 10.0       # lowest altitude of the 3D arena
 MIN_SPACING_M = 6.0     # initial pairwise distance
 LANE_HALF_WIDTH_M = 20.0  # LINE/CROSS initial placement around the lines
+MAX_AGENTS = 100_000      # the largest fleet initial_positions places (about a second)
 
 
 @dataclass(frozen=True)
@@ -148,8 +150,17 @@ class TargetSchedule:
 
 
 def initial_positions(sc: Scenario, rng: np.random.Generator, max_tries: int = 200_000) -> np.ndarray:
-    """Random placement, pairwise ≥ 6 m apart; LINE/CROSS within 20 m of their line."""
+    """Random placement, pairwise ≥ 6 m apart; LINE/CROSS within 20 m of their line.
+
+    Candidates are drawn and accepted in order (the result depends only on ``rng``); the
+    spacing test looks only at the neighbouring cells of a 6 m grid, so 100 000 agents
+    take about a second.  More than MAX_AGENTS agents are refused."""
+    if sc.n > MAX_AGENTS:
+        raise ValueError(f"at most {MAX_AGENTS} agents can be placed, got {sc.n}")
     pos = np.empty((sc.n, 3))
+    axes = 3 if sc.dim == 3 else 2          # 2D placements share one altitude
+    grid: dict[tuple[int, ...], list[int]] = {}
+    offsets = list(itertools.product((-1, 0, 1), repeat=axes))
     tries = 0
     sched = TargetSchedule(sc, 0, agents=[])
     for i in range(sc.n):
@@ -158,10 +169,21 @@ def initial_positions(sc: Scenario, rng: np.random.Generator, max_tries: int = 2
             if tries > max_tries:
                 raise ValueError(f"cannot place {sc.n} agents {MIN_SPACING_M} m apart in this arena; raise mfp")
             p = _candidate(sc, sched.line_of(i), rng)
-            if i == 0 or np.min(np.sum((pos[:i] - p) ** 2, axis=1)) >= MIN_SPACING_M ** 2:
+            cell = tuple(int(c) for c in np.floor(p[:axes] / MIN_SPACING_M))
+            if _clear(pos, grid, cell, offsets, p):
                 pos[i] = p
+                grid.setdefault(cell, []).append(i)
                 break
     return pos
+
+
+def _clear(pos: np.ndarray, grid: dict, cell: tuple[int, ...], offsets: list, p: np.ndarray) -> bool:
+    """No placed agent closer than MIN_SPACING_M to ``p`` (only neighbouring cells can be)."""
+    for off in offsets:
+        near = grid.get(tuple(c + o for c, o in zip(cell, off)))
+        if near and np.min(np.sum((pos[near] - p) ** 2, axis=1)) < MIN_SPACING_M ** 2:
+            return False
+    return True
 
 
 def _candidate(sc: Scenario, line: int, rng: np.random.Generator) -> np.ndarray:

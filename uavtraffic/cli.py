@@ -47,6 +47,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (UsageError, ValueError) as exc:
         sys.stderr.write(f"uavtraffic {args.command}: error: {exc}\n")
         return 2
+    except OSError as exc:    # a file the user named cannot be read or written
+        if exc.filename is None:
+            raise
+        sys.stderr.write(f"uavtraffic {args.command}: error: {exc.filename}: {exc.strerror}\n")
+        return 2
     except KeyboardInterrupt:
         sys.stderr.write(f"uavtraffic {args.command}: interrupted\n")
         return 130

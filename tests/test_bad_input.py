@@ -1,0 +1,120 @@
+"""Bad input on every command: one error line on stderr, exit status 2, never a traceback.
+
+Each command is driven with an unwritable output path (a path under a regular file, a
+directory where a file is wanted, a file where a directory is wanted, a path under /proc)
+and with a malformed value, as a user would type them.
+"""
+from __future__ import annotations
+
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from test_sitl_util import free_base
+
+PY = [sys.executable, "-m", "uavtraffic"]
+
+
+def uav(*argv: str, timeout: float = 60) -> subprocess.CompletedProcess:
+    return subprocess.run(PY + list(argv), capture_output=True, text=True, timeout=timeout)
+
+
+def assert_one_line_exit_2(r: subprocess.CompletedProcess, needle: str) -> None:
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert r.returncode == 2, (r.returncode, r.stderr)
+    assert len(lines) == 1 and "Traceback" not in r.stderr, r.stderr
+    assert needle in lines[0], lines[0]
+
+
+@pytest.fixture(scope="module")
+def places(tmp_path_factory) -> dict[str, str]:
+    d = tmp_path_factory.mktemp("bad")
+    f = d / "a-file"
+    f.write_text("not a directory")
+    log = d / "sim.mcap"
+    r = uav("sim", "--n", "4", "--duration", "40", "--log", str(log))
+    assert r.returncode == 0, r.stderr
+    return {"dir": str(d), "file": str(f), "under_file": str(f / "x.out"),
+            "proc": "/proc/uavtraffic-test/x.out", "log": str(log)}
+
+
+UNWRITABLE = [
+    ("sim", ["sim", "--n", "4", "--duration", "40", "--log", "{dir}"], "is a directory"),
+    ("sim", ["sim", "--n", "4", "--duration", "40", "--log", "{under_file}"], "is a file"),
+    ("sitl", ["sitl", "--n", "1", "--duration", "1", "--log", "{proc}"], "--log"),
+    ("sitl", ["sitl", "--n", "1", "--duration", "1", "--summary", "{dir}"], "--summary"),
+    ("run", ["run", "--n", "3", "--duration", "40", "--log", "{under_file}"], "--log"),
+    ("plot", ["plot", "{log}", "--out", "{file}"], "is a file"),
+    ("plot", ["plot", "{log}", "--out", "{proc}"], "cannot create"),
+    ("export-tlog", ["log", "export-tlog", "{log}", "--vehicle", "1", "--out", "{proc}"], "--out"),
+    ("export-tlog", ["log", "export-tlog", "{log}", "--vehicle", "1", "--out", "{dir}"],
+     "is a directory"),
+    ("metrics", ["metrics", "{dir}"], "{dir}"),
+    ("log info", ["log", "info", "{under_file}"], "x.out"),
+    ("replay", ["replay", "{dir}"], "{dir}"),
+]
+
+MALFORMED = [
+    ("sim", ["sim", "--n", "lots"], "--n"),
+    ("sim", ["sim", "--n", "100001"], "at most 100000"),
+    ("sim", ["sim", "--duration", "10"], "first 30 s"),
+    ("sitl", ["sitl", "--speed", "fast"], "--speed"),
+    ("sitl", ["sitl", "--base-port", "70000"], "--base-port"),
+    ("sitl", ["sitl", "--loss-ratio", "-1"], "--loss-ratio"),
+    ("companions", ["companions", "--n", "0"], "--n"),
+    ("run", ["run", "--n", "30000"], "65535"),
+    ("run", ["run", "--mfp", "nan"], "--mfp"),
+    ("metrics", ["metrics", "{log}", "--v0", "abc"], "--v0"),
+    ("export-tlog", ["log", "export-tlog", "{log}", "--vehicle", "0"], "--vehicle"),
+    ("replay", ["replay", "{log}", "--gcs", "udp:127.0.0.1:99999"], "1 … 65535"),
+    ("replay", ["replay", "{log}", "--base-port", "-5"], "--base-port"),
+    ("plot", ["plot", "{file}"], "{file}"),
+]
+
+
+@pytest.mark.parametrize("what,argv,needle", UNWRITABLE,
+                         ids=[f"{w}-{i}" for i, (w, *_) in enumerate(UNWRITABLE)])
+def test_unwritable_or_wrong_kind_of_path(places, what, argv, needle):
+    r = uav(*(a.format(**places) for a in argv))
+    assert_one_line_exit_2(r, needle.format(**places))
+
+
+@pytest.mark.parametrize("what,argv,needle", MALFORMED,
+                         ids=[f"{w}-{i}" for i, (w, *_) in enumerate(MALFORMED)])
+def test_malformed_value(places, what, argv, needle):
+    r = uav(*(a.format(**places) for a in argv))
+    assert_one_line_exit_2(r, needle.format(**places))
+
+
+def test_refused_output_leaves_no_file_and_creates_parents_when_allowed(places, tmp_path):
+    """The one rule: missing parents are created; a refused path leaves nothing behind."""
+    out = tmp_path / "new" / "deeper" / "run.mcap"
+    r = uav("sim", "--n", "4", "--duration", "40", "--log", str(out))
+    assert r.returncode == 0, r.stderr
+    assert out.stat().st_size > 0
+    tl = tmp_path / "t" / "v1.tlog"
+    r = uav("log", "export-tlog", places["log"], "--vehicle", "1", "--out", str(tl))
+    assert r.returncode == 2 and "no MAVLink" in r.stderr      # sim logs carry no MAVLink
+    assert not tl.exists()                                     # the probe left nothing
+    plots = tmp_path / "p" / "q"
+    r = uav("plot", places["log"], "--out", str(plots))
+    assert r.returncode == 0, r.stderr
+    assert (plots / "timeseries.png").exists()
+
+
+def test_run_with_a_port_in_use_exits_2():
+    base = free_base(3)
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", base))           # the SITL's offboard port of vehicle 1
+    try:
+        r = uav("run", "--n", "3", "--duration", "40", "--base-port", str(base),
+                "--log", f"/tmp/uavtraffic-port-{base}.mcap",
+                timeout=120)
+    finally:
+        s.close()
+    assert r.returncode == 2, r.stderr
+    assert "already in use" in r.stderr and "Traceback" not in r.stderr
+    Path(f"/tmp/uavtraffic-port-{base}.mcap").unlink(missing_ok=True)
