@@ -1,6 +1,7 @@
 """--log: the SITL writes one MCAP per run (true state at 10 Hz, events, targets, raw frames)."""
 from __future__ import annotations
 
+import json
 import math
 import os
 import time
@@ -48,3 +49,27 @@ def test_log_holds_state_events_targets_and_frames(tmp_path) -> None:
     with open(path, "rb") as fh:
         topics = {ch.topic for ch in make_reader(fh).get_summary().channels.values()}
     assert {"/mavlink/v1/offboard/in", "/mavlink/v1/offboard/out"} <= topics
+
+
+def test_metrics_and_plot_of_a_bare_sitl_log(tmp_path, capsys) -> None:
+    """A `sitl --log` file without --run-config: metrics say what is missing and how to give
+    it, then work with --v0/--mfp; the plot title does not invent a 3D run or an MFP."""
+    from logs.plot import infer_dim, plot_title
+    from uavtraffic.cli import main
+
+    path = str(tmp_path / "bare.mcap")
+    with sitl(2, "--speed", "10", "--duration", "35", "--log", path) as s:
+        t0 = time.monotonic()
+        while s.proc.poll() is None:
+            assert time.monotonic() - t0 < 60
+            time.sleep(0.1)
+    assert main(["metrics", path]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "v0_m_s and mfp_m" in err[0] and "--v0 M/S --mfp M" in err[0]
+    assert main(["metrics", path, "--v0", "4", "--mfp", "25", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["mfp"] == 25.0 and out["samples"] > 0
+    run = reader.read_run(path)
+    dim = infer_dim(run.pos_ned_m)
+    assert dim == 2
+    assert plot_title(run.config, dim, run.n_vehicles, "sitl") == "sitl log, 2D, N=2, seed=0"
