@@ -12,6 +12,7 @@ from autopilot_bridge.runner import (FleetPlan, Runner, build_companions, instal
                                      report_failure)
 from logs.argtypes import port_number
 from logs.geo import DEFAULT_HOME
+from logs.live import add_live_args
 from logs.paths import output_file
 from sitl.cli import parse_home
 from traffic_algos.cli import (ALGOS, add_scenario_args, int_at_least, nonneg_float,
@@ -166,6 +167,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="MCAP run log (default runs/<time>-<scenario>.mcap)")
     p.add_argument("--base-port", type=port_number, default=14580,
                    help="the SITL's --base-port (default 14580)")
+    add_live_args(p)
     p.add_argument("--companion-procs", type=int_at_least(1), default=1,
                    help="split the companions over this many processes (default 1)")
     p.add_argument("--ready-timeout", type=positive_float, default=60.0,

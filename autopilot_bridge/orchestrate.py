@@ -120,6 +120,8 @@ def run_job(args: argparse.Namespace) -> int:
                      "--log", log, "--ready-file", str(ready), "--no-gcs", "--quiet",
                      "--t-del", f"{args.t_del:g}", "--run-config", str(td / "config.json"),
                      "--summary", str(td / "sitl.json"), *signing]
+    if args.live is not None:             # the SITL writes the log, so it serves it live
+        sitl_cmd += ["--live", str(args.live), "--live-host", args.live_host]
     sitl_err = open(td / "sitl.stderr", "w+")
     interrupted = False
     procs: list[tuple[subprocess.Popen, list[int]]] = []
@@ -158,6 +160,9 @@ def run_job(args: argparse.Namespace) -> int:
                     [p for p, _ in procs], args.ready_timeout, "companions", lambda: interrupted)
         sitl = _proc(sitl_cmd, stdout=subprocess.DEVNULL, stderr=sitl_err)
         _wait_files([ready], [sitl], args.ready_timeout, "SITL", lambda: interrupted, sitl_err)
+        if args.live is not None:
+            sys.stderr.write(f"uavtraffic run: Foxglove live view on "
+                             f"ws://{args.live_host}:{args.live}\n")
         while sitl.poll() is None and not interrupted:
             time.sleep(0.1)
             if any(p.poll() == 3 for p, _ in procs):

@@ -4,9 +4,11 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import time
 from pathlib import Path
 
 from logs.paths import output_dir, output_file
+from logs.live import add_live_args
 from logs.argtypes import int_at_least, nonneg_float, port_number, positive_float
 
 
@@ -63,11 +65,56 @@ def cmd_export_tlog(args: argparse.Namespace) -> int:
 def cmd_replay(args: argparse.Namespace) -> int:
     from logs.replay import parse_udp, parse_vehicles, replay
 
-    parse_udp(args.gcs)                   # a bad address fails before the log is read
-    sent = replay(args.file, gcs=args.gcs, speed=args.speed,
+    gcs = args.gcs or (None if args.foxglove is not None else "udp:127.0.0.1:14550")
+    if gcs is not None:
+        parse_udp(gcs)                    # a bad address fails before the log is read
+    if args.foxglove is not None:
+        return _replay_foxglove(args, gcs)
+    sent = replay(args.file, gcs=gcs, speed=args.speed,
                   vehicles=parse_vehicles(args.vehicles), base_port=args.base_port,
                   links=(args.link,) if args.link else None)
-    print(f"replayed {sum(sent.values())} frames from {len(sent)} vehicles to {args.gcs}")
+    print(f"replayed {sum(sent.values())} frames from {len(sent)} vehicles to {gcs}")
+    return 0
+
+
+def _replay_foxglove(args: argparse.Namespace, gcs: str | None) -> int:
+    """Serve the log to Foxglove at its recorded timing (and, with --gcs, its MAVLink to a
+    ground station alongside, started when the first viewer subscribes)."""
+    import threading
+
+    from logs.live import LiveServer, serve_log
+    from logs.reader import read_run
+    from logs.replay import parse_vehicles, replay
+
+    read_run(args.file)                   # a bad or missing log: one line before serving
+    server = LiveServer(args.foxglove, args.foxglove_host)
+    errors: list[BaseException] = []
+    try:
+        sys.stderr.write(f"uavtraffic replay: Foxglove on {server.url}; waiting for a viewer "
+                         "(Open connection → Foxglove WebSocket)\n")
+        sys.stderr.flush()
+        thread = None
+        if gcs is not None:
+            def mavlink() -> None:
+                while not server.has_viewer():
+                    time.sleep(0.05)
+                try:
+                    replay(args.file, gcs=gcs, speed=args.speed, base_port=args.base_port,
+                           vehicles=parse_vehicles(args.vehicles),
+                           links=(args.link,) if args.link else None)
+                except (ValueError, OSError) as exc:
+                    errors.append(exc)
+            thread = threading.Thread(target=mavlink, daemon=True)
+            thread.start()
+        count = serve_log(args.file, server, args.speed)
+        if thread is not None:
+            thread.join()
+    finally:
+        server.close()
+    if errors:
+        raise ValueError(str(errors[0]))
+    print(f"served {count} messages of {args.file} to Foxglove"
+          + (f" and its MAVLink to {gcs}" if gcs else ""))
     return 0
 
 
@@ -103,8 +150,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                                    "recorded timing from per-vehicle UDP endpoints.")
     p.add_argument("file", metavar="FILE")
     p.add_argument("--speed", type=positive_float, default=1.0, help="time scale (default 1)")
-    p.add_argument("--gcs", default="udp:127.0.0.1:14550",
-                   help="destination udp:HOST:PORT (default udp:127.0.0.1:14550)")
+    p.add_argument("--gcs", default=None,
+                   help="destination udp:HOST:PORT (default udp:127.0.0.1:14550; with "
+                        "--foxglove, MAVLink is sent only if --gcs is given)")
+    add_live_args(p, "--foxglove")
     p.add_argument("--vehicles", default=None, help="sysids, e.g. 1,2,5-7 (default all)")
     p.add_argument("--base-port", type=port_number, default=14580,
                    help="vehicle i (sysid) sends from base+i-1 (default 14580)")

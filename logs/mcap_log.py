@@ -35,15 +35,17 @@ from foxglove_schemas_protobuf.TextPrimitive_pb2 import TextPrimitive
 from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
 from google.protobuf.timestamp_pb2 import Timestamp
 from mcap.writer import CompressionType, Writer
-from mcap_protobuf.schema import register_schema
+from mcap_protobuf.schema import build_file_descriptor_set
 
 from logs.foxwire import FoxWire
 from logs.geo import DEFAULT_HOME, ned_to_geodetic
+from logs.live import LiveServer, SchemaSpec
 
 FORMAT_VERSION = 1
 STATE_TOPIC = "/uavtraffic/fleet_state"
 TARGETS_TOPIC = "/uavtraffic/targets"
 EVENTS_TOPIC = "/uavtraffic/events"
+METRICS_TOPIC = "/uavtraffic/metrics"
 RAW_ENCODING = "uavtraffic.raw"
 MAVLINK_ENCODING = "mavlink"
 RUN_METADATA = "uavtraffic.run"
@@ -67,6 +69,12 @@ last_ned_m [n][3] float<itemsize>; next_ned_m [n][3] float<itemsize>. Forward-fi
 EVENTS_SCHEMA = json.dumps({"type": "object", "properties": {
     "t_s": {"type": "number"}, "vehicle": {"type": "integer"},
     "kind": {"type": "string"}, "text": {"type": "string"}}})
+METRICS_SCHEMA = json.dumps({"type": "object", "title": "uavtraffic.FleetMetrics", "properties": {
+    "t_s": {"type": "number"},
+    "psi": {"type": "number", "description": "close-pair fraction (collision risk)"},
+    "v_eff_m_s": {"type": "number", "description": "mean effective velocity"},
+    "min_separation_m": {"type": ["number", "null"],
+                         "description": "closest pair; null when no pair is within 12 m"}}})
 _LEVELS = {"collision": Log.WARNING, "rejected": Log.WARNING, "failsafe": Log.ERROR,
            "error": Log.ERROR}
 
@@ -112,14 +120,17 @@ class RunLogWriter:
                  map_rate_hz: float = 1.0, float_bytes: int = 8,
                  flush_interval_s: float = 0.9, chunk_size: int = 1 << 20,
                  start_epoch_ns: int | None = None, mode_names: dict[int, str] | None = None,
-                 foxglove: bool = True) -> None:
+                 foxglove: bool = True, live: LiveServer | None = None) -> None:
         if source not in ("sim", "sitl", "run"):
             raise ValueError(f"source must be 'sim', 'sitl' or 'run', got {source!r}")
         if float_bytes not in (4, 8):
             raise ValueError("float_bytes must be 4 or 8")
         if n_vehicles < 1:
             raise ValueError("n_vehicles must be >= 1")
-        self.path = str(path)
+        self.path = None if path is None else str(path)
+        self._live = live
+        self._live_of: dict[int, int] = {}       # MCAP channel id → live channel handle
+        self._schemas: dict[int, SchemaSpec] = {}
         self.n = int(n_vehicles)
         self.config = dict(config)
         self._dtype = np.dtype(f"<f{float_bytes}")
@@ -136,7 +147,7 @@ class RunLogWriter:
         self._wire = FoxWire(self.n)
         self._colors = [_color(i, self.n) for i in range(self.n)]
         self._tgt_scene_dt = max(self._scene_dt, 1.0)
-        self._file: BinaryIO = open(self.path, "wb")
+        self._file: BinaryIO = _Discard() if path is None else open(self.path, "wb")
         self._w = Writer(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD)
         self._w.start(profile="", library="uavtraffic.logs")
         self._last_ns = self._start_ns
@@ -147,6 +158,7 @@ class RunLogWriter:
         self._scene_targets: tuple[np.ndarray, np.ndarray] | None = None
         self._scene_targets_dirty = False
         self._t_scene = self._t_map = self._t_tgt_scene = self._t_vehicles = -math.inf
+        self._t_metrics = -math.inf
         self._t_end = 0.0
         self.counts = {"state": 0, "targets": 0, "events": 0, "mavlink": 0}
         self._closed = False
@@ -156,25 +168,26 @@ class RunLogWriter:
     def _register(self, source: str, state_rate_hz: float, scene_rate_hz: float,
                   map_rate_hz: float, mode_names: dict[int, str] | None) -> None:
         w = self._w
-        s_state = w.register_schema("uavtraffic.FleetState", "uavtraffic.layout",
-                                    STATE_LAYOUT.encode())
-        s_tgt = w.register_schema("uavtraffic.Targets", "uavtraffic.layout",
-                                  TARGETS_LAYOUT.encode())
-        s_ev = w.register_schema("uavtraffic.Event", "jsonschema", EVENTS_SCHEMA.encode())
+        s_state = self._schema("uavtraffic.FleetState", "uavtraffic.layout", STATE_LAYOUT.encode())
+        s_tgt = self._schema("uavtraffic.Targets", "uavtraffic.layout", TARGETS_LAYOUT.encode())
+        s_ev = self._schema("uavtraffic.Event", "jsonschema", EVENTS_SCHEMA.encode())
         meta = {"n": str(self.n), "itemsize": str(self._itemsize)}
-        self._ch_state = w.register_channel(STATE_TOPIC, RAW_ENCODING, s_state,
-                                            dict(meta, rate_hz=str(state_rate_hz)))
-        self._ch_tgt = w.register_channel(TARGETS_TOPIC, RAW_ENCODING, s_tgt, meta)
-        self._ch_ev = w.register_channel(EVENTS_TOPIC, "json", s_ev)
+        self._ch_state = self._channel(STATE_TOPIC, RAW_ENCODING, s_state,
+                                       dict(meta, rate_hz=str(state_rate_hz)))
+        self._ch_tgt = self._channel(TARGETS_TOPIC, RAW_ENCODING, s_tgt, meta)
+        self._ch_ev = self._channel(EVENTS_TOPIC, "json", s_ev)
         if self._foxglove:
-            ids = {cls: register_schema(w, cls) for cls in
-                   (FrameTransforms, SceneUpdate, LocationFix, Log)}
-            self._ch_tf = w.register_channel("/tf", "protobuf", ids[FrameTransforms])
-            self._ch_veh = w.register_channel("/scene/vehicles", "protobuf", ids[SceneUpdate])
-            self._ch_tsc = w.register_channel("/scene/targets", "protobuf", ids[SceneUpdate])
-            self._ch_log = w.register_channel("/log", "protobuf", ids[Log])
-            self._ch_map = [w.register_channel(f"/map/v{i + 1}", "protobuf", ids[LocationFix],
-                                               {"vehicle": str(i), "sysid": str(i + 1)})
+            ids = {cls: self._schema(cls.DESCRIPTOR.full_name, "protobuf",
+                                     build_file_descriptor_set(cls).SerializeToString())
+                   for cls in (FrameTransforms, SceneUpdate, LocationFix, Log)}
+            s_fm = self._schema("uavtraffic.FleetMetrics", "jsonschema", METRICS_SCHEMA.encode())
+            self._ch_tf = self._channel("/tf", "protobuf", ids[FrameTransforms])
+            self._ch_veh = self._channel("/scene/vehicles", "protobuf", ids[SceneUpdate])
+            self._ch_tsc = self._channel("/scene/targets", "protobuf", ids[SceneUpdate])
+            self._ch_log = self._channel("/log", "protobuf", ids[Log])
+            self._ch_fm = self._channel(METRICS_TOPIC, "json", s_fm)
+            self._ch_map = [self._channel(f"/map/v{i + 1}", "protobuf", ids[LocationFix],
+                                          {"vehicle": str(i), "sysid": str(i + 1)})
                             for i in range(self.n)]
         run = {"format_version": str(FORMAT_VERSION), "source": source,
                "n_vehicles": str(self.n), "state_rate_hz": str(state_rate_hz),
@@ -189,6 +202,26 @@ class RunLogWriter:
         w.add_metadata(RUN_METADATA, run)
         w.flush()
         self._file.flush()
+
+    def _schema(self, name: str, encoding: str, data: bytes) -> int:
+        sid = self._w.register_schema(name, encoding, data)
+        self._schemas[sid] = SchemaSpec(name, encoding, data)
+        return sid
+
+    def _channel(self, topic: str, encoding: str, schema_id: int,
+                 metadata: dict[str, str] | None = None) -> int:
+        """Register a channel in the file and, when serving live, on the live server: one
+        channel table for both."""
+        ch = self._w.register_channel(topic, encoding, schema_id, metadata or {})
+        if self._live is not None:
+            self._live_of[ch] = self._live.add_channel(topic, encoding,
+                                                       self._schemas.get(schema_id), metadata)
+        return ch
+
+    def _add(self, ch: int, ns: int, data: bytes) -> None:
+        self._w.add_message(ch, ns, data, ns)
+        if self._live is not None:
+            self._live.publish(self._live_of[ch], ns, data)
 
     # ---------------------------------------------------------------- time
     def _time(self, t_s: float) -> int:
@@ -205,7 +238,7 @@ class RunLogWriter:
     def _emit_pending(self) -> None:
         if self._pending:
             for ch, buf in self._pending.items():
-                self._w.add_message(ch, self._last_ns, bytes(buf), self._last_ns)
+                self._add(ch, self._last_ns, bytes(buf))
             self._pending.clear()
 
     def _maybe_flush(self) -> None:
@@ -233,8 +266,7 @@ class RunLogWriter:
         modes = np.asarray(mode, dtype=np.uint8).reshape(self.n)
         ns = self._time(t_s)
         head = HEADER.pack(STATE_MAGIC, FORMAT_VERSION, self._itemsize, self.n, 0, float(t_s))
-        self._w.add_message(self._ch_state, ns, head + pos.tobytes() + vel.tobytes()
-                            + modes.tobytes(), ns)
+        self._add(self._ch_state, ns, head + pos.tobytes() + vel.tobytes() + modes.tobytes())
         self.counts["state"] += 1
         if self._foxglove:
             t = float(t_s)
@@ -247,6 +279,9 @@ class RunLogWriter:
             if t - self._t_map >= self._map_dt - 1e-9:
                 self._t_map = t
                 self._write_map(ns, np.asarray(pos_ned_m, float), np.asarray(vel_ned_m_s, float))
+            if t - self._t_metrics >= 1.0 - 1e-9:
+                self._t_metrics = t
+                self._write_metrics(ns, t, pos, vel)
         self._maybe_flush()
 
     def targets(self, t_s: float, last_ned_m: Any, next_ned_m: Any) -> None:
@@ -259,7 +294,7 @@ class RunLogWriter:
             self._last_targets = body
             head = HEADER.pack(TARGETS_MAGIC, FORMAT_VERSION, self._itemsize, self.n, 0,
                                float(t_s))
-            self._w.add_message(self._ch_tgt, ns, head + body, ns)
+            self._add(self._ch_tgt, ns, head + body)
             self.counts["targets"] += 1
             self._scene_targets = (np.array(last, float), np.array(nxt, float))
             self._scene_targets_dirty = True
@@ -274,13 +309,13 @@ class RunLogWriter:
         """An event (collision, mode change, failsafe, rejected input…); vehicle -1 = fleet."""
         ns = self._time(t_s)
         rec = {"t_s": float(t_s), "vehicle": int(vehicle), "kind": str(kind), "text": str(text)}
-        self._w.add_message(self._ch_ev, ns, json.dumps(rec).encode(), ns)
+        self._add(self._ch_ev, ns, json.dumps(rec).encode())
         self.counts["events"] += 1
         if self._foxglove:
             name = "fleet" if vehicle < 0 else f"v{vehicle + 1}"
             msg = Log(timestamp=_stamp(ns), level=_LEVELS.get(kind, Log.INFO),
                       message=f"[{kind}] {text}", name=name, file=kind)
-            self._w.add_message(self._ch_log, ns, msg.SerializeToString(), ns)
+            self._add(self._ch_log, ns, msg.SerializeToString())
         self._maybe_flush()
 
     def mavlink(self, t_s: float, vehicle: int, link: str, direction: str,
@@ -294,7 +329,7 @@ class RunLogWriter:
                 raise ValueError(f"bad MAVLink link/direction {link!r}/{direction!r}")
             if not 0 <= vehicle < self.n:
                 raise ValueError(f"vehicle {vehicle} out of range 0..{self.n - 1}")
-            ch = self._w.register_channel(
+            ch = self._channel(
                 f"/mavlink/v{vehicle + 1}/{link}/{direction}", MAVLINK_ENCODING, 0,
                 {"vehicle": str(vehicle), "sysid": str(vehicle + 1), "link": link,
                  "direction": direction})
@@ -312,7 +347,7 @@ class RunLogWriter:
     def _write_tf(self, ns: int, pos: np.ndarray, vel: np.ndarray) -> None:
         data = self._wire.frame_transforms(ns, _ned_to_enu(pos),
                                            heading_quaternions(_ned_to_enu(vel)))
-        self._w.add_message(self._ch_tf, ns, data, ns)
+        self._add(self._ch_tf, ns, data)
 
     def _write_vehicle_markers(self, ns: int) -> None:
         """Frame-locked sphere + heading arrow + label per vehicle (re-sent every 10 s)."""
@@ -330,7 +365,7 @@ class RunLogWriter:
                 texts=[TextPrimitive(pose=Pose(position=Vector3(z=d), orientation=Quaternion(
                     w=1.0)), billboard=True, font_size=12, scale_invariant=True,
                     color=Color(r=1, g=1, b=1, a=1), text=f"v{i + 1}")]))
-        self._w.add_message(self._ch_veh, ns, upd.SerializeToString(), ns)
+        self._add(self._ch_veh, ns, upd.SerializeToString())
 
     def _write_target_scene(self, ns: int) -> None:
         assert self._scene_targets is not None
@@ -343,13 +378,25 @@ class RunLogWriter:
                           orientation=Quaternion(w=1.0)),
                 size=Vector3(x=2.0, y=2.0, z=2.0), color=self._colors[i]))
         upd = SceneUpdate(entities=[ent])
-        self._w.add_message(self._ch_tsc, ns, upd.SerializeToString(), ns)
+        self._add(self._ch_tsc, ns, upd.SerializeToString())
+
+    def _write_metrics(self, ns: int, t: float, pos: np.ndarray, vel: np.ndarray) -> None:
+        """ψ, mean v_eff and the minimum separation of this sample (1 Hz), for Plot panels."""
+        from logs.metrics import effective_velocity, separation_series
+
+        psi, dmin = separation_series(pos[None].astype(float), self._r_marker)
+        rec = {"t_s": t, "psi": float(psi[0]),
+               "min_separation_m": None if math.isnan(dmin[0]) else float(dmin[0])}
+        if self._scene_targets is not None:
+            last, nxt = self._scene_targets
+            rec["v_eff_m_s"] = float(effective_velocity(pos, vel, last, nxt).mean())
+        self._add(self._ch_fm, ns, json.dumps(rec).encode())
 
     def _write_map(self, ns: int, pos: np.ndarray, vel: np.ndarray) -> None:
         lla = ned_to_geodetic(pos, self._home)
         heading = np.degrees(np.arctan2(vel[:, 1], vel[:, 0])) % 360.0
         for ch, data in zip(self._ch_map, self._wire.location_fixes(ns, lla, heading)):
-            self._w.add_message(ch, ns, data, ns)
+            self._add(ch, ns, data)
 
     # ---------------------------------------------------------------- close
     def close(self, summary: dict | None = None) -> None:
@@ -369,6 +416,26 @@ class RunLogWriter:
 
     def __exit__(self, exc_type: Any, exc: Any, tb: Any) -> None:
         self.close({"error": repr(exc)} if exc is not None else None)
+
+
+class _Discard:
+    """A file that keeps nothing: the writer's channels served live without a log file."""
+
+    def __init__(self) -> None:
+        self._n = 0
+
+    def write(self, data: bytes) -> int:
+        self._n += len(data)
+        return len(data)
+
+    def tell(self) -> int:
+        return self._n
+
+    def flush(self) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
 
 
 def _jsonable(o: Any) -> Any:

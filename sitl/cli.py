@@ -8,6 +8,7 @@ import sys
 
 from logs.argtypes import int_at_least, nonneg_float, port_number, positive_float
 from logs.geo import DEFAULT_HOME
+from logs.live import add_live_args, open_live
 from logs.paths import output_file
 from sitl.mavframe import parse_signing_key
 from sitl.radio import RadioParams
@@ -62,6 +63,7 @@ def register(subparsers) -> None:
     p.add_argument("--signing-key", type=_key, default=None, help="32-byte MAVLink 2 key (hex)")
     p.add_argument("--log", metavar="FILE", default=None,
                    help="write an MCAP run log (missing directories are created)")
+    add_live_args(p)
     p.add_argument("--seed", type=int, default=0,
                    help="seed of the vehicle and radio noise (default 0)")
     p.add_argument("--spawn", default=None, help='JSON file {"pos_ned_m": [[n,e,d],...]}')
@@ -111,16 +113,17 @@ def build_config(args) -> ServerConfig:
                         gcs=not args.no_gcs, vehicle=vp, radio=radio)
 
 
-def open_log(cfg: ServerConfig, run_config: dict | None = None):
-    """The run log, its configuration extended by what `uavtraffic run` flies."""
-    if not cfg.log:
+def open_log(cfg: ServerConfig, run_config: dict | None = None, live=None):
+    """The run log (or, with only ``live``, its channels served without a file), its
+    configuration extended by what `uavtraffic run` flies."""
+    if not cfg.log and live is None:
         return None
     from logs.mcap_log import RunLogWriter   # optional dependency chain (mcap, protobuf)
     from sitl.flavours import BEHAVIOUR_NAMES
     conf = cfg.log_config()
     conf.update({"vehicle_params": conf.pop("vehicle"), "radio_params": conf.pop("radio")})
     conf.update(run_config or {})
-    return RunLogWriter(cfg.log, conf, cfg.n, "sitl", mode_names=BEHAVIOUR_NAMES)
+    return RunLogWriter(cfg.log, conf, cfg.n, "sitl", mode_names=BEHAVIOUR_NAMES, live=live)
 
 
 def main(args) -> int:
@@ -137,8 +140,10 @@ def main(args) -> int:
             raise ValueError(f"cannot read --run-config {args.run_config}: {exc}") from None
     server = SitlServer(cfg)
     server.open()                           # PortInUseError (ValueError) -> one line, exit 2
+    live = None
     try:
-        server.log = open_log(cfg, run_config)
+        live = open_live(args.live, args.live_host, "sitl")
+        server.log = open_log(cfg, run_config, live)
         if not args.quiet:
             print(server.endpoint_table(), flush=True)
         if cfg.n > 10 and cfg.gcs and cfg.gcs_remote is None and cfg.remote_base is None:
@@ -157,6 +162,8 @@ def main(args) -> int:
             signal.signal(signal.SIGINT, old_int)
     finally:
         summary = server.close()
+        if live is not None:
+            live.close()
     if args.summary:
         with open(args.summary, "w") as fh:
             json.dump(summary, fh)

@@ -9,6 +9,7 @@ import time
 from dataclasses import replace
 from typing import Callable
 
+from logs.live import add_live_args
 from logs.metrics import format_table
 from logs.paths import output_file
 from sitl.radio import RadioParams
@@ -127,24 +128,32 @@ def cmd_sim(args: argparse.Namespace) -> int:
     from traffic_algos.fastpath import run_sim
 
     check_duration(args)
+    if args.speed is not None and args.live is None:
+        raise ValueError("--speed paces the live view; use it with --live")
     cfg = sim_config_from_args(args)
     if cfg.scenario.n > 5000 and not args.json:
         print(f"uavtraffic sim: setting up {cfg.scenario.n} agents (seconds per 10 000; a "
               "progress bar follows)", file=sys.stderr, flush=True)
-    writer = None
+    writer = live = None
     if args.log:
         output_file(args.log, "--log")
+    if args.log or args.live is not None:
+        from logs.live import open_live
         from logs.mcap_log import RunLogWriter
 
-        writer = RunLogWriter(args.log, cfg.to_dict(), cfg.scenario.n, "sim")
+        live = open_live(args.live, args.live_host, "sim")
+        writer = RunLogWriter(args.log, cfg.to_dict(), cfg.scenario.n, "sim", live=live)
     result = None
     try:
-        on_samples = _log_samples(writer) if writer else None
+        pace = None if live is None else (args.speed or 1.0)
+        on_samples = _log_samples(writer, pace) if writer else None
         result = run_sim(cfg, on_samples=on_samples,
                          progress=None if args.json else progress_bar())
     finally:   # an interrupted run keeps what it recorded
         if writer is not None:
             writer.close({"metrics": result.metrics.to_dict()} if result else None)
+        if live is not None:
+            live.close()
     out = {**result.metrics.to_dict(), "sim_s": result.sim_s, "wall_s": round(result.wall_s, 3),
            "compile_s": round(result.compile_s, 3), "algo": cfg.params.algo,
            "scenario": cfg.scenario.name, "dim": cfg.scenario.dim, "seed": cfg.seed}
@@ -164,15 +173,24 @@ def cmd_sim(args: argparse.Namespace) -> int:
     return 0
 
 
-def _log_samples(writer):
-    """Feed fast-path samples to a run log: state and targets at the sample rate."""
+def _log_samples(writer, pace: float | None = None):
+    """Feed fast-path samples to a run log: state and targets at the sample rate; with
+    ``pace`` (a live view), each sample waits until wall time reaches its time / pace."""
     import numpy as np
+
+    clock: list[float] = []
 
     def write(samples, collisions) -> None:
         mode = np.zeros(samples.pos_ned_m.shape[1], dtype=np.uint8)
         pending = iter(collisions)
         event = next(pending, None)
         for k, t in enumerate(samples.times_s):
+            if pace is not None:
+                if not clock:
+                    clock.append(time.monotonic() - float(t) / pace)
+                delay = clock[0] + float(t) / pace - time.monotonic()
+                if delay > 0:
+                    time.sleep(delay)
             writer.state(float(t), samples.pos_ned_m[k], samples.vel_ned_m_s[k], mode)
             writer.targets(float(t), samples.tgt_last_ned_m[k], samples.tgt_next_ned_m[k])
             while event is not None and event[0] <= t:
@@ -187,5 +205,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("sim", help="fast in-process fleet simulation (no sockets)",
                        description="Fly a scenario in the fast path and print the paper's metrics.")
     add_scenario_args(p)
-    p.add_argument("--log", metavar="FILE", default=None, help="write an MCAP run log")
+    p.add_argument("--log", metavar="FILE", default=None,
+                   help="write an MCAP run log (missing directories are created)")
+    add_live_args(p)
+    p.add_argument("--speed", type=positive_float, default=None, metavar="K",
+                   help="with --live: simulated time runs K x wall time (default 1)")
     p.set_defaults(func=cmd_sim)

@@ -1,0 +1,138 @@
+"""Live view: a run log's channels over the Foxglove WebSocket protocol (foxglove-sdk).
+
+:class:`LiveServer` wraps the official foxglove-sdk server.  The run log writer
+(:class:`logs.mcap_log.RunLogWriter`) registers every channel it writes to its MCAP file on
+the live server too and hands it every message, so a viewer sees exactly the channels the
+log carries.  Publishing never blocks: the SDK queues up to ``backlog`` messages per viewer
+and drops the oldest when a viewer falls behind, so a stalled viewer cannot stall a run.
+:func:`serve_log` plays a recorded log to the same server at its recorded timing.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Any
+
+DEFAULT_PORT = 8765          # Foxglove's default WebSocket port
+DEFAULT_HOST = "127.0.0.1"
+
+
+@dataclass(frozen=True)
+class SchemaSpec:
+    """A channel schema as MCAP and the Foxglove protocol both describe it."""
+
+    name: str
+    encoding: str
+    data: bytes
+
+
+class LiveServer:
+    """A foxglove-sdk WebSocket server in this process, with its own channel context."""
+
+    def __init__(self, port: int = DEFAULT_PORT, host: str = DEFAULT_HOST,
+                 name: str = "uavtraffic", backlog: int = 1024,
+                 playback_range_ns: tuple[int, int] | None = None) -> None:
+        import foxglove
+
+        self._ctx = foxglove.Context()
+        try:
+            self._server = foxglove.start_server(
+                name=name, host=host, port=port, context=self._ctx,
+                message_backlog_size=backlog, playback_time_range=playback_range_ns)
+        except Exception as exc:                  # the SDK raises RuntimeError on bind errors
+            raise ValueError(f"cannot serve Foxglove on {host}:{port}: {exc}") from None
+        self.host = host
+        self._channels: list[Any] = []
+
+    @property
+    def port(self) -> int:
+        return int(self._server.port)
+
+    @property
+    def url(self) -> str:
+        return f"ws://{self.host}:{self.port}"
+
+    def add_channel(self, topic: str, message_encoding: str, schema: SchemaSpec | None,
+                    metadata: dict[str, str] | None = None) -> int:
+        """Advertise a channel; returns its handle for :meth:`publish`."""
+        import foxglove
+
+        fs = None if schema is None else foxglove.Schema(name=schema.name,
+                                                         encoding=schema.encoding,
+                                                         data=schema.data)
+        ch = self._ctx._create_channel(topic, message_encoding=message_encoding, schema=fs,
+                                       metadata=dict(metadata or {}))
+        self._channels.append(ch)
+        return len(self._channels) - 1
+
+    def publish(self, handle: int, log_time_ns: int, data: bytes) -> None:
+        """Hand one message to every subscribed viewer (never blocks)."""
+        ch = self._channels[handle]
+        if ch.has_sinks():
+            ch.log(data, log_time_ns)
+
+    def has_viewer(self) -> bool:
+        """Some viewer is subscribed to some channel."""
+        return any(ch.has_sinks() for ch in self._channels)
+
+    def close(self) -> None:
+        for ch in self._channels:
+            ch.close()
+        self._server.stop()
+
+
+def serve_log(path: str, server: LiveServer, speed: float = 1.0, wait: bool = True) -> int:
+    """Publish every message of a recorded log at its recorded timing / ``speed``, once a
+    viewer has subscribed (``wait``); returns the number published."""
+    from mcap.reader import make_reader
+
+    if not speed > 0:
+        raise ValueError("speed must be > 0")
+    with open(path, "rb") as fh:
+        reader = make_reader(fh)
+        summary = reader.get_summary()
+        if summary is None:
+            raise ValueError(f"{path}: no summary (a truncated log); cannot serve it")
+        handles = {}
+        for cid, ch in summary.channels.items():
+            sc = summary.schemas.get(ch.schema_id)
+            spec = None if sc is None else SchemaSpec(sc.name, sc.encoding, bytes(sc.data))
+            handles[cid] = server.add_channel(ch.topic, ch.message_encoding, spec,
+                                              dict(ch.metadata))
+        while wait and not server.has_viewer():      # nothing is sent before someone looks
+            time.sleep(0.05)
+        count, t_first, wall0 = 0, None, 0.0
+        for _, channel, message in reader.iter_messages(log_time_order=True):
+            if t_first is None:
+                t_first, wall0 = message.log_time, time.monotonic()
+            delay = wall0 + (message.log_time - t_first) / 1e9 / speed - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+            server.publish(handles[channel.id], message.log_time, message.data)
+            count += 1
+    return count
+
+
+def add_live_args(p: Any, flag: str = "--live") -> None:
+    """``--live [PORT]`` and ``--live-host ADDR`` (``flag`` renames the first)."""
+    from logs.argtypes import port_number
+
+    p.add_argument(flag, nargs="?", type=port_number, const=DEFAULT_PORT, default=None,
+                   metavar="PORT",
+                   help=f"serve the log's channels live to Foxglove over WebSocket "
+                        f"(default port {DEFAULT_PORT}; connect with Open connection → "
+                        f"Foxglove WebSocket → ws://127.0.0.1:PORT)")
+    p.add_argument(f"{flag}-host", default=DEFAULT_HOST, metavar="ADDR",
+                   help=f"address the live view binds (default {DEFAULT_HOST}, loopback only)")
+
+
+def open_live(port: int | None, host: str, command: str) -> LiveServer | None:
+    """The live server the flags ask for (None without them); says where it listens."""
+    if port is None:
+        return None
+    import sys
+
+    server = LiveServer(port, host)
+    sys.stderr.write(f"uavtraffic {command}: Foxglove live view on {server.url}\n")
+    sys.stderr.flush()
+    return server
