@@ -75,10 +75,17 @@ class LiveServer:
         """Some viewer is subscribed to some channel."""
         return any(ch.has_sinks() for ch in self._channels)
 
-    def close(self) -> None:
+    def close(self, grace_s: float = 1.0) -> None:
+        """Stop serving.  The SDK's stop waits (about 50 s) for viewers whose socket is
+        full; a viewer that stopped reading must not hold the run, so wait ``grace_s`` at
+        most and let the stop finish in the background (or with the process)."""
+        import threading
+
         for ch in self._channels:
             ch.close()
-        self._server.stop()
+        stopper = threading.Thread(target=self._server.stop, daemon=True)
+        stopper.start()
+        stopper.join(grace_s)
 
 
 def serve_log(path: str, server: LiveServer, speed: float = 1.0, wait: bool = True) -> int:

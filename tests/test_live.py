@@ -193,14 +193,17 @@ def test_a_stalled_viewer_does_not_stall_the_sim():
             await asyncio.sleep(0.1)
         await ws.close()
 
+    t0 = time.monotonic()
     try:
         asyncio.run(stall())
         out, err = proc.communicate(timeout=30)
     finally:
         proc.kill()
+    elapsed = time.monotonic() - t0
     assert proc.returncode == 0, err
     live = json.loads(out.strip().splitlines()[-1])
-    assert live["wall_s"] < 100 / 25 + 30         # paced 4 s; a stall would never end
+    assert live["wall_s"] < 100 / 25 + 20         # paced 4 s
+    assert elapsed < 100 / 25 + 30                # and the process does not wait for the viewer
     plain = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
     assert metrics_of(out) == metrics_of(plain.stdout)
 
