@@ -2,6 +2,7 @@
 the GUIDED timeout stops a vehicle whose client vanished while the other flies on."""
 from __future__ import annotations
 
+import math
 import time
 
 from pymavlink import mavutil
@@ -40,7 +41,28 @@ def _track(ms, cmds, seconds: float, skip=()) -> dict:
     return {i: latest(m, "LOCAL_POSITION_NED") for i, m in enumerate(ms)}
 
 
+def _track_for(ms, cmds, vehicle_s: float, skip=()) -> dict:
+    """Stream setpoints (as :func:`_track`) until ``vehicle_s`` of vehicle time have passed
+    on every vehicle's clock (time_boot_ms), however slowly the machine runs."""
+    start = {i: latest(m, "LOCAL_POSITION_NED").time_boot_ms for i, m in enumerate(ms)}
+    t0 = time.monotonic()
+    while True:
+        pos = _track(ms, cmds, 0.5 / SPEED, skip)
+        if all(p.time_boot_ms - start[i] >= 1000 * vehicle_s for i, p in pos.items()):
+            return pos
+        assert time.monotonic() - t0 < 20 * vehicle_s / SPEED + 10, "vehicle time stalled"
+
+
+def _mean_velocity(a, b) -> tuple[float, float, float]:
+    """Mean horizontal velocity between two LOCAL_POSITION_NED samples, and the vehicle time."""
+    dt = (b.time_boot_ms - a.time_boot_ms) / 1000
+    return (b.x - a.x) / dt, (b.y - a.y) / dt, dt
+
+
 def test_pymavlink_flies_ardupilot_guided_and_timeout_stops_one() -> None:
+    """Judged in vehicle time with margins the outer noise cannot break: velocity std
+    0.45 m/s per axis with a 1 s correlation time makes a hovering vehicle wander about
+    1.4 m (1 sigma per axis) in 6 s, while a flying one covers 2.2 m/s x 6 s = 13 m."""
     cmds = {0: (2.0, 1.0, 0.0), 1: (-1.0, 2.0, 0.0)}
     with sitl(2, "--flavour", "ardupilot", "--speed", str(SPEED)) as s:
         ms = [connect(s.remote(i)) for i in range(2)]
@@ -49,18 +71,19 @@ def test_pymavlink_flies_ardupilot_guided_and_timeout_stops_one() -> None:
             assert hb.autopilot == M.MAV_AUTOPILOT_ARDUPILOTMEGA and hb.type == M.MAV_TYPE_QUADROTOR
             assert m.flightmode == "STABILIZE"
             _guided_airborne(m)
-        pos = _track(ms, cmds, 6.0 / SPEED)      # reach speed (~6 s vehicle)
-        pos = _track(ms, cmds, 4.0 / SPEED)
-        for i, p in pos.items():
+        a = _track_for(ms, cmds, 5.0)             # reach speed (tau = 1 s)
+        b = _track_for(ms, cmds, 6.0)
+        for i in a:
             vn, ve, _ = cmds[i]
-            assert abs(p.vx - vn) < 1.4 and abs(p.vy - ve) < 1.4, (i, p)
-            assert abs(p.z + 5.0) < 1.0
+            mvn, mve, _ = _mean_velocity(a[i], b[i])   # noise of a 6 s mean: ~0.25 m/s
+            assert abs(mvn - vn) < 1.0 and abs(mve - ve) < 1.0, (i, mvn, mve)
+            assert abs(b[i].z + 5.0) < 1.0
         # client 1 goes silent: after GUID_TIMEOUT (3 s) vehicle 2 stops, vehicle 1 flies on
-        a = _track(ms, cmds, 5.0 / SPEED, skip=(1,))
-        b = _track(ms, cmds, 3.0 / SPEED, skip=(1,))
-        moved = {i: ((b[i].x - a[i].x) ** 2 + (b[i].y - a[i].y) ** 2) ** 0.5 for i in a}
-        assert moved[0] > 4.0, moved      # ~3 s at 2.2 m/s
-        assert moved[1] < 1.5, moved      # stopped (holding, outer noise only)
+        a = _track_for(ms, cmds, 6.0, skip=(1,))  # 3 s timeout + 3 tau of braking
+        b = _track_for(ms, cmds, 6.0, skip=(1,))
+        speed = {i: math.hypot(*_mean_velocity(a[i], b[i])[:2]) for i in a}
+        assert speed[0] > 0.6 * math.hypot(*cmds[0][:2]), speed      # flies on (2.2 m/s)
+        assert speed[1] < 0.5 * math.hypot(*cmds[1][:2]), speed      # stopped: noise only
         assert ms[1].flightmode == "GUIDED"
         # land
         for m in ms:
