@@ -2,7 +2,7 @@
 
 Newest broadcast per neighbour (by the frame's ``time`` field), in the shared NED frame
 (SI), with the vehicle time it was received.  A neighbour not heard from for
-``timeout_periods`` control periods is left out — the fast path's rule (SPEC §2).
+``timeout_periods`` control periods is left out — the fast path's rule.
 """
 from __future__ import annotations
 

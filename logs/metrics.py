@@ -1,4 +1,4 @@
-"""The paper's metrics (§III, §IV; SPEC §5) from sampled fleet trajectories.
+"""The paper's metrics (its sections III and IV) from sampled fleet trajectories.
 
 One implementation for the fast path, the MAVLink loop and MCAP logs: every path hands
 over true positions/velocities and each agent's last/next target at its sample times.
@@ -17,8 +17,8 @@ import numpy as np
 from logs.grid import grid_layout
 
 FITNESS_A = 2e-6
-R_COLL_M = 3.0          # collision distance r_coll (SPEC §2)
-TRANSIENT_S = 30.0      # statistics skip the first 30 s (SPEC §4)
+R_COLL_M = 3.0          # collision distance r_coll
+TRANSIENT_S = 30.0      # statistics skip the first 30 s
 
 
 @dataclass(frozen=True)

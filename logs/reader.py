@@ -239,7 +239,7 @@ def _arrays(payloads: list[bytes], magic: bytes, parts: tuple[str, ...], path: s
 
 
 def expected_duration_s(config: dict) -> float | None:
-    """The run length the configuration asked for (SPEC §4: 10·L at v0), if derivable."""
+    """The run length the configuration asked for (10·L at v0), if derivable."""
     for key in ("duration_s", "t_end_s"):
         if config.get(key):
             return float(config[key])

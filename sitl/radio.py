@@ -1,4 +1,4 @@
-"""The inter-vehicle radio model (SPEC §2): broadcast at f_s, delay, range, loss, timeout.
+"""The inter-vehicle radio model: broadcast at f_s, delay, range, loss, timeout.
 
 A packet sent at time t by vehicle j reaches vehicle i at t + t_del if the true distance
 |x_i − x_j| at send time is ≤ r_c and a loss draw with probability

@@ -1,6 +1,6 @@
 """The simulated world: multirotor vehicle model and GPS noise, vectorised over a fleet.
 
-Robotsim order (SPEC §2): x += v·dt; the autopilot tracks the setpoint with
+Robotsim order: x += v·dt; the autopilot tracks the setpoint with
 v += (dt/tau)·(v_sp − v̂) capped at a_max·dt, where v̂ is the vehicle's own GPS
 velocity estimate; then outer noise v += sqrt(2·sigma_outer·dt)·ξ.  The GPS error is a
 damped oscillator per axis stepped every 1/f_s.  All arrays are NED, SI units.

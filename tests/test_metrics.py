@@ -1,4 +1,4 @@
-"""Metrics on hand-made trajectories with known answers (SPEC §5)."""
+"""Metrics on hand-made trajectories with known answers."""
 import numpy as np
 import pytest
 

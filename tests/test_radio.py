@@ -1,4 +1,4 @@
-"""Radio model: delay, range, loss probability, neighbour timeout (SPEC §2)."""
+"""Radio model: delay, range, loss probability, neighbour timeout."""
 import numpy as np
 import pytest
 

@@ -1,4 +1,4 @@
-"""Scenario geometry and target rules (SPEC §4)."""
+"""Scenario geometry and target rules."""
 import numpy as np
 import pytest
 

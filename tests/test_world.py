@@ -1,4 +1,4 @@
-"""Vehicle model limits and GPS noise statistics (SPEC §2)."""
+"""Vehicle model limits and GPS noise statistics."""
 import numpy as np
 import pytest
 

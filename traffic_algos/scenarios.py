@@ -1,4 +1,4 @@
-"""The five traffic scenarios (paper §II-A, §IV; SPEC §4) in 2D and 3D.
+"""The five traffic scenarios (the paper's sections II-A and IV) in 2D and 3D.
 
 Arena side L = MFP·N^(1/dim), centred on the origin in north/east; 2D flies at a fixed
 altitude, 3D fills a cube above a floor altitude (NED: down = −altitude).  Each agent's
