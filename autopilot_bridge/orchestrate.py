@@ -19,7 +19,8 @@ from pathlib import Path
 
 from autopilot_bridge.cli import parse_faults, plan_from_args
 from autopilot_bridge.runner import FleetPlan, merge_summaries
-from traffic_algos.cli import check_duration
+from logs.reader import logged_until_s
+from traffic_algos.cli import check_duration, progress_bar
 from logs.metrics import R_COLL_M
 from logs.paths import output_file
 from sitl.config import OFFBOARD_REMOTE_OFFSET      # SITL binds P+i and sends to P-40+i
@@ -163,8 +164,15 @@ def run_job(args: argparse.Namespace) -> int:
         if args.live is not None:
             sys.stderr.write(f"uavtraffic run: Foxglove live view on "
                              f"ws://{args.live_host}:{args.live}\n")
+        show = None if args.json else progress_bar()
+        next_look = time.monotonic() + 2.0
         while sitl.poll() is None and not interrupted:
             time.sleep(0.1)
+            if show is not None and time.monotonic() >= next_look:   # vehicle time logged
+                next_look = time.monotonic() + 2.0
+                t = logged_until_s(log)
+                if t is not None:
+                    show(min(max(t, 0.0) / (start_s + duration), 0.999))
             if any(p.poll() == 3 for p, _ in procs):
                 raise JobError("a companion could not set its vehicle up (see above); "
                                f"log kept: {log}")
@@ -173,6 +181,8 @@ def run_job(args: argparse.Namespace) -> int:
                                + "; ".join(_exit_text(p.returncode) for p, _ in procs))
         if interrupted:
             raise KeyboardInterrupt
+        if show is not None and sitl.returncode == 0:
+            show(1.0)
         if sitl.returncode != 0:
             raise JobError(f"SITL exited unexpectedly ({_exit_text(sitl.returncode)}); "
                            f"log kept: {log}")

@@ -153,6 +153,20 @@ def scan(path: str | os.PathLike) -> tuple[Scan, mmap.mmap]:
     return Scan(path, size, meta, chunks, complete, tail), mm
 
 
+def logged_until_s(path: str | os.PathLike) -> float | None:
+    """Vehicle time the newest flushed chunk of a log (possibly still being written)
+    reaches; None while there is none.  Cheap: chunk bodies are skipped."""
+    try:
+        sc, mm = scan(path)
+    except (ValueError, OSError):
+        return None
+    mm.close()
+    run = sc.metadata.get(RUN_METADATA)
+    if not sc.chunks or run is None or "start_epoch_ns" not in run:
+        return None
+    return (max(c.end_ns for c in sc.chunks) - int(run["start_epoch_ns"])) / 1e9
+
+
 _dctx = zstandard.ZstdDecompressor()
 
 
