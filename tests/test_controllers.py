@@ -4,7 +4,8 @@ import math
 import numpy as np
 import pytest
 
-from traffic_algos.controllers import desired_velocity, fifo_encounter, floor_guard
+from traffic_algos.controllers import PARALLEL_DEG, desired_velocity, fifo_encounter, floor_guard
+from sitl.world import VehicleParams, gps_step_inplace, vehicle_step_inplace
 from traffic_algos.params import CVParams, FIFOParams
 
 
@@ -60,6 +61,62 @@ def test_head_on_and_parallel_are_excluded():
         assert not ok
 
 
+def test_yield_lasts_while_the_other_is_inside_the_zone():
+    # j has passed the crossing point (t = −0.5 s) but is still inside the 8 m zone
+    # (it leaves at t + r_zone/|v| = 1.5 s); i would enter at 1 s: i must keep yielding.
+    p = FIFOParams(r_fifo_m=8.0, tau_fifo_s=30.0, alpha_fifo=0.25, v_rep_m_s=0.0, c_frict=0.0)
+    i_pos, i_vel = np.array([0.0, -12.0, 0.0]), np.array([0.0, 4.0, 0.0])
+    j_pos, j_vel = np.array([2.0, 0.0, 0.0]), np.array([4.0, 0.0, 0.0])
+    ok, tin_i, _, tin_j, tout_j, _ = fifo_encounter(i_pos, i_vel, j_pos, j_vel, 8.0, 30.0)
+    assert ok and tin_j < 0.0 < tin_i < tout_j
+    vi = desired_velocity(p, i_pos, i_vel, [0, 100, 0], [j_pos], [j_vel])
+    assert np.linalg.norm(vi) == pytest.approx(0.25 * p.v0_m_s)
+    gone = np.array([10.0, 0.0, 0.0])                       # j has left the zone: go
+    assert not fifo_encounter(i_pos, i_vel, gone, j_vel, 8.0, 30.0)[0]
+    vi = desired_velocity(p, i_pos, i_vel, [0, 100, 0], [gone], [j_vel])
+    assert np.linalg.norm(vi) == pytest.approx(p.v0_m_s)
+
+
+def _noisy_velocities(setpoint, n: int, seed: int) -> np.ndarray:
+    """Broadcast velocities (truth + GPS error) of n vehicles flying ``setpoint`` through
+    the vehicle model's outer and GPS noise for 20 s."""
+    veh = VehicleParams()
+    rng = np.random.default_rng(seed)
+    pos, vel = np.zeros((n, 3)), np.tile(np.asarray(setpoint, float), (n, 1))
+    gp, gv = np.zeros((n, 3)), np.zeros((n, 3))
+    sp, act = vel.copy(), np.ones(n, dtype=np.bool_)
+    outer = np.sqrt(2.0 * veh.sigma_outer() * veh.dt_s)
+    for k in range(2000):
+        vehicle_step_inplace(pos, vel, gv, sp, act, veh.v_max_m_s, veh.a_max_m_s2, veh.tau_s,
+                             veh.dt_s, outer, rng)
+        if k % veh.gps_period_steps() == 0:
+            gps_step_inplace(gp, gv, veh.sigma_gps(), 1.0 / veh.f_s_hz, rng)
+    return vel + gv
+
+
+def test_noisy_head_on_pairs_are_left_to_repulsion():
+    """Head-on pairs under the model's wind and GPS noise are "parallel": fewer than 2 %
+    enter FIFO (with a sin α < 1e-6 threshold 12 % did here, median zone radius 112 m)."""
+    p = FIFOParams()
+    vi = _noisy_velocities([4.0, 0.0, 0.0], 2000, seed=1)
+    vj = _noisy_velocities([-4.0, 0.0, 0.0], 2000, seed=2)
+    angle = np.degrees(np.arccos(np.sum(vi * vj, 1) / np.linalg.norm(vi, axis=1)
+                                 / np.linalg.norm(vj, axis=1)))
+    assert 4.0 < np.std(180.0 - angle) < 15.0        # the noise is really there
+    entered = [fifo_encounter(np.zeros(3), a, np.array([40.0, 1.0, 0.0]), b,
+                              p.r_fifo_m, p.tau_fifo_s)[0] for a, b in zip(vi, vj)]
+    assert np.mean(entered) < 0.02
+
+
+def test_neighbour_slower_than_the_noise_is_left_to_repulsion():
+    # j creeps across i's path at 0.5 m/s: its heading is noise, no impact zone is built
+    i_pos, i_vel = np.array([0.0, -20.0, 0.0]), np.array([0.0, 4.0, 0.0])
+    for speed, expect in ((0.5, False), (2.0, True)):
+        ok = fifo_encounter(i_pos, i_vel, np.array([-2.0, 0.0, 0.0]), np.array([speed, 0.0, 0.0]),
+                            8.0, 30.0)[0]
+        assert ok is expect, speed
+
+
 def test_closest_points_beyond_horizon_are_ignored():
     ok = fifo_encounter(np.array([0.0, -200.0, 0.0]), np.array([0.0, 4.0, 0.0]),
                         np.array([-200.0, 0.0, 0.0]), np.array([4.0, 0.0, 0.0]), 8.0, 10.0)[0]
@@ -83,6 +140,7 @@ def test_skew_lines_3d(dz, inside):
 def test_oblique_crossing_zone_grows_with_small_angle():
     # 30° crossing: r_zone = r_fifo / sin 30° = 2·r_fifo
     a = math.radians(30)
+    assert math.degrees(a) > PARALLEL_DEG
     ok, tin_i, tout_i, *_ = fifo_encounter(
         np.array([-40.0, 0.0, 0.0]), np.array([4.0, 0.0, 0.0]),
         np.array([-40 * math.cos(a), -40 * math.sin(a), 0.0]),

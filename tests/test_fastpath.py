@@ -67,26 +67,32 @@ def test_t_del_must_be_whole_periods():
         SimConfig(radio=RadioParams(t_del_s=0.5))
 
 
-def _collisions(algo: str, mfp: float, t_del: float, seeds) -> list[int]:
+def _runs(algo: str, t_del: float, seeds) -> list:
+    """Table II's conditions: N = 100, 2D RANDOM, MFP 25 m, the full 10·L/v0."""
     out = []
     for seed in seeds:
-        cfg = SimConfig(scenario=Scenario(n=100, mfp_m=mfp), params=default_params(algo),
-                        duration_s=300.0, seed=seed, radio=RadioParams(t_del_s=t_del))
-        out.append(run_sim(cfg).metrics.collisions)
+        cfg = SimConfig(scenario=Scenario(n=100, mfp_m=25.0), params=default_params(algo),
+                        seed=seed, radio=RadioParams(t_del_s=t_del))
+        out.append(run_sim(cfg).metrics)
     return out
 
 
-def test_removing_delay_lowers_collisions():
-    """Paper Table II: with 100 agents, RANDOM 2D, t_del 1 s → 0 s cuts collisions."""
-    seeds = range(1, 7)
-    with_delay, without = [], []
-    for algo, mfp in (("cv", 20.0), ("fifo", 25.0)):
-        d1 = _collisions(algo, mfp, 1.0, seeds)
-        d0 = _collisions(algo, mfp, 0.0, seeds)
-        assert np.mean(d0) < np.mean(d1), (algo, d1, d0)
-        with_delay += d1
-        without += d0
-    assert mannwhitneyu(with_delay, without, alternative="greater").pvalue < 0.05
+def test_removing_delay_lowers_collisions_and_raises_v_eff():
+    """The paper's delay study (Table II) at its conditions: taking the 1 s delay away
+    raises v_eff of each algorithm and cuts collisions (pooled over CV and FIFO: the
+    hand-tuned CV set collides rarely even with the delay), 10 seeds each."""
+    seeds = range(1, 11)
+    c1_all, c0_all = [], []
+    for algo in ("cv", "fifo"):
+        d1, d0 = _runs(algo, 1.0, seeds), _runs(algo, 0.0, seeds)
+        c1, c0 = [m.collisions for m in d1], [m.collisions for m in d0]
+        v1, v0 = [m.v_eff for m in d1], [m.v_eff for m in d0]
+        assert np.mean(c0) < np.mean(c1), (algo, c1, c0)
+        assert mannwhitneyu(v0, v1, alternative="greater").pvalue < 0.01, (algo, v1, v0)
+        assert np.mean(v0) > 1.1 * np.mean(v1), algo
+        c1_all += c1
+        c0_all += c0
+    assert mannwhitneyu(c1_all, c0_all, alternative="greater").pvalue < 0.05, (c1_all, c0_all)
 
 
 @pytest.mark.parametrize("name", ["random", "edge"])

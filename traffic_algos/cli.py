@@ -11,7 +11,7 @@ from typing import Callable
 
 from logs.metrics import format_table
 from sitl.radio import RadioParams
-from traffic_algos.params import AlgoParams, default_params, load_params
+from traffic_algos.params import AlgoParams, resolve_params, scenario_default
 from traffic_algos.scenarios import SCENARIOS, Scenario
 
 ALGOS = ("cv", "fifo")
@@ -60,14 +60,18 @@ def add_scenario_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--duration", type=positive_float, default=None,
                    help="simulated seconds (default: the time to travel 10·L at v0)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
-    p.add_argument("--params", metavar="FILE", default=None, help="parameter set (JSON)")
+    p.add_argument("--params", metavar="SET", default=None,
+                   help="parameter set: a JSON file, an `evolve --out` directory or a shipped "
+                        "name such as cv-2d-star (default: the scenario's shipped evolved set, "
+                        "else the hand-tuned default)")
     p.add_argument("--t-del", type=nonneg_float, default=1.0, help="radio delay in s (default 1)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
 
 
 def scenario_and_params(args: argparse.Namespace) -> tuple[Scenario, AlgoParams]:
     """The scenario and parameter set the shared flags name (ValueError on bad content)."""
-    params = load_params(args.params, args.algo) if args.params else default_params(args.algo)
+    params = (resolve_params(args.params, args.algo) if args.params
+              else scenario_default(args.algo, args.scenario, args.dim))
     return Scenario(name=args.scenario, dim=args.dim, n=args.n, mfp_m=args.mfp), params
 
 

@@ -19,7 +19,23 @@ from traffic_algos.params import (
     IDX_V_REF, IDX_V_REP, IDX_V_REP_MAX, AlgoParams)
 from traffic_algos.terms import braking, friction, repulsion, target_direction
 
-PARALLEL_SIN = 1e-6  # sin α below this counts as parallel (excluded from FIFO)
+# "Parallel" under the model's noise.  The outer (wind-like) noise keeps every true
+# velocity fluctuating by ≈ 0.45 m/s per axis around its setpoint, and a neighbour's
+# broadcast carries that fluctuation: at v0 = 4 m/s one heading is uncertain by
+# ≈ 0.45/4 ≈ 0.11 rad and the angle between two headings by ≈ 0.16 rad (9°).  A head-on or
+# same-direction pair therefore shows sin α up to ~0.3 by noise alone, and with the old
+# threshold sin α < 1e-6 some 8–12 % of noisy head-on pairs entered FIFO with impact zones
+# hundreds of metres long.  25° is 2.7 standard deviations of that noise (≈ 0.7 % of noisy
+# head-on pairs pass), and it caps the zone at r_zone ≤ r_fifo/sin 25° ≈ 2.4·r_fifo.  Pairs
+# closer to parallel than this are left to repulsion and friction, as the paper says.
+PARALLEL_DEG = 25.0
+PARALLEL_SIN = math.sin(math.radians(PARALLEL_DEG))
+# For the same reason a neighbour slower than the noise (the 2D velocity noise has a
+# magnitude of ≈ 0.6 m/s) has no trajectory to extrapolate: its heading is noise, and as
+# r_zone/|v| its impact zone would last for minutes, so every crossing agent would yield to
+# a vehicle hovering or queueing anywhere near its path (a jam that spreads).  Such
+# neighbours are left to repulsion too.
+V_MIN_M_S = 1.0
 
 
 @numba.njit(cache=True)
@@ -53,27 +69,22 @@ def cv_control(prm, pos, vel, target, nb_pos, nb_vel, n_nb, out) -> None:
 def _encounter(x0, x1, x2, v0, v1, v2, y0, y1, y2, u0, u1, u2, r_fifo, tau_fifo):
     """FIFO geometry of agent i (x, v) against j (y, u); see :func:`fifo_encounter`.
 
-    Scalars only (array arguments would cost reference counting per call) and s, t are
-    tested undivided: this runs for every neighbour of every agent."""
+    Scalars only (array arguments would cost reference counting per call): this runs for
+    every neighbour of every agent."""
     nothing = (False, 0.0, 0.0, 0.0, 0.0, 0.0)
     a = v0 * v0 + v1 * v1 + v2 * v2
     c = u0 * u0 + u1 * u1 + u2 * u2
     b = v0 * u0 + v1 * u1 + v2 * u2
     denom = a * c - b * b                     # = |v_i × v_j|²
-    if a <= 0.0 or c <= 0.0 or denom < PARALLEL_SIN * PARALLEL_SIN * a * c:
+    if a <= 0.0 or c < V_MIN_M_S * V_MIN_M_S or denom < PARALLEL_SIN * PARALLEL_SIN * a * c:
         return nothing
     w0 = x0 - y0
     w1 = x1 - y1
     w2 = x2 - y2
     dd = v0 * w0 + v1 * w1 + v2 * w2
     e = u0 * w0 + u1 * w1 + u2 * w2
-    s_num = b * e - c * dd                    # s = s_num/denom, t = t_num/denom
-    t_num = a * e - b * dd
-    lim = tau_fifo * denom
-    if s_num < 0.0 or t_num < 0.0 or s_num > lim or t_num > lim:
-        return nothing
-    s = s_num / denom
-    t = t_num / denom
+    s = (b * e - c * dd) / denom              # i reaches its closest point at s, j at t
+    t = (a * e - b * dd) / denom
     g0 = w0 + s * v0 - t * u0
     g1 = w1 + s * v1 - t * u1
     g2 = w2 + s * v2 - t * u2
@@ -83,6 +94,10 @@ def _encounter(x0, x1, x2, v0, v1, v2, y0, y1, y2, u0, u1, u2, r_fifo, tau_fifo)
     r_zone = math.sqrt((r_fifo * r_fifo - d2) * a * c / denom)   # sqrt(r² − d²)/sin α
     hi = r_zone / math.sqrt(a)
     hj = r_zone / math.sqrt(c)
+    # The pair counts while both are still before their exit (an agent inside the zone
+    # keeps its claim until it leaves) and both reach the zone within τ_fifo.
+    if s + hi < 0.0 or t + hj < 0.0 or s - hi > tau_fifo or t - hj > tau_fifo:
+        return (False, s - hi, s + hi, t - hj, t + hj, math.sqrt(d2))
     return (True, s - hi, s + hi, t - hj, t + hj, math.sqrt(d2))
 
 
@@ -90,9 +105,10 @@ def fifo_encounter(xi, vi, xj, vj, r_fifo: float, tau_fifo: float) -> tuple:
     """FIFO geometry of one pair: (valid, τ_in_i, τ_out_i, τ_in_j, τ_out_j, d_ij).
 
     Closest points of the two extrapolated lines (the intersection in 2D), reached at
-    times s (by i) and t (by j); valid only if the lines are not parallel, d ≤ r_fifo and
-    both closest points lie ahead within τ_fifo.  The impact zone has radius
-    r_zone = sqrt(r_fifo² − d²)/sin α along each trajectory.
+    times s (by i) and t (by j); the impact zone has radius r_zone = sqrt(r_fifo² − d²)/sin α
+    along each trajectory, so τ_in/out = s ∓ r_zone/|v_i| (and t ∓ r_zone/|v_j|).  Valid
+    only if the lines are not parallel (angle ≥ PARALLEL_DEG), d ≤ r_fifo, neither agent
+    has left the zone yet (τ_out ≥ 0) and both enter it within τ_fifo.
     """
     args = [float(x) for vec in (xi, vi, xj, vj) for x in vec]
     return _encounter(*args, float(r_fifo), float(tau_fifo))

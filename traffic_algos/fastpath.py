@@ -93,6 +93,7 @@ class SimResult:
     wall_s: float
     compile_s: float
     config: SimConfig
+    jammed_share: float = 0.0   # agents that reached no target in the whole run
 
 
 @numba.njit(cache=True)
@@ -294,4 +295,5 @@ def run_sim(cfg: SimConfig,
             progress(sim.tick / sim.n_ticks)
     wall = time.perf_counter() - t0
     return SimResult(metrics=acc.result(), sim_s=sim.tick / cfg.vehicle.f_s_hz, wall_s=wall,
-                     compile_s=compile_s, config=cfg)
+                     compile_s=compile_s, config=cfg,
+                     jammed_share=float(np.mean(sim.tgt_idx <= 1)))

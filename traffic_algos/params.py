@@ -18,6 +18,7 @@ import numpy as np
  IDX_GAMMA_FRICT, IDX_ALPHA_FRICT, IDX_V_FRICT_MAX, IDX_V_REF, IDX_R_FIFO, IDX_TAU_FIFO,
  IDX_ALPHA_FIFO, IDX_A_PREF, IDX_P_BRAKE) = range(16)
 VECTOR_LEN = 16
+GAMMA_MIN_M = 0.1       # shortest decay length of a sigmoid
 
 
 def _p(default: float, lo: float, hi: float, unit: str, evolve: bool = True) -> Any:
@@ -33,15 +34,19 @@ class AlgoParams:
 
     algo: ClassVar[str] = ""
     v0_m_s: float = _p(4.0, 0.1, 20.0, "m/s", evolve=False)
-    v_rep_m_s: float = _p(8.0, 0.0, 16.0, "m/s")
-    r0_m: float = _p(30.0, 0.0, 80.0, "m")
+    # The box CMA-ES searches.  Speeds stop at the vehicle's v_max (8 m/s: more is clamped
+    # away), ranges at the radio range r_c (80 m: nobody is heard beyond), the repulsion
+    # range starts at r_coll (3 m); decay lengths longer than their range are cut to it
+    # (see _constrained): the box holds no region that does nothing.
+    v_rep_m_s: float = _p(8.0, 0.0, 8.0, "m/s")
+    r0_m: float = _p(30.0, 3.0, 80.0, "m")
     gamma_rep_m: float = _p(30.0, 0.1, 80.0, "m")
-    v_rep_max_m_s: float = _p(8.0, 0.0, 16.0, "m/s")
+    v_rep_max_m_s: float = _p(8.0, 0.0, 8.0, "m/s")
     c_frict: float = _p(0.3, 0.0, 1.0, "1")
     d_frict_m: float = _p(-10.0, -40.0, 40.0, "m")
     gamma_frict_m: float = _p(10.0, 0.1, 80.0, "m")
     alpha_frict: float = _p(0.0, 0.0, 2.0, "1")
-    v_frict_max_m_s: float = _p(2.0, 0.0, 16.0, "m/s")
+    v_frict_max_m_s: float = _p(2.0, 0.0, 8.0, "m/s")
     v_ref_m_s: float = _p(1.0, 0.1, 10.0, "m/s", evolve=False)
 
     def __post_init__(self) -> None:
@@ -55,6 +60,13 @@ class AlgoParams:
             object.__setattr__(self, f.name, float(value))
         if self.r0_m + self.d_frict_m < 0:
             raise ValueError(f"{self.algo} parameters: friction range r0_m + d_frict_m must be >= 0")
+        if self.gamma_rep_m > self.r0_m:
+            raise ValueError(f"{self.algo} parameters: gamma_rep_m ({self.gamma_rep_m:g}) must not "
+                             f"exceed the repulsion range r0_m ({self.r0_m:g})")
+        if self.gamma_frict_m > max(self.r0_m + self.d_frict_m, GAMMA_MIN_M):
+            raise ValueError(f"{self.algo} parameters: gamma_frict_m ({self.gamma_frict_m:g}) must "
+                             f"not exceed the friction range r0_m + d_frict_m "
+                             f"({self.r0_m + self.d_frict_m:g})")
 
     def to_vector(self) -> np.ndarray:
         """The flat float64 vector the numba controllers read."""
@@ -102,12 +114,12 @@ class FIFOParams(AlgoParams):
     """First-in-first-out algorithm: shared terms plus braking and the yield rule."""
 
     algo: ClassVar[str] = "fifo"
-    v_rep_m_s: float = _p(6.0, 0.0, 16.0, "m/s")
+    v_rep_m_s: float = _p(6.0, 0.0, 8.0, "m/s")
     c_frict: float = _p(0.1, 0.0, 1.0, "1")
-    r_fifo_m: float = _p(20.0, 0.0, 80.0, "m")
-    tau_fifo_s: float = _p(6.0, 0.0, 30.0, "s")
-    alpha_fifo: float = _p(0.2, 0.0, 1.0, "1")
-    a_pref_m_s2: float = _p(2.0, 0.1, 10.0, "m/s²")
+    r_fifo_m: float = _p(10.0, 3.0, 80.0, "m")      # from r_coll up
+    tau_fifo_s: float = _p(3.0, 1.0, 30.0, "s")     # from the radio delay up
+    alpha_fifo: float = _p(0.8, 0.0, 1.0, "1")
+    a_pref_m_s2: float = _p(2.0, 0.1, 6.0, "m/s²")  # up to the vehicle's a_max
     p_brake_1_s: float = _p(0.5, 0.01, 5.0, "1/s", evolve=False)
 
     def to_vector(self) -> np.ndarray:
@@ -154,6 +166,42 @@ def params_from_dict(data: Any, algo: str | None = None) -> AlgoParams:
     return cls(**data)
 
 
+PARAMSETS_DIR = Path(__file__).parent / "paramsets"
+SET_FILE = "params.json"   # the set inside an evolution's output or a shipped set's folder
+
+
+def shipped_sets() -> list[str]:
+    """Names of the evolved sets shipped with the package (``cv-2d-star``, …)."""
+    return sorted(d.name for d in PARAMSETS_DIR.iterdir() if (d / SET_FILE).is_file())
+
+
+def set_name(algo: str, scenario: str, dim: int) -> str:
+    """The shipped name of the evolved set for one algorithm, scenario and dimension."""
+    return f"{algo}-{dim}d-{scenario}"
+
+
+def resolve_params(spec: str | Path, algo: str | None = None) -> AlgoParams:
+    """A parameter set from a JSON file, an ``evolve --out`` directory, or a shipped name."""
+    path = Path(spec)
+    if path.is_dir():
+        path = path / SET_FILE
+        if not path.is_file():
+            raise ValueError(f"directory {str(spec)!r} holds no {SET_FILE} (not an evolve output)")
+    elif not path.exists() and (PARAMSETS_DIR / str(spec) / SET_FILE).is_file():
+        path = PARAMSETS_DIR / str(spec) / SET_FILE
+    elif not path.exists() and "/" not in str(spec) and not str(spec).endswith(".json"):
+        raise ValueError(f"no parameter file or shipped set named {str(spec)!r}; shipped sets: "
+                         f"{', '.join(shipped_sets()) or 'none'}")
+    return load_params(path, algo)
+
+
+def scenario_default(algo: str, scenario: str, dim: int) -> AlgoParams:
+    """The default set for a scenario: its shipped evolved set if there is one, else the
+    hand-tuned default of ``algo``."""
+    path = PARAMSETS_DIR / set_name(algo, scenario, dim) / SET_FILE
+    return load_params(path, algo) if path.is_file() else default_params(algo)
+
+
 def load_params(path: str | Path, algo: str | None = None) -> AlgoParams:
     """Load a parameter set from JSON, with one clear error for any bad content."""
     try:
@@ -176,6 +224,16 @@ def params_from_vector(algo: str, x: np.ndarray, base: AlgoParams | None = None)
     values = base.to_dict()
     values.pop("algo")
     values.update(dict(zip(cls.evolvable(), x.tolist())))
+    return cls(**_constrained(values))
+
+
+def _constrained(values: dict[str, float]) -> dict[str, float]:
+    """Cut a point of the box to the valid set: friction range r0 + d ≥ 0 and each decay
+    length no longer than its range (a longer one only weakens the term at contact, which
+    the strength parameter already does)."""
     if values["r0_m"] + values["d_frict_m"] < 0:
         values["d_frict_m"] = -values["r0_m"]
-    return cls(**values)
+    values["gamma_rep_m"] = min(values["gamma_rep_m"], values["r0_m"])
+    values["gamma_frict_m"] = min(values["gamma_frict_m"],
+                                  max(values["r0_m"] + values["d_frict_m"], GAMMA_MIN_M))
+    return values

@@ -11,7 +11,8 @@ import importlib
 import sys
 from typing import Sequence
 
-COMMAND_MODULES = ("traffic_algos.cli", "sitl.cli", "autopilot_bridge.cli", "logs.cli")
+COMMAND_MODULES = ("traffic_algos.cli", "traffic_algos.experiment_cli", "sitl.cli",
+                   "autopilot_bridge.cli", "logs.cli")
 
 
 class UsageError(Exception):

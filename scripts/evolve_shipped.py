@@ -1,0 +1,102 @@
+"""Evolve (or continue evolving) every shipped parameter set, round-robin, and ship them.
+
+    nice -n 19 python scripts/evolve_shipped.py [--step 5] [--max-generations 60]
+        [--until HH:MM] [--popsize 12] [--workers 2] [--only NAME[,NAME...]]
+    python scripts/evolve_shipped.py --ship          # copy results into the package
+
+Each set's evolution lives in ``evolutions/<name>/`` (checkpoint included, so a later
+session resumes it with the same command).  A round gives every set ``--step`` more
+generations; rounds repeat until ``--max-generations`` or the ``--until`` wall-clock time
+(UTC).  ``--ship`` copies params.json, generations.csv, fitness.png and provenance.json of
+every finished evolution to ``traffic_algos/paramsets/<name>/``.
+"""
+from __future__ import annotations
+
+import argparse
+import shutil
+import subprocess
+import sys
+from datetime import datetime, timezone
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+EVOLUTIONS = ROOT / "evolutions"
+PARAMSETS = ROOT / "traffic_algos" / "paramsets"
+# (scenario, dim, MFP): the paper's evolution densities
+SETS = [("star", 2, 25), ("random", 2, 25), ("edge", 2, 25), ("cross", 2, 55), ("line", 2, 110),
+        ("random", 3, 25), ("star", 3, 25)]
+SHIPPED_FILES = ("params.json", "generations.csv", "fitness.png", "provenance.json")
+
+
+def names(only: str | None) -> list[tuple[str, str, int, int]]:
+    out = [(f"{a}-{d}d-{s}", a, s, d, m) for s, d, m in SETS for a in ("cv", "fifo")]
+    if only:
+        keep = set(only.split(","))
+        out = [o for o in out if o[0] in keep]
+    return out
+
+
+def generations_done(out: Path) -> int:
+    csv = out / "generations.csv"
+    return max(0, len(csv.read_text().splitlines()) - 1) if csv.exists() else 0
+
+
+def past(until: str | None) -> bool:
+    if not until:
+        return False
+    now = datetime.now(timezone.utc)
+    hh, mm = (int(x) for x in until.split(":"))
+    return (now.hour, now.minute) >= (hh, mm)
+
+
+def evolve_round(args: argparse.Namespace, target: int) -> None:
+    for name, algo, scenario, dim, mfp in names(args.only):
+        if past(args.until):
+            return
+        out = EVOLUTIONS / name
+        if generations_done(out) >= target:
+            continue
+        cmd = [sys.executable, "-m", "uavtraffic", "evolve", "--generations", str(target),
+               "--workers", str(args.workers)]
+        if (out / "checkpoint.pkl").exists():
+            cmd += ["--resume", str(out)]
+        else:
+            cmd += ["--algo", algo, "--scenario", scenario, "--dim", str(dim), "--mfp", str(mfp),
+                    "--popsize", str(args.popsize), "--seed", "1", "--out", str(out)]
+        print(f"[{datetime.now(timezone.utc):%H:%M:%S}] {name} -> generation {target}", flush=True)
+        subprocess.run(cmd, check=False)
+
+
+def ship() -> None:
+    for name, *_ in names(None):
+        src = EVOLUTIONS / name
+        if not (src / "params.json").exists():
+            continue
+        dst = PARAMSETS / name
+        dst.mkdir(parents=True, exist_ok=True)
+        for f in SHIPPED_FILES:
+            shutil.copy2(src / f, dst / f)
+        print(f"shipped {name}")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--step", type=int, default=5)
+    ap.add_argument("--max-generations", type=int, default=60)
+    ap.add_argument("--until", default=None, help="stop starting work after HH:MM UTC")
+    ap.add_argument("--popsize", type=int, default=12)
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--only", default=None)
+    ap.add_argument("--ship", action="store_true")
+    args = ap.parse_args()
+    if args.ship:
+        ship()
+        return
+    target = args.step
+    while target <= args.max_generations and not past(args.until):
+        evolve_round(args, target)
+        target += args.step
+
+
+if __name__ == "__main__":
+    main()

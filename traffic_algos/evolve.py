@@ -1,0 +1,285 @@
+"""CMA-ES evolution of an algorithm's parameters on the fast path (the paper's method).
+
+The loop is ours (``ask`` → evaluate in parallel → ``tell``); ``cma`` only proposes points.
+It searches the evolvable parameters normalised to their declared ranges ([0, 1] each),
+starting from the hand-tuned default.  The fitness of a candidate is F (the paper's eq. 15)
+averaged over ``seeds_per_eval`` runs; with several scenarios, the mean (or the worst) of
+the per-scenario fitnesses.  All candidates of one generation fly the same seeds (common
+random numbers: their ranking is not decided by luck of the draw), fresh every generation.
+
+State lives on disk: after every generation ``checkpoint.pkl`` (the pickled optimiser, its
+random state, the history) is replaced atomically, and ``--resume`` continues bit-for-bit.
+At the end, the best candidate ever seen and the distribution's mean are flown again on
+``final_seeds`` fresh seeds and the better of the two becomes ``params.json``.
+"""
+from __future__ import annotations
+
+import csv
+import math
+import os
+import pickle
+import time
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from sitl.radio import RadioParams
+from traffic_algos.evaluate import Evaluator, RunOutcome, evaluate
+from traffic_algos.fastpath import SimConfig
+from traffic_algos.params import SET_FILE, AlgoParams, default_params, param_class, params_from_vector
+from traffic_algos.provenance import provenance_base, write_json_atomic
+from traffic_algos.scenarios import SCENARIOS, Scenario
+
+CHECKPOINT = "checkpoint.pkl"
+CSV_FILE = "generations.csv"
+PLOT_FILE = "fitness.png"
+PROVENANCE = "provenance.json"
+CHECKPOINT_VERSION = 1
+COMBINE = ("mean", "worst")
+
+
+@dataclass(frozen=True)
+class EvolveConfig:
+    """Everything that defines an evolution (all but ``generations`` must match on resume)."""
+
+    algo: str
+    scenarios: tuple[str, ...]
+    dim: int = 2
+    mfp_m: tuple[float, ...] = (25.0,)      # one per scenario, or one for all
+    n: int = 100
+    popsize: int = 100
+    generations: int = 100
+    seeds_per_eval: int = 1
+    seed: int = 1
+    t_del_s: float = 1.0
+    combine: str = "mean"
+    sigma0: float = 0.2                     # initial step size, in normalised units
+    duration_s: float | None = None         # None: each scenario's full length
+    final_seeds: int = 10
+
+    def __post_init__(self) -> None:
+        param_class(self.algo)
+        if not self.scenarios:
+            raise ValueError("at least one scenario is needed")
+        for s in self.scenarios:
+            if s not in SCENARIOS:
+                raise ValueError(f"unknown scenario {s!r}; choose from {', '.join(SCENARIOS)}")
+        if len(self.mfp_m) not in (1, len(self.scenarios)):
+            raise ValueError(f"give one MFP or one per scenario ({len(self.scenarios)}), "
+                             f"got {len(self.mfp_m)}")
+        if self.combine not in COMBINE:
+            raise ValueError(f"combine must be one of {', '.join(COMBINE)}, got {self.combine!r}")
+        for name in ("popsize", "generations", "seeds_per_eval", "final_seeds"):
+            if getattr(self, name) < (2 if name == "popsize" else 1):
+                raise ValueError(f"{name} is too small: {getattr(self, name)}")
+        if not 0 < self.sigma0 <= 1:
+            raise ValueError(f"sigma0 must be in (0, 1], got {self.sigma0}")
+        for sc, mfp in zip(self.scenarios, self.mfps):
+            Scenario(sc, dim=self.dim, n=self.n, mfp_m=mfp)   # validates dim, n, mfp
+
+    @property
+    def mfps(self) -> tuple[float, ...]:
+        return self.mfp_m * len(self.scenarios) if len(self.mfp_m) == 1 else self.mfp_m
+
+    def identity(self) -> dict:
+        """What a checkpoint must match to be resumed (the budget may grow)."""
+        d = asdict(self)
+        d.pop("generations")
+        d.pop("final_seeds")
+        return d
+
+
+def eval_seeds(seed: int, generation: int, k: int) -> list[int]:
+    """The ``k`` run seeds every candidate of ``generation`` flies (fresh per generation)."""
+    return [int(x) for x in np.random.SeedSequence([seed, generation]).generate_state(k)]
+
+
+def final_seeds(seed: int, k: int) -> list[int]:
+    """Seeds of the final selection, disjoint in practice from every generation's."""
+    return [int(x) for x in np.random.SeedSequence([seed, 2**31 - 1, 7]).generate_state(k)]
+
+
+def to_params(cfg: EvolveConfig, x_unit: np.ndarray) -> AlgoParams:
+    """The parameter set at a point of the normalised box."""
+    lo, hi = param_class(cfg.algo).bounds()
+    return params_from_vector(cfg.algo, lo + np.clip(x_unit, 0.0, 1.0) * (hi - lo),
+                              base=default_params(cfg.algo))
+
+
+def to_unit(params: AlgoParams) -> np.ndarray:
+    """A parameter set as a point of the normalised box."""
+    cls = type(params)
+    lo, hi = cls.bounds()
+    x = np.array([getattr(params, n) for n in cls.evolvable()])
+    return (x - lo) / (hi - lo)
+
+
+def sim_configs(cfg: EvolveConfig, params: AlgoParams, seeds: list[int]) -> list[SimConfig]:
+    """The runs that score one candidate: every scenario × every seed."""
+    radio = replace(RadioParams(), t_del_s=cfg.t_del_s)
+    return [SimConfig(scenario=Scenario(sc, dim=cfg.dim, n=cfg.n, mfp_m=mfp), params=params,
+                      duration_s=cfg.duration_s, seed=s, radio=radio)
+            for sc, mfp in zip(cfg.scenarios, cfg.mfps) for s in seeds]
+
+
+def combine(cfg: EvolveConfig, outcomes: list[RunOutcome]) -> dict:
+    """One candidate's score from its runs (ordered scenario-major, as in :func:`sim_configs`)."""
+    k = len(outcomes) // len(cfg.scenarios)
+    per_sc = [outcomes[i * k:(i + 1) * k] for i in range(len(cfg.scenarios))]
+    f_sc = [math.fsum(o.fitness for o in runs) / k for runs in per_sc]
+    fit = math.fsum(f_sc) / len(f_sc) if cfg.combine == "mean" else min(f_sc)
+    return {"fitness": fit,
+            "v_eff": math.fsum(o.v_eff for o in outcomes) / len(outcomes),
+            "collisions": math.fsum(o.collisions for o in outcomes) / len(outcomes),
+            "collision_risk": math.fsum(o.collision_risk for o in outcomes) / len(outcomes)}
+
+
+@dataclass
+class EvolveState:
+    """What a checkpoint holds."""
+
+    config: EvolveConfig
+    es: object                       # cma.CMAEvolutionStrategy
+    np_random_state: tuple           # cma samples from numpy's global generator
+    generation: int = 0              # generations completed
+    rows: list[dict] = field(default_factory=list)
+    best: dict | None = None         # {"x": unit vector, "score": {...}, "generation": g}
+    wall_s: float = 0.0              # summed over sessions
+    evaluations: int = 0
+    sessions: list[dict] = field(default_factory=list)
+    selection: dict | None = None    # the final choice, once made
+    version: int = CHECKPOINT_VERSION
+
+
+def new_state(cfg: EvolveConfig) -> EvolveState:
+    import cma
+
+    opts = {"bounds": [0.0, 1.0], "popsize": cfg.popsize, "seed": cfg.seed + 1,
+            "verbose": -9, "verb_log": 0, "verb_disp": 0,
+            "maxiter": 10**9, "tolfun": 0, "tolx": 0, "tolfunhist": 0, "tolstagnation": 10**9,
+            "tolflatfitness": 10**9}
+    es = cma.CMAEvolutionStrategy(to_unit(default_params(cfg.algo)).tolist(), cfg.sigma0, opts)
+    return EvolveState(config=cfg, es=es, np_random_state=np.random.get_state())
+
+
+def load_checkpoint(out: Path) -> EvolveState:
+    """The state saved in ``out`` (ValueError if missing or unreadable)."""
+    path = out / CHECKPOINT
+    if not path.is_file():
+        raise ValueError(f"{str(out)!r} holds no evolution checkpoint ({CHECKPOINT})")
+    try:
+        with open(path, "rb") as fh:
+            state = pickle.load(fh)
+    except Exception as exc:   # any unpickling failure means a corrupt file
+        raise ValueError(f"checkpoint {str(path)!r} is corrupt or unreadable: {type(exc).__name__}") from None
+    if not isinstance(state, EvolveState) or state.version != CHECKPOINT_VERSION:
+        raise ValueError(f"checkpoint {str(path)!r} is not a uavtraffic evolution checkpoint "
+                         f"of version {CHECKPOINT_VERSION}")
+    return state
+
+
+def save_checkpoint(out: Path, state: EvolveState) -> None:
+    """Replace the checkpoint atomically (a crash leaves the previous one intact)."""
+    state.np_random_state = np.random.get_state()
+    tmp = out / (CHECKPOINT + ".tmp")
+    with open(tmp, "wb") as fh:
+        pickle.dump(state, fh, protocol=pickle.HIGHEST_PROTOCOL)
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, out / CHECKPOINT)
+
+
+def run_generation(state: EvolveState, evaluator: Evaluator,
+                   progress: Callable[[int, int], None] | None = None) -> dict:
+    """Ask, evaluate, tell: one generation; returns its CSV row."""
+    cfg, es = state.config, state.es
+    np.random.set_state(state.np_random_state)
+    t0 = time.perf_counter()
+    xs = [np.asarray(x) for x in es.ask()]
+    seeds = eval_seeds(cfg.seed, state.generation, cfg.seeds_per_eval)
+    tasks = [c for x in xs for c in sim_configs(cfg, to_params(cfg, x), seeds)]
+    per = len(tasks) // len(xs)
+    outcomes = evaluator.map(evaluate, tasks,
+                             progress=(lambda k: progress(k, len(tasks))) if progress else None)
+    scores = [combine(cfg, outcomes[i * per:(i + 1) * per]) for i in range(len(xs))]
+    es.tell([x.tolist() for x in xs], [-s["fitness"] for s in scores])
+    state.np_random_state = np.random.get_state()
+    fits = np.array([s["fitness"] for s in scores])
+    top = int(np.argmax(fits))
+    if state.best is None or fits[top] > state.best["score"]["fitness"]:
+        state.best = {"x": xs[top].tolist(), "score": scores[top], "generation": state.generation}
+    wall = time.perf_counter() - t0
+    state.generation += 1
+    state.evaluations += len(xs)
+    state.wall_s += wall
+    params = to_params(cfg, xs[top])
+    row = {"generation": state.generation, "evaluations": state.evaluations,
+           "best_fitness": float(fits[top]), "median_fitness": float(np.median(fits)),
+           "best_so_far": state.best["score"]["fitness"], "best_v_eff": scores[top]["v_eff"],
+           "best_collisions": scores[top]["collisions"], "sigma": float(es.sigma),
+           "wall_s": round(wall, 3)}
+    row.update({f"p_{k}": getattr(params, k) for k in type(params).evolvable()})
+    state.rows.append(row)
+    return row
+
+
+def final_selection(state: EvolveState, evaluator: Evaluator) -> dict:
+    """Fly the best-ever candidate and the distribution mean on fresh seeds; keep the better."""
+    cfg = state.config
+    seeds = final_seeds(cfg.seed, cfg.final_seeds)
+    candidates = {"best_ever": np.asarray(state.best["x"]),
+                  "mean": np.clip(np.asarray(state.es.mean), 0.0, 1.0)}
+    tasks, per = [], None
+    for x in candidates.values():
+        runs = sim_configs(cfg, to_params(cfg, x), seeds)
+        per = len(runs)
+        tasks += runs
+    outcomes = evaluator.map(evaluate, tasks)
+    scored = {name: combine(cfg, outcomes[i * per:(i + 1) * per])
+              for i, name in enumerate(candidates)}
+    winner = max(scored, key=lambda k: scored[k]["fitness"])
+    return {"chosen": winner, "x": candidates[winner].tolist(), "seeds": seeds,
+            "scores": scored}
+
+
+def write_outputs(out: Path, state: EvolveState, selection: dict | None) -> None:
+    """CSV, plot, provenance and (with a selection) the chosen ``params.json``."""
+    cfg = state.config
+    write_csv(out / CSV_FILE, state.rows)
+    from traffic_algos.figures import plot_fitness
+
+    plot_fitness(out / PLOT_FILE, state.rows, f"{cfg.algo.upper()} {'+'.join(cfg.scenarios)} "
+                 f"{cfg.dim}D, N={cfg.n}, popsize {cfg.popsize}")
+    x = selection["x"] if selection else state.best["x"]
+    params = to_params(cfg, np.asarray(x))
+    tmp = out / (SET_FILE + ".tmp")
+    params.save(tmp)
+    os.replace(tmp, out / SET_FILE)
+    prov = provenance_base()
+    prov.update({"kind": "cma-es evolution", "config": asdict(cfg),
+                 "budget": {"generations": state.generation, "popsize": cfg.popsize,
+                            "evaluations": state.evaluations,
+                            "runs": state.evaluations * cfg.seeds_per_eval * len(cfg.scenarios)},
+                 "seeds": {"cma_seed": cfg.seed + 1,
+                           "per_generation": "numpy SeedSequence([seed, generation]), "
+                                             f"{cfg.seeds_per_eval} per candidate",
+                           "final_selection": selection["seeds"] if selection else None},
+                 "fitness": "F (paper eq. 15, A = 2e-6), mean over seeds; "
+                            f"{cfg.combine} over scenarios",
+                 "wall_s": round(state.wall_s, 1), "sessions": state.sessions,
+                 "best_ever": state.best, "final_selection": selection,
+                 "finished": selection is not None})
+    write_json_atomic(out / PROVENANCE, prov)
+
+
+def write_csv(path: Path, rows: list[dict]) -> None:
+    if not rows:
+        return
+    tmp = path.with_suffix(".tmp")
+    with open(tmp, "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    os.replace(tmp, path)

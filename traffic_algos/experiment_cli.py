@@ -1,0 +1,216 @@
+"""``uavtraffic evolve``, ``scan`` and ``delay-study``: experiments on the fast path."""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from dataclasses import asdict
+from pathlib import Path
+
+from traffic_algos.cli import int_at_least, nonneg_float, positive_float, positive_int
+from traffic_algos.params import PARAM_CLASSES
+from traffic_algos.scenarios import SCENARIOS
+
+EVOLVE_DEFAULTS = {"dim": 2, "mfp": (25.0,), "n": 100, "popsize": 100, "generations": 100,
+                   "seeds_per_eval": 1, "seed": 1, "t_del": 1.0, "combine": "mean",
+                   "sigma0": 0.2, "duration": None, "final_seeds": 10}
+
+
+def scenario_list(text: str) -> tuple[str, ...]:
+    """An argparse type: comma-separated scenario names."""
+    names = tuple(s.strip() for s in text.split(",") if s.strip())
+    bad = [s for s in names if s not in SCENARIOS]
+    if not names or bad:
+        raise argparse.ArgumentTypeError(f"unknown scenario {(bad or [text])[0]!r}; choose from "
+                                         f"{', '.join(SCENARIOS)}")
+    return names
+
+
+def mfp_list(text: str) -> tuple[float, ...]:
+    """An argparse type: one MFP or a comma-separated list (one per scenario)."""
+    return tuple(positive_float(s) for s in text.split(","))
+
+
+def add_parallel_args(p: argparse.ArgumentParser) -> None:
+    """``--workers W | --cluster tcp://HOST:PORT``, shared by every experiment."""
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--workers", type=int_at_least(1), default=None,
+                   help="local worker processes (default: one per core)")
+    g.add_argument("--cluster", metavar="tcp://HOST:PORT", default=None,
+                   help="run on a Dask distributed scheduler instead (pip install 'uavtraffic[dask]')")
+
+
+def _evolve_config(args: argparse.Namespace, base: dict | None):
+    """The EvolveConfig the flags ask for; with ``base`` (a checkpoint's), unset flags take
+    its values and set ones must agree with it."""
+    from traffic_algos.evolve import EvolveConfig
+
+    names = {"algo": "algo", "scenario": "scenarios", "dim": "dim", "mfp": "mfp_m", "n": "n",
+             "popsize": "popsize", "generations": "generations",
+             "seeds_per_eval": "seeds_per_eval", "seed": "seed", "t_del": "t_del_s",
+             "combine": "combine", "sigma0": "sigma0", "duration": "duration_s",
+             "final_seeds": "final_seeds"}
+    values = {}
+    for flag, key in names.items():
+        given = getattr(args, flag)
+        if base is not None:
+            values[key] = given if given is not None else base[key]
+        elif given is not None:
+            values[key] = given
+        elif flag in EVOLVE_DEFAULTS:
+            values[key] = EVOLVE_DEFAULTS[flag]
+        else:
+            raise ValueError(f"--{flag.replace('_', '-')} is required (or --resume DIR)")
+    values["scenarios"] = tuple(values["scenarios"])
+    values["mfp_m"] = tuple(values["mfp_m"])
+    return EvolveConfig(**values)
+
+
+def _differences(a: dict, b: dict) -> list[str]:
+    return [k for k in a if a[k] != b.get(k)]
+
+
+def _out_dir(args: argparse.Namespace) -> Path:
+    if args.resume and args.out and Path(args.out).resolve() != Path(args.resume).resolve():
+        raise ValueError("--out must be the --resume directory (an evolution continues in place)")
+    out = Path(args.resume or args.out or "")
+    if not (args.resume or args.out):
+        raise ValueError("--out DIR is required")
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {str(out)!r} exists and is not a directory")
+    return out
+
+
+def cmd_evolve(args: argparse.Namespace) -> int:
+    from traffic_algos import evolve as ev
+    from traffic_algos.evaluate import make_evaluator
+
+    out = _out_dir(args)
+    if args.resume:
+        state = ev.load_checkpoint(out)
+        cfg = _evolve_config(args, asdict(state.config))
+        diff = _differences(cfg.identity(), state.config.identity())
+        if diff:
+            raise ValueError(f"--resume {str(out)!r} is an evolution of another configuration "
+                             f"(differs in: {', '.join(diff)})")
+        state.config = cfg
+    else:
+        cfg = _evolve_config(args, None)
+        if (out / ev.CHECKPOINT).exists():
+            raise ValueError(f"{str(out)!r} already holds an evolution; continue it with --resume {out}")
+        out.mkdir(parents=True, exist_ok=True)
+        state = ev.new_state(cfg)
+    evaluator = make_evaluator(args.workers, args.cluster)
+    session = {"started_utc": _utc(), "from_generation": state.generation,
+               "workers": evaluator.workers, "cluster": bool(args.cluster)}
+    state.sessions.append(session)
+    t_start = time.perf_counter()
+    try:
+        _generations(state, evaluator, out, quiet=args.json)
+        if state.generation and state.selection is None:
+            state.selection = ev.final_selection(state, evaluator)
+        session.update(until_generation=state.generation, wall_s=round(time.perf_counter() - t_start, 1))
+        ev.save_checkpoint(out, state)
+        ev.write_outputs(out, state, state.selection)
+    except KeyboardInterrupt:
+        session.update(until_generation=state.generation, interrupted=True,
+                       wall_s=round(time.perf_counter() - t_start, 1))
+        if state.rows:
+            ev.write_outputs(out, state, None)
+        sys.stderr.write(f"uavtraffic evolve: interrupted after generation {state.generation}; "
+                         f"continue with --resume {out}\n")
+        return 130
+    finally:
+        evaluator.close()
+    _report(out, state, args.json)
+    return 0
+
+
+def _generations(state, evaluator, out: Path, quiet: bool) -> None:
+    from traffic_algos import evolve as ev
+
+    cfg = state.config
+    tty = sys.stderr.isatty() and not quiet
+    if state.generation < cfg.generations:
+        state.selection = None            # more generations: the old selection is stale
+    while state.generation < cfg.generations:
+        g = state.generation + 1
+
+        def bar(k: int, total: int) -> None:
+            if tty:
+                fill = int(30 * k / total)
+                sys.stderr.write(f"\r  gen {g:>3}/{cfg.generations} [{'#' * fill}{'.' * (30 - fill)}] "
+                                 f"{k}/{total} runs")
+                sys.stderr.flush()
+
+        row = ev.run_generation(state, evaluator, progress=bar)
+        ev.save_checkpoint(out, state)
+        ev.write_csv(out / ev.CSV_FILE, state.rows)
+        if not quiet:
+            per = state.wall_s / max(1, len(state.rows))
+            eta = per * (cfg.generations - state.generation) / 60.0
+            sys.stderr.write(f"\r  gen {g:>3}/{cfg.generations}  best F {row['best_fitness']:.4f}  "
+                             f"median {row['median_fitness']:.4f}  best so far "
+                             f"{row['best_so_far']:.4f}  (v_eff {row['best_v_eff']:.2f} m/s, "
+                             f"{row['best_collisions']:.1f} coll.)  {row['wall_s']:.1f} s/gen  "
+                             f"ETA {eta:.0f} min\n")
+            sys.stderr.flush()
+
+
+def _report(out: Path, state, as_json: bool) -> None:
+    sel = state.selection
+    summary = {"out": str(out), "generations": state.generation, "evaluations": state.evaluations,
+               "wall_s": round(state.wall_s, 1), "chosen": sel["chosen"] if sel else None,
+               "fitness": sel["scores"][sel["chosen"]] if sel else None}
+    if as_json:
+        print(json.dumps(summary))
+        return
+    print(f"uavtraffic evolve: {state.generation} generations, {state.evaluations} candidates, "
+          f"{state.wall_s / 60:.1f} min")
+    if sel:
+        s = sel["scores"][sel["chosen"]]
+        print(f"  chosen ({sel['chosen']}, {len(sel['seeds'])} fresh seeds): F {s['fitness']:.4f}, "
+              f"v_eff {s['v_eff']:.3f} m/s, {s['collisions']:.2f} collisions per run")
+    print(f"  parameter set: {out / 'params.json'} (use it as --params {out})")
+
+
+def _utc() -> str:
+    from datetime import datetime, timezone
+
+    return datetime.now(timezone.utc).isoformat(timespec="seconds")
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("evolve", help="CMA-ES evolution of an algorithm's parameters (fast path)",
+                       description="Evolve CV or FIFO parameters with CMA-ES on the fast path, "
+                       "fitness F over the paper's setup; checkpoint every generation.")
+    p.add_argument("--algo", choices=tuple(PARAM_CLASSES), default=None, help="cv or fifo")
+    p.add_argument("--scenario", type=scenario_list, default=None, metavar="S[,S...]",
+                   help="scenario(s); several are evolved together (see --combine)")
+    p.add_argument("--dim", type=int, choices=(2, 3), default=None, help="2 or 3 (default 2)")
+    p.add_argument("--mfp", type=mfp_list, default=None, metavar="M[,M...]",
+                   help="mean free path in m, one or one per scenario (default 25)")
+    p.add_argument("--n", type=positive_int, default=None, help="agents per run (default 100)")
+    p.add_argument("--popsize", type=int_at_least(2), default=None, help="default 100 (the paper's)")
+    p.add_argument("--generations", type=int_at_least(1), default=None,
+                   help="total generations (default 100); raise it with --resume to continue")
+    p.add_argument("--seeds-per-eval", type=int_at_least(1), default=None,
+                   help="runs per candidate and scenario (default 1)")
+    p.add_argument("--seed", type=int, default=None, help="seed of CMA-ES and the runs (default 1)")
+    p.add_argument("--t-del", type=nonneg_float, default=None, help="radio delay in s (default 1)")
+    p.add_argument("--combine", choices=("mean", "worst"), default=None,
+                   help="fitness over several scenarios: their mean (default) or the worst")
+    p.add_argument("--sigma0", type=positive_float, default=None,
+                   help="initial CMA-ES step size, in units of each parameter's range (default 0.2)")
+    p.add_argument("--duration", type=positive_float, default=None,
+                   help="simulated s per run (default: the scenario's full length, 10·L/v0)")
+    p.add_argument("--final-seeds", type=int_at_least(1), default=None,
+                   help="fresh seeds on which the final choice is flown (default 10)")
+    add_parallel_args(p)
+    p.add_argument("--resume", metavar="DIR", default=None, help="continue the evolution in DIR")
+    p.add_argument("--out", metavar="DIR", default=None,
+                   help="output directory: params.json, generations.csv, fitness.png, "
+                        "provenance.json, checkpoint.pkl")
+    p.add_argument("--json", action="store_true", help="print one JSON summary, no progress")
+    p.set_defaults(func=cmd_evolve)
