@@ -120,13 +120,13 @@ class DaskEvaluator:
         self._client.run(_init_worker)
 
     def map(self, fn: Callable, items: Sequence, progress: Callable[[int], None] | None = None) -> list:
-        from distributed import as_completed
-
         futures = self._client.map(fn, list(items), pure=False, retries=MAX_RESTARTS)
-        for k, _ in enumerate(as_completed(futures), start=1):
+        out = []
+        for fut in futures:          # in order: progress is approximate, results exact
+            out.append(fut.result())
             if progress:
-                progress(k)
-        return self._client.gather(futures)
+                progress(len(out))
+        return out
 
     def close(self) -> None:
         self._client.close()

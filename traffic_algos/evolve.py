@@ -30,7 +30,7 @@ from traffic_algos.evaluate import Evaluator, RunOutcome, evaluate
 from traffic_algos.fastpath import SimConfig
 from traffic_algos.params import SET_FILE, AlgoParams, default_params, param_class, params_from_vector
 from traffic_algos.provenance import provenance_base, write_json_atomic
-from traffic_algos.scenarios import SCENARIOS, Scenario
+from traffic_algos.scenarios import SCENARIOS, TRANSIENT_S, Scenario
 
 CHECKPOINT = "checkpoint.pkl"
 CSV_FILE = "generations.csv"
@@ -74,6 +74,9 @@ class EvolveConfig:
         for name in ("popsize", "generations", "seeds_per_eval", "final_seeds"):
             if getattr(self, name) < (2 if name == "popsize" else 1):
                 raise ValueError(f"{name} is too small: {getattr(self, name)}")
+        if self.duration_s is not None and not self.duration_s > TRANSIENT_S:
+            raise ValueError(f"--duration must exceed the {TRANSIENT_S:g} s transient that "
+                             f"statistics skip, got {self.duration_s:g}")
         if not 0 < self.sigma0 <= 1:
             raise ValueError(f"sigma0 must be in (0, 1], got {self.sigma0}")
         for sc, mfp in zip(self.scenarios, self.mfps):

@@ -11,7 +11,7 @@ import importlib
 import sys
 from typing import Sequence
 
-COMMAND_MODULES = ("traffic_algos.cli", "traffic_algos.experiment_cli", "sitl.cli",
+COMMAND_MODULES = ("traffic_algos.cli", "traffic_algos.experiment_cli", "traffic_algos.study_cli", "sitl.cli",
                    "autopilot_bridge.cli", "logs.cli")
 
 

@@ -1,0 +1,183 @@
+"""`uavtraffic evolve`: CMA-ES over the fast path, checkpoint/resume, Dask, dying workers."""
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from traffic_algos.evolve import CHECKPOINT, EvolveConfig, to_params, to_unit
+from traffic_algos.params import FIFOParams, default_params, resolve_params
+
+TINY = ["--algo", "fifo", "--scenario", "random,star", "--n", "16", "--duration", "40",
+        "--popsize", "4", "--final-seeds", "2", "--seed", "5"]
+SLOW = ["--algo", "cv", "--scenario", "random", "--n", "40", "--duration", "150",
+        "--popsize", "6", "--final-seeds", "2", "--seed", "3"]
+
+
+def _evolve(*args, check=True, **kw) -> subprocess.CompletedProcess:
+    r = subprocess.run([sys.executable, "-m", "uavtraffic", "evolve", *args], capture_output=True,
+                       text=True, timeout=600, **kw)
+    if check:
+        assert r.returncode == 0, r.stderr
+    return r
+
+
+def _history(out: Path) -> list[dict]:
+    """The generation table without its wall-time column (the only machine-dependent one)."""
+    with open(out / "generations.csv") as fh:
+        return [{k: v for k, v in row.items() if k != "wall_s"} for row in csv.DictReader(fh)]
+
+
+def _same_evolution(a: Path, b: Path) -> None:
+    assert _history(a) == _history(b)
+    assert (a / "params.json").read_text() == (b / "params.json").read_text()
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("ref") / "ev"
+    _evolve(*TINY, "--generations", "3", "--workers", "1", "--out", str(out))
+    return out
+
+
+def test_outputs_are_complete_and_loadable(reference):
+    rows = _history(reference)
+    assert [int(r["generation"]) for r in rows] == [1, 2, 3]
+    assert [int(r["evaluations"]) for r in rows] == [4, 8, 12]
+    assert all(float(r["best_so_far"]) >= float(r["best_fitness"]) - 1e-12 for r in rows)
+    prov = json.loads((reference / "provenance.json").read_text())
+    assert prov["budget"] == {"generations": 3, "popsize": 4, "evaluations": 12, "runs": 24}
+    assert prov["finished"] and prov["final_selection"]["chosen"] in ("best_ever", "mean")
+    assert prov["commit"] and prov["wall_s"] > 0
+    assert (reference / "fitness.png").stat().st_size > 1000
+    params = resolve_params(reference)                      # --params DIR works
+    assert isinstance(params, FIFOParams)
+    # the chosen set is a point of the declared box, the default's fixed fields kept
+    assert params.v0_m_s == FIFOParams().v0_m_s
+    r = subprocess.run([sys.executable, "-m", "uavtraffic", "sim", "--algo", "fifo", "--n", "8",
+                        "--duration", "40", "--params", str(reference), "--json"],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout)["algo"] == "fifo"
+
+
+def test_workers_2_gives_the_same_evolution(reference, tmp_path):
+    _evolve(*TINY, "--generations", "3", "--workers", "2", "--out", str(tmp_path / "w2"))
+    _same_evolution(reference, tmp_path / "w2")
+
+
+def test_resume_continues_bit_for_bit(reference, tmp_path):
+    out = tmp_path / "ev"
+    _evolve(*TINY, "--generations", "1", "--workers", "1", "--out", str(out))
+    _evolve("--resume", str(out), "--generations", "3", "--workers", "2")
+    _same_evolution(reference, out)
+    prov = json.loads((out / "provenance.json").read_text())
+    assert [s["from_generation"] for s in prov["sessions"]] == [0, 1]
+
+
+def _wait_rows(out: Path, rows: int, proc: subprocess.Popen, timeout_s: float = 300.0) -> None:
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout_s:
+        f = out / "generations.csv"
+        if f.exists() and len(f.read_text().splitlines()) - 1 >= rows:
+            return
+        assert proc.poll() is None, proc.stderr.read()
+        time.sleep(0.02)
+    raise AssertionError("evolution made no progress")
+
+
+def test_killed_run_resumes_to_the_uninterrupted_result(tmp_path):
+    whole = tmp_path / "whole"
+    _evolve(*SLOW, "--generations", "5", "--workers", "1", "--out", str(whole))
+    out = tmp_path / "killed"
+    proc = subprocess.Popen([sys.executable, "-m", "uavtraffic", "evolve", *SLOW, "--generations",
+                             "5", "--workers", "1", "--out", str(out)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    _wait_rows(out, 2, proc)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert len(_history(out)) < 5, "the run finished before it could be killed"
+    assert not (out / "params.json").exists() or not json.loads(
+        (out / "provenance.json").read_text())["finished"]
+    _evolve("--resume", str(out), "--workers", "1")
+    _same_evolution(whole, out)
+
+
+def _pool_workers(pid: int) -> list[int]:
+    """Process-pool workers (spawned children) of ``pid``."""
+    kids = []
+    for line in Path(f"/proc/{pid}/task/{pid}/children").read_text().split():
+        try:
+            cmd = Path(f"/proc/{line}/cmdline").read_bytes()
+        except OSError:
+            continue
+        if b"spawn_main" in cmd:
+            kids.append(int(line))
+    return kids
+
+
+def test_a_dying_worker_is_replaced_and_the_result_is_unchanged(tmp_path):
+    whole = tmp_path / "whole"
+    _evolve(*SLOW, "--generations", "4", "--workers", "1", "--out", str(whole))
+    out = tmp_path / "dies"
+    proc = subprocess.Popen([sys.executable, "-m", "uavtraffic", "evolve", *SLOW, "--generations",
+                             "4", "--workers", "2", "--out", str(out)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    _wait_rows(out, 1, proc)
+    workers = _pool_workers(proc.pid)
+    assert workers, "no pool workers found"
+    os.kill(workers[0], signal.SIGKILL)
+    _, err = proc.communicate(timeout=600)
+    assert proc.returncode == 0, err
+    _same_evolution(whole, out)
+
+
+def test_dask_local_cluster_gives_the_same_evolution(reference, tmp_path):
+    distributed = pytest.importorskip("distributed")
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  host="127.0.0.1", dashboard_address=None) as cluster:
+        _evolve(*TINY, "--generations", "3", "--cluster", cluster.scheduler_address,
+                "--out", str(tmp_path / "dask"))
+    _same_evolution(reference, tmp_path / "dask")
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--algo", "cv", "--scenario", "random,nowhere"], "unknown scenario 'nowhere'"),
+    (["--algo", "bogus", "--scenario", "random"], "invalid choice"),
+    (["--scenario", "random"], "--algo is required"),
+    (["--algo", "cv", "--scenario", "random", "--cluster", "tcp://127.0.0.1:9"],
+     "cannot reach the Dask scheduler"),
+    (["--algo", "cv", "--scenario", "random,star", "--mfp", "25,55,110"], "one MFP or one per scenario"),
+])
+def test_bad_input_is_one_line_exit_2(tmp_path, args, message):
+    r = _evolve(*args, "--out", str(tmp_path / "x"), check=False)
+    assert r.returncode == 2
+    assert message in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
+    assert "Traceback" not in r.stderr
+
+
+def test_resume_refuses_other_configurations_and_corrupt_checkpoints(reference, tmp_path):
+    r = _evolve("--resume", str(reference), "--algo", "cv", check=False)
+    assert r.returncode == 2 and "another configuration (differs in: algo)" in r.stderr
+    r = _evolve(*TINY, "--generations", "3", "--out", str(reference), check=False)
+    assert r.returncode == 2 and "already holds an evolution" in r.stderr
+    bad = tmp_path / "bad"
+    bad.mkdir()
+    (bad / CHECKPOINT).write_bytes(b"\x80\x05not a pickle")
+    r = _evolve("--resume", str(bad), "--generations", "9", check=False)
+    assert r.returncode == 2 and "corrupt" in r.stderr and "Traceback" not in r.stderr
+    assert (bad / CHECKPOINT).read_bytes() == b"\x80\x05not a pickle"   # left as it was
+    r = _evolve("--resume", str(tmp_path / "none"), check=False)
+    assert r.returncode == 2 and "holds no evolution checkpoint" in r.stderr
+
+
+def test_unit_box_round_trip():
+    cfg = EvolveConfig(algo="fifo", scenarios=("random",))
+    x = to_unit(default_params("fifo"))
+    assert ((0 <= x) & (x <= 1)).all()
+    assert to_params(cfg, x) == default_params("fifo")

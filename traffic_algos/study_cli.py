@@ -1,0 +1,192 @@
+"""``uavtraffic scan`` and ``uavtraffic delay-study``."""
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+from traffic_algos.cli import int_at_least, nonneg_float, positive_float, positive_int
+from traffic_algos.experiment_cli import add_parallel_args
+from traffic_algos.scenarios import SCENARIOS
+
+
+def _bar(label: str, quiet: bool):
+    """A progress bar over runs on a terminal (silent in a pipe or with --json)."""
+    tty = sys.stderr.isatty() and not quiet
+    t0 = time.perf_counter()
+
+    def show(k: int, total: int) -> None:
+        if not tty:
+            return
+        fill = int(30 * k / total)
+        el = time.perf_counter() - t0
+        eta = el / k * (total - k) if k else 0.0
+        sys.stderr.write(f"\r  {label} [{'#' * fill}{'.' * (30 - fill)}] {k}/{total} runs, "
+                         f"ETA {eta:4.0f} s")
+        if k == total:
+            sys.stderr.write("\n")
+        sys.stderr.flush()
+
+    return show
+
+
+def _out_dir(arg: str | None, stem: str) -> Path:
+    out = Path(arg) if arg else Path("runs") / f"{stem}-{time.strftime('%Y%m%d-%H%M%S')}"
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {str(out)!r} exists and is not a directory")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ValueError(f"cannot create --out {str(out)!r}: {exc.strerror}") from None
+    return out
+
+
+def _write_csv(path: Path, rows: list[dict]) -> None:
+    flat = [{k: v for k, v in r.items() if not isinstance(v, dict)} for r in rows]
+    with open(path, "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(flat[0]))
+        w.writeheader()
+        w.writerows(flat)
+
+
+def cmd_scan(args: argparse.Namespace) -> int:
+    from traffic_algos.evaluate import make_evaluator
+    from traffic_algos.figures import plot_scan
+    from traffic_algos.params import resolve_params
+    from traffic_algos.study import density_scan, parse_mfp_range
+
+    mfps = parse_mfp_range(args.mfp)
+    specs = [s for s in args.params.split(",") if s]
+    if not specs:
+        raise ValueError("--params names no parameter set")
+    sets = [(Path(s).stem if s.endswith(".json") else Path(s).name, resolve_params(s)) for s in specs]
+    out = _out_dir(args.out, f"scan-{args.scenario}")
+    evaluator = make_evaluator(args.workers, args.cluster)
+    try:
+        rows = density_scan(evaluator, sets, args.scenario, args.dim, mfps, args.seeds, n=args.n,
+                            t_del_s=args.t_del, duration_s=args.duration,
+                            progress=_bar("scan", args.json))
+    finally:
+        evaluator.close()
+    _write_csv(out / "scan.csv", rows)
+    (out / "scan.json").write_text(json.dumps(rows, indent=1, default=float) + "\n")
+    plot_scan(out / "scan.png", rows, f"{args.scenario.upper()} {args.dim}D, N={args.n}, "
+              f"t_del={args.t_del:g} s, {args.seeds} seeds per point (mean ± s.e.m.)")
+    if args.json:
+        print(json.dumps({"out": str(out), "rows": rows}, default=float))
+        return 0
+    print(f"uavtraffic scan: {args.scenario.upper()} {args.dim}D, N={args.n}, {args.seeds} seeds per point")
+    print(f"  {'set':<22} {'MFP m':>6} {'v_eff m/s':>14} {'ψ':>18} {'Φ 1/s':>8} {'coll.':>6}")
+    for r in rows:
+        print(f"  {r['set']:<22} {r['mfp_m']:6g} {r['v_eff']:7.3f} ±{r['v_eff_sem']:5.3f} "
+              f"{r['collision_risk']:9.2e} ±{r['collision_risk_sem']:7.1e} {r['flux']:8.4f} "
+              f"{r['collisions']:6.1f}")
+    print(f"  table and plot: {out}/scan.csv, {out}/scan.png")
+    return 0
+
+
+def study_sets() -> dict:
+    """The (algo, scenario) rows of Table II with the set each one flies: the shipped
+    evolved set where there is one, else the hand-tuned default."""
+    from traffic_algos.params import PARAMSETS_DIR, SET_FILE, scenario_default, set_name
+    from traffic_algos.study import PAPER_TABLE_II
+
+    out = {}
+    for algo, scenario in PAPER_TABLE_II:
+        name = set_name(algo, scenario, 2)
+        shipped = (PARAMSETS_DIR / name / SET_FILE).is_file()
+        out[(algo, scenario)] = (name if shipped else f"{algo}_default", scenario_default(algo, scenario, 2))
+    return out
+
+
+def _fmt(x: float, nd: int = 2) -> str:
+    return "  n/a" if not math.isfinite(x) else f"{x:.{nd}f}"
+
+
+def delay_table(rows: list[dict], avg: dict) -> str:
+    """The delay study as text, each figure with the paper's in parentheses."""
+    from traffic_algos.study import PAPER_AVERAGES
+
+    head = (f"  {'situation':<16} {'MFP':>4} {'set':<15} {'v_eff 0 s':>12} {'v_eff 1 s':>12} "
+            f"{'ratio':>12} {'coll. 0 s':>13} {'coll. 1 s':>13} {'ratio':>12}  meets paper at 1 s")
+    lines = [head]
+    for r in rows:
+        p = r["paper"]
+        pr_v, pr_c = p["v_eff_ratio"], p["coll_ratio"]
+        lines.append(
+            f"  {r['algo'].upper() + ' 2D ' + r['scenario']:<16} {r['mfp_m']:4g} {r['set']:<15} "
+            f"{_fmt(r['v_eff_0'])} ({p['v_eff_0']:.2f}) {_fmt(r['v_eff_1'])} ({p['v_eff_1']:.2f}) "
+            f"{_fmt(r['v_eff_ratio'])} ({pr_v:.2f}) {_fmt(r['coll_0'], 2):>6} ({p['coll_0']:5.2f}) "
+            f"{_fmt(r['coll_1'], 2):>6} ({p['coll_1']:5.2f}) {_fmt(r['coll_ratio'])} ({pr_c:.2f})  "
+            f"{'yes' if r['meets_paper_at_1s'] else 'NO'}")
+    pa = PAPER_AVERAGES
+    lines.append(f"  average: v_eff ratio {_fmt(avg['v_eff_ratio'])} ({pa['v_eff_ratio']:.2f}), "
+                 f"collision ratio {_fmt(avg['collision_ratio'])} ({pa['collision_ratio']:.2f}), "
+                 f"decrease of collisions 1 s → 0 s {_fmt(100 * avg['decrease'], 0)} % "
+                 f"({100 * pa['decrease']:.0f} %); paper's figures in parentheses")
+    return "\n".join(lines)
+
+
+def cmd_delay_study(args: argparse.Namespace) -> int:
+    from traffic_algos.evaluate import make_evaluator
+    from traffic_algos.study import averages, delay_study
+
+    sets = study_sets()
+    evaluator = make_evaluator(args.workers, args.cluster)
+    try:
+        rows = delay_study(evaluator, sets, args.seeds, n=args.n, duration_s=args.duration,
+                           progress=_bar("delay study", args.json))
+    finally:
+        evaluator.close()
+    avg = averages(rows)
+    text = delay_table(rows, avg)
+    if args.out:
+        out = _out_dir(args.out, "delay-study")
+        _write_csv(out / "delay_study.csv", rows)
+        (out / "delay_study.json").write_text(json.dumps({"rows": rows, "averages": avg},
+                                                         indent=1, default=float) + "\n")
+        (out / "delay_study.txt").write_text(text + "\n")
+    if args.json:
+        print(json.dumps({"rows": rows, "averages": avg}, default=float))
+        return 0
+    print(f"uavtraffic delay-study: N={args.n}, 2D, seeds 1–{args.seeds}, mean per run "
+          f"(paper's Table II in parentheses)")
+    print(text)
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("scan", help="density scan: v_eff, ψ and Φ against MFP (the paper's Fig. 5)",
+                       description="Fly parameter sets over a range of densities on the fast path.")
+    p.add_argument("--params", required=True, metavar="P[,P...]",
+                   help="parameter sets: JSON files, evolve output dirs or shipped names")
+    p.add_argument("--scenario", choices=SCENARIOS, required=True)
+    p.add_argument("--dim", type=int, choices=(2, 3), default=2, help="default 2")
+    p.add_argument("--mfp", required=True, metavar="START:STOP:STEP",
+                   help="MFP values in m, inclusive range or comma list (e.g. 10:120:10)")
+    p.add_argument("--seeds", type=int_at_least(1), default=5, help="seeds per point (default 5)")
+    p.add_argument("--n", type=positive_int, default=100, help="agents (default 100)")
+    p.add_argument("--t-del", type=nonneg_float, default=1.0, help="radio delay in s (default 1)")
+    p.add_argument("--duration", type=positive_float, default=None,
+                   help="simulated s per run (default: each run's full length, 10·L/v0)")
+    p.add_argument("--out", metavar="DIR", default=None,
+                   help="scan.csv, scan.json, scan.png (default runs/scan-<scenario>-<time>/)")
+    add_parallel_args(p)
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=cmd_scan)
+
+    p = sub.add_parser("delay-study", help="the paper's Table II for the shipped 2D sets",
+                       description="v_eff and collisions at t_del = 0 s and 1 s for every 2D "
+                       "scenario and algorithm, beside the paper's figures.")
+    p.add_argument("--seeds", type=int_at_least(1), default=10, help="seeds per row and delay (default 10)")
+    p.add_argument("--n", type=positive_int, default=100, help="agents (default 100)")
+    p.add_argument("--duration", type=positive_float, default=None,
+                   help="simulated s per run (default: the full length, 10·L/v0)")
+    p.add_argument("--out", metavar="DIR", default=None, help="also write csv/json/txt here")
+    add_parallel_args(p)
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=cmd_delay_study)
