@@ -62,7 +62,11 @@ def test_v_eff_flux_fitness_on_straight_flight():
     assert m.flux == pytest.approx(0.1)
     assert m.collisions == 0 and m.collision_risk == 0.0
     assert m.fitness == pytest.approx(0.5)
-    assert m.min_separation == pytest.approx(50.0) or m.min_separation == float("inf")
+    assert m.min_separation == float("inf")          # 50 m apart: beyond the exact range
+    assert m.to_dict()["min_separation"] is None     # reported as n/a
+    pos[:, 1, 1] = 7.5                                 # a pair 7.5 m apart: exact
+    m = compute_metrics(times, pos, vel, last, nxt, v0_m_s=4.0, mfp_m=20.0, transient_s=10.0)
+    assert m.min_separation == pytest.approx(7.5)
 
 
 def test_fitness_formula():

@@ -1,0 +1,69 @@
+"""`uavtraffic scan` and `uavtraffic delay-study` through the CLI, and their helpers."""
+import csv
+import json
+import subprocess
+import sys
+
+import pytest
+
+from traffic_algos.params import PARAMSETS_DIR
+from traffic_algos.study import PAPER_TABLE_II, parse_mfp_range
+
+
+def _cli(*args) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "uavtraffic", *args], capture_output=True,
+                          text=True, timeout=600)
+
+
+def test_mfp_ranges():
+    assert parse_mfp_range("10:40:10") == [10.0, 20.0, 30.0, 40.0]
+    assert parse_mfp_range("25,55") == [25.0, 55.0]
+    for bad in ("40:10:10", "10:40:0", "0:10:5", "a:b:c", "", "10:20"):
+        with pytest.raises(ValueError):
+            parse_mfp_range(bad)
+
+
+def test_scan_two_sets_over_densities(tmp_path):
+    sets = f"{PARAMSETS_DIR / 'cv_default.json'},{PARAMSETS_DIR / 'fifo_default.json'}"
+    r = _cli("scan", "--params", sets, "--scenario", "random", "--mfp", "15:30:15", "--seeds", "2",
+             "--n", "12", "--duration", "40", "--workers", "1", "--out", str(tmp_path), "--json")
+    assert r.returncode == 0, r.stderr
+    rows = json.loads(r.stdout)["rows"]
+    assert [(x["set"], x["mfp_m"]) for x in rows] == [
+        ("cv_default", 15.0), ("cv_default", 30.0), ("fifo_default", 15.0), ("fifo_default", 30.0)]
+    for x in rows:
+        assert x["runs"] == 2 and x["flux"] == pytest.approx(x["v_eff"] / x["mfp_m"])
+    # denser is slower, for both sets
+    assert rows[0]["v_eff"] < rows[1]["v_eff"] and rows[2]["v_eff"] < rows[3]["v_eff"]
+    with open(tmp_path / "scan.csv") as fh:
+        assert len(list(csv.DictReader(fh))) == 4
+    assert (tmp_path / "scan.png").stat().st_size > 1000
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--mfp", "40:10:10"], "START <= STOP"),
+    (["--mfp", "10:40:10", "--params", "no-such-set"], "no parameter file or shipped set"),
+    (["--mfp", "10:40:10", "--cluster", "tcp://127.0.0.1:9"], "cannot reach the Dask scheduler"),
+])
+def test_scan_bad_input(tmp_path, args, message):
+    base = {"--params": str(PARAMSETS_DIR / "cv_default.json")}
+    flags = ["--scenario", "random", "--out", str(tmp_path)]
+    if "--params" not in args:
+        flags += ["--params", base["--params"]]
+    r = _cli("scan", *flags, *args)
+    assert r.returncode == 2 and message in r.stderr, r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr
+
+
+def test_delay_study_rows_beside_the_paper():
+    r = _cli("delay-study", "--seeds", "1", "--n", "10", "--duration", "40", "--workers", "2", "--json")
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout)
+    rows = out["rows"]
+    assert {(x["algo"], x["scenario"]) for x in rows} == set(PAPER_TABLE_II)
+    for x in rows:
+        assert x["paper"]["mfp_m"] == x["mfp_m"] == PAPER_TABLE_II[(x["algo"], x["scenario"])][0]
+        assert x["v_eff_ratio"] == pytest.approx(x["v_eff_0"] / x["v_eff_1"])
+    assert set(out["averages"]) >= {"v_eff_ratio", "collision_ratio", "decrease"}
+    text = _cli("delay-study", "--seeds", "1", "--n", "10", "--duration", "40", "--workers", "1")
+    assert text.returncode == 0 and "(1.92)" in text.stdout and "average" in text.stdout
