@@ -1,0 +1,44 @@
+"""The shipped evolved parameter sets: loadable by name, with their history and provenance,
+and the default of their scenario."""
+import csv
+import json
+import subprocess
+import sys
+
+import pytest
+
+from traffic_algos.params import PARAMSETS_DIR, resolve_params, scenario_default, shipped_sets
+
+TABLE_II_SETS = [f"{a}-2d-{s}" for a in ("cv", "fifo") for s in ("random", "star", "edge", "cross", "line")]
+
+
+def test_every_table_ii_set_ships():
+    assert set(TABLE_II_SETS) <= set(shipped_sets())
+
+
+@pytest.mark.parametrize("name", shipped_sets())
+def test_shipped_set_is_complete(name):
+    algo, dim, scenario = name.split("-")
+    params = resolve_params(name)
+    assert params.algo == algo
+    assert scenario_default(algo, scenario, int(dim[0])) == params
+    folder = PARAMSETS_DIR / name
+    prov = json.loads((folder / "provenance.json").read_text())
+    cfg = prov["config"]
+    assert (cfg["algo"], cfg["scenarios"], cfg["dim"]) == (algo, [scenario], int(dim[0]))
+    assert prov["finished"] and prov["commit"] and prov["wall_s"] > 0
+    with open(folder / "generations.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) == prov["budget"]["generations"] > 0
+    assert int(rows[-1]["evaluations"]) == prov["budget"]["evaluations"]
+    assert (folder / "fitness.png").stat().st_size > 1000
+
+
+def test_sim_flies_a_shipped_set_by_name():
+    name = TABLE_II_SETS[0]
+    r = subprocess.run([sys.executable, "-m", "uavtraffic", "sim", "--params", name, "--n", "10",
+                        "--duration", "40", "--json"], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    r = subprocess.run([sys.executable, "-m", "uavtraffic", "sim", "--params", "cv-2d-nowhere"],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and "no parameter file or shipped set named 'cv-2d-nowhere'" in r.stderr
