@@ -83,8 +83,19 @@ def _encounter(x0, x1, x2, v0, v1, v2, y0, y1, y2, u0, u1, u2, r_fifo, tau_fifo)
     w2 = x2 - y2
     dd = v0 * w0 + v1 * w1 + v2 * w2
     e = u0 * w0 + u1 * w1 + u2 * w2
-    s = (b * e - c * dd) / denom              # i reaches its closest point at s, j at t
-    t = (a * e - b * dd) / denom
+    s_num = b * e - c * dd                    # i reaches its closest point at s = s_num/denom,
+    t_num = a * e - b * dd                    # j at t = t_num/denom
+    # Cheap rejection first (most neighbours), undivided: the half-widths in time are at
+    # most hi² ≤ r_fifo²·c/denom and hj² ≤ r_fifo²·a/denom (d = 0), so a pair whose zone
+    # lies wholly behind or beyond τ_fifo even at that width is out without sqrt or division.
+    r2d = r_fifo * r_fifo * denom
+    lim = tau_fifo * denom
+    if ((s_num < 0.0 and s_num * s_num > r2d * c) or (t_num < 0.0 and t_num * t_num > r2d * a)
+            or (s_num > lim and (s_num - lim) * (s_num - lim) > r2d * c)
+            or (t_num > lim and (t_num - lim) * (t_num - lim) > r2d * a)):
+        return nothing
+    s = s_num / denom
+    t = t_num / denom
     g0 = w0 + s * v0 - t * u0
     g1 = w1 + s * v1 - t * u1
     g2 = w2 + s * v2 - t * u2
