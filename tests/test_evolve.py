@@ -138,7 +138,8 @@ def test_a_dying_worker_is_replaced_and_the_result_is_unchanged(tmp_path):
 
 
 def test_dask_local_cluster_gives_the_same_evolution(reference, tmp_path):
-    distributed = pytest.importorskip("distributed")
+    import distributed   # part of the test extra: the Dask path is always tested
+
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
                                   host="127.0.0.1", dashboard_address=None) as cluster:
         _evolve(*TINY, "--generations", "3", "--cluster", cluster.scheduler_address,
