@@ -77,6 +77,8 @@ class EvolveConfig:
         if self.duration_s is not None and not self.duration_s > TRANSIENT_S:
             raise ValueError(f"--duration must exceed the {TRANSIENT_S:g} s transient that "
                              f"statistics skip, got {self.duration_s:g}")
+        if not 0 <= self.seed < 2**31 - 1:   # cma treats seed 0 as "seed from the clock"
+            raise ValueError(f"seed must be in [0, 2**31 - 2], got {self.seed}")
         if not 0 < self.sigma0 <= 1:
             raise ValueError(f"sigma0 must be in (0, 1], got {self.sigma0}")
         for sc, mfp in zip(self.scenarios, self.mfps):
