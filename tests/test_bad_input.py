@@ -38,7 +38,9 @@ def places(tmp_path_factory) -> dict[str, str]:
     r = uav("sim", "--n", "4", "--duration", "40", "--log", str(log))
     assert r.returncode == 0, r.stderr
     return {"dir": str(d), "file": str(f), "under_file": str(f / "x.out"),
-            "proc": "/proc/uavtraffic-test/x.out", "log": str(log)}
+            "proc": "/proc/uavtraffic-test/x.out", "log": str(log),
+            "cv_params": str(Path(__file__).resolve().parent.parent / "traffic_algos"
+                             / "paramsets" / "cv_default.json")}
 
 
 UNWRITABLE = [
@@ -55,6 +57,11 @@ UNWRITABLE = [
     ("metrics", ["metrics", "{dir}"], "{dir}"),
     ("log info", ["log", "info", "{under_file}"], "x.out"),
     ("replay", ["replay", "{dir}"], "{dir}"),
+    ("evolve", ["evolve", "--algo", "cv", "--scenario", "random", "--mfp", "25",
+                "--out", "{proc}"], "cannot create"),
+    ("scan", ["scan", "--params", "{cv_params}", "--scenario", "random", "--mfp", "20:30:10",
+              "--out", "{file}"], "is a file"),
+    ("delay-study", ["delay-study", "--out", "{under_file}"], "--out"),
 ]
 
 MALFORMED = [
@@ -72,6 +79,9 @@ MALFORMED = [
     ("replay", ["replay", "{log}", "--gcs", "udp:127.0.0.1:99999"], "1 … 65535"),
     ("replay", ["replay", "{log}", "--base-port", "-5"], "--base-port"),
     ("plot", ["plot", "{file}"], "{file}"),
+    ("evolve", ["evolve", "--popsize", "many"], "--popsize"),
+    ("scan", ["scan", "--params", "{cv_params}", "--scenario", "random", "--mfp", "20:x"], "--mfp"),
+    ("delay-study", ["delay-study", "--seeds", "0"], "--seeds"),
 ]
 
 

@@ -8,6 +8,7 @@ import time
 from dataclasses import asdict
 from pathlib import Path
 
+from logs.paths import output_dir
 from traffic_algos.cli import int_at_least, nonneg_float, positive_float, positive_int
 from traffic_algos.params import PARAM_CLASSES
 from traffic_algos.scenarios import SCENARIOS
@@ -99,7 +100,7 @@ def cmd_evolve(args: argparse.Namespace) -> int:
         cfg = _evolve_config(args, None)
         if (out / ev.CHECKPOINT).exists():
             raise ValueError(f"{str(out)!r} already holds an evolution; continue it with --resume {out}")
-        out.mkdir(parents=True, exist_ok=True)
+        output_dir(out, "--out")                  # the one output-path rule (logs.paths)
         state = ev.new_state(cfg)
     evaluator = make_evaluator(args.workers, args.cluster)
     session = {"started_utc": _utc(), "from_generation": state.generation,

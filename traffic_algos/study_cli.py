@@ -9,6 +9,7 @@ import sys
 import time
 from pathlib import Path
 
+from logs.paths import output_dir
 from traffic_algos.cli import int_at_least, nonneg_float, positive_float, positive_int
 from traffic_algos.experiment_cli import add_parallel_args
 from traffic_algos.scenarios import SCENARIOS
@@ -36,13 +37,7 @@ def _bar(label: str, quiet: bool):
 
 def _out_dir(arg: str | None, stem: str) -> Path:
     out = Path(arg) if arg else Path("runs") / f"{stem}-{time.strftime('%Y%m%d-%H%M%S')}"
-    if out.exists() and not out.is_dir():
-        raise ValueError(f"--out {str(out)!r} exists and is not a directory")
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise ValueError(f"cannot create --out {str(out)!r}: {exc.strerror}") from None
-    return out
+    return Path(output_dir(out, "--out"))      # the one output-path rule (logs.paths)
 
 
 def _write_csv(path: Path, rows: list[dict]) -> None:
@@ -137,6 +132,7 @@ def cmd_delay_study(args: argparse.Namespace) -> int:
     from traffic_algos.study import averages, delay_study
 
     sets = study_sets()
+    out = _out_dir(args.out, "delay-study") if args.out else None   # refused before the study
     evaluator = make_evaluator(args.workers, args.cluster)
     try:
         rows = delay_study(evaluator, sets, args.seeds, n=args.n, duration_s=args.duration,
@@ -145,8 +141,7 @@ def cmd_delay_study(args: argparse.Namespace) -> int:
         evaluator.close()
     avg = averages(rows)
     text = delay_table(rows, avg)
-    if args.out:
-        out = _out_dir(args.out, "delay-study")
+    if out is not None:
         _write_csv(out / "delay_study.csv", rows)
         (out / "delay_study.json").write_text(json.dumps({"rows": rows, "averages": avg},
                                                          indent=1, default=float) + "\n")
