@@ -88,7 +88,8 @@ class LiveServer:
         stopper.join(grace_s)
 
 
-def serve_log(path: str, server: LiveServer, speed: float = 1.0, wait: bool = True) -> int:
+def serve_log(path: str, server: LiveServer, speed: float = 1.0, wait: bool = True,
+              linger_s: float = 2.0) -> int:
     """Publish every message of a recorded log at its recorded timing / ``speed``, once a
     viewer has subscribed (``wait``); returns the number published."""
     from mcap.reader import make_reader
@@ -108,6 +109,8 @@ def serve_log(path: str, server: LiveServer, speed: float = 1.0, wait: bool = Tr
                                               dict(ch.metadata))
         while wait and not server.has_viewer():      # nothing is sent before someone looks
             time.sleep(0.05)
+        if wait:
+            time.sleep(0.5)        # the viewer's other subscriptions arrive in the same burst
         count, t_first, wall0 = 0, None, 0.0
         for _, channel, message in reader.iter_messages(log_time_order=True):
             if t_first is None:
@@ -117,6 +120,7 @@ def serve_log(path: str, server: LiveServer, speed: float = 1.0, wait: bool = Tr
                 time.sleep(delay)
             server.publish(handles[channel.id], message.log_time, message.data)
             count += 1
+    time.sleep(linger_s)           # let the viewer drain its queue before the server stops
     return count
 
 

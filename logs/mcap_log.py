@@ -163,6 +163,8 @@ class RunLogWriter:
         self.counts = {"state": 0, "targets": 0, "events": 0, "mavlink": 0}
         self._closed = False
         self._register(source, state_rate_hz, scene_rate_hz, map_rate_hz, mode_names)
+        if foxglove:
+            _warm_metrics()            # load the numba kernels now, not at the first sample
 
     # ---------------------------------------------------------------- setup
     def _register(self, source: str, state_rate_hz: float, scene_rate_hz: float,
@@ -416,6 +418,15 @@ class RunLogWriter:
 
     def __exit__(self, exc_type: Any, exc: Any, tb: Any) -> None:
         self.close({"error": repr(exc)} if exc is not None else None)
+
+
+def _warm_metrics() -> None:
+    """Run the /uavtraffic/metrics kernels once on two vehicles (loads numba's cache)."""
+    from logs.metrics import effective_velocity, separation_series
+
+    pos = np.array([[[0.0, 0.0, 0.0], [5.0, 0.0, 0.0]]])
+    separation_series(pos)
+    effective_velocity(pos, pos, pos, pos + 1.0)
 
 
 class _Discard:

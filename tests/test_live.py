@@ -247,7 +247,7 @@ def test_replay_foxglove_serves_a_recorded_log(tmp_path):
     r = subprocess.run(sim_cmd("--log", str(log)), capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stderr
     port = free_tcp_port()
-    proc = subprocess.Popen(PY + ["replay", str(log), "--foxglove", str(port), "--speed", "20"],
+    proc = subprocess.Popen(PY + ["replay", str(log), "--foxglove", str(port), "--speed", "10"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
     async def view():

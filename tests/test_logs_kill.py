@@ -6,7 +6,6 @@ import os
 import signal
 import subprocess
 import sys
-import time
 
 import pytest
 
@@ -28,6 +27,8 @@ for k, t in enumerate(run.times_s):          # 10 Hz samples, 20 sim-s per wall 
     w.state(t, run.pos_ned_m[k], run.vel_ned_m_s[k], np.zeros(8))
     w.targets(t, run.tgt_last_ned_m[k], run.tgt_next_ned_m[k])
     w.mavlink(t, k % 8, "gcs", "out", b"\xfe\x00\x00\x01\x01\x00\x00\x00")
+    if k == 600:                              # t = 60 s written (3 s of wall time unloaded)
+        print("at 60", flush=True)
 """
 
 
@@ -38,15 +39,16 @@ def test_sigkilled_writer_leaves_readable_prefix(tmp_path, capsys):
                             text=True)
     try:
         assert proc.stdout.readline().strip() == "started"
-        time.sleep(3.0)
+        assert proc.stdout.readline().strip() == "at 60"     # however slowly it got there
     finally:
         os.kill(proc.pid, signal.SIGKILL)
         proc.wait(timeout=10)
     assert proc.returncode == -signal.SIGKILL
     log = read_run(path)
     assert log.truncated and "truncated" in log.missing
-    # ≥ 1.8 s of the 3 s of wall time are on disk (≤ 1 s flush interval, 20 sim-s/wall-s)
-    assert 1.8 * 20 <= log.times_s[-1] <= 3.5 * 20, log.times_s[-1]
+    # at most one flush interval (0.9 s wall ≤ 18 sim-s at 20 sim-s per wall-s) is lost;
+    # the writer cannot outrun its pace by much between printing and the kill
+    assert 60 - 20 <= log.times_s[-1] <= 60 + 40, log.times_s[-1]
     assert log.pos_ned_m.shape[1] == 8
     code = main(["metrics", path, "--json"])
     out, err = capsys.readouterr()
