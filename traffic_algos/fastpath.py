@@ -20,6 +20,7 @@ from logs.metrics import R_COLL_M, Metrics, MetricsAccumulator
 from sitl.radio import RadioParams, RadioRing, build_rx_lists, gather_neighbours
 from sitl.world import VehicleParams, gps_step_inplace, vehicle_step_inplace
 from traffic_algos.controllers import cv_control, fifo_control, floor_guard
+from traffic_algos.faults import FleetFaults, StraightLineSchedule, fault_setpoint, filter_receptions
 from traffic_algos.params import AlgoParams, default_params
 from traffic_algos.scenarios import TRANSIENT_S, Scenario, TargetSchedule, initial_positions
 
@@ -41,6 +42,7 @@ class SimConfig:
     r_coll_m: float = R_COLL_M
     transient_s: float = TRANSIENT_S
     sample_rate_hz: float = 10.0
+    faults: FleetFaults | None = None    # adverse roles (traffic_algos.faults); None: none
 
     def __post_init__(self) -> None:
         if self.duration_s is not None and not self.duration_s > 0:
@@ -72,7 +74,8 @@ class SimConfig:
                 "duration_s": self.length_s, "v0_m_s": self.params.v0_m_s,
                 "r_coll_m": self.r_coll_m, "transient_s": self.transient_s, "t0_s": 0.0,
                 "params": self.params.to_dict(), "vehicle": veh.__dict__.copy(),
-                "radio": rad.__dict__.copy(), "r_target_m": sc.r_target_m}
+                "radio": rad.__dict__.copy(), "r_target_m": sc.r_target_m,
+                **({"faults": self.faults.to_dict()} if self.faults else {})}
 
 
 @dataclass
@@ -108,7 +111,8 @@ def _control(algo, prm, pos, vel, target, nb_pos, nb_vel, n_nb, out) -> None:
 def _run_ticks(k0, k1, algo, prm, hold_alt, floor_z, pos, vel, gerr_p, gerr_v, vsp, active,
                veh, outer_std, sigma_gps, steps_per_tick, r_target, tgt_table, tgt_idx,
                snap, ptr, idx, valid, delay, timeout, radio, stamp, nb_pos, nb_vel,
-               sample_every, s_t, s_pos, s_vel, s_last, s_next, rng):
+               sample_every, s_t, s_pos, s_vel, s_last, s_next, rng,
+               roles, fail_tick, hold_tick, straight, hold_pt, extra_loss):
     """Advance ticks k0..k1−1 in place; returns (next tick, samples written, status, radio
     capacity needed).  A tick that needs more targets or radio room returns before it
     changes anything, so Python can make room and resume at the same tick."""
@@ -128,6 +132,8 @@ def _run_ticks(k0, k1, algo, prm, hold_alt, floor_z, pos, vel, gerr_p, gerr_v, v
         m = build_rx_lists(pos, radio[0], radio[1], radio[2], rng, ptr[s], idx[s])
         if m < 0:                               # nothing done yet this tick: grow, redo
             return k, ns, 2, -m
+        if roles:                               # dead companions are silent; extra loss
+            filter_receptions(k, fail_tick, extra_loss, rng, ptr[s], idx[s])
         for i in range(n):                      # arrivals, then the broadcast snapshot
             d2 = 0.0
             for c in range(3):
@@ -149,7 +155,14 @@ def _run_ticks(k0, k1, algo, prm, hold_alt, floor_z, pos, vel, gerr_p, gerr_v, v
             for c in range(3):
                 est_p[c] = snap[s, i, c]
                 est_v[c] = snap[s, i, 3 + c]
-            _control(algo, prm, est_p, est_v, tgt_table[i, tgt_idx[i]], nb_pos, nb_vel, n_nb, out)
+            role = 0
+            if roles:
+                role = fault_setpoint(i, k, fail_tick, hold_tick, straight, hold_pt, est_p,
+                                      est_v, tgt_table[i, tgt_idx[i]], prm[0], tau, out)
+                if role == 2:
+                    continue
+            if role == 0:
+                _control(algo, prm, est_p, est_v, tgt_table[i, tgt_idx[i]], nb_pos, nb_vel, n_nb, out)
             for c in range(3):
                 vsp[i, c] = out[c]
             if hold_alt:
@@ -188,6 +201,12 @@ class FleetSim:
         self.vsp = np.zeros((n, 3))
         self.active = np.ones(n, dtype=np.bool_)
         self.schedule = TargetSchedule(sc, cfg.seed)
+        faults = cfg.faults
+        self.fail_tick, self.hold_tick, self.straight = (faults or FleetFaults()).arrays(n, veh.f_s_hz)
+        self.hold_pt = np.zeros((n, 3))
+        if faults is not None and faults.non_cooperative:
+            self.schedule = StraightLineSchedule(self.schedule, sc, cfg.seed,
+                                                 faults.non_cooperative, self.pos)
         self.tgt_table = np.zeros((n, 0, 3))
         self.tgt_idx = np.ones(n, dtype=np.int64)
         self._extend_targets(first=True)
@@ -239,7 +258,9 @@ class FleetSim:
                 rad.timeout_periods,
                 self.radio, self.stamp, *self.nb, self.sample_every, buf.times_s[o:],
                 buf.pos_ned_m[o:], buf.vel_ned_m_s[o:], buf.tgt_last_ned_m[o:],
-                buf.tgt_next_ned_m[o:], self.rng)
+                buf.tgt_next_ned_m[o:], self.rng, self.cfg.faults is not None, self.fail_tick,
+                self.hold_tick, self.straight, self.hold_pt,
+                self.cfg.faults.extra_loss if self.cfg.faults else 0.0)
             self.tick, written = k, written + ns
             if status == NEED_TARGETS:
                 self._extend_targets()
