@@ -112,7 +112,7 @@ def _run_ticks(k0, k1, algo, prm, hold_alt, floor_z, pos, vel, gerr_p, gerr_v, v
                veh, outer_std, sigma_gps, steps_per_tick, r_target, tgt_table, tgt_idx,
                snap, ptr, idx, valid, delay, timeout, radio, stamp, nb_pos, nb_vel,
                sample_every, s_t, s_pos, s_vel, s_last, s_next, rng,
-               roles, fail_tick, hold_tick, straight, hold_pt, extra_loss):
+               roles, fail_tick, hold_tick, silent_tick, straight, hold_pt, extra_loss):
     """Advance ticks k0..k1−1 in place; returns (next tick, samples written, status, radio
     capacity needed).  A tick that needs more targets or radio room returns before it
     changes anything, so Python can make room and resume at the same tick."""
@@ -132,8 +132,8 @@ def _run_ticks(k0, k1, algo, prm, hold_alt, floor_z, pos, vel, gerr_p, gerr_v, v
         m = build_rx_lists(pos, radio[0], radio[1], radio[2], rng, ptr[s], idx[s])
         if m < 0:                               # nothing done yet this tick: grow, redo
             return k, ns, 2, -m
-        if roles:                               # dead companions are silent; extra loss
-            filter_receptions(k, fail_tick, extra_loss, rng, ptr[s], idx[s])
+        if roles:                               # silent vehicles, extra loss
+            filter_receptions(k, silent_tick, extra_loss, rng, ptr[s], idx[s])
         for i in range(n):                      # arrivals, then the broadcast snapshot
             d2 = 0.0
             for c in range(3):
@@ -202,7 +202,8 @@ class FleetSim:
         self.active = np.ones(n, dtype=np.bool_)
         self.schedule = TargetSchedule(sc, cfg.seed)
         faults = cfg.faults
-        self.fail_tick, self.hold_tick, self.straight = (faults or FleetFaults()).arrays(n, veh.f_s_hz)
+        (self.fail_tick, self.hold_tick, self.silent_tick,
+         self.straight) = (faults or FleetFaults()).arrays(n, veh.f_s_hz)
         self.hold_pt = np.zeros((n, 3))
         if faults is not None and faults.non_cooperative:
             self.schedule = StraightLineSchedule(self.schedule, sc, cfg.seed,
@@ -259,7 +260,7 @@ class FleetSim:
                 self.radio, self.stamp, *self.nb, self.sample_every, buf.times_s[o:],
                 buf.pos_ned_m[o:], buf.vel_ned_m_s[o:], buf.tgt_last_ned_m[o:],
                 buf.tgt_next_ned_m[o:], self.rng, self.cfg.faults is not None, self.fail_tick,
-                self.hold_tick, self.straight, self.hold_pt,
+                self.hold_tick, self.silent_tick, self.straight, self.hold_pt,
                 self.cfg.faults.extra_loss if self.cfg.faults else 0.0)
             self.tick, written = k, written + ns
             if status == NEED_TARGETS:

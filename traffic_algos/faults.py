@@ -4,11 +4,14 @@ Pre-flight validation flies a parameter set against conditions the nominal runs 
 show.  :class:`FleetFaults` names them per agent; :class:`~traffic_algos.fastpath.FleetSim`
 turns them into per-agent arrays for its tick loop:
 
-* **lost companion** (agent, t): from the tick at t on the companion is dead — it neither
-  broadcasts nor sends setpoints; the autopilot keeps the last setpoint until its offboard
-  loss timeout (PX4 ``COM_OF_LOSS_T``, 1 s) and then holds where a zero-velocity command
-  stops (PX4 Hold, as the SITL's autopilot does: hold point p̂ + v̂·τ, P-control at
-  0.5 1/s, at most 3 m/s horizontally).
+* **lost companion** (agent, t): from the tick at t on the companion is dead and sends no
+  setpoints; the autopilot keeps the last setpoint until its offboard loss timeout (PX4
+  ``COM_OF_LOSS_T``, 1 s) and then holds where a zero-velocity command stops (PX4 Hold, as
+  the SITL's autopilot does: hold point p̂ + v̂·τ, P-control at 0.5 1/s, at most 3 m/s
+  horizontally).  With ``lost_visible`` its position keeps reaching the others (as the
+  autopilot's own Remote ID / ADS-B-out broadcast would), so they can fly around it;
+  without, the vehicle falls silent with its companion (what the MAVLink loop does, where
+  the companion sends the UTM frames).
 * **non-cooperative** agents broadcast their estimate like everyone else but fly
   straight lines across the arena at v0, back and forth between the two points where a
   line through their start point in a random direction meets the arena's boundary, and
@@ -45,6 +48,7 @@ class FleetFaults:
     non_cooperative: tuple[int, ...] = ()
     extra_loss: float = 0.0
     offboard_loss_s: float = OFFBOARD_LOSS_S
+    lost_visible: bool = True
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "lost_at_s", tuple((int(a), float(t)) for a, t in self.lost_at_s))
@@ -66,25 +70,28 @@ class FleetFaults:
         """Agents that do not fly the traffic algorithm (left out of v_eff and jams)."""
         return {a for a, _ in self.lost_at_s} | set(self.non_cooperative)
 
-    def arrays(self, n: int, f_s_hz: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(tick the companion dies, tick the autopilot starts holding, non-cooperative?)
-        per agent."""
+    def arrays(self, n: int, f_s_hz: float) -> tuple[np.ndarray, ...]:
+        """Per agent: the tick its companion dies, the tick its autopilot starts holding,
+        the tick it falls silent, and whether it is non-cooperative."""
         bad = [a for a in self.special() if a >= n]
         if bad:
             raise ValueError(f"fault agent {bad[0]} out of range 0..{n - 1}")
         fail = np.full(n, NEVER, dtype=np.int64)
         hold = np.full(n, NEVER, dtype=np.int64)
+        silent = np.full(n, NEVER, dtype=np.int64)
         for a, t in self.lost_at_s:
             fail[a] = int(math.ceil(t * f_s_hz - 1e-9))
             hold[a] = fail[a] + int(math.floor(self.offboard_loss_s * f_s_hz + 1e-9))
+            if not self.lost_visible:
+                silent[a] = fail[a]
         straight = np.zeros(n, dtype=np.bool_)
         straight[list(self.non_cooperative)] = True
-        return fail, hold, straight
+        return fail, hold, silent, straight
 
     def to_dict(self) -> dict:
         return {"lost_at_s": [list(x) for x in self.lost_at_s],
                 "non_cooperative": list(self.non_cooperative), "extra_loss": self.extra_loss,
-                "offboard_loss_s": self.offboard_loss_s}
+                "offboard_loss_s": self.offboard_loss_s, "lost_visible": self.lost_visible}
 
 
 def crossing_ends(sc: Scenario, start: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
@@ -130,9 +137,9 @@ class StraightLineSchedule:
 
 
 @numba.njit(cache=True)
-def filter_receptions(k, fail_tick, extra_loss, rng, ptr, idx) -> None:
-    """Drop, in place, the receptions of tick k's broadcast from dead companions
-    (k ≥ their fail tick) and, with probability ``extra_loss``, any other."""
+def filter_receptions(k, silent_tick, extra_loss, rng, ptr, idx) -> None:
+    """Drop, in place, the receptions of tick k's broadcast from silent vehicles
+    (k ≥ their silent tick) and, with probability ``extra_loss``, any other."""
     n = ptr.shape[0] - 1
     m = 0
     for i in range(n):
@@ -140,7 +147,7 @@ def filter_receptions(k, fail_tick, extra_loss, rng, ptr, idx) -> None:
         ptr[i] = m
         for q in range(lo, hi):
             j = idx[q]
-            if k >= fail_tick[j]:
+            if k >= silent_tick[j]:
                 continue
             if extra_loss > 0.0 and rng.random() < extra_loss:
                 continue
