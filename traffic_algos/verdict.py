@@ -1,0 +1,173 @@
+"""Statistical verdicts of pre-flight validation: one-sided confidence bounds, not means.
+
+Each criterion is PASS when its one-sided bound at the profile's confidence clears the
+threshold, FAIL when the opposite bound is already on the wrong side (the data show the
+threshold is broken), and INCONCLUSIVE otherwise — with the number of seeds that would
+decide it if the observed rate or mean held.
+
+* collision rate: events ~ Poisson(λ·exposure); exact bounds from the χ² distribution
+  (Garwood): upper = χ²(c; 2k+2)/2, lower = χ²(1−c; 2k)/2, per vehicle flight-hour;
+* mean v_eff over flights: Student's t bound on the mean of the per-flight values;
+* share of jammed vehicles: Clopper–Pearson bounds on a binomial proportion;
+* minimum separation: Student's t bound on the mean of the per-flight minimum separations
+  (the worst flight is reported beside it).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+from scipy import stats
+
+PASS, FAIL, INCONCLUSIVE = "PASS", "FAIL", "INCONCLUSIVE"
+MAX_SEEDS = 1_000_000
+
+
+@dataclass(frozen=True)
+class Criterion:
+    """One criterion of one case: the verdict, the observed value, the bound it was
+    judged by, the threshold, the margin (bound vs threshold, positive = on the safe
+    side) and the seeds that would decide an INCONCLUSIVE one (None: cannot tell)."""
+
+    name: str
+    verdict: str
+    observed: float
+    bound: float
+    threshold: float
+    margin: float
+    unit: str
+    detail: str
+    seeds_needed: int | None = None
+
+    def to_dict(self) -> dict:
+        d = dict(self.__dict__)
+        for k in ("observed", "bound", "margin"):
+            if not math.isfinite(d[k]):
+                d[k] = None
+        return d
+
+
+def poisson_bounds(k: int, conf: float) -> tuple[float, float]:
+    """Exact one-sided (lower, upper) bounds of a Poisson mean from k events."""
+    lower = 0.0 if k == 0 else float(stats.chi2.ppf(1.0 - conf, 2 * k) / 2.0)
+    return lower, float(stats.chi2.ppf(conf, 2 * k + 2) / 2.0)
+
+
+def _search(decides) -> int | None:
+    """Smallest K ≤ MAX_SEEDS with ``decides(K)`` (monotone), by doubling and bisection."""
+    hi = 1
+    while not decides(hi):
+        hi *= 2
+        if hi > MAX_SEEDS:
+            return None
+    lo = hi // 2
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        lo, hi = (lo, mid) if decides(mid) else (mid, hi)
+    return hi
+
+
+def collision_rate(events: int, exposure_h: float, seeds: int, threshold: float, conf: float) -> Criterion:
+    """Collision events per vehicle flight-hour against an upper threshold."""
+    lo, up = poisson_bounds(events, conf)
+    rate_lo, rate_up = lo / exposure_h, up / exposure_h
+    rate = events / exposure_h
+    detail = f"{events} events in {exposure_h:.2f} vehicle flight-hours"
+    if rate_up <= threshold:
+        verdict, bound, needed = PASS, rate_up, None
+    elif rate_lo > threshold:
+        verdict, bound, needed = FAIL, rate_lo, None
+    else:
+        verdict, bound = INCONCLUSIVE, rate_up
+        per_seed = exposure_h / seeds
+        if rate < threshold:       # the observed rate held: when would the upper bound clear?
+            needed = _search(lambda k: poisson_bounds(round(rate * per_seed * k), conf)[1]
+                             / (per_seed * k) <= threshold)
+        elif rate > threshold:
+            needed = _search(lambda k: poisson_bounds(round(rate * per_seed * k), conf)[0]
+                             / (per_seed * k) > threshold)
+        else:
+            needed = None
+    return Criterion("collision rate", verdict, rate, bound, threshold,
+                     (threshold - bound) / threshold, "1/h", detail, needed)
+
+
+def mean_at_least(values: np.ndarray, threshold: float, conf: float, name: str, unit: str) -> Criterion:
+    """The mean of per-flight values against a lower threshold (Student's t bounds)."""
+    x = np.asarray(values, dtype=float)
+    k = x.size
+    m = float(x.mean())
+    sd = float(x.std(ddof=1)) if k > 1 else math.nan
+    detail = f"mean {m:.3f} ± sd {sd:.3f} {unit} over {k} flights" if k > 1 else f"{m:.3f} {unit} from 1 flight"
+    if k < 2:
+        return Criterion(name, INCONCLUSIVE, m, math.nan, threshold, math.nan, unit,
+                         detail + " (a spread needs at least 2)", 2)
+    if sd == 0.0:
+        lo = up = m
+    else:
+        half = float(stats.t.ppf(conf, k - 1)) * sd / math.sqrt(k)
+        lo, up = m - half, m + half
+    if lo >= threshold:
+        verdict, bound, needed = PASS, lo, None
+    elif up < threshold:
+        verdict, bound, needed = FAIL, up, None
+    else:
+        verdict, bound = INCONCLUSIVE, lo
+        gap = abs(m - threshold)
+        needed = None if gap == 0 else _search(
+            lambda n: n >= 2 and float(stats.t.ppf(conf, n - 1)) * sd / math.sqrt(n) < gap)
+    return Criterion(name, verdict, m, bound, threshold, bound - threshold, unit, detail, needed)
+
+
+def _cp(j: int, m: int, conf: float) -> tuple[float, float]:
+    """Clopper–Pearson one-sided (lower, upper) bounds of a proportion j/m."""
+    lower = 0.0 if j == 0 else float(stats.beta.ppf(1.0 - conf, j, m - j + 1))
+    upper = 1.0 if j == m else float(stats.beta.ppf(conf, j + 1, m - j))
+    return lower, upper
+
+
+def share_at_most(j: int, m: int, seeds: int, threshold: float, conf: float, name: str) -> Criterion:
+    """A share of vehicles (j of m, over all flights) against an upper threshold."""
+    lo, up = _cp(j, m, conf)
+    p = j / m
+    detail = f"{j} of {m} vehicle-flights"
+    if up <= threshold:
+        verdict, bound, needed = PASS, up, None
+    elif lo > threshold:
+        verdict, bound, needed = FAIL, lo, None
+    else:
+        verdict, bound = INCONCLUSIVE, up
+        per = m / seeds
+        if p < threshold:
+            needed = _search(lambda k: _cp(round(p * per * k), round(per * k), conf)[1] <= threshold)
+        elif p > threshold:
+            needed = _search(lambda k: _cp(round(p * per * k), round(per * k), conf)[0] > threshold)
+        else:
+            needed = None
+    return Criterion(name, verdict, p, bound, threshold, threshold - bound, "", detail, needed)
+
+
+def separation(values: np.ndarray, threshold: float, conf: float, cap_m: float) -> Criterion:
+    """The per-flight minimum separations against a lower threshold on their mean (a
+    flight whose pairs never came within ``cap_m``, the metrics' search radius, counts as
+    ``cap_m``); the worst flight and how many fell below are in the detail."""
+    x = np.minimum(np.asarray(values, dtype=float), cap_m)
+    c = mean_at_least(x, threshold, conf, "minimum separation", "m")
+    below = int(np.sum(x < threshold))
+    detail = (f"per-flight minimum: {c.detail.replace('flights', 'flights,')} worst {x.min():.2f} m"
+              f"; {below} of {x.size} flights below {threshold:g} m")
+    return replace(c, detail=detail)
+
+
+def combine(criteria: list[Criterion], extra_failures: list[str]) -> tuple[str, int | None]:
+    """A case's verdict from its criteria (and failures from outside them, e.g. the
+    paths disagreeing): FAIL beats INCONCLUSIVE beats PASS; the seeds an INCONCLUSIVE
+    case needs are the most any of its criteria needs."""
+    verdicts = [c.verdict for c in criteria]
+    if extra_failures or FAIL in verdicts:
+        return FAIL, None
+    if INCONCLUSIVE in verdicts:
+        need = [c.seeds_needed for c in criteria if c.verdict == INCONCLUSIVE]
+        return INCONCLUSIVE, None if any(n is None for n in need) else max(need)
+    return PASS, None
