@@ -167,5 +167,29 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="split the companions over this many processes (default 1)")
     p.add_argument("--ready-timeout", type=positive_float, default=60.0,
                    help="seconds to wait for the SITL to bind its ports")
+    add_world_args(p)
     _common(p)
     p.set_defaults(func=cmd_run)
+
+
+def add_world_args(p: argparse.ArgumentParser) -> None:
+    """Radio and noise conditions `run` hands to its SITL (defaults: the paper's)."""
+    from sitl.radio import RadioParams
+    from sitl.world import VehicleParams
+
+    p.add_argument("--r-c", type=positive_float, default=RadioParams.r_c_m, help="radio range in m (default 80)")
+    p.add_argument("--loss-ratio", type=nonneg_float, default=RadioParams.loss_ratio,
+                   help="radio loss p = ratio·d²/d_loss² (default 0)")
+    p.add_argument("--loss-distance", type=positive_float, default=RadioParams.loss_distance_m,
+                   help="d_loss of the loss model in m (default 80)")
+    p.add_argument("--gps-noise", type=nonneg_float, default=VehicleParams.sigma_gps_xy_m2_s2,
+                   help="GPS noise strength in m²/s² (default 0.005)")
+    p.add_argument("--wind-noise", type=nonneg_float, default=VehicleParams.sigma_outer_xy_m2_s3,
+                   help="outer (wind) noise strength in m²/s³ (default 0.2)")
+
+
+def world_flags(args: argparse.Namespace) -> list[str]:
+    """The SITL flags of :func:`add_world_args`."""
+    return ["--r-c", f"{args.r_c:.17g}", "--loss-ratio", f"{args.loss_ratio:.17g}",
+            "--loss-distance", f"{args.loss_distance:.17g}", "--gps-noise", f"{args.gps_noise:.17g}",
+            "--wind-noise", f"{args.wind_noise:.17g}"]

@@ -17,7 +17,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from autopilot_bridge.cli import parse_faults, plan_from_args
+from autopilot_bridge.cli import parse_faults, plan_from_args, world_flags
 from autopilot_bridge.runner import FleetPlan, merge_summaries
 from logs.metrics import R_COLL_M
 from sitl.config import OFFBOARD_REMOTE_OFFSET      # SITL binds P+i and sends to P-40+i
@@ -95,7 +95,7 @@ def run_job(args: argparse.Namespace) -> int:
                      "--spawn", str(td / "spawn.json"), "--duration", f"{start_s + duration:.6g}",
                      "--log", log, "--ready-file", str(ready), "--no-gcs", "--quiet",
                      "--t-del", f"{args.t_del:g}", "--run-config", str(td / "config.json"),
-                     "--summary", str(td / "sitl.json"), *signing]
+                     "--summary", str(td / "sitl.json"), *world_flags(args), *signing]
     sitl_err = open(td / "sitl.stderr", "w+")
     interrupted = False
     procs: list[tuple[subprocess.Popen, list[int]]] = []

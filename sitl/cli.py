@@ -63,6 +63,10 @@ def register(subparsers) -> None:
     p.add_argument("--r-c", type=float, default=RadioParams.r_c_m, help="radio range (m)")
     p.add_argument("--loss-ratio", type=float, default=RadioParams.loss_ratio)
     p.add_argument("--loss-distance", type=float, default=RadioParams.loss_distance_m)
+    p.add_argument("--gps-noise", type=float, default=VehicleParams.sigma_gps_xy_m2_s2,
+                   help="GPS noise strength (m²/s², horizontal)")
+    p.add_argument("--wind-noise", type=float, default=VehicleParams.sigma_outer_xy_m2_s3,
+                   help="outer (wind) noise strength on velocity (m²/s³, horizontal)")
     p.add_argument("--summary", default=None, help="write the run summary (counters) as JSON here")
     p.add_argument("--quiet", action="store_true", help="do not print the endpoint table")
     p.add_argument("--run-config", default=None, metavar="FILE",
@@ -81,7 +85,8 @@ def build_config(args) -> ServerConfig:
             raise ValueError(f"cannot read --spawn {args.spawn}: {exc}") from None
     radio = RadioParams(t_del_s=args.t_del, r_c_m=args.r_c, loss_ratio=args.loss_ratio,
                         loss_distance_m=args.loss_distance, f_s_hz=1.0 / args.period)
-    vp = VehicleParams(f_s_hz=1.0 / args.period)
+    vp = VehicleParams(f_s_hz=1.0 / args.period, sigma_gps_xy_m2_s2=args.gps_noise,
+                       sigma_outer_xy_m2_s3=args.wind_noise)
     return ServerConfig(n=args.n, flavour=args.flavour, speed=args.speed, lockstep=args.lockstep,
                         lockstep_timeout_s=args.lockstep_timeout, period_s=args.period,
                         lockstep_wait_all=args.lockstep_wait_all,
