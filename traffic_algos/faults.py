@@ -81,7 +81,9 @@ class FleetFaults:
         silent = np.full(n, NEVER, dtype=np.int64)
         for a, t in self.lost_at_s:
             fail[a] = int(math.ceil(t * f_s_hz - 1e-9))
-            hold[a] = fail[a] + int(math.floor(self.offboard_loss_s * f_s_hz + 1e-9))
+            # the autopilot holds at the first check after COM_OF_LOSS_T without a setpoint
+            # (the last came a tick before the kill): 1.2 s after it, as the loop's log shows
+            hold[a] = fail[a] + int(math.floor(self.offboard_loss_s * f_s_hz + 1e-9)) + 1
             if not self.lost_visible:
                 silent[a] = fail[a]
         straight = np.zeros(n, dtype=np.bool_)

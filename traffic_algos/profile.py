@@ -192,6 +192,7 @@ def load_profile(spec: str | Path = "default") -> Profile:
                              f"{', '.join(BUILT_IN)}")
         data = _flatten(_read_toml(path, name), name)
         data.setdefault("name", path.stem)
+        data.setdefault("description", "")
     merged = {**base, **data}
     if "arena_m" in data and "mfp_m" not in data:
         merged.pop("mfp_m", None)            # the file chose the arena form of density

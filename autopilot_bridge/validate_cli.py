@@ -1,0 +1,174 @@
+"""``uavtraffic validate PARAMS``: pre-flight validation of a parameter set against a flight
+profile — the profile's cases on the fast path over K seeds (local processes or Dask), the
+nominal and companion-lost cases once more in the loop, a statistical verdict per case and
+a report directory.  Exit 0: every case PASS; 1: any FAIL or INCONCLUSIVE; 2: bad input.
+
+It lives here, not in traffic_algos, because the in-the-loop flights need the MAVLink side.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import shutil
+import sys
+import time
+from pathlib import Path
+
+from traffic_algos.cli import int_at_least
+from traffic_algos.experiment_cli import add_parallel_args
+
+LOOP_F_S_HZ = 5.0
+
+
+def _bar(total_cases: int, quiet: bool):
+    """A one-line progress bar over cases on a terminal (silent in a pipe)."""
+    tty = sys.stderr.isatty() and not quiet
+    state = {"case": 0, "key": None}
+
+    def show(key: str, done: int, total: int) -> None:
+        if key != state["key"]:
+            state["key"] = key
+            state["case"] += 1
+        if not tty:
+            return
+        frac = (state["case"] - 1 + (done / total if total else 1.0)) / total_cases
+        fill = int(30 * frac)
+        sys.stderr.write(f"\r  [{'#' * fill}{'.' * (30 - fill)}] case {min(state['case'], total_cases)}"
+                         f"/{total_cases} {key:<34.34} {done}/{total}   ")
+        sys.stderr.flush()
+
+    def end() -> None:
+        if tty:
+            sys.stderr.write("\n")
+
+    return show, end
+
+
+def _inputs(args: argparse.Namespace):
+    """Profile, parameter set and its source text (ValueError on bad input)."""
+    from traffic_algos.params import resolve_params
+    from traffic_algos.profile import load_profile
+
+    profile = load_profile(args.profile)
+    if args.seeds is not None:
+        from dataclasses import replace
+
+        profile = replace(profile, seeds=args.seeds, loop_seeds=min(profile.loop_seeds, args.seeds))
+    if profile.f_s_hz != LOOP_F_S_HZ:
+        raise ValueError(f"profile {profile.name!r}: radio.f_s_hz = {profile.f_s_hz:g}: the in-the-loop "
+                         f"flights run the companions at {LOOP_F_S_HZ:g} Hz; only {LOOP_F_S_HZ:g} is supported")
+    params = resolve_params(args.params, None if profile.algo == "any" else profile.algo)
+    return profile, params
+
+
+def cmd_validate(args: argparse.Namespace) -> int:
+    from autopilot_bridge.validate_loop import run_loop_cases
+    from traffic_algos import validate as va
+    from traffic_algos import validate_report as vr
+    from traffic_algos.evaluate import make_evaluator
+    from traffic_algos.provenance import provenance_base
+
+    profile, params = _inputs(args)
+    flown = va.effective_params(profile, params)
+    target = Path(args.report or f"validation/{time.strftime('%Y%m%d-%H%M%S')}-{profile.name}")
+    if args.junit and Path(args.junit).is_dir():
+        raise ValueError(f"--junit {args.junit!r} is a directory")
+    seeds = va.seeds_of(profile)
+    specs = va.case_specs(profile)
+    n_loop = sum(s.case in ("nominal", "companion_lost") for s in specs)
+    evaluator = make_evaluator(args.workers, args.cluster)       # unreachable cluster: ValueError
+    tmp = vr.new_report_dir(target)
+    bar, end_bar = _bar(len(specs) + n_loop, args.json)
+    t0 = time.perf_counter()
+    times: dict[str, float] = {}
+    try:
+        (tmp / "evidence").mkdir()
+        params_file = tmp / "params.json"
+        flown.save(params_file)
+        results = []
+        for spec in specs:
+            t = time.perf_counter()
+            results += va.run_fast_cases(profile, params, evaluator, seeds, progress=bar, specs=[spec])
+            times[spec.key] = time.perf_counter() - t
+        loop_t = time.perf_counter()
+        for r in results:
+            if r.spec.case in ("nominal", "companion_lost"):
+                t = time.perf_counter()
+                run_loop_cases(profile, flown, params_file, [r], seeds, tmp / "evidence", progress=bar)
+                times[r.spec.key] += time.perf_counter() - t
+                times[f"{r.spec.key} (loop)"] = time.perf_counter() - t
+        end_bar()
+        loop_s = time.perf_counter() - loop_t
+        meta = {"params_source": str(args.params), "seeds": seeds, "loop_seeds": seeds[:profile.loop_seeds],
+                "evaluator": (f"Dask {args.cluster}" if args.cluster else f"{evaluator.workers} local workers"),
+                "wall_s": time.perf_counter() - t0, "loop_wall_s": loop_s,
+                "case_wall_s": {k: round(v, 3) for k, v in times.items()},
+                "provenance": provenance_base()}
+        summ = vr.summary(results, profile.to_toml_dict(), flown.to_dict(), meta)
+        (tmp / "summary.json").write_text(json.dumps(_finite(summ), indent=2, allow_nan=False) + "\n")
+        vr.write_plots(results, tmp / "plots", {"min_separation_m": profile.min_separation_m,
+                                                "min_v_eff_m_s": profile.min_v_eff_m_s})
+        (tmp / "report.md").write_text(vr.report_md(summ, results))
+        junit = vr.junit_xml(results, f"validate.{profile.name}", times)
+        (tmp / "junit.xml").write_bytes(junit)
+        vr.commit_report_dir(tmp, target)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    finally:
+        evaluator.close()
+    if args.junit:
+        vr.write_text_atomic(Path(args.junit), junit)
+    _print(summ, results, target, args.json)
+    return 0 if summ["verdict"] == "PASS" else 1
+
+
+def _finite(x):
+    """JSON-safe: non-finite floats become null (summary.json stays standard JSON)."""
+    if isinstance(x, float):
+        return x if math.isfinite(x) else None
+    if isinstance(x, dict):
+        return {k: _finite(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_finite(v) for v in x]
+    return x
+
+
+def _print(summ: dict, results, target: Path, as_json: bool) -> None:
+    if as_json:
+        print(json.dumps({"verdict": summ["verdict"], "report": str(target),
+                          "cases": {r.spec.key: {"verdict": r.verdict, "seeds_needed": r.seeds_needed,
+                                                 "failures": r.failures} for r in results},
+                          "params_sha256": summ["params_sha256"], "wall_s": round(summ["wall_s"], 1)},
+                         allow_nan=False))
+        return
+    prof = summ["profile"]["profile"]["name"]
+    print(f"uavtraffic validate: {summ['params_source']} against profile {prof}: {summ['verdict']}")
+    for r in results:
+        note = "; ".join(r.failures) or ", ".join(f"{c.name} {c.verdict}" for c in r.criteria if c.verdict != "PASS")
+        if r.verdict == "INCONCLUSIVE":
+            note += f" (needs ≈ {r.seeds_needed} seeds)" if r.seeds_needed else " (not decidable)"
+        print(f"  {r.spec.label + (' [' + r.spec.scenario + ']' if r.spec.scenario else ''):<32} "
+              f"{r.verdict:<12} {note}")
+    print(f"  report: {target / 'report.md'} ({summ['wall_s']:.0f} s)")
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("validate", help="pre-flight validation of a parameter set against a flight profile",
+                       description="Judge a parameter set against a flight profile: nominal and "
+                       "adverse cases on the fast path over K seeds, the nominal case once more in "
+                       "the MAVLink loop, a confidence-bound verdict per case and a report. Exit 0: "
+                       "all PASS, 1: any FAIL or INCONCLUSIVE, 2: bad input.")
+    p.add_argument("params", metavar="PARAMS",
+                   help="parameter set: a JSON file, an `evolve --out` directory or a shipped name")
+    p.add_argument("--profile", default="default", metavar="default|strict|FILE",
+                   help="flight profile: a built-in name or a TOML file (default: default)")
+    p.add_argument("--seeds", type=int_at_least(1), default=None,
+                   help="fast-path flights per case (default: the profile's runs.seeds)")
+    add_parallel_args(p)
+    p.add_argument("--report", metavar="DIR", default=None,
+                   help="report directory (default validation/<time>-<profile>); replaced whole")
+    p.add_argument("--junit", metavar="FILE", default=None, help="also write JUnit XML here")
+    p.add_argument("--json", action="store_true", help="print one JSON summary, no progress bar")
+    p.set_defaults(func=cmd_validate)

@@ -1,0 +1,172 @@
+"""The in-the-loop part of pre-flight validation: flights with ``uavtraffic run``
+(lockstep, PX4 flavour, real UDP on loopback), their MCAP logs kept as evidence.
+
+* the nominal case once more over the first ``loop_seeds`` seeds; the MAVLink path must
+  agree with the fast path within the agreement tests' tolerances (tests/test_run_agreement.py,
+  docs/PATHS.md): the mean per-seed v_eff difference below 0.3 m/s, and the collision
+  totals passing a Poisson test with overdispersion 2, |a − b|/√(2(a + b)) < 3 — else the
+  case fails as "paths disagree";
+* the companion-lost case once (first seed): the companion of agent 0 is killed at the
+  profile's time (``run --fault``); the case fails unless the run reports it lost and the
+  log holds the PX4 offboard-loss failsafe of its vehicle.  In the loop the lost vehicle
+  is silent (its companion sent the UTM frames), so the run's collisions are reported,
+  not judged: the fast path judges the case.
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import socket
+import subprocess
+import sys
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from autopilot_bridge.companion import default_start_s
+from logs.reader import read_run
+from traffic_algos.params import AlgoParams
+from traffic_algos.profile import Profile
+from traffic_algos.validate import LOST_AGENT, CaseResult, nominal_parts
+
+V_EFF_TOL_M_S = 0.3       # tests/test_run_agreement.py
+PHI = 2.0
+Z_MAX = 3.0
+LOST_LOCKSTEP_TIMEOUT_S = 0.5   # a dead companion holds each lockstep tick this long (wall)
+
+
+def _free_block(n: int, start: int = 21000, stop: int = 60000, step: int = 100) -> int:
+    """A base port whose offboard binds and remotes (PX4 layout) are free on loopback."""
+    remote_off = -40 if n <= 40 else n
+    for base in range(start + (os.getpid() % 50) * step, stop, step):
+        ports = [base + i for i in range(n)] + [base + remote_off + i for i in range(n)]
+        socks = []
+        try:
+            for p in ports:
+                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                socks.append(s)
+                s.bind(("127.0.0.1", p))
+            return base
+        except OSError:
+            continue
+        finally:
+            for s in socks:
+                s.close()
+    raise RuntimeError("no free block of UDP ports on 127.0.0.1 for the in-the-loop flights")
+
+
+def run_command(profile: Profile, params: AlgoParams, params_file: Path, scenario: str, seed: int,
+                log: Path, base_port: int, lost_at_s: float | None = None) -> list[str]:
+    """The ``uavtraffic run`` command line of one in-the-loop flight (``params_file``
+    holds ``params``, the set flown)."""
+    sc, radio, veh = nominal_parts(profile, scenario)
+    start_s = default_start_s(sc, params.v0_m_s, profile.f_s_hz)
+    cmd = [sys.executable, "-m", "uavtraffic", "run", "--n", str(sc.n), "--algo",
+           params.algo, "--scenario", sc.name, "--dim", str(sc.dim),
+           "--mfp", f"{sc.mfp_m:.17g}", "--duration", f"{profile.flight_s:.17g}", "--seed", str(seed),
+           "--params", str(params_file), "--t-del", f"{radio.t_del_s:.17g}",
+           "--r-c", f"{radio.r_c_m:.17g}", "--loss-ratio", f"{radio.loss_ratio:.17g}",
+           "--loss-distance", f"{radio.loss_distance_m:.17g}",
+           "--gps-noise", f"{veh.sigma_gps_xy_m2_s2:.17g}", "--wind-noise", f"{veh.sigma_outer_xy_m2_s3:.17g}",
+           "--start-s", f"{start_s:.17g}", "--base-port", str(base_port), "--log", str(log), "--json"]
+    if lost_at_s is not None:
+        cmd += ["--fault", f"{LOST_AGENT}@{start_s + lost_at_s:.17g}",
+                "--lockstep-timeout", f"{LOST_LOCKSTEP_TIMEOUT_S:g}"]
+    return cmd
+
+
+def fly_in_loop(cmd: list[str], timeout_s: float) -> dict:
+    """Run one flight; its JSON summary, or {"error": one line}."""
+    try:
+        p = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        return {"error": f"in-the-loop flight did not finish within {timeout_s:.0f} s"}
+    lines = [ln for ln in p.stdout.strip().splitlines() if ln.startswith("{")]
+    if p.returncode != 0 or not lines:
+        tail = (p.stderr.strip().splitlines() or ["no output"])[-1]
+        return {"error": f"uavtraffic run exited with status {p.returncode}: {tail}"}
+    return json.loads(lines[-1])
+
+
+def agreement(fast_v: list[float], loop_v: list[float], fast_c: int, loop_c: int) -> dict:
+    """The agreement tests' criteria on paired per-seed v_eff and the collision totals."""
+    d = [b - a for a, b in zip(fast_v, loop_v)]
+    mean = float(np.mean(d))
+    z = 0.0 if fast_c + loop_c == 0 else (loop_c - fast_c) / math.sqrt(PHI * (fast_c + loop_c))
+    ok = abs(mean) < V_EFF_TOL_M_S and abs(z) < Z_MAX
+    return {"agree": ok, "v_eff_diff_mean_m_s": mean, "v_eff_diff_per_seed_m_s": d,
+            "v_eff_tol_m_s": V_EFF_TOL_M_S, "collisions_fast": fast_c, "collisions_loop": loop_c,
+            "collision_z": z, "z_max": Z_MAX}
+
+
+def lost_evidence(log: Path, agent: int, fault_at_s: float) -> dict:
+    """What the log shows of the lost companion: its failsafe event and how far its
+    vehicle moved after it."""
+    run = read_run(log)
+    fs = [e for e in run.events if e.get("kind") == "failsafe" and e.get("vehicle") == agent]
+    out = {"failsafe_events": [{"t_s": e["t_s"], "text": e.get("text", "")} for e in fs],
+           "fault_at_s": fault_at_s}
+    if fs:
+        t_fs = float(fs[0]["t_s"])
+        after = run.times_s >= t_fs + 5.0         # once braked
+        if after.any():
+            p = run.pos_ned_m[after, agent, :2]
+            out["held_drift_m"] = float(np.max(np.linalg.norm(p - p[0], axis=1)))
+        out["failsafe_delay_s"] = t_fs - fault_at_s
+    return out
+
+
+def run_loop_cases(profile: Profile, params: AlgoParams, params_file: Path, results: list[CaseResult], seeds: list[int],
+                   evidence_dir: Path, progress: Callable[[str, int, int], None] | None = None) -> None:
+    """Fly the in-the-loop flights and attach their evidence (and failures) to the
+    nominal and companion-lost cases of ``results``."""
+    loop_seeds = seeds[:profile.loop_seeds]
+    timeout = 120.0 + 3.0 * profile.flight_s
+    for res in results:
+        spec = res.spec
+        if spec.case not in ("nominal", "companion_lost"):
+            continue
+        lost = spec.case == "companion_lost"
+        flights = loop_seeds[:1] if lost else loop_seeds
+        runs = []
+        for j, seed in enumerate(flights):
+            if progress:
+                progress(f"{spec.key} (loop)", j, len(flights))
+            log = evidence_dir / f"{spec.key.replace('[', '-').rstrip(']')}-seed{seed}.mcap"
+            base = _free_block(profile.n)
+            cmd = run_command(profile, params, params_file, spec.scenario, seed, log, base,
+                              profile.companion_lost_at_s if lost else None)
+            out = fly_in_loop(cmd, timeout)
+            out["seed"], out["log_file"] = seed, log.name
+            runs.append(out)
+        if progress:
+            progress(f"{spec.key} (loop)", len(flights), len(flights))
+        errors = [r["error"] for r in runs if "error" in r]
+        loop = {"flights": [_brief(r) for r in runs]}
+        if errors:
+            res.failures.append(f"in-the-loop flight failed: {errors[0]}")
+        elif lost:
+            r = runs[0]
+            ev = lost_evidence(evidence_dir / r["log_file"], LOST_AGENT, r["t0_s"] + profile.companion_lost_at_s)
+            loop["lost"] = ev
+            if LOST_AGENT not in r["losses"]["companions"] or not ev["failsafe_events"]:
+                res.failures.append("companion not lost in the loop (no loss or no PX4 failsafe in the log)")
+        else:
+            fast = {f.seed: f for f in res.flights}
+            agr = agreement([fast[r["seed"]].v_eff_m_s for r in runs], [r["v_eff"] for r in runs],
+                            sum(fast[r["seed"]].collisions for r in runs), sum(r["collisions"] for r in runs))
+            loop["agreement"] = agr
+            if not agr["agree"]:
+                res.failures.append(f"paths disagree: v_eff loop − fast {agr['v_eff_diff_mean_m_s']:+.3f} m/s "
+                                    f"(tolerance {V_EFF_TOL_M_S}), collisions {agr['collisions_fast']} fast / "
+                                    f"{agr['collisions_loop']} loop (z = {agr['collision_z']:+.2f})")
+        res.loop = loop
+        res.rejudge()
+
+
+def _brief(r: dict) -> dict:
+    keys = ("seed", "log_file", "error", "v_eff", "collisions", "min_separation", "wall_s", "sim_s",
+            "t0_s", "losses", "clock")
+    return {k: r[k] for k in keys if k in r}

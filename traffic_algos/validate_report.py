@@ -1,0 +1,256 @@
+"""The outputs of pre-flight validation: report.md, plots, summary.json and JUnit XML.
+
+The report directory is built in a temporary sibling and renamed into place at the end,
+so a directory that is already there is replaced whole or not at all.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+import shutil
+import tempfile
+import warnings
+import xml.etree.ElementTree as ET
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from traffic_algos.validate import SEP_BINS_M, SERIES_DT_S, CaseResult
+from traffic_algos.verdict import FAIL, INCONCLUSIVE, PASS
+
+def params_hash(params_dict: dict) -> str:
+    """sha256 of the parameter set's canonical JSON (sorted keys, full precision)."""
+    return hashlib.sha256(json.dumps(params_dict, sort_keys=True).encode()).hexdigest()
+
+
+def overall(results: list[CaseResult]) -> str:
+    verdicts = {r.verdict for r in results}
+    return FAIL if FAIL in verdicts else INCONCLUSIVE if INCONCLUSIVE in verdicts else PASS
+
+
+def relative_margin(c) -> float:
+    """Margin in units of the threshold (positive: on the safe side), clipped to ±1."""
+    if not math.isfinite(c.margin):
+        return -1.0
+    scale = abs(c.threshold) if c.threshold else 1.0
+    return float(np.clip(c.margin / scale, -1.0, 1.0))
+
+
+def case_dict(r: CaseResult) -> dict[str, Any]:
+    return {"key": r.spec.key, "case": r.spec.case, "label": r.spec.label,
+            "scenario": r.spec.scenario or None, "verdict": r.verdict,
+            "seeds_needed": r.seeds_needed, "failures": r.failures,
+            "criteria": [c.to_dict() for c in r.criteria],
+            "flights": [{"seed": f.seed, "collisions": f.collisions,
+                         "min_separation_m": f.min_separation_m if math.isfinite(f.min_separation_m) else None,
+                         "v_eff_m_s": f.v_eff_m_s, "jammed": f.jammed, "vehicle_hours": f.vehicle_hours}
+                        for f in r.flights],
+            "loop": r.loop}
+
+
+def summary(results: list[CaseResult], profile_dict: dict, params_dict: dict, meta: dict) -> dict:
+    return {"verdict": overall(results), "profile": profile_dict, "params": params_dict,
+            "params_sha256": params_hash(params_dict), **meta,
+            "cases": [case_dict(r) for r in results]}
+
+
+def _fmt(x: float, spec: str = ".3g") -> str:
+    return "n/a" if x is None or not math.isfinite(x) else format(x, spec)
+
+
+def _cell(c) -> str:
+    rel = {"collision rate": "≤", "jammed share": "≤"}.get(c.name, "≥")
+    return f"{_fmt(c.observed)} (bound {_fmt(c.bound)} {rel} {c.threshold:g}) {c.verdict}"
+
+
+def _toml(profile_dict: dict) -> str:
+    lines = []
+    for sec, body in profile_dict.items():
+        lines.append(f"[{sec}]")
+        for k, v in body.items():
+            lines.append(f"{k} = {json.dumps(v, ensure_ascii=False)}")
+        lines.append("")
+    return "\n".join(lines).rstrip() + "\n"
+
+
+def report_md(s: dict, results: list[CaseResult]) -> str:
+    prof = s["profile"]
+    out = [f"# Pre-flight validation: {s['verdict']}", "",
+           f"Parameter set `{s['params_source']}` ({s['params']['algo']}, sha256 "
+           f"`{s['params_sha256'][:16]}…`) against profile **{prof['profile']['name']}**"
+           f" — {prof['profile'].get('description', '')}", "",
+           f"{len(s['seeds'])} fast-path flights per case (seeds {s['seeds'][0]}–{s['seeds'][-1]}), "
+           f"one-sided bounds at {100 * prof['acceptance']['confidence']:g} % confidence; "
+           f"the nominal case once more in the loop (`uavtraffic run`, lockstep) over seeds "
+           f"{', '.join(map(str, s['loop_seeds']))}.", "",
+           "| case | verdict | collisions /flight-h | min separation m | v_eff m/s | jammed share | worst margin | notes |",
+           "|---|---|---|---|---|---|---|---|"]
+    for r in results:
+        worst = min(r.criteria, key=relative_margin)
+        notes = list(r.failures)
+        if r.verdict == INCONCLUSIVE:
+            notes.append(f"needs ≈ {r.seeds_needed} seeds" if r.seeds_needed else "cannot be decided by more seeds")
+        out.append(f"| {r.spec.label}{' [' + r.spec.scenario + ']' if r.spec.scenario else ''} | **{r.verdict}** | "
+                   + " | ".join(_cell(c) for c in r.criteria)
+                   + f" | {worst.name} {100 * relative_margin(worst):+.0f} % | {'; '.join(notes)} |")
+    out += ["", "Margins: the bound's distance from the threshold in units of the threshold "
+            "(positive = safe side). ![margins](plots/margins.png)", "", "## Cases", ""]
+    for r in results:
+        out.append(f"### {r.spec.label}{' [' + r.spec.scenario + ']' if r.spec.scenario else ''}: {r.verdict}")
+        out.append("")
+        for c in r.criteria:
+            need = f" — needs ≈ {c.seeds_needed} seeds" if c.verdict == INCONCLUSIVE and c.seeds_needed else ""
+            out.append(f"- {c.name}: {c.verdict}; {c.detail}; bound {_fmt(c.bound)} {c.unit} vs "
+                       f"{c.threshold:g}{need}")
+        for f in r.failures:
+            out.append(f"- **{f}**")
+        if r.loop:
+            out += _loop_lines(r.loop)
+        out += ["", f"![{r.spec.key}](plots/{_plot_name(r)})", ""]
+    out += ["## Profile", "", "```toml", _toml(prof).rstrip(), "```", "", "## Provenance", "",
+            f"- parameter set: `{s['params_source']}`, sha256 `{s['params_sha256']}`",
+            f"- commit: `{s['provenance'].get('commit')}`",
+            f"- seeds: {s['seeds'][0]}–{s['seeds'][-1]} (fast path), {s['loop_seeds']} (loop)",
+            f"- evaluator: {s['evaluator']}; wall {s['wall_s']:.1f} s",
+            f"- created {s['provenance']['created_utc']} on {s['provenance']['machine']['platform']}",
+            "", "```json", json.dumps(s["params"], indent=2), "```", ""]
+    return "\n".join(out)
+
+
+def _loop_lines(loop: dict) -> list[str]:
+    out = []
+    for f in loop["flights"]:
+        if "error" in f:
+            out.append(f"- in the loop, seed {f['seed']}: {f['error']}")
+        else:
+            out.append(f"- in the loop, seed {f['seed']}: v_eff {f['v_eff']:.3f} m/s, {f['collisions']} "
+                       f"collisions, lost companions {f['losses']['companions'] or 'none'}, "
+                       f"log `evidence/{f['log_file']}`")
+    if "agreement" in loop:
+        a = loop["agreement"]
+        out.append(f"- agreement with the fast path: {'yes' if a['agree'] else 'NO'} — v_eff loop − fast "
+                   f"{a['v_eff_diff_mean_m_s']:+.3f} m/s (|·| < {a['v_eff_tol_m_s']}), collisions "
+                   f"{a['collisions_fast']} fast / {a['collisions_loop']} loop (z = {a['collision_z']:+.2f}, "
+                   f"|z| < {a['z_max']:g})")
+    if "lost" in loop:
+        ev = loop["lost"]
+        fs = ev["failsafe_events"]
+        out.append(f"- companion killed at t = {ev['fault_at_s']:.1f} s; PX4 failsafe in the log: "
+                   + (f"“{fs[0]['text']}” at t = {fs[0]['t_s']:.1f} s, vehicle then held within "
+                      f"{ev.get('held_drift_m', float('nan')):.1f} m" if fs else "none"))
+    return out
+
+
+def _plot_name(r: CaseResult) -> str:
+    return f"{r.spec.key.replace('[', '-').rstrip(']')}.png"
+
+
+def write_plots(results: list[CaseResult], plots: Path, thresholds: dict) -> None:
+    """Per case: the nearest-neighbour distance distribution and v_eff over time; and
+    the margins of every case at a glance."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    plots.mkdir(parents=True, exist_ok=True)
+    colours = {PASS: "tab:green", FAIL: "tab:red", INCONCLUSIVE: "tab:orange"}
+    for r in results:
+        fig, (a, b) = plt.subplots(1, 2, figsize=(10, 3.6))
+        hist = np.sum([f.sep_hist for f in r.flights], axis=0)
+        w = SEP_BINS_M[1] - SEP_BINS_M[0]
+        a.bar(SEP_BINS_M, hist / max(1, hist.sum()) / w, width=w, align="edge", color="tab:blue", alpha=0.7)
+        mins = [min(f.min_separation_m, 12.0) for f in r.flights]
+        a.plot(mins, np.zeros(len(mins)), "|", color="k", ms=14, label="per-flight minimum")
+        a.axvline(thresholds["min_separation_m"], color="tab:red", ls="--", label="threshold")
+        a.axvline(3.0, color="grey", ls=":", label="r_coll")
+        a.set(xlabel="distance to nearest vehicle (m)", ylabel="density (1/m)",
+              title="separation", xlim=(0, SEP_BINS_M[-1]))
+        a.legend(fontsize=7)
+        series = np.array([f.v_eff_series for f in r.flights])
+        t = (np.arange(series.shape[1]) + 0.5) * SERIES_DT_S
+        with warnings.catch_warnings():          # columns before the window are all NaN
+            warnings.simplefilter("ignore", RuntimeWarning)
+            m, sd = np.nanmean(series, axis=0), np.nanstd(series, axis=0)
+        b.plot(t, m, color="tab:blue", label="mean over flights")
+        b.fill_between(t, m - sd, m + sd, color="tab:blue", alpha=0.25, label="± sd")
+        b.axhline(thresholds["min_v_eff_m_s"], color="tab:red", ls="--", label="threshold")
+        b.set(xlabel="flight time (s)", ylabel="v_eff (m/s)", title="effective velocity")
+        b.legend(fontsize=7)
+        fig.suptitle(f"{r.spec.label}{' [' + r.spec.scenario + ']' if r.spec.scenario else ''}: {r.verdict}",
+                     color=colours[r.verdict])
+        fig.tight_layout()
+        fig.savefig(plots / _plot_name(r), dpi=90)
+        plt.close(fig)
+    names = [c.name for c in results[0].criteria]
+    fig, ax = plt.subplots(figsize=(9, 0.45 * len(results) + 1.5))
+    h = 0.8 / len(names)
+    for j, name in enumerate(names):
+        for i, r in enumerate(results):
+            c = r.criteria[j]
+            ax.barh(i + (j - (len(names) - 1) / 2) * h, relative_margin(c), height=h,
+                    color=colours[c.verdict], edgecolor="k", lw=0.3)
+    ax.set_yticks(range(len(results)), [f"{r.spec.key} ({r.verdict})" for r in results], fontsize=8)
+    ax.axvline(0, color="k", lw=1)
+    ax.set(xlim=(-1, 1), xlabel="margin / threshold (bars per case: " + ", ".join(names) + ")",
+           title="margins at a glance")
+    ax.invert_yaxis()
+    fig.tight_layout()
+    fig.savefig(plots / "margins.png", dpi=90)
+    plt.close(fig)
+
+
+def junit_xml(results: list[CaseResult], suite: str, times_s: dict[str, float]) -> bytes:
+    """One testcase per case; FAIL and INCONCLUSIVE are failures (with their type)."""
+    bad = sum(r.verdict != PASS for r in results)
+    root = ET.Element("testsuites", name="uavtraffic validate", tests=str(len(results)),
+                      failures=str(bad), errors="0")
+    ts = ET.SubElement(root, "testsuite", name=suite, tests=str(len(results)), failures=str(bad),
+                       errors="0", skipped="0", time=f"{sum(times_s.values()):.3f}")
+    for r in results:
+        tc = ET.SubElement(ts, "testcase", classname=suite, name=r.spec.key,
+                           time=f"{times_s.get(r.spec.key, 0.0):.3f}")
+        lines = [f"{c.name}: {c.verdict}; {c.detail}; bound {_fmt(c.bound)} vs {c.threshold:g} {c.unit}"
+                 for c in r.criteria] + r.failures
+        if r.verdict != PASS:
+            why = r.failures or [f"{c.name}: {c.verdict}" for c in r.criteria if c.verdict != PASS]
+            msg = "; ".join(why)
+            if r.verdict == INCONCLUSIVE:
+                msg += f" (needs ≈ {r.seeds_needed} seeds)" if r.seeds_needed else " (not decidable)"
+            ET.SubElement(tc, "failure", type=r.verdict, message=msg).text = "\n".join(lines)
+        ET.SubElement(tc, "system-out").text = "\n".join(lines)
+    return ET.tostring(root, encoding="utf-8", xml_declaration=True)
+
+
+def new_report_dir(target: Path) -> Path:
+    """A temporary directory beside ``target`` to build the report in."""
+    target = Path(target)
+    if target.exists() and not target.is_dir():
+        raise ValueError(f"--report {str(target)!r} exists and is not a directory")
+    target.parent.mkdir(parents=True, exist_ok=True)
+    return Path(tempfile.mkdtemp(dir=target.parent, prefix=f".{target.name}.tmp-"))
+
+
+def commit_report_dir(tmp: Path, target: Path) -> None:
+    """Put the finished report in place: the old directory (if any) is moved aside
+    first and removed only after the rename."""
+    target = Path(target)
+    old = None
+    if target.exists():
+        old = Path(tempfile.mkdtemp(dir=target.parent, prefix=f".{target.name}.old-"))
+        os.rmdir(old)
+        os.replace(target, old)
+    os.replace(tmp, target)
+    if old is not None:
+        shutil.rmtree(old, ignore_errors=True)
+
+
+def write_text_atomic(path: Path, data: bytes | str) -> None:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    with os.fdopen(fd, "wb") as fh:
+        fh.write(data.encode() if isinstance(data, str) else data)
+    os.replace(tmp, path)
