@@ -1,0 +1,218 @@
+"""Pre-flight validation: profiles, statistics, verdicts of real fast-path flights, and
+`uavtraffic validate` end to end (in-the-loop flights over loopback UDP, report, JUnit).
+
+Fleets are small and flights short; the full default profile is bench/validate.py's job.
+"""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import xml.etree.ElementTree as ET
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from logs.reader import read_run
+from traffic_algos import verdict as vd
+from traffic_algos.evaluate import LocalEvaluator
+from traffic_algos.params import default_params
+from traffic_algos.profile import field_table, load_profile
+from traffic_algos.validate import CASES, case_specs, run_fast_cases, seeds_of
+from traffic_algos.validate_report import case_dict
+
+PY = [sys.executable, "-m", "uavtraffic"]
+CV = str(Path(__file__).parent.parent / "traffic_algos" / "paramsets" / "cv_default.json")
+
+
+def _nominal(profile):
+    return [s for s in case_specs(profile) if s.case == "nominal"]
+
+
+# ------------------------------------------------------------------ statistics
+def test_poisson_and_clopper_pearson_bounds():
+    assert vd.poisson_bounds(0, 0.95) == pytest.approx((0.0, 2.9957), abs=1e-4)   # "rule of three"
+    lo, up = vd.poisson_bounds(10, 0.95)
+    assert lo == pytest.approx(5.4254, abs=1e-3) and up == pytest.approx(16.962, abs=1e-3)
+    assert vd._cp(0, 100, 0.95)[1] == pytest.approx(1 - 0.05 ** (1 / 100))
+
+
+def test_collision_verdicts_and_seeds_needed():
+    # 0 events in 1 h: upper bound 3.0/h
+    assert vd.collision_rate(0, 1.0, 4, 5.0, 0.95).verdict == vd.PASS
+    assert vd.collision_rate(100, 1.0, 4, 5.0, 0.95).verdict == vd.FAIL
+    c = vd.collision_rate(3, 1.0, 4, 5.0, 0.95)            # rate 3/h, bound 7.75/h
+    assert c.verdict == vd.INCONCLUSIVE and c.seeds_needed > 4
+    k = c.seeds_needed                                      # at the same rate that many decide
+    assert vd.collision_rate(round(3 * k / 4), k / 4, k, 5.0, 0.95).verdict == vd.PASS
+
+
+def test_mean_verdicts_need_a_spread():
+    x = np.array([1.5, 1.6, 1.55, 1.45])
+    assert vd.mean_at_least(x, 1.0, 0.95, "v_eff", "m/s").verdict == vd.PASS
+    assert vd.mean_at_least(x, 2.0, 0.95, "v_eff", "m/s").verdict == vd.FAIL
+    one = vd.mean_at_least(x[:1], 1.0, 0.95, "v_eff", "m/s")
+    assert one.verdict == vd.INCONCLUSIVE and one.seeds_needed == 2
+
+
+# ------------------------------------------------------------------ profiles
+def test_built_in_profiles_load_and_cover_every_case():
+    for name in ("default", "strict"):
+        p = load_profile(name)
+        assert p.name == name and 0.5 < p.confidence < 1
+        assert {s.case for s in case_specs(p)} == {c for c, _ in CASES}
+    assert len(case_specs(load_profile("strict"))) == 2 * len(CASES)       # two scenarios
+    assert any(k == "acceptance.max_collisions_per_flight_hour" for k, _, _ in field_table())
+
+
+def test_user_profile_takes_defaults_and_arena_form(tmp_path):
+    f = tmp_path / "p.toml"
+    f.write_text("[fleet]\nn = 16\narena_m = 120.0\n")
+    p = load_profile(f)
+    assert p.n == 16 and p.mfp_m is None and p.mfp_for() == pytest.approx(30.0)
+    assert p.seeds == load_profile("default").seeds
+
+
+@pytest.mark.parametrize("body, named", [
+    ("[acceptance]\nmax_colisions_per_flight_hour = 1.0\n", "acceptance.max_colisions_per_flight_hour"),
+    ("[fleet]\nn = 'twenty'\n", "fleet.n"),
+    ("[acceptance]\nconfidence = 1.5\n", "acceptance.confidence"),
+    ("[acceptance]\nmin_separation_m = -1\n", "acceptance.min_separation_m"),
+    ("[acceptence]\nconfidence = 0.9\n", "acceptence"),
+    ("[radio]\nt_del_s = 0.3\n", "radio.t_del_s"),
+])
+def test_bad_profile_is_refused_naming_the_field(tmp_path, body, named):
+    f = tmp_path / "bad.toml"
+    f.write_text(body)
+    with pytest.raises(ValueError, match=named.replace(".", r"\.")):
+        load_profile(f)
+
+
+# ------------------------------------------------------------------ verdicts of real flights
+def test_bad_set_without_repulsion_fails_on_collisions():
+    prof = replace(load_profile("default"), seeds=6)
+    bad = replace(default_params("cv"), v_rep_m_s=0.0)
+    (res,) = run_fast_cases(prof, bad, LocalEvaluator(1), seeds_of(prof), specs=_nominal(prof))
+    coll = res.criteria[0]
+    assert res.verdict == vd.FAIL and coll.name == "collision rate" and coll.verdict == vd.FAIL
+    assert coll.bound > prof.max_collisions_per_flight_hour
+
+
+def test_good_set_passes_the_default_profile_on_the_fast_path():
+    """Every case of the default profile, its seeds and thresholds (the in-the-loop part
+    is the CLI test's and bench/validate.py's)."""
+    prof = load_profile("default")
+    results = run_fast_cases(prof, default_params("cv"), LocalEvaluator(1), seeds_of(prof))
+    assert len(results) == len(CASES)
+    bad = {r.spec.key: [(c.name, c.verdict) for c in r.criteria if c.verdict != vd.PASS]
+           for r in results if r.verdict != vd.PASS}
+    assert not bad
+
+
+def test_two_seeds_of_a_borderline_set_are_inconclusive():
+    prof = load_profile("default")
+    weak = replace(default_params("cv"), v_rep_m_s=5.0)      # ~4 collisions per flight-hour
+    (res,) = run_fast_cases(prof, weak, LocalEvaluator(1), seeds_of(prof, 2), specs=_nominal(prof))
+    assert res.verdict == vd.INCONCLUSIVE
+    assert res.seeds_needed is not None and res.seeds_needed > 2
+
+
+def test_verdict_identical_with_one_and_two_workers():
+    prof = replace(load_profile("default"), n=10, flight_s=60.0, seeds=4, companion_lost_at_s=40.0)
+    specs = [s for s in case_specs(prof) if s.case in ("nominal", "delay_x2", "non_cooperative")]
+    out = []
+    for w in (1, 2):
+        ev = LocalEvaluator(w)
+        try:
+            res = run_fast_cases(prof, default_params("fifo"), ev, seeds_of(prof), specs=specs)
+        finally:
+            ev.close()
+        out.append([case_dict(r) for r in res])
+    assert out[0] == out[1]
+
+
+# ------------------------------------------------------------------ the command
+TINY = """
+[profile]
+name = "tiny"
+[fleet]
+n = 6
+mfp_m = 30.0
+flight_s = 50.0
+[runs]
+seeds = 3
+loop_seeds = 1
+companion_lost_at_s = 36.0
+"""
+
+
+def _validate(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
+    return subprocess.run(PY + ["validate", *args], capture_output=True, text=True, timeout=timeout)
+
+
+def test_validate_end_to_end_with_a_companion_really_lost(tmp_path):
+    prof = tmp_path / "tiny.toml"
+    prof.write_text(TINY)
+    report = tmp_path / "report"
+    report.mkdir()
+    (report / "old.txt").write_text("an earlier report")
+    junit = tmp_path / "ci" / "validate.xml"
+    p = _validate(CV, "--profile", str(prof), "--report", str(report), "--junit", str(junit),
+                  "--workers", "1", "--json")
+    assert p.returncode in (0, 1), p.stderr
+    out = json.loads(p.stdout.strip().splitlines()[-1])
+    summ = json.loads((report / "summary.json").read_text())
+    assert (out["verdict"] == "PASS") == (p.returncode == 0) and out["verdict"] == summ["verdict"]
+    # replaced whole: the old content is gone, no temporary directory is left behind
+    assert not (report / "old.txt").exists()
+    assert [d.name for d in tmp_path.iterdir() if d.name.startswith(".")] == []
+    assert (report / "report.md").read_text().startswith("# Pre-flight validation")
+    assert (report / "plots" / "margins.png").stat().st_size > 1000
+    assert len(list((report / "plots").glob("*.png"))) == len(CASES) + 1
+    # JUnit: one testcase per case, failures = the cases that did not pass
+    root = ET.parse(junit).getroot()
+    cases = root.findall(".//testcase")
+    assert len(cases) == len(CASES) == int(root.find("testsuite").get("tests"))
+    not_passed = [c["key"] for c in summ["cases"] if c["verdict"] != "PASS"]
+    assert sorted(tc.get("name") for tc in cases if tc.find("failure") is not None) == sorted(not_passed)
+    # the nominal case flew in the loop and was compared with the fast path
+    nominal = next(c for c in summ["cases"] if c["case"] == "nominal")
+    assert "agreement" in nominal["loop"] and nominal["loop"]["flights"][0]["seed"] == summ["seeds"][0]
+    # the companion-lost case really lost a companion in the loop: the log shows the failsafe
+    lost = next(c for c in summ["cases"] if c["case"] == "companion_lost")
+    flight = lost["loop"]["flights"][0]
+    assert flight["losses"]["companions"] == [0]
+    run = read_run(report / "evidence" / flight["log_file"])
+    fs = [e for e in run.events if e["kind"] == "failsafe" and e["vehicle"] == 0]
+    fault_at = flight["t0_s"] + 36.0
+    assert fs and fault_at <= fs[0]["t_s"] <= fault_at + 3.0
+    held = run.times_s > fs[0]["t_s"] + 5.0
+    assert np.linalg.norm(run.vel_ned_m_s[held, 0, :2], axis=1).mean() < 1.0     # PX4 Hold
+    assert not any("companion not lost" in f for f in lost["failures"])
+
+
+@pytest.mark.parametrize("args, says", [
+    (["no-such-set.json"], "cannot read parameter file"),
+    ([CV, "--profile", "nonesuch"], "no profile file or built-in profile"),
+    ([CV, "--seeds", "0"], "must be at least 1"),
+    ([CV, "--cluster", "tcp://127.0.0.1:9"], "cannot reach the Dask scheduler"),
+])
+def test_bad_input_is_one_line_and_exit_2(tmp_path, args, says):
+    report = tmp_path / "r"
+    report.mkdir()
+    (report / "keep.txt").write_text("x")
+    p = _validate(*args, "--report", str(report), timeout=120)
+    assert p.returncode == 2, p.stderr
+    assert len(p.stderr.strip().splitlines()) == 1 and says in p.stderr and "Traceback" not in p.stderr
+    assert (report / "keep.txt").read_text() == "x" and sorted(x.name for x in tmp_path.iterdir()) == ["r"]
+
+
+def test_typo_in_profile_file_is_refused_by_the_command(tmp_path):
+    f = tmp_path / "typo.toml"
+    f.write_text("[acceptance]\nmin_sepration_m = 2.0\n")
+    p = _validate(CV, "--profile", str(f), "--report", str(tmp_path / "r"))
+    assert p.returncode == 2
+    assert "acceptance.min_sepration_m" in p.stderr and "did you mean acceptance.min_separation_m" in p.stderr
+    assert not (tmp_path / "r").exists()
