@@ -190,6 +190,6 @@ def add_world_args(p: argparse.ArgumentParser) -> None:
 
 def world_flags(args: argparse.Namespace) -> list[str]:
     """The SITL flags of :func:`add_world_args`."""
-    return ["--r-c", f"{args.r_c:.17g}", "--loss-ratio", f"{args.loss_ratio:.17g}",
-            "--loss-distance", f"{args.loss_distance:.17g}", "--gps-noise", f"{args.gps_noise:.17g}",
-            "--wind-noise", f"{args.wind_noise:.17g}"]
+    return ["--r-c", f"{args.r_c!r}", "--loss-ratio", f"{args.loss_ratio!r}",
+            "--loss-distance", f"{args.loss_distance!r}", "--gps-noise", f"{args.gps_noise!r}",
+            "--wind-noise", f"{args.wind_noise!r}"]

@@ -65,14 +65,14 @@ def run_command(profile: Profile, params: AlgoParams, params_file: Path, scenari
     start_s = default_start_s(sc, params.v0_m_s, profile.f_s_hz)
     cmd = [sys.executable, "-m", "uavtraffic", "run", "--n", str(sc.n), "--algo",
            params.algo, "--scenario", sc.name, "--dim", str(sc.dim),
-           "--mfp", f"{sc.mfp_m:.17g}", "--duration", f"{profile.flight_s:.17g}", "--seed", str(seed),
-           "--params", str(params_file), "--t-del", f"{radio.t_del_s:.17g}",
-           "--r-c", f"{radio.r_c_m:.17g}", "--loss-ratio", f"{radio.loss_ratio:.17g}",
-           "--loss-distance", f"{radio.loss_distance_m:.17g}",
-           "--gps-noise", f"{veh.sigma_gps_xy_m2_s2:.17g}", "--wind-noise", f"{veh.sigma_outer_xy_m2_s3:.17g}",
-           "--start-s", f"{start_s:.17g}", "--base-port", str(base_port), "--log", str(log), "--json"]
+           "--mfp", f"{sc.mfp_m!r}", "--duration", f"{profile.flight_s!r}", "--seed", str(seed),
+           "--params", str(params_file), "--t-del", f"{radio.t_del_s!r}",
+           "--r-c", f"{radio.r_c_m!r}", "--loss-ratio", f"{radio.loss_ratio!r}",
+           "--loss-distance", f"{radio.loss_distance_m!r}",
+           "--gps-noise", f"{veh.sigma_gps_xy_m2_s2!r}", "--wind-noise", f"{veh.sigma_outer_xy_m2_s3!r}",
+           "--start-s", f"{start_s!r}", "--base-port", str(base_port), "--log", str(log), "--json"]
     if lost_at_s is not None:
-        cmd += ["--fault", f"{LOST_AGENT}@{start_s + lost_at_s:.17g}",
+        cmd += ["--fault", f"{LOST_AGENT}@{start_s + lost_at_s!r}",
                 "--lockstep-timeout", f"{LOST_LOCKSTEP_TIMEOUT_S:g}"]
     return cmd
 

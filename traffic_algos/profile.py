@@ -70,7 +70,10 @@ class Profile:
     def __post_init__(self) -> None:
         for f in fields(self):
             if "section" in f.metadata:
-                self._check(f, getattr(self, f.name))
+                value = getattr(self, f.name)
+                self._check(f, value)
+                if value is not None and f.metadata["kind"] in (int, float):
+                    object.__setattr__(self, f.name, f.metadata["kind"](value))
         if self.algo not in ("cv", "fifo", "any"):
             raise ValueError(f"fleet.algo must be cv, fifo or any, got {self.algo!r}")
         bad = [s for s in self.scenarios if s not in SCENARIOS]

@@ -187,15 +187,20 @@ def write_plots(results: list[CaseResult], plots: Path, thresholds: dict) -> Non
     names = [c.name for c in results[0].criteria]
     fig, ax = plt.subplots(figsize=(9, 0.45 * len(results) + 1.5))
     h = 0.8 / len(names)
+    hatches = ("", "//", "..", "xx")
     for j, name in enumerate(names):
         for i, r in enumerate(results):
             c = r.criteria[j]
             ax.barh(i + (j - (len(names) - 1) / 2) * h, relative_margin(c), height=h,
-                    color=colours[c.verdict], edgecolor="k", lw=0.3)
+                    color=colours[c.verdict], edgecolor="k", lw=0.3, hatch=hatches[j % 4],
+                    label=name if i == 0 else None)
     ax.set_yticks(range(len(results)), [f"{r.spec.key} ({r.verdict})" for r in results], fontsize=8)
     ax.axvline(0, color="k", lw=1)
-    ax.set(xlim=(-1, 1), xlabel="margin / threshold (bars per case: " + ", ".join(names) + ")",
-           title="margins at a glance")
+    ax.set(xlim=(-1, 1), xlabel="(bound − threshold) / threshold, safe side positive, clipped to ±1",
+           title="margins at a glance (green PASS, red FAIL, orange INCONCLUSIVE)")
+    leg = ax.legend(fontsize=7, loc="lower left")
+    for patch in leg.get_patches():
+        patch.set_facecolor("white")
     ax.invert_yaxis()
     fig.tight_layout()
     fig.savefig(plots / "margins.png", dpi=90)

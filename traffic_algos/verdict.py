@@ -89,8 +89,8 @@ def collision_rate(events: int, exposure_h: float, seeds: int, threshold: float,
                              / (per_seed * k) > threshold)
         else:
             needed = None
-    return Criterion("collision rate", verdict, rate, bound, threshold,
-                     (threshold - bound) / threshold, "1/h", detail, needed)
+    return Criterion("collision rate", verdict, rate, bound, threshold, threshold - bound, "1/h",
+                     detail, needed)
 
 
 def mean_at_least(values: np.ndarray, threshold: float, conf: float, name: str, unit: str) -> Criterion:
