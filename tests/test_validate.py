@@ -216,3 +216,11 @@ def test_typo_in_profile_file_is_refused_by_the_command(tmp_path):
     assert p.returncode == 2
     assert "acceptance.min_sepration_m" in p.stderr and "did you mean acceptance.min_separation_m" in p.stderr
     assert not (tmp_path / "r").exists()
+
+
+def test_threshold_out_of_range_is_refused_by_the_command(tmp_path):
+    f = tmp_path / "range.toml"
+    f.write_text("[acceptance]\nmax_jammed_share = 1.5\n")
+    p = _validate(CV, "--profile", str(f), "--report", str(tmp_path / "r"))
+    assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1
+    assert "acceptance.max_jammed_share = 1.5 is out of range [0, 1]" in p.stderr
