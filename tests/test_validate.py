@@ -17,7 +17,7 @@ import pytest
 
 from logs.reader import read_run
 from traffic_algos import verdict as vd
-from traffic_algos.evaluate import LocalEvaluator
+from traffic_algos.evaluate import DaskEvaluator, LocalEvaluator
 from traffic_algos.params import default_params
 from traffic_algos.profile import field_table, load_profile
 from traffic_algos.validate import CASES, case_specs, run_fast_cases, seeds_of
@@ -119,18 +119,25 @@ def test_two_seeds_of_a_borderline_set_are_inconclusive():
     assert res.seeds_needed is not None and res.seeds_needed > 2
 
 
-def test_verdict_identical_with_one_and_two_workers():
+def test_verdict_identical_with_one_and_two_workers_and_dask():
+    import distributed   # part of the test extra: the Dask path is always tested
+
     prof = replace(load_profile("default"), n=10, flight_s=60.0, seeds=4, companion_lost_at_s=40.0)
     specs = [s for s in case_specs(prof) if s.case in ("nominal", "delay_x2", "non_cooperative")]
-    out = []
-    for w in (1, 2):
-        ev = LocalEvaluator(w)
+
+    def judged(ev):
         try:
             res = run_fast_cases(prof, default_params("fifo"), ev, seeds_of(prof), specs=specs)
         finally:
             ev.close()
-        out.append([case_dict(r) for r in res])
-    assert out[0] == out[1]
+        return [case_dict(r) for r in res]
+
+    one, two = judged(LocalEvaluator(1)), judged(LocalEvaluator(2))
+    assert one == two
+    assert any(f["collisions"] for c in one for f in c["flights"])      # something to compare
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  host="127.0.0.1", dashboard_address=None) as cluster:
+        assert judged(DaskEvaluator(cluster.scheduler_address)) == one
 
 
 # ------------------------------------------------------------------ the command
@@ -160,7 +167,7 @@ def test_validate_end_to_end_with_a_companion_really_lost(tmp_path):
     (report / "old.txt").write_text("an earlier report")
     junit = tmp_path / "ci" / "validate.xml"
     p = _validate(CV, "--profile", str(prof), "--report", str(report), "--junit", str(junit),
-                  "--workers", "1", "--json")
+                  "--workers", "2", "--json")
     assert p.returncode in (0, 1), p.stderr
     out = json.loads(p.stdout.strip().splitlines()[-1])
     summ = json.loads((report / "summary.json").read_text())
@@ -191,6 +198,14 @@ def test_validate_end_to_end_with_a_companion_really_lost(tmp_path):
     held = run.times_s > fs[0]["t_s"] + 5.0
     assert np.linalg.norm(run.vel_ned_m_s[held, 0, :2], axis=1).mean() < 1.0     # PX4 Hold
     assert not any("companion not lost" in f for f in lost["failures"])
+    # the command with --workers 2 judged the fast path exactly as one in-process worker does
+    mine = run_fast_cases(load_profile(prof), default_params("cv"), LocalEvaluator(1),
+                          seeds_of(load_profile(prof)))
+    for c, r in zip(summ["cases"], mine):
+        d = json.loads(json.dumps(case_dict(r)))
+        assert c["criteria"] == d["criteria"] and c["flights"] == d["flights"]
+        if not c["loop"]:
+            assert c["verdict"] == d["verdict"]
 
 
 @pytest.mark.parametrize("args, says", [
