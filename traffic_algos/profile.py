@@ -74,6 +74,9 @@ class Profile:
                 self._check(f, value)
                 if value is not None and f.metadata["kind"] in (int, float):
                     object.__setattr__(self, f.name, f.metadata["kind"](value))
+        for key in ("name", "description"):
+            if not isinstance(getattr(self, key), str):
+                raise ValueError(f"profile.{key} must be a string, got {getattr(self, key)!r}")
         if self.algo not in ("cv", "fifo", "any"):
             raise ValueError(f"fleet.algo must be cv, fifo or any, got {self.algo!r}")
         bad = [s for s in self.scenarios if s not in SCENARIOS]

@@ -185,7 +185,7 @@ def write_plots(results: list[CaseResult], plots: Path, thresholds: dict) -> Non
         fig.savefig(plots / _plot_name(r), dpi=90)
         plt.close(fig)
     names = [c.name for c in results[0].criteria]
-    fig, ax = plt.subplots(figsize=(9, 0.45 * len(results) + 1.5))
+    fig, ax = plt.subplots(figsize=(10.5, 0.45 * len(results) + 1.5))
     h = 0.8 / len(names)
     hatches = ("", "//", "..", "xx")
     for j, name in enumerate(names):
@@ -198,7 +198,7 @@ def write_plots(results: list[CaseResult], plots: Path, thresholds: dict) -> Non
     ax.axvline(0, color="k", lw=1)
     ax.set(xlim=(-1, 1), xlabel="(bound − threshold) / threshold, safe side positive, clipped to ±1",
            title="margins at a glance (green PASS, red FAIL, orange INCONCLUSIVE)")
-    leg = ax.legend(fontsize=7, loc="lower left")
+    leg = ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     for patch in leg.get_patches():
         patch.set_facecolor("white")
     ax.invert_yaxis()
