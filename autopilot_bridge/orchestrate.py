@@ -17,7 +17,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from autopilot_bridge.cli import parse_faults, plan_from_args
+from autopilot_bridge.cli import parse_faults, plan_from_args, world_flags
 from autopilot_bridge.runner import FleetPlan, merge_summaries
 from logs.reader import logged_until_s
 from traffic_algos.cli import check_duration, progress_bar
@@ -120,7 +120,7 @@ def run_job(args: argparse.Namespace) -> int:
                      "--spawn", str(td / "spawn.json"), "--duration", f"{start_s + duration:.6g}",
                      "--log", log, "--ready-file", str(ready), "--no-gcs", "--quiet",
                      "--t-del", f"{args.t_del:g}", "--run-config", str(td / "config.json"),
-                     "--summary", str(td / "sitl.json"), *signing]
+                     "--summary", str(td / "sitl.json"), *world_flags(args), *signing]
     if args.live is not None:             # the SITL writes the log, so it serves it live
         sitl_cmd += ["--live", str(args.live), "--live-host", args.live_host]
     sitl_err = open(td / "sitl.stderr", "w+")
