@@ -15,6 +15,7 @@ import sys
 import time
 from pathlib import Path
 
+from logs.paths import output_dir, output_file
 from traffic_algos.cli import int_at_least
 from traffic_algos.experiment_cli import add_parallel_args
 
@@ -72,8 +73,11 @@ def cmd_validate(args: argparse.Namespace) -> int:
     profile, params = _inputs(args)
     flown = va.effective_params(profile, params)
     target = Path(args.report or f"validation/{time.strftime('%Y%m%d-%H%M%S')}-{profile.name}")
-    if args.junit and Path(args.junit).is_dir():
-        raise ValueError(f"--junit {args.junit!r} is a directory")
+    if args.junit:                        # the one output-path rule (logs.paths)
+        output_file(args.junit, "--junit")
+    if target.exists() and not target.is_dir():
+        raise ValueError(f"--report {str(target)!r} exists and is not a directory")
+    output_dir(target.parent, "--report")
     seeds = va.seeds_of(profile)
     specs = va.case_specs(profile)
     n_loop = sum(s.case in ("nominal", "companion_lost") for s in specs)

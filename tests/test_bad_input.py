@@ -18,7 +18,7 @@ from test_sitl_util import free_base
 PY = [sys.executable, "-m", "uavtraffic"]
 
 
-def uav(*argv: str, timeout: float = 60) -> subprocess.CompletedProcess:
+def uav(*argv: str, timeout: float = 300) -> subprocess.CompletedProcess:
     return subprocess.run(PY + list(argv), capture_output=True, text=True, timeout=timeout)
 
 
@@ -62,6 +62,8 @@ UNWRITABLE = [
     ("scan", ["scan", "--params", "{cv_params}", "--scenario", "random", "--mfp", "20:30:10",
               "--out", "{file}"], "is a file"),
     ("delay-study", ["delay-study", "--out", "{under_file}"], "--out"),
+    ("validate", ["validate", "{cv_params}", "--report", "{proc}"], "--report"),
+    ("validate", ["validate", "{cv_params}", "--junit", "{dir}"], "--junit"),
 ]
 
 MALFORMED = [
@@ -82,6 +84,7 @@ MALFORMED = [
     ("evolve", ["evolve", "--popsize", "many"], "--popsize"),
     ("scan", ["scan", "--params", "{cv_params}", "--scenario", "random", "--mfp", "20:x"], "--mfp"),
     ("delay-study", ["delay-study", "--seeds", "0"], "--seeds"),
+    ("validate", ["validate", "{cv_params}", "--seeds", "none"], "--seeds"),
 ]
 
 

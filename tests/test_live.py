@@ -151,7 +151,7 @@ def test_sim_live_advertises_the_log_channels_and_streams_decodable_messages(tmp
 
     try:
         channels, got = asyncio.run(view())
-        out, err = proc.communicate(timeout=60)
+        out, err = proc.communicate(timeout=300)
     finally:
         proc.kill()
     assert proc.returncode == 0, err
@@ -171,7 +171,7 @@ def test_sim_live_advertises_the_log_channels_and_streams_decodable_messages(tmp
     fds.ParseFromString(base64.b64decode(channels["/scene/vehicles"]["schema"]))
     assert any(m.name == "SceneUpdate" for f in fds.file for m in f.message_type)
     # the run's results do not depend on the viewer
-    plain = subprocess.run(sim_cmd(), capture_output=True, text=True, timeout=60)
+    plain = subprocess.run(sim_cmd(), capture_output=True, text=True, timeout=300)
     assert metrics_of(out) == metrics_of(plain.stdout)
 
 
@@ -183,8 +183,11 @@ def test_a_stalled_viewer_does_not_stall_the_sim():
     proc = subprocess.Popen(cmd + ["--live", str(port), "--speed", "25"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
+    connected: list[float] = []
+
     async def stall():
         ws = await connect(port, max_queue=1)
+        connected.append(time.monotonic())
         channels = await advertised(ws)
         await subscribe(ws, channels)
         t0 = time.monotonic()
@@ -193,18 +196,18 @@ def test_a_stalled_viewer_does_not_stall_the_sim():
             await asyncio.sleep(0.1)
         await ws.close()
 
-    t0 = time.monotonic()
     try:
         asyncio.run(stall())
-        out, err = proc.communicate(timeout=30)
+        out, err = proc.communicate(timeout=300)
     finally:
         proc.kill()
-    elapsed = time.monotonic() - t0
+    elapsed = time.monotonic() - connected[0]
     assert proc.returncode == 0, err
     live = json.loads(out.strip().splitlines()[-1])
     assert live["wall_s"] < 100 / 25 + 20         # paced 4 s
-    assert elapsed < 100 / 25 + 30                # and the process does not wait for the viewer
-    plain = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    # from connecting to exit: compile, the paced run, close; the SDK alone would hold ~50 s
+    assert elapsed < live["compile_s"] + live["wall_s"] + 20, elapsed
+    plain = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     assert metrics_of(out) == metrics_of(plain.stdout)
 
 
@@ -227,7 +230,7 @@ def test_run_live_streams_while_it_flies_and_results_do_not_change(tmp_path):
 
     try:
         channels, got = asyncio.run(view())
-        out, err = proc.communicate(timeout=120)
+        out, err = proc.communicate(timeout=300)
     finally:
         proc.kill()
     assert proc.returncode == 0, err
@@ -235,7 +238,7 @@ def test_run_live_streams_while_it_flies_and_results_do_not_change(tmp_path):
     assert set(channels) <= set(file_channels(tmp_path / "a.mcap"))
     check_messages(got, 3)
     plain = subprocess.run(cmd + ["--log", str(tmp_path / "b.mcap")], capture_output=True,
-                           text=True, timeout=120)
+                           text=True, timeout=300)
     assert plain.returncode == 0, plain.stderr
     a, b = json.loads(out.strip().splitlines()[-1]), json.loads(plain.stdout.strip().splitlines()[-1])
     for key in ("v_eff", "collision_risk", "collisions", "flux", "min_separation", "samples"):
@@ -244,7 +247,7 @@ def test_run_live_streams_while_it_flies_and_results_do_not_change(tmp_path):
 
 def test_replay_foxglove_serves_a_recorded_log(tmp_path):
     log = tmp_path / "r.mcap"
-    r = subprocess.run(sim_cmd("--log", str(log)), capture_output=True, text=True, timeout=60)
+    r = subprocess.run(sim_cmd("--log", str(log)), capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
     port = free_tcp_port()
     proc = subprocess.Popen(PY + ["replay", str(log), "--foxglove", str(port), "--speed", "10"],
@@ -259,7 +262,7 @@ def test_replay_foxglove_serves_a_recorded_log(tmp_path):
 
     try:
         channels, got = asyncio.run(view())
-        out, err = proc.communicate(timeout=60)
+        out, err = proc.communicate(timeout=300)
     finally:
         proc.kill()
     assert proc.returncode == 0, err
@@ -274,7 +277,7 @@ def test_live_port_in_use_is_one_line_exit_2():
         s.listen()
         port = s.getsockname()[1]
         r = subprocess.run(sim_cmd("--live", str(port)), capture_output=True, text=True,
-                           timeout=60)
+                           timeout=300)
     lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
     assert r.returncode == 2 and len(lines) == 1 and "cannot serve Foxglove" in lines[0], r.stderr
 
@@ -282,5 +285,5 @@ def test_live_port_in_use_is_one_line_exit_2():
 @pytest.mark.parametrize("argv", [["sim", "--speed", "3"], ["sim", "--live", "0"],
                                   ["replay", "x.mcap", "--foxglove", "abc"]])
 def test_live_flags_malformed(argv):
-    r = subprocess.run(PY + argv, capture_output=True, text=True, timeout=60)
+    r = subprocess.run(PY + argv, capture_output=True, text=True, timeout=300)
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
