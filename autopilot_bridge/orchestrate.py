@@ -20,7 +20,7 @@ from pathlib import Path
 from autopilot_bridge.cli import parse_faults, plan_from_args
 from autopilot_bridge.runner import FleetPlan, merge_summaries
 from logs.metrics import R_COLL_M
-from sitl.config import OFFBOARD_REMOTE_OFFSET      # SITL binds P+i and sends to P-40+i
+from sitl.config import MAX_VEHICLES, OFFBOARD_REMOTE_OFFSET   # SITL binds P+i, sends to P-40+i
 from traffic_algos.scenarios import TRANSIENT_S
 
 
@@ -67,6 +67,9 @@ def run_config(plan: FleetPlan, args: argparse.Namespace, duration_s: float, sta
 def run_job(args: argparse.Namespace) -> int:
     plan = plan_from_args(args)
     sc = plan.scenario
+    if sc.n > MAX_VEHICLES:
+        raise ValueError(f"--n {sc.n}: one SITL hosts at most {MAX_VEHICLES} vehicles (MAVLink "
+                         "system ids are 8 bits); use `uavtraffic sim` for larger fleets")
     start_s = plan.start_time_s()
     duration = args.duration or sc.duration_s(plan.params.v0_m_s)
     lockstep = args.speed is None
@@ -99,6 +102,7 @@ def run_job(args: argparse.Namespace) -> int:
     sitl_err = open(td / "sitl.stderr", "w+")
     interrupted = False
     procs: list[tuple[subprocess.Popen, list[int]]] = []
+    comp_errs: list = []
     sitl = None
     wall0 = time.monotonic()
 
@@ -128,25 +132,30 @@ def run_job(args: argparse.Namespace) -> int:
             for a, t in faults.items():
                 if a in agents:
                     cmd += ["--fault", f"{a}@{t:g}"]
-            procs.append((_proc(cmd, stdout=subprocess.PIPE, text=True), agents))
+            err = open(td / f"companions{j}.stderr", "w+")
+            comp_errs.append(err)
+            procs.append((_proc(cmd, stdout=subprocess.PIPE, stderr=err, text=True), agents))
         # companions first (their sockets must listen before the SITL's clock starts)
         _wait_files([td / f"companions{j}.ready" for j in range(len(procs))],
-                    [p for p, _ in procs], args.ready_timeout, "companions", lambda: interrupted)
+                    [p for p, _ in procs], args.ready_timeout, "companions", lambda: interrupted,
+                    comp_errs)
         sitl = _proc(sitl_cmd, stdout=subprocess.DEVNULL, stderr=sitl_err)
-        _wait_files([ready], [sitl], args.ready_timeout, "SITL", lambda: interrupted, sitl_err)
+        _wait_files([ready], [sitl], args.ready_timeout, "SITL", lambda: interrupted, [sitl_err])
         while sitl.poll() is None and not interrupted:
             time.sleep(0.1)
-            if any(p.poll() == 3 for p, _ in procs):
-                raise JobError("a companion could not set its vehicle up (see above); "
-                               f"log kept: {log}")
+            bad = [j for j, (p, _) in enumerate(procs) if p.poll() == 3]
+            if bad:
+                raise JobError("a companion could not set its vehicle up; log kept: "
+                               f"{log}{_tail(comp_errs[bad[0]], 'companion stderr')}")
             if all(p.poll() is not None for p, _ in procs):      # every companion gone
                 raise JobError("all companions exited early: "
-                               + "; ".join(_exit_text(p.returncode) for p, _ in procs))
+                               + "; ".join(_exit_text(p.returncode) for p, _ in procs)
+                               + _tail(comp_errs[0], "companion stderr"))
         if interrupted:
             raise KeyboardInterrupt
         if sitl.returncode != 0:
             raise JobError(f"SITL exited unexpectedly ({_exit_text(sitl.returncode)}); "
-                           f"log kept: {log}")
+                           f"log kept: {log}{_tail(sitl_err, 'SITL stderr')}")
     except KeyboardInterrupt:
         _shutdown(procs, sitl)
         sys.stderr.write(f"uavtraffic run: interrupted; log kept: {log}\n")
@@ -169,14 +178,15 @@ def run_job(args: argparse.Namespace) -> int:
 
 
 def _wait_files(paths: list, procs: list, timeout_s: float, what: str, interrupted,
-                errfile=None) -> None:
-    """Until every file exists; a process exiting first or a timeout is a JobError."""
+                errfiles: list) -> None:
+    """Until every file exists; a process exiting first or a timeout is a JobError
+    (with the last lines of that process's stderr)."""
     deadline = time.monotonic() + timeout_s
     while not all(p.exists() for p in paths):
-        for pr in procs:
+        for k, pr in enumerate(procs):
             if pr.poll() is not None:
-                why = f": {_tail(errfile)}" if errfile is not None else ""
-                raise JobError(f"{what} failed to start ({_exit_text(pr.returncode)}){why}")
+                raise JobError(f"{what} failed to start ({_exit_text(pr.returncode)})"
+                               + _tail(errfiles[k], f"{what} stderr"))
         if interrupted():
             raise KeyboardInterrupt
         if time.monotonic() > deadline:
@@ -184,11 +194,17 @@ def _wait_files(paths: list, procs: list, timeout_s: float, what: str, interrupt
         time.sleep(0.02)
 
 
-def _tail(fh) -> str:
-    fh.flush()
-    fh.seek(0)
-    lines = [ln for ln in fh.read().strip().splitlines() if ln.strip()]
-    return lines[-1] if lines else "no output"
+def _tail(fh, what: str, n: int = 6) -> str:
+    """The last ``n`` non-empty lines of a child's stderr file, indented below a heading."""
+    try:
+        fh.flush()
+        fh.seek(0)
+        lines = [ln for ln in fh.read().splitlines() if ln.strip()][-n:]
+    except (OSError, ValueError):
+        lines = []
+    if not lines:
+        return f"; {what}: no output"
+    return f"\n  last lines of the {what}:\n" + "\n".join(f"    {ln}" for ln in lines)
 
 
 def _shutdown(procs: list, sitl: subprocess.Popen | None) -> None:

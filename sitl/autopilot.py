@@ -1,13 +1,14 @@
 """One simulated autopilot: arming, modes, takeoff/land/hold, offboard/GUIDED setpoints,
-failsafes, parameters.  Pure logic, no sockets: the server feeds it decoded input and the
-fleet's estimated state, and sends what it returns.
+reposition, missions, failsafes, parameters.  Pure logic, no sockets: the server feeds it
+decoded input and the fleet's estimated state, and sends what it returns.
 
 Behaviour (what the airframe does, flavour-neutral) is turned into a velocity setpoint for
 the world model each control tick (:meth:`Vehicle.velocity_setpoint`): GROUND (inactive),
 TAKEOFF (climb at MPC_TKO_SPEED / WPNAV_SPEED_UP to the takeoff altitude), HOLD (P-control
 to the hold point), CONTROL (the client's SET_POSITION_TARGET_LOCAL_NED, per axis position
 and/or velocity), LAND (descend at MPC_LAND_SPEED / LAND_SPEED), RTL (home at cruise speed,
-then land).  Timers: failsafes (COM_OF_LOSS_T, GUID_TIMEOUT) run on vehicle time; the
+then land), MISSION (:mod:`sitl.mission`), FALL (disarmed in the air by force: free fall,
+then a crash on the ground).  Timers: failsafes (COM_OF_LOSS_T, GUID_TIMEOUT) run on vehicle time; the
 "grace" clock ``tg`` (wall time in lockstep, vehicle time otherwise) times the offboard
 entry rule (a setpoint within the last 0.5 s, i.e. a stream above 2 Hz) and the
 pre-takeoff auto-disarm, which are about how fast a client reacts.
@@ -15,14 +16,16 @@ pre-takeoff auto-disarm, which are about how fast a client reacts.
 from __future__ import annotations
 
 import math
-import struct
 from dataclasses import dataclass, field
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mav
 
 from sitl import flavours as fl
-from sitl.flavours import B_CONTROL, B_GROUND, B_HOLD, B_LAND, B_RTL, B_TAKEOFF, Flavour
+from sitl import mission as ms
+from sitl.flavours import (B_CONTROL, B_FALL, B_GROUND, B_HOLD, B_LAND, B_MISSION, B_RTL,
+                           B_TAKEOFF, Flavour)
+from sitl.params import ParamStore
 
 KP_POS_1_S = 0.5         # position-loop gain: with tau = 1 s gives damping 0.71
 V_HOLD_MAX_M_S = 3.0     # speed cap while holding / landing horizontally
@@ -37,16 +40,10 @@ _IGN_VEL = (mav.POSITION_TARGET_TYPEMASK_VX_IGNORE, mav.POSITION_TARGET_TYPEMASK
 _IGN_ACC = 64 | 128 | 256
 _FRAMES = (mav.MAV_FRAME_LOCAL_NED, mav.MAV_FRAME_LOCAL_OFFSET_NED, mav.MAV_FRAME_BODY_NED,
            mav.MAV_FRAME_BODY_OFFSET_NED)
-Msg = tuple  # (msgid, *fields in wire order)
-
-
-def _f2i(v: float) -> int:
-    return struct.unpack("<i", struct.pack("<f", v))[0]
-
-
-def _i2f(v: int) -> float:
-    return struct.unpack("<f", struct.pack("<i", int(v)))[0]
-
+G_M_S2 = 9.80665
+PX4_MISSION = (fl.PX4_MAIN_AUTO, fl.PX4_SUB_MISSION)
+PX4_HOLD = (fl.PX4_MAIN_AUTO, fl.PX4_SUB_LOITER)
+REPOSITION_CHANGE_MODE = 1     # MAV_DO_REPOSITION_FLAGS_CHANGE_MODE
 
 @dataclass
 class Vehicle:
@@ -56,7 +53,7 @@ class Vehicle:
     flavour: Flavour
     home_ned_m: np.ndarray                       # this vehicle's home (its spawn point)
     limits: dict                                 # SIM_* read-only values
-    params: dict = field(default_factory=dict)   # name -> [value, type]
+    params: ParamStore | None = None
     armed: bool = False
     behaviour: int = B_GROUND
     mode: object = None
@@ -73,23 +70,29 @@ class Vehicle:
     armed_tg: float = 0.0
     landed_t: float = math.nan
     alt_m: float = 0.0                # true height above ground (m), updated every tick
+    hold_speed_m_s: float = math.nan  # horizontal speed cap of a reposition (NaN: hold cap)
+    speed_m_s: float = math.nan       # DO_CHANGE_SPEED override of the cruise speed
+    fall_from_m: float = math.nan     # height where a forced disarm started a fall
+    mission: ms.MissionPlan = field(default_factory=ms.MissionPlan)
     events: list = field(default_factory=list)    # (kind, text) for the log
     notices: list = field(default_factory=list)   # (severity, text) STATUSTEXT to send
 
     def __post_init__(self) -> None:
         self.sysid = self.index + 1
-        if not self.params:
-            self.params = {k: [v, t] for k, (v, t) in self.flavour.params.items()}
+        if self.params is None:
+            self.params = ParamStore(self.flavour, self.limits)
         for k in ("MAV_SYS_ID", "SYSID_THISMAV"):
-            if k in self.params:
-                self.params[k][0] = self.sysid
-        self.mode = ((fl.PX4_MAIN_AUTO, fl.PX4_SUB_LOITER) if self.flavour.is_px4
-                     else fl.AP_STABILIZE)
+            if k in self.params.values:
+                self.params.force(k, self.sysid)
+        self.mode = PX4_HOLD if self.flavour.is_px4 else fl.AP_STABILIZE
         self.hold_ned_m = np.array(self.home_ned_m, dtype=float)
 
     # ------------------------------------------------------------------ helpers
     def p(self, name: str) -> float:
-        return float(self.params[name][0])
+        return self.params[name]
+
+    def in_mission_mode(self) -> bool:
+        return self.mode == (PX4_MISSION if self.px4 else fl.AP_AUTO)
 
     @property
     def px4(self) -> bool:
@@ -103,6 +106,10 @@ class Vehicle:
 
     def in_air(self) -> bool:
         return self.behaviour != B_GROUND
+
+    def flying(self) -> bool:
+        """Airborne under power (not on the ground, not falling)."""
+        return self.behaviour not in (B_GROUND, B_FALL)
 
     def under_control(self, t: float) -> bool:
         """Under offboard control (blocks the lockstep clock): PX4 in OFFBOARD (armed or
@@ -126,16 +133,34 @@ class Vehicle:
     def _hold_here(self, p_est: np.ndarray, v_est: np.ndarray | None = None) -> None:
         """Brake and hold: the hold point is where a zero-velocity command stops (p + v·tau)."""
         self.hold_ned_m = np.array(p_est, dtype=float)
+        self.hold_speed_m_s = math.nan
         if v_est is not None:
             self.hold_ned_m += np.asarray(v_est) * float(self.limits["SIM_TAU"])
-        if self.behaviour != B_GROUND:
+        if self.flying():
             self.behaviour = B_HOLD
 
     def _disarm(self, why: str) -> None:
         self.armed = False
-        self.behaviour = B_GROUND
         self.landed_t = math.nan
+        if self.behaviour != B_GROUND and self.alt_m > 0.1:
+            self.behaviour = B_FALL          # motors off in the air: it falls
+            self.fall_from_m = self.alt_m
+            self._event("arming", f"disarmed in the air ({why}): falling",
+                        mav.MAV_SEVERITY_EMERGENCY)
+            return
+        self.behaviour = B_GROUND
         self._event("arming", f"disarmed ({why})", mav.MAV_SEVERITY_INFO)
+
+    def on_mission_complete(self, p_est: np.ndarray) -> None:
+        """End of the mission: loiter where it is (still in the mission mode), or stay landed."""
+        self._event("mission", "mission complete", mav.MAV_SEVERITY_INFO)
+        if self.behaviour == B_MISSION:
+            self._hold_here(p_est)
+
+    def on_mission_landed(self, t: float) -> None:
+        self.behaviour = B_GROUND
+        self.landed_t = t
+        self._event("landed", "landed (mission)")
 
     # ------------------------------------------------------------------ commands
     def command(self, cmd: int, prm: tuple, t: float, tg: float, p_est: np.ndarray) -> int:
@@ -156,6 +181,16 @@ class Vehicle:
         if cmd == mav.MAV_CMD_NAV_LOITER_UNLIM:
             return self._set_mode_cmd(
                 (fl.PX4_MAIN_AUTO, fl.PX4_SUB_LOITER) if self.px4 else fl.AP_LOITER, tg, p_est)
+        if cmd == mav.MAV_CMD_DO_CHANGE_SPEED:
+            return self._change_speed(prm[0], prm[1])
+        if cmd == mav.MAV_CMD_MISSION_START:
+            return self._mission_start(prm[0], tg, p_est)
+        if cmd == mav.MAV_CMD_DO_SET_MISSION_CURRENT:
+            ok = math.isfinite(prm[0]) and self.mission.set_current(int(prm[0]))
+            if ok and self.behaviour in (B_HOLD, B_MISSION) and self.in_mission_mode() \
+                    and self.armed:
+                self._run_mission(p_est)
+            return R.MAV_RESULT_ACCEPTED if ok else R.MAV_RESULT_DENIED
         if cmd == mav.MAV_CMD_DO_SET_MODE:
             if self.px4:
                 main = int(prm[1]) if math.isfinite(prm[1]) else -1
@@ -179,12 +214,18 @@ class Vehicle:
                 self._event("rejected", "Arming denied: no offboard signal",
                             mav.MAV_SEVERITY_CRITICAL)
                 return R.MAV_RESULT_TEMPORARILY_REJECTED
+            if self.behaviour == B_FALL:
+                self._event("rejected", "Arming denied: vehicle is falling",
+                            mav.MAV_SEVERITY_CRITICAL)
+                return R.MAV_RESULT_TEMPORARILY_REJECTED if self.px4 else R.MAV_RESULT_FAILED
             self.armed = True
             self.armed_tg = tg
             self.hold_ned_m = np.array(p_est, dtype=float)
             self._event("arming", "armed", mav.MAV_SEVERITY_INFO)
             if self.px4 and self.mode == (fl.PX4_MAIN_AUTO, fl.PX4_SUB_TAKEOFF):
                 self._begin(B_TAKEOFF, p_est)
+            elif self.px4 and self.mode == PX4_MISSION and self.mission.flyable(True):
+                self._run_mission(p_est)
             return R.MAV_RESULT_ACCEPTED
         if not self.armed:
             return R.MAV_RESULT_ACCEPTED
@@ -219,7 +260,10 @@ class Vehicle:
         return R.MAV_RESULT_ACCEPTED
 
     def _begin(self, behaviour: int, p_est: np.ndarray) -> None:
+        if self.behaviour == B_FALL:
+            return                     # motors off: nothing to command
         self.hold_ned_m = np.array(p_est, dtype=float)
+        self.hold_speed_m_s = math.nan
         self.behaviour = behaviour
         if behaviour == B_TAKEOFF:
             self._event("takeoff", f"takeoff to {self.takeoff_alt_m:.1f} m")
@@ -238,21 +282,26 @@ class Vehicle:
                     self.behaviour = B_CONTROL
                 return R.MAV_RESULT_ACCEPTED
             if main != fl.PX4_MAIN_AUTO or sub not in (fl.PX4_SUB_LOITER, fl.PX4_SUB_TAKEOFF,
-                                                         fl.PX4_SUB_LAND, fl.PX4_SUB_RTL):
-                self._event("rejected", f"Switching to mode {main}/{sub} is currently not "
-                            "available (no manual control)", mav.MAV_SEVERITY_CRITICAL)
+                                                         fl.PX4_SUB_LAND, fl.PX4_SUB_RTL,
+                                                         fl.PX4_SUB_MISSION):
+                self._event("rejected", "Switching to this mode is currently not available "
+                            "(no manual control)", mav.MAV_SEVERITY_CRITICAL)
                 return R.MAV_RESULT_TEMPORARILY_REJECTED
             if sub == fl.PX4_SUB_TAKEOFF:
                 return self._takeoff(math.nan, tg, p_est)
+            if sub == fl.PX4_SUB_MISSION:
+                return self._enter_mission_mode(p_est)
             self._set_mode(mode)
             if not self.in_air():
                 return R.MAV_RESULT_ACCEPTED
             self._begin({fl.PX4_SUB_LOITER: B_HOLD, fl.PX4_SUB_LAND: B_LAND,
                          fl.PX4_SUB_RTL: B_RTL}[sub], p_est)
             return R.MAV_RESULT_ACCEPTED
-        if mode not in fl.AP_MODE_NAMES or mode == fl.AP_AUTO:
-            self._event("rejected", f"Flight mode change failed: {mode}", mav.MAV_SEVERITY_WARNING)
+        if mode not in fl.AP_MODE_NAMES:
+            self._event("rejected", "Flight mode change failed", mav.MAV_SEVERITY_WARNING)
             return R.MAV_RESULT_FAILED
+        if mode == fl.AP_AUTO:
+            return self._enter_mission_mode(p_est)
         if mode == fl.AP_RTL and not self.in_air():
             return R.MAV_RESULT_FAILED
         self._set_mode(mode)
@@ -261,7 +310,98 @@ class Vehicle:
                         else B_HOLD, p_est)
         return R.MAV_RESULT_ACCEPTED
 
+    # ------------------------------------------------------------------ missions, goto
+    def _enter_mission_mode(self, p_est: np.ndarray) -> int:
+        """PX4 AUTO.MISSION / ArduPilot AUTO, with the firmwares' preconditions."""
+        plan = self.mission
+        if not plan.flyable(self.px4):
+            if self.px4:
+                self._event("rejected", "Mission rejected: no valid mission available",
+                            mav.MAV_SEVERITY_CRITICAL)
+                return R.MAV_RESULT_TEMPORARILY_REJECTED
+            self._event("rejected", "Mode change to AUTO failed: no mission",
+                        mav.MAV_SEVERITY_WARNING)
+            return R.MAV_RESULT_FAILED
+        if not self.px4 and self.armed and not self.in_air() and \
+                plan.items[max(plan.seq, 1)].command != ms.NAV_TAKEOFF:
+            self._event("rejected", "Auto: Missing Takeoff Cmd", mav.MAV_SEVERITY_WARNING)
+            return R.MAV_RESULT_FAILED
+        self._set_mode(PX4_MISSION if self.px4 else fl.AP_AUTO)
+        if self.armed and (self.flying() or self.px4 or
+                           plan.items[max(plan.seq, 1)].command == ms.NAV_TAKEOFF):
+            self._run_mission(p_est)
+        return R.MAV_RESULT_ACCEPTED
+
+    def _run_mission(self, p_est: np.ndarray) -> None:
+        if self.mission.state == ms.STATE_COMPLETE:
+            self.mission.set_current(self.mission.first(self.px4))
+        self.behaviour = B_MISSION
+        self.hold_speed_m_s = math.nan
+        self.landed_t = math.nan
+        ms.start(self, p_est)
+        self._event("mission", f"mission started at item {self.mission.seq}")
+
+    def _mission_start(self, first: float, tg: float, p_est: np.ndarray) -> int:
+        """MAV_CMD_MISSION_START: switch to the mission mode from item ``first`` (0: current)."""
+        if math.isfinite(first) and first >= 1 and not self.mission.set_current(int(first)):
+            return R.MAV_RESULT_DENIED
+        if self.in_mission_mode() and self.armed and self.behaviour != B_MISSION:
+            self._run_mission(p_est)
+            return R.MAV_RESULT_ACCEPTED
+        return self._enter_mission_mode(p_est)
+
+    def mission_replaced(self, p_est: np.ndarray) -> None:
+        """A new mission was uploaded or the mission cleared: stop flying the old one."""
+        if self.behaviour == B_MISSION:
+            self._hold_here(p_est)
+
+    def reposition(self, target_ned_m: np.ndarray, speed: float, flags: float,
+                   p_est: np.ndarray) -> int:
+        """MAV_CMD_DO_REPOSITION: fly to ``target`` (NaN components: keep) and hold there.
+        PX4 switches to Hold (AUTO.LOITER); ArduPilot needs GUIDED or the change-mode flag."""
+        change = math.isfinite(flags) and int(flags) & REPOSITION_CHANGE_MODE
+        if self.px4:
+            if not change and self.mode != PX4_HOLD:
+                return R.MAV_RESULT_DENIED
+            self._set_mode(PX4_HOLD, "reposition")
+        else:
+            if not change and self.mode != fl.AP_GUIDED:
+                return R.MAV_RESULT_DENIED
+            self._set_mode(fl.AP_GUIDED, "reposition")
+        goal = np.where(np.isnan(target_ned_m), p_est, target_ned_m)
+        if not self.flying():
+            return R.MAV_RESULT_ACCEPTED
+        self.behaviour = B_HOLD
+        self.hold_ned_m = goal
+        self.hold_speed_m_s = (float(min(speed, self.limits["SIM_V_MAX"]))
+                               if math.isfinite(speed) and speed > 0 else ms.cruise_m_s(self))
+        self._event("reposition", "reposition to %.1f %.1f %.1f" % tuple(goal))
+        return R.MAV_RESULT_ACCEPTED
+
+    def _change_speed(self, kind: float, speed: float) -> int:
+        """MAV_CMD_DO_CHANGE_SPEED (air or ground speed; −1 no change, −2 default)."""
+        if not (math.isfinite(kind) and math.isfinite(speed)):
+            return R.MAV_RESULT_DENIED
+        if int(kind) not in (0, 1):
+            return R.MAV_RESULT_UNSUPPORTED        # climb/descent speed types
+        if speed == -2:
+            self.speed_m_s = math.nan
+        elif speed > 0:
+            self.speed_m_s = float(min(speed, self.limits["SIM_V_MAX"]))
+        elif speed != -1:
+            return R.MAV_RESULT_DENIED
+        if math.isfinite(self.hold_speed_m_s):
+            self.hold_speed_m_s = ms.cruise_m_s(self)
+        return R.MAV_RESULT_ACCEPTED
+
     # ------------------------------------------------------------------ setpoints
+    def reject_setpoint(self, why: str, p_est: np.ndarray, v_est: np.ndarray | None) -> str:
+        """A setpoint that cannot be flown: say so and hold (if it was in control)."""
+        self._event("rejected", f"setpoint rejected: {why}; holding", mav.MAV_SEVERITY_WARNING)
+        if self.behaviour == B_CONTROL:
+            self._hold_here(p_est, v_est)
+        return why
+
     def setpoint(self, f: tuple, t: float, tg: float, p_est: np.ndarray,
                  v_est: np.ndarray | None = None) -> str | None:
         """SET_POSITION_TARGET_LOCAL_NED fields (wire order); returns a rejection text or None."""
@@ -285,10 +425,7 @@ class Vehicle:
                 float(np.linalg.norm(np.where(use_v, vel, 0.0))) > SETPOINT_V_ABSURD_M_S:
             why = "absurd setpoint"
         if why is not None:
-            self._event("rejected", f"setpoint rejected: {why}; holding", mav.MAV_SEVERITY_WARNING)
-            if self.behaviour == B_CONTROL:
-                self._hold_here(p_est, v_est)
-            return why
+            return self.reject_setpoint(why, p_est, v_est)
         if frame in (mav.MAV_FRAME_BODY_NED, mav.MAV_FRAME_BODY_OFFSET_NED):
             c, s = math.cos(self.yaw_rad), math.sin(self.yaw_rad)
             pos[:2] = (c * pos[0] - s * pos[1], s * pos[0] + c * pos[1])
@@ -334,9 +471,14 @@ class Vehicle:
     def velocity_setpoint(self, p_est: np.ndarray) -> np.ndarray:
         """The velocity the autopilot commands the airframe to for the next period (NED)."""
         b = self.behaviour
-        if b == B_GROUND:
+        if b in (B_GROUND, B_FALL):
             return np.zeros(3)
+        if b == B_MISSION:
+            return ms.velocity(self, p_est)
         hold = self.hold_ned_m
+        if b == B_HOLD and math.isfinite(self.hold_speed_m_s):
+            climb = self.p("MPC_TKO_SPEED") if self.px4 else self.p("WPNAV_SPEED_UP") / 100.0
+            return ms.goto_velocity(p_est, hold, self.hold_speed_m_s, climb, max(climb, 1.0))
         out = KP_POS_1_S * (hold - p_est)
         h = float(np.hypot(out[0], out[1]))
         if h > V_HOLD_MAX_M_S:
@@ -348,7 +490,7 @@ class Vehicle:
         elif b == B_LAND:
             out[2] = self.p("MPC_LAND_SPEED") if self.px4 else self.p("LAND_SPEED") / 100.0
         elif b == B_RTL:
-            cruise = self.p("MPC_XY_CRUISE") if self.px4 else self.p("WPNAV_SPEED") / 100.0
+            cruise = ms.cruise_m_s(self)
             d = self.home_ned_m[:2] - p_est[:2]
             dist = float(np.hypot(*d))
             out[:2] = d * min(cruise, KP_POS_1_S * dist) / dist if dist > 1e-6 else 0.0
@@ -367,7 +509,16 @@ class Vehicle:
                   v_est: np.ndarray) -> None:
         """Transitions that depend on where the airframe got to."""
         alt = self.alt_m = -float(p_true[2])
-        if self.behaviour == B_TAKEOFF and -float(p_est[2]) >= self.takeoff_alt_m - 0.25 \
+        if self.behaviour == B_MISSION:
+            ms.progress(self, t, alt, p_est)
+        elif self.behaviour == B_FALL and alt <= 1e-3:
+            h = self.fall_from_m
+            speed = math.sqrt(2.0 * G_M_S2 * h) if math.isfinite(h) else 0.0
+            self.behaviour = B_GROUND
+            self.fall_from_m = math.nan
+            self._event("crash", f"crashed: fell {h:.1f} m, hit the ground at {speed:.1f} m/s",
+                        mav.MAV_SEVERITY_EMERGENCY)
+        elif self.behaviour == B_TAKEOFF and -float(p_est[2]) >= self.takeoff_alt_m - 0.25 \
                 and abs(float(v_est[2])) < 0.3:
             hold = np.array([self.hold_ned_m[0], self.hold_ned_m[1], -self.takeoff_alt_m])
             self.behaviour = B_HOLD
@@ -386,34 +537,3 @@ class Vehicle:
             self.behaviour = B_GROUND
             self.landed_t = t
             self._event("landed", "landed")
-
-    # ------------------------------------------------------------------ params
-    def param_value(self, name: str) -> Msg | None:
-        names = list(self.params) + list(fl.SIM_PARAMS)
-        if name not in names:
-            return None
-        idx = names.index(name)
-        if name in self.params:
-            value, ptype = self.params[name]
-        else:
-            value, ptype = self.limits[name], fl.F32
-        wire = float(value) if ptype == fl.F32 or not self.flavour.bytewise_params \
-            else _i2f(int(value))
-        return (mav.MAVLINK_MSG_ID_PARAM_VALUE, wire, len(names), idx,
-                name.encode()[:16], ptype)
-
-    def param_names(self) -> list[str]:
-        return list(self.params) + list(fl.SIM_PARAMS)
-
-    def param_set(self, name: str, wire_value: float, ptype: int) -> Msg | None:
-        """PARAM_SET: set (unless read-only) and echo the value, as the firmwares do."""
-        if name in self.params and math.isfinite(wire_value):
-            cur_type = self.params[name][1]
-            if cur_type == fl.F32:
-                self.params[name][0] = float(wire_value)
-            else:
-                v = _f2i(wire_value) if self.flavour.bytewise_params and ptype != fl.F32 \
-                    else int(round(wire_value))
-                self.params[name][0] = v
-            self._event("param", f"{name} = {self.params[name][0]}")
-        return self.param_value(name)

@@ -7,6 +7,7 @@ import signal
 import sys
 
 from logs.geo import DEFAULT_HOME
+from sitl.config import is_loopback
 from sitl.mavframe import parse_signing_key
 from sitl.radio import RadioParams
 from sitl.server import ServerConfig, SitlServer, write_ready_file
@@ -49,7 +50,11 @@ def register(subparsers) -> None:
                    help="offboard remote port of vehicle 0 (default P-40; needed for n > 40)")
     p.add_argument("--gcs-remote", type=int, default=None, help="GCS remote port (default P-30)")
     p.add_argument("--home", type=parse_home, default=DEFAULT_HOME, help="LAT,LON,ALT of the NED origin")
-    p.add_argument("--bind", default="127.0.0.1", help="address to bind (default loopback only)")
+    p.add_argument("--bind", default="127.0.0.1",
+                   help="address to bind (default loopback only; any other needs --signing-key "
+                        "or --insecure)")
+    p.add_argument("--insecure", action="store_true",
+                   help="allow a non-loopback --bind without --signing-key (warns every start)")
     p.add_argument("--remote", default="127.0.0.1", help="host the links send to")
     p.add_argument("--signing-key", type=_key, default=None, help="32-byte MAVLink 2 key (hex)")
     p.add_argument("--log", default=None, help="MCAP log file")
@@ -89,7 +94,7 @@ def build_config(args) -> ServerConfig:
                         gcs_remote=args.gcs_remote, bind=args.bind, remote_host=args.remote,
                         home=args.home, signing_key=args.signing_key, log=args.log,
                         seed=args.seed, spawn_ned_m=spawn, spawn_spacing_m=args.spawn_grid, duration_s=args.duration,
-                        gcs=not args.no_gcs, vehicle=vp, radio=radio)
+                        gcs=not args.no_gcs, insecure=args.insecure, vehicle=vp, radio=radio)
 
 
 def open_log(cfg: ServerConfig, run_config: dict | None = None):
@@ -113,6 +118,9 @@ def main(args) -> int:
                 run_config = dict(json.load(fh))
         except (OSError, TypeError, ValueError) as exc:
             raise ValueError(f"cannot read --run-config {args.run_config}: {exc}") from None
+    if cfg.insecure and cfg.signing_key is None and not is_loopback(cfg.bind):
+        print(f"uavtraffic sitl: WARNING: --insecure: unsigned links bound to {cfg.bind}; anyone "
+              "who can reach this machine can command the vehicles", file=sys.stderr, flush=True)
     server = SitlServer(cfg)
     server.open()                           # PortInUseError (ValueError) -> one line, exit 2
     try:
@@ -141,6 +149,6 @@ def main(args) -> int:
     tot = summary["rejected_total"]
     print(f"uavtraffic sitl: stopped at t={summary['t_end_s']:.1f} s; frames in "
           f"{summary['frames_in']} out {summary['frames_out']}; rejected "
-          f"{sum(tot.values())}; lockstep timeouts {summary['lockstep_timeouts']}",
-          file=sys.stderr, flush=True)
+          f"{sum(tot.values())}; handler errors {summary['handler_errors']}; lockstep "
+          f"timeouts {summary['lockstep_timeouts']}", file=sys.stderr, flush=True)
     return 0

@@ -6,7 +6,9 @@ sends to P−40+i; the GCS link binds P+3990+i and sends to P−30 (18570+i → 
 """
 from __future__ import annotations
 
+import ipaddress
 import math
+import socket
 from dataclasses import asdict, dataclass, field
 
 from logs.geo import DEFAULT_HOME
@@ -20,6 +22,20 @@ OFFBOARD_REMOTE_OFFSET = -40
 MAX_DATAGRAM = 1400
 MAX_READS_PER_SOCKET = 256
 LINKS = ("offboard", "gcs")
+# MAVLink system ids are 8 bits; 255 is a ground station's by convention and PX4's
+# MAV_SYS_ID stops at 250: vehicle i has sysid i+1, so one SITL hosts at most 250
+MAX_VEHICLES = 250
+
+
+def is_loopback(host: str) -> bool:
+    """True if ``host`` (an address or a name) is on 127.0.0.0/8 or ::1."""
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        try:
+            return ipaddress.ip_address(socket.gethostbyname(host)).is_loopback
+        except (OSError, ValueError):
+            return False
 
 
 class PortInUseError(ValueError):
@@ -50,12 +66,16 @@ class ServerConfig:
     spawn_spacing_m: float = 5.0
     duration_s: float | None = None
     gcs: bool = True
+    insecure: bool = False             # allow a non-loopback bind without signing
     vehicle: VehicleParams = field(default_factory=VehicleParams)
     radio: RadioParams = field(default_factory=RadioParams)
 
     def __post_init__(self) -> None:
         if self.n < 1:
             raise ValueError("--n must be >= 1")
+        if self.n > MAX_VEHICLES:
+            raise ValueError(f"--n {self.n}: one SITL hosts at most {MAX_VEHICLES} vehicles "
+                             "(MAVLink system ids are 8 bits; vehicle i has sysid i+1)")
         if self.flavour not in fl.FLAVOURS:
             raise ValueError(f"unknown flavour {self.flavour!r} (px4|ardupilot)")
         if not (math.isfinite(self.speed) and self.speed > 0):
@@ -73,6 +93,10 @@ class ServerConfig:
                              "fits 40 vehicles): give --remote-base")
         if self.signing_key is not None and len(self.signing_key) != 32:
             raise ValueError("--signing-key must be 32 bytes (64 hex digits)")
+        if self.signing_key is None and not self.insecure and not is_loopback(self.bind):
+            raise ValueError(f"--bind {self.bind} is reachable from other machines and the links "
+                             "are unsigned (anyone could take over a vehicle): give "
+                             "--signing-key, or --insecure to accept that")
 
     @property
     def offboard_remote_base(self) -> int:
@@ -87,7 +111,8 @@ class ServerConfig:
                 "gcs_bind": P + GCS_BIND_OFFSET + i, "gcs_remote": gr}
 
     def log_config(self) -> dict:
-        d = {k: v for k, v in asdict(self).items() if k not in ("signing_key", "spawn_ned_m")}
+        d = {k: v for k, v in asdict(self).items() if k not in ("signing_key", "spawn_ned_m",
+                                                                  "insecure")}
         d["home"] = list(self.home)
         d["signing"] = self.signing_key is not None
         d["clock"] = "lockstep" if self.lockstep else f"speed {self.speed:g}"

@@ -1,4 +1,6 @@
-"""The SITL server: N simulated autopilots on their own UDP endpoints in one process.
+"""The SITL server's socket loop: N simulated autopilots on their own UDP endpoints in one
+process, the clock and the world tick.  What each message does is in :mod:`sitl.handlers`,
+missions in :mod:`sitl.mission` and :mod:`sitl.mission_protocol`.
 
 Ports (PX4 multi-vehicle layout, base P = 14580 by default, vehicle i 0-based, sysid i+1):
 offboard link binds P+i and sends to P-40+i; GCS link binds P+3990+i and sends to P-30
@@ -18,6 +20,9 @@ LOCAL_POSITION_NED stamped t_{k+1} to every vehicle under control; a companion a
 with a setpoint stamped with that time_boot_ms.  Companions should send their
 UTM_GLOBAL_POSITION before that setpoint so a lockstep run stays deterministic.
 Frames due on one link at one tick are concatenated into datagrams of <= 1400 bytes.
+Vehicles flying a mission (PX4 AUTO.MISSION, ArduPilot AUTO) are ordinary radio
+participants: unless a companion on their offboard link broadcast for them within the
+last second, the server sends their UTM_GLOBAL_POSITION (next = the current item) each tick.
 """
 from __future__ import annotations
 
@@ -33,27 +38,36 @@ from collections import deque
 
 import numba
 import numpy as np
-from pymavlink.dialects.v20 import common as mav
 
-from logs.geo import geodetic_to_ned
 from sitl import flavours as fl
 from sitl import mavwire as mw
-from sitl.autopilot import Vehicle
+from sitl import mission as ms
+from sitl import mission_protocol as mp
+from sitl.autopilot import G_M_S2, Vehicle
 from sitl.config import LINKS, MAX_DATAGRAM, MAX_READS_PER_SOCKET, PortInUseError, ServerConfig
+from sitl.handlers import MessageHandlers
 from sitl.radio import receivers_of
-from sitl.telemetry import (DEFAULT_RATES_HZ, STREAMABLE, FleetTelemetry, autopilot_version,
-                            period_ticks, statustext)
+from sitl.telemetry import DEFAULT_RATES_HZ, FleetTelemetry, period_ticks, utm_payload
 from sitl.world import gps_step_inplace, vehicle_step_inplace
+
+UTM_COMPANION_HOLD_S = 1.0      # a companion's broadcast silences the server's for this long
+RADIO_LINK_ID = 2               # signing link id of the server's own radio broadcasts
 
 
 @numba.njit(cache=True)
-def advance_world(pos, vel, gerr_p, gerr_v, vel_sp, active, v_max, a_max, tau, dt,
+def advance_world(pos, vel, gerr_p, gerr_v, vel_sp, active, falling, v_max, a_max, tau, dt,
                   outer_std, nsteps, rng) -> None:
-    """``nsteps`` Euler steps of the fleet with ground clamping at z = 0 (NED)."""
+    """``nsteps`` Euler steps of the fleet with ground clamping at z = 0 (NED); vehicles
+    ``falling`` (motors off) fly ballistically under gravity instead."""
     for _ in range(nsteps):
         vehicle_step_inplace(pos, vel, gerr_v, vel_sp, active, v_max, a_max, tau, dt,
                              outer_std, rng)
         for i in range(pos.shape[0]):
+            if falling[i]:
+                pos[i, 0] += vel[i, 0] * dt
+                pos[i, 1] += vel[i, 1] * dt
+                pos[i, 2] += vel[i, 2] * dt
+                vel[i, 2] += G_M_S2 * dt
             if pos[i, 2] > 0.0:
                 pos[i, 2] = 0.0
                 if vel[i, 2] > 0.0:
@@ -69,7 +83,7 @@ class _Link:
         self.relay: list[bytes] = []   # radio frames to deliver: logged once, as radio/in
 
 
-class SitlServer:
+class SitlServer(MessageHandlers):
     """Hosts the fleet; :meth:`run` is the single-threaded selector loop."""
 
     def __init__(self, cfg: ServerConfig, log_writer=None) -> None:
@@ -100,6 +114,7 @@ class SitlServer:
         self._ve = self.vel + self.gerr_v
         self.vel_sp = np.zeros((n, 3))
         self.active = np.zeros(n, dtype=np.bool_)
+        self.falling = np.zeros(n, dtype=np.bool_)
         self.outer_std = np.sqrt(2.0 * vp.sigma_outer() * vp.dt_s)
         ss = np.random.SeedSequence(cfg.seed)
         s_world, s_radio = ss.spawn(2)
@@ -110,6 +125,13 @@ class SitlServer:
         self.vehicles = [Vehicle(i, self.flavour, spawn[i].copy(), limits) for i in range(n)]
         self.signers = [mw.Signer(cfg.signing_key) if cfg.signing_key else None for _ in range(n)]
         self.rejected = [dict.fromkeys(mw.REJECT_KINDS, 0) for _ in range(n)]
+        self.handler_errors = 0
+        self.handler_error_kinds: dict[str, int] = {}
+        self.transfers = [mp.Transfer() for _ in range(n)]
+        self.transfer_links: list = [None] * n
+        self._utm_heard_t = np.full(n, -math.inf)      # vehicle time of a companion's UTM
+        self._utm_tx = [mw.FrameTx(i + 1, 1, self.signers[i], RADIO_LINK_ID) for i in range(n)]
+        self.utm_broadcast = 0
         self.targets_last = np.full((n, 3), np.nan)
         self.targets_next = np.full((n, 3), np.nan)
         self._utm_next_raw: list = [None] * n   # last raw (lat, lon, alt) of next per vehicle
@@ -119,6 +141,7 @@ class SitlServer:
         self.frames_in = 0
         self.frames_out = 0
         self.radio_relayed = 0
+        self.crashes = 0
         self.stop = False
         self.links: list[list[_Link]] = []
         self._sel = selectors.DefaultSelector()
@@ -218,168 +241,6 @@ class SitlServer:
                 self._datagram(i, link, data, addr)
         self._flush_replies()
 
-    def _reject(self, i: int, kind: str) -> None:
-        self.rejected[i][kind] += 1
-        c = self.rejected[i][kind]
-        if self.log is not None and (c & (c - 1)) == 0:   # 1, 2, 4, 8, ... per kind
-            self.log.event(self.t, i, "rejected", f"{kind} input (total {c})")
-
-    def _datagram(self, i: int, link: _Link, data: bytes, addr) -> None:
-        frames = mw.split_frames(data, self.signers[i], lambda kind: self._reject(i, kind))
-        v = self.vehicles[i]
-        for fr in frames:
-            self.frames_in += 1
-            if self.log is not None:
-                self.log.mavlink(self.t, i, link.name, "in", fr.raw)
-            if fr.msgid == mw.MSG_SPT:
-                f = mw.SPT.unpack(fr.payload)
-                if f[13] not in (0, v.sysid):
-                    self._reject(i, "wrong_target")
-                    continue
-                link.remote = addr
-                if v.setpoint(f, self.t, self.tg(), self._pe[i], self._ve[i]) is not None:
-                    self._reject(i, "bad_setpoint")
-                self._drain_vehicle(i)
-                continue
-            if fr.msgid == mw.MSG_UTM:
-                link.remote = addr
-                self._radio_pending.append((i, fr.raw))
-                self._note_target(i, mw.UTM.unpack(fr.payload))
-                continue
-            try:
-                msg = mw.decode(fr)
-            except Exception:
-                self._reject(i, "garbage")
-                continue
-            tgt = getattr(msg, "target_system", 0)
-            if tgt not in (0, v.sysid):
-                self._reject(i, "wrong_target")
-                continue
-            if getattr(msg, "target_component", 0) not in (0, 1):
-                continue      # for another component of this system: not ours to answer
-            link.remote = addr
-            self._message(i, link, fr, msg)
-
-    def _note_target(self, i: int, f: tuple) -> None:
-        raw = f[5:8]
-        if raw == self._utm_next_raw[i]:
-            return
-        self._utm_next_raw[i] = raw
-        nxt_lla = np.array([f[5] * 1e-7, f[6] * 1e-7, f[7] * 1e-3])
-        nxt = geodetic_to_ned(nxt_lla, self.cfg.home)
-        if not np.isfinite(nxt).all():
-            return
-        if np.isnan(self.targets_next[i]).all() or np.abs(nxt - self.targets_next[i]).max() > 1e-3:
-            self.targets_last[i] = self.targets_next[i]
-            self.targets_next[i] = nxt
-            if np.isnan(self.targets_last[i]).all():   # before the first target: where the
-                self.targets_last[i] = geodetic_to_ned(  # sender was (the fast path's rule)
-                    np.array([f[1] * 1e-7, f[2] * 1e-7, f[3] * 1e-3]), self.cfg.home)
-
-    def _reply(self, i: int, link: _Link, msgid: int, payload: bytes) -> None:
-        if not link.out:
-            self._pending_links.append((i, link))
-        link.out.append(link.tx.frame(msgid, payload))
-
-    def _ack(self, i, link, fr, cmd: int, result: int) -> None:
-        self._reply(i, link, 77, mw.PACKERS[77].pack(cmd, result, 0, 0, fr.sysid, fr.compid))
-
-    def _message(self, i: int, link: _Link, fr: mw.Frame, msg) -> None:
-        v = self.vehicles[i]
-        mid = fr.msgid
-        p_est = self._pe[i]
-        if mid in (mav.MAVLINK_MSG_ID_COMMAND_LONG, mav.MAVLINK_MSG_ID_COMMAND_INT):
-            if mid == mav.MAVLINK_MSG_ID_COMMAND_LONG:
-                prm = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6,
-                       msg.param7)
-            else:
-                prm = (msg.param1, msg.param2, msg.param3, msg.param4, float(msg.x),
-                       float(msg.y), msg.z)
-            mark = len(link.out)
-            res = self._command(i, link, msg.command, prm, p_est)
-            self._ack(i, link, fr, msg.command, res)
-            link.out.insert(mark, link.out.pop())      # ACK first, then what was requested
-        elif mid == mav.MAVLINK_MSG_ID_SET_MODE:
-            if v.px4:
-                prm = (float(msg.base_mode), float((msg.custom_mode >> 16) & 0xFF),
-                       float((msg.custom_mode >> 24) & 0xFF), 0.0, 0.0, 0.0, 0.0)
-            else:
-                prm = (float(msg.base_mode), float(msg.custom_mode), 0.0, 0.0, 0.0, 0.0, 0.0)
-            res = v.command(mav.MAV_CMD_DO_SET_MODE, prm, self.t, self.tg(), p_est)
-            self._ack(i, link, fr, mav.MAVLINK_MSG_ID_SET_MODE, res)
-        elif mid == mav.MAVLINK_MSG_ID_PARAM_REQUEST_LIST:
-            for name in v.param_names():
-                self._send_param(i, link, v.param_value(name))
-        elif mid == mav.MAVLINK_MSG_ID_PARAM_REQUEST_READ:
-            name = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode()
-            if msg.param_index >= 0:
-                names = v.param_names()
-                name = names[msg.param_index] if msg.param_index < len(names) else ""
-            self._send_param(i, link, v.param_value(name))
-        elif mid == mav.MAVLINK_MSG_ID_PARAM_SET:
-            name = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode()
-            self._send_param(i, link, v.param_set(name, msg.param_value, msg.param_type))
-        elif mid == mav.MAVLINK_MSG_ID_TIMESYNC:
-            if msg.tc1 == 0:
-                self._reply(i, link, 111, mw.PACKERS[111].pack(self.t_ms * 1_000_000, msg.ts1))
-        self._drain_vehicle(i)
-
-    def _send_param(self, i, link, m) -> None:
-        if m is not None:
-            self._reply(i, link, m[0], mw.PACKERS[m[0]].pack(*m[1:]))
-
-    def _command(self, i: int, link: _Link, cmd: int, prm: tuple, p_est) -> int:
-        v = self.vehicles[i]
-        if cmd == mav.MAV_CMD_SET_MESSAGE_INTERVAL:
-            mid, us = prm[0], prm[1]
-            if not (math.isfinite(mid) and math.isfinite(us)) or int(mid) not in STREAMABLE:
-                return mav.MAV_RESULT_UNSUPPORTED if math.isfinite(mid) else mav.MAV_RESULT_DENIED
-            mid = int(mid)
-            if us == 0:
-                link.rates[mid] = period_ticks(DEFAULT_RATES_HZ[mid], self.T)
-            elif us < 0:
-                link.rates[mid] = 0
-            else:
-                link.rates[mid] = period_ticks(1e6 / us, self.T)
-            return mav.MAV_RESULT_ACCEPTED
-        if cmd in (mav.MAV_CMD_REQUEST_MESSAGE, mav.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES,
-                   mav.MAV_CMD_GET_HOME_POSITION):
-            mid = (int(prm[0]) if cmd == mav.MAV_CMD_REQUEST_MESSAGE and math.isfinite(prm[0])
-                   else 148 if cmd == mav.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES else 242)
-            if mid == 148:
-                self._reply(i, link, 148, autopilot_version(v))
-            elif mid in STREAMABLE:
-                self._refresh_telem()
-                self._reply(i, link, mid, self.telem.payload(i, mid, v))
-            else:
-                return mav.MAV_RESULT_UNSUPPORTED
-            return mav.MAV_RESULT_ACCEPTED
-        return v.command(cmd, prm, self.t, self.tg(), p_est)
-
-    def _drain_vehicle(self, i: int) -> None:
-        """Vehicle events → log; STATUSTEXT notices → both links (rate-limited per text)."""
-        v = self.vehicles[i]
-        if v.events:
-            if any(kind in ("mode", "arming") for kind, _ in v.events):
-                self._refresh_telem()       # announce mode/arming changes at once
-                hb = self.telem.payload(i, 0, v)
-                for link in self.links[i]:
-                    self._reply(i, link, 0, hb)
-            if self.log is not None:
-                for kind, text in v.events:
-                    self.log.event(self.t, i, kind, text)
-            v.events.clear()
-        if v.notices:
-            now = time.monotonic()
-            for sev, text in v.notices:
-                key = (i, text)
-                if now - self._notice_wall.get(key, -10.0) < 1.0:
-                    continue
-                self._notice_wall[key] = now
-                for link in self.links[i]:
-                    self._reply(i, link, 253, statustext(sev, text))
-            v.notices.clear()
-
     def _flush_replies(self) -> None:
         pending, self._pending_links = self._pending_links, []
         if len(pending) > 1:
@@ -427,9 +288,26 @@ class SitlServer:
         t = self.t
         return [v.index for v in self.vehicles if v.under_control(t) and v.sp_stamp_ms < t_ms]
 
+    def _broadcast_autonomous(self) -> None:
+        """UTM_GLOBAL_POSITION on behalf of mission vehicles without a broadcasting companion."""
+        t = self.t
+        refreshed = False
+        for v in self.vehicles:
+            i = v.index
+            if v.behaviour != fl.B_MISSION or t - self._utm_heard_t[i] < UTM_COMPANION_HOLD_S:
+                continue
+            if not refreshed:
+                self._refresh_telem()
+                refreshed = True
+            nxt = ms.next_target(v, self._pe[i])
+            raw = self._utm_tx[i].frame(340, utm_payload(self.telem, i, v, nxt))
+            self._radio_pending.append((i, raw))
+            self.utm_broadcast += 1
+
     def advance(self) -> None:
         """Send pending radio frames at t_k, step the world T, then radio and telemetry."""
         vp = self.cfg.vehicle
+        self._broadcast_autonomous()
         if self._radio_pending:
             due = self.t + self.cfg.radio.t_del_s
             pend = sorted(self._radio_pending, key=lambda p: p[0])   # stable: arrival order kept
@@ -444,7 +322,8 @@ class SitlServer:
             i = v.index
             v.pre_tick(self.t, tg, p_est[i], v_est[i])
             self.vel_sp[i] = v.velocity_setpoint(p_est[i])
-            self.active[i] = v.behaviour != fl.B_GROUND
+            self.falling[i] = v.behaviour == fl.B_FALL
+            self.active[i] = v.behaviour not in (fl.B_GROUND, fl.B_FALL)
         done = 0
         step0 = self.k * self.steps_per_tick
         while done < self.steps_per_tick:
@@ -452,7 +331,7 @@ class SitlServer:
                         self.gps_every - (step0 + done) % self.gps_every,
                         self.steps_per_tick - done)
             advance_world(self.pos, self.vel, self.gerr_p, self.gerr_v, self.vel_sp, self.active,
-                          vp.v_max_m_s, vp.a_max_m_s2, vp.tau_s, vp.dt_s, self.outer_std, chunk,
+                          self.falling, vp.v_max_m_s, vp.a_max_m_s2, vp.tau_s, vp.dt_s, self.outer_std, chunk,
                           self.rng)
             done += chunk
             s = step0 + done
@@ -464,10 +343,24 @@ class SitlServer:
         p_est = self._pe = self.pos + self.gerr_p
         v_est = self._ve = self.vel + self.gerr_v
         for v in self.vehicles:
-            v.post_tick(self.t, self.pos[v.index], p_est[v.index], v_est[v.index])
-            self._drain_vehicle(v.index)
+            i = v.index
+            was_falling = v.behaviour == fl.B_FALL
+            v.post_tick(self.t, self.pos[i], p_est[i], v_est[i])
+            if was_falling and v.behaviour == fl.B_GROUND:
+                self.vel[i] = 0.0                  # the wreck lies still
+                self.crashes += 1
+            self._drain_vehicle(i)
+        self._service_transfers()
         self._deliver_radio()
         self._send_telemetry()
+
+    def _service_transfers(self) -> None:
+        """Repeat unanswered mission item requests (mission protocol time-outs)."""
+        now = time.monotonic()
+        for i, tr in enumerate(self.transfers):
+            if tr.next_seq >= 0 and self.transfer_links[i] is not None:
+                for mid, payload in mp.service(tr, now):
+                    self._reply(i, self.transfer_links[i], mid, payload)
 
     def _log_state(self, t_s: float) -> None:
         modes = np.array([v.behaviour for v in self.vehicles], dtype=np.uint8)
@@ -558,7 +451,7 @@ class SitlServer:
         vp = self.cfg.vehicle
         z = np.zeros((1, 3))
         advance_world(z.copy(), z.copy(), z.copy(), z.copy(), z.copy(), np.zeros(1, np.bool_),
-                      vp.v_max_m_s, vp.a_max_m_s2, vp.tau_s, vp.dt_s, self.outer_std, 1,
+                      np.zeros(1, np.bool_), vp.v_max_m_s, vp.a_max_m_s2, vp.tau_s, vp.dt_s, self.outer_std, 1,
                       np.random.default_rng(0))
         gps_step_inplace(z.copy(), z.copy(), vp.sigma_gps(), 1.0 / vp.f_s_hz,
                          np.random.default_rng(0))
@@ -582,7 +475,10 @@ class SitlServer:
         return {"t_end_s": self.t, "ticks": self.k, "frames_in": self.frames_in,
                 "frames_out": self.frames_out, "radio_relayed": self.radio_relayed,
                 "lockstep_timeouts": self.lockstep_timeouts, "overruns": self.overruns,
-                "rejected_total": tot, "rejected_per_vehicle": self.rejected}
+                "rejected_total": tot, "rejected_per_vehicle": self.rejected,
+                "handler_errors": self.handler_errors,
+                "handler_error_kinds": dict(self.handler_error_kinds),
+                "utm_broadcast": self.utm_broadcast, "crashes": self.crashes}
 
     def close(self) -> dict:
         s = self.summary()

@@ -14,6 +14,7 @@ from pymavlink.dialects.v20 import common as mav
 
 from logs.geo import ned_to_geodetic
 from sitl import flavours as fl
+from sitl import mission_protocol as mp
 from sitl.mavwire import PACKERS
 
 DEFAULT_RATES_HZ: dict[int, float] = {
@@ -26,6 +27,7 @@ DEFAULT_RATES_HZ: dict[int, float] = {
     mav.MAVLINK_MSG_ID_GPS_RAW_INT: 1.0,
     mav.MAVLINK_MSG_ID_HOME_POSITION: 0.5,
     mav.MAVLINK_MSG_ID_SYSTEM_TIME: 1.0,
+    mav.MAVLINK_MSG_ID_MISSION_CURRENT: 1.0,
 }
 STREAMABLE = tuple(DEFAULT_RATES_HZ)
 _SENSORS = (mav.MAV_SYS_STATUS_SENSOR_3D_GYRO | mav.MAV_SYS_STATUS_SENSOR_3D_ACCEL
@@ -35,6 +37,11 @@ _SENSORS = (mav.MAV_SYS_STATUS_SENSOR_3D_GYRO | mav.MAV_SYS_STATUS_SENSOR_3D_ACC
             | mav.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL | mav.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
             | mav.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | mav.MAV_SYS_STATUS_AHRS
             | mav.MAV_SYS_STATUS_SENSOR_BATTERY | mav.MAV_SYS_STATUS_PREARM_CHECK)
+# no geofence is configured: present and healthy (never breached), not enabled -- a GCS
+# (MAVProxy) reads a missing health bit as a fence breach
+_GEOFENCE = mav.MAV_SYS_STATUS_GEOFENCE
+UTM_AIRBORNE, UTM_GROUND = mav.UTM_FLIGHT_STATE_AIRBORNE, mav.UTM_FLIGHT_STATE_GROUND
+UTM_FLAGS = 0xFF
 _LANDED = {fl.B_GROUND: mav.MAV_LANDED_STATE_ON_GROUND, fl.B_TAKEOFF: mav.MAV_LANDED_STATE_TAKEOFF,
            fl.B_LAND: mav.MAV_LANDED_STATE_LANDING}
 
@@ -107,10 +114,15 @@ class FleetTelemetry:
         if msgid == 30:
             return P.pack(t, 0.0, 0.0, v.yaw_rad, 0.0, 0.0, 0.0)
         if msgid == 0:
+            state = (mav.MAV_STATE_ACTIVE if v.armed else
+                     mav.MAV_STATE_EMERGENCY if v.behaviour == fl.B_FALL else mav.MAV_STATE_STANDBY)
             return P.pack(v.custom_mode(), mav.MAV_TYPE_QUADROTOR, v.flavour.autopilot,
-                          base_mode(v), mav.MAV_STATE_ACTIVE if v.armed else mav.MAV_STATE_STANDBY, 3)
+                          base_mode(v), state, 3)
         if msgid == 1:
-            return P.pack(_SENSORS, _SENSORS, _SENSORS, 100, 16200, -1, 0, 0, 0, 0, 0, 0, 100, 0, 0, 0)
+            return P.pack(_SENSORS | _GEOFENCE, _SENSORS, _SENSORS | _GEOFENCE, 100, 16200, -1,
+                          0, 0, 0, 0, 0, 0, 100, 0, 0, 0)
+        if msgid == 42:
+            return mp.current_payload(v.mission, v.in_mission_mode())
         if msgid == 245:
             ls = _LANDED.get(v.behaviour, mav.MAV_LANDED_STATE_IN_AIR)
             return P.pack(mav.MAV_VTOL_STATE_UNDEFINED, ls)
@@ -132,6 +144,19 @@ def autopilot_version(v) -> bytes:
     uid = 0x5549_5400_0000_0000 | v.sysid
     return PACKERS[148].pack(f.capabilities, uid, f.sw_version, 0, 0, 0, 0x26AC, 0x0011,
                              *([0] * 8), *([0] * 8), *([0] * 8), *([0] * 18))
+
+
+def utm_payload(tel: FleetTelemetry, i: int, v, next_ned_m: np.ndarray) -> bytes:
+    """UTM_GLOBAL_POSITION of vehicle ``i`` (own estimate, next = ``next_ned_m``), as a
+    companion would broadcast it; ``tel`` must be updated for the current tick."""
+    nl = ned_to_geodetic(np.asarray(next_ned_m, dtype=float).reshape(1, 3), tel.home)[0]
+    vx, vy, vz = tel.vcm[i]
+    t_us = int(tel.epoch_unix_s * 1e6) + tel.t_ms * 1000
+    state = UTM_AIRBORNE if v.flying() else UTM_GROUND
+    return PACKERS[340].pack(t_us, tel.lat[i], tel.lon[i], tel.alt_mm[i], tel.rel_mm[i],
+                             int(round(nl[0] * 1e7)), int(round(nl[1] * 1e7)),
+                             int(round(nl[2] * 1e3)), vx, vy, vz, 0, 0, 0, 20,
+                             *(b"uavtraffic-%03d" % v.sysid).ljust(18, b"\0"), state, UTM_FLAGS)
 
 
 def statustext(severity: int, text: str) -> bytes:

@@ -1,0 +1,35 @@
+"""`uavtraffic run` limits said up front and failing children's stderr in its error."""
+from __future__ import annotations
+
+import socket
+import subprocess
+import sys
+
+from test_sitl_util import free_base
+
+PY = [sys.executable, "-m", "uavtraffic"]
+
+
+def test_run_refuses_fleet_beyond_sysid_space_in_one_line(tmp_path) -> None:
+    p = subprocess.run(PY + ["run", "--n", "400", "--log", str(tmp_path / "x.mcap")],
+                       capture_output=True, text=True, timeout=60)
+    assert p.returncode == 2
+    lines = p.stderr.strip().splitlines()
+    assert len(lines) == 1 and "at most 250 vehicles" in lines[0], p.stderr
+    assert not (tmp_path / "x.mcap").exists()
+
+
+def test_run_shows_the_failing_sitls_stderr(tmp_path) -> None:
+    base = free_base(2)
+    hog = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    hog.bind(("127.0.0.1", base + 1))                  # vehicle 2's offboard port
+    try:
+        p = subprocess.run(PY + ["run", "--n", "2", "--duration", "5", "--base-port", str(base),
+                                 "--log", str(tmp_path / "y.mcap")],
+                           capture_output=True, text=True, timeout=120)
+    finally:
+        hog.close()
+    assert p.returncode == 1
+    assert "SITL failed to start (status 2)" in p.stderr
+    assert "last lines of the SITL stderr" in p.stderr
+    assert f"127.0.0.1:{base + 1} (vehicle 2 offboard link) is already in use" in p.stderr
