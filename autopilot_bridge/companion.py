@@ -258,4 +258,5 @@ class Companion:
                 "late_scenario": self.late_scenario, "late_ticks_ms": self.late_ticks_ms,
                 "max_late_s": round(self.max_late_s, 4), "targets_reached": self.targets_reached,
                 "frames_in": ln.frames_in, "frames_out": ln.frames_out,
-                "utm_in": ln.nb.frames}
+                "utm_in": ln.nb.frames, "rejected_signature": sum(ln.rejected.values()),
+                "reconnects": ln.reconnects}

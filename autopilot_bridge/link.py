@@ -25,6 +25,7 @@ import numpy as np
 from autopilot_bridge import wire
 from autopilot_bridge.neighbours import NeighbourTable
 from logs.geo import DEFAULT_HOME, EARTH_RADIUS_M, geodetic_to_ned
+from sitl.mavframe import Signer
 
 MAV_TYPE_ONBOARD_CONTROLLER = 18
 MAV_AUTOPILOT_INVALID, MAV_AUTOPILOT_ARDUPILOTMEGA, MAV_AUTOPILOT_PX4 = 8, 3, 12
@@ -44,6 +45,7 @@ SENSOR_GPS = 0x20
 OFFSET_SNAP_M = 0.02                            # HOME_POSITION lat/lon quantisation ~1 cm
 UNUSED_STREAMS = (24, 30, 33)                  # GPS_RAW_INT, ATTITUDE, GLOBAL_POSITION_INT
 COMMAND_TIMEOUT_S, COMMAND_RETRIES = 0.5, 3     # MAVSDK's defaults
+TCP_RECONNECT_S = 1.0                           # wait between TCP reconnect attempts
 
 WANTED = {k: wire.STRUCTS[k] for k in (
     wire.HEARTBEAT, wire.SYS_STATUS, wire.SYSTEM_TIME, wire.LOCAL_POSITION_NED,
@@ -168,6 +170,12 @@ class Link:
         self._acks: dict[int, int] = {}
         self._packer: wire.Packer | None = None
         self._key = signing_key
+        self._verifier = Signer(signing_key) if signing_key else None
+        self.rejected = {"unsigned": 0, "bad_signature": 0}
+        self.reconnects = 0
+        self.on_socket_change: Callable[[socket.socket, socket.socket], None] | None = None
+        self._tcp_state = "up"               # tcp only: "up", "waiting", "connecting"
+        self._next_reconnect = 0.0
         self._next_hb = 0.0
         self._stream: tuple | None = None
         self._next_stream = 0.0
@@ -208,6 +216,50 @@ class Link:
     def fileno(self) -> int:
         return self.sock.fileno()
 
+    # ------------------------------------------------------------ tcp reconnect
+    def _swap_socket(self, new: socket.socket) -> None:
+        old = self.sock
+        if self.on_socket_change is not None:
+            self.on_socket_change(old, new)      # e.g. a Runner re-registers its selector
+        self.sock = new
+        try:
+            old.close()
+        except OSError:
+            pass
+
+    def _tcp_lost(self) -> None:
+        """The TCP connection dropped: park on a socket that is never readable, retry soon."""
+        if self._tcp_state == "waiting" or self.closed:
+            return
+        self._tcp_state = "waiting"
+        self._tcp_buf = b""
+        self._next_reconnect = time.monotonic() + TCP_RECONNECT_S
+        park = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        park.setblocking(False)
+        self._swap_socket(park)
+
+    def _tcp_service(self, now: float) -> None:
+        if self._tcp_state == "waiting" and now >= self._next_reconnect:
+            s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+            s.setblocking(False)
+            s.connect_ex((self.ep.host, self.ep.port))
+            self._swap_socket(s)
+            self._tcp_state = "connecting"
+            self._next_reconnect = now + TCP_RECONNECT_S
+        elif self._tcp_state == "connecting":
+            _, w, _ = select.select([], [self.sock], [], 0)
+            if w:
+                err = self.sock.getsockopt(socket.SOL_SOCKET, socket.SO_ERROR)
+                if err == 0:
+                    self._tcp_state = "up"
+                    self.reconnects += 1
+                    return
+                self._tcp_state = "up"           # so that _tcp_lost parks and retries
+                self._tcp_lost()
+            elif now >= self._next_reconnect:
+                self._tcp_state = "up"
+                self._tcp_lost()
+
     def close(self) -> None:
         self.closed = True
         try:
@@ -221,14 +273,21 @@ class Link:
             return
         try:
             if self.ep.kind == "tcp":
+                if self._tcp_state != "up":
+                    return
                 self.sock.send(frame)
             else:
                 self.sock.sendto(frame, self.peer)
             self.frames_out += 1
-        except (BlockingIOError, ConnectionRefusedError, InterruptedError):
+        except (BlockingIOError, InterruptedError):
             pass
+        except ConnectionRefusedError:
+            if self.ep.kind == "tcp":
+                self._tcp_lost()
         except OSError:
             self.send_errors += 1
+            if self.ep.kind == "tcp":
+                self._tcp_lost()
 
     # --------------------------------------------------------------- receive
     def on_readable(self) -> int:
@@ -238,9 +297,15 @@ class Link:
         while True:
             try:
                 if self.ep.kind == "tcp":
-                    data = sock.recv(65536)
-                    if not data:
-                        raise ConnectionResetError("autopilot closed the TCP connection")
+                    if self._tcp_state != "up":
+                        return count
+                    try:
+                        data = sock.recv(65536)
+                    except (ConnectionResetError, ConnectionRefusedError, TimeoutError):
+                        data = b""
+                    if not data:                 # autopilot closed the connection: reconnect
+                        self._tcp_lost()
+                        return count
                     data = self._tcp_buf + data
                     cut = wire.complete_len(data)   # keep a frame split across reads
                     self._tcp_buf = data[cut:]
@@ -259,7 +324,8 @@ class Link:
     def handle(self, data: bytes) -> None:
         """Handle one datagram (possibly several frames)."""
         tgt = self.target
-        for msgid, sysid, compid, f in wire.iter_frames(data, WANTED):
+        for msgid, sysid, compid, f in wire.iter_frames(data, WANTED, self._verifier,
+                                                         self._count_reject):
             self.frames_in += 1
             if msgid == wire.UTM_GLOBAL_POSITION:
                 if sysid != tgt:
@@ -306,6 +372,9 @@ class Link:
             elif msgid == wire.STATUSTEXT:
                 tel.statustext = f[1].rstrip(b"\0").decode("ascii", "replace")
 
+    def _count_reject(self, kind: str) -> None:
+        self.rejected[kind] += 1
+
     def _on_utm(self, sysid: int, f: tuple) -> None:
         """A neighbour's broadcast: wire units → shared NED SI, into the table."""
         h0, h1, h2 = self.home
@@ -318,7 +387,10 @@ class Link:
     # ------------------------------------------------------------------ send
     def service(self, now: float) -> None:
         """Periodic duties: own HEARTBEAT at 1 Hz (wall); the :meth:`set_velocity_ned`
-        stream at 20 Hz (wall), as MAVSDK's offboard plugin does."""
+        stream at 20 Hz (wall), as MAVSDK's offboard plugin does; a dropped TCP
+        connection is re-established every TCP_RECONNECT_S."""
+        if self.ep.kind == "tcp" and self._tcp_state != "up":
+            self._tcp_service(now)
         if self._stream is not None and now >= self._next_stream:
             self._next_stream = now + 0.05
             self.send_velocity_ned(*self._stream)

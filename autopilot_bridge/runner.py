@@ -88,10 +88,23 @@ class Runner:
         self.sel = selectors.DefaultSelector()
         for c in companions:
             self.sel.register(c.link.sock, selectors.EVENT_READ, c)
+            c.link.on_socket_change = self._swapper(c)
         self._stopped = False
         self._unregistered: set[int] = set()
         self.wall_s = 0.0
         self.on_fail: Callable[[Companion], None] | None = None
+
+    def _swapper(self, c: Companion) -> Callable:
+        """A TCP link reconnected on a new socket: watch that one instead."""
+        def swap(old, new) -> None:
+            if id(c) in self._unregistered:
+                return
+            try:
+                self.sel.unregister(old)
+            except (KeyError, ValueError, OSError):
+                pass
+            self.sel.register(new, selectors.EVENT_READ, c)
+        return swap
 
     def stop(self, *_: object) -> None:
         self._stopped = True
@@ -157,13 +170,13 @@ class Runner:
 
 
 SUMMED = ("ticks", "late", "late_scenario", "missed", "frames_in", "frames_out", "utm_in",
-          "targets_reached")
+          "targets_reached", "rejected_signature", "reconnects")
 
 
 def merge_summaries(parts: list[dict]) -> dict:
     """Tick/frame totals, late fraction, worst lateness and the first 50 late ticks of
     companion (or per-process runner) summaries."""
-    tot = {k: sum(p[k] for p in parts) for k in SUMMED}
+    tot = {k: sum(p.get(k, 0) for p in parts) for k in SUMMED}
     return {**tot, "late_fraction": tot["late"] / tot["ticks"] if tot["ticks"] else 0.0,
             "max_late_s": max((p["max_late_s"] for p in parts), default=0.0),
             "late_ticks_ms": sorted({t for p in parts for t in p.get("late_ticks_ms", ())})[:50]}

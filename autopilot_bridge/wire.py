@@ -10,7 +10,7 @@ Units on the wire are MAVLink's; conversion to SI happens in :mod:`autopilot_bri
 from __future__ import annotations
 
 import struct
-from typing import Iterator
+from typing import Callable, Iterator
 
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -63,12 +63,15 @@ def _frame_end(buf: bytes, i: int, n: int) -> int:
     return -1 if i + 8 > n else i + 8 + buf[i + 1]
 
 
-def iter_frames(buf: bytes, wanted: dict[int, struct.Struct]) -> Iterator[tuple[int, int, int, tuple]]:
+def iter_frames(buf: bytes, wanted: dict[int, struct.Struct], signer: Signer | None = None,
+                reject: Callable[[str], None] | None = None
+                ) -> Iterator[tuple[int, int, int, tuple]]:
     """Yield (msgid, sysid, compid, fields) for each valid frame of a wanted id in ``buf``.
 
     Frames with a bad CRC or unknown ids are skipped; a datagram may hold several frames.
-    Signatures of incoming signed frames are not verified (the autopilot verifies ours).
-    MAVLink 1 frames are accepted too.
+    With a ``signer`` (the link's key), a wanted frame must be MAVLink 2, signed, and its
+    signature must verify (MAVLink 2 signing rules); others call ``reject("unsigned")`` or
+    ``reject("bad_signature")`` and are dropped.  Without one, MAVLink 1 is accepted too.
     """
     n = len(buf)
     i = 0
@@ -93,6 +96,15 @@ def iter_frames(buf: bytes, wanted: dict[int, struct.Struct]) -> Iterator[tuple[
             plen = buf[i + 1]
             body_end = i + hdr + plen
             if crc16(buf[i + 1:body_end], CRC_EXTRA[msgid]) == (buf[body_end] | (buf[body_end + 1] << 8)):
+                if signer is not None:
+                    if stx != STX_V2 or not buf[i + 2] & IFLAG_SIGNED:
+                        reject("unsigned")
+                        i = end
+                        continue
+                    if not signer.verify(buf[i:end], buf[src], buf[src + 1]):
+                        reject("bad_signature")
+                        i = end
+                        continue
                 payload = buf[i + hdr:body_end]
                 if plen < st.size:
                     payload = payload + _ZEROS[: st.size - plen]

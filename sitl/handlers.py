@@ -133,7 +133,13 @@ class MessageHandlers:
                     np.array([f[1] * 1e-7, f[2] * 1e-7, f[3] * 1e-3]), self.cfg.home)
 
     # ------------------------------------------------------------------ replies
+    _deferred: tuple | None = None
+
     def _reply(self, i: int, link, msgid: int, payload: bytes) -> None:
+        d = self._deferred
+        if d is not None and d[0] is link:
+            d[1].append((msgid, payload))
+            return
         if not link.out:
             self._pending_links.append((i, link))
         link.out.append(link.tx.frame(msgid, payload))
@@ -197,10 +203,15 @@ class MessageHandlers:
             prm = (msg.param1, msg.param2, msg.param3, msg.param4, msg.x * 1e-7, msg.y * 1e-7,
                    msg.z)
             frame = msg.frame
-        mark = len(link.out)
-        res = self._command(i, link, msg.command, prm, frame)
+        self._deferred = (link, [])                 # ACK first, then what was requested:
+        try:                                        # framed in that order (signing stamps)
+            res = self._command(i, link, msg.command, prm, frame)
+        finally:
+            _, later = self._deferred
+            self._deferred = None
         self._ack(i, link, fr, msg.command, res)
-        link.out.insert(mark, link.out.pop())      # ACK first, then what was requested
+        for mid, payload in later:
+            self._reply(i, link, mid, payload)
 
     def _command(self, i: int, link, cmd: int, prm: tuple, frame: int | None) -> int:
         """One COMMAND_LONG / COMMAND_INT (``frame`` None for LONG; then x/y are degrees)."""
