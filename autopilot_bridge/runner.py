@@ -19,6 +19,7 @@ import numpy as np
 from autopilot_bridge.companion import DONE, FAILED, GIVE_UP_S, Companion, default_start_s
 from autopilot_bridge.link import Link, parse_url
 from logs.geo import DEFAULT_HOME
+from sitl.config import MAX_VEHICLES
 from traffic_algos.params import AlgoParams
 from traffic_algos.scenarios import Scenario, TargetSchedule, initial_positions
 
@@ -62,6 +63,9 @@ def build_companions(plan: FleetPlan, agents: list[int], connect_base: str, *,
     bad = [a for a in agents if not 0 <= a < sc.n]
     if bad:
         raise ValueError(f"agent {bad[0]} out of range 0..{sc.n - 1}")
+    if max(agents, default=0) >= MAX_VEHICLES:
+        raise ValueError(f"agent {max(agents)}: autopilot system ids stop at {MAX_VEHICLES} "
+                         "(one SITL hosts at most that many vehicles)")
     start = plan.initial_positions()
     schedule = TargetSchedule(sc, plan.seed, agents=agents)
     out = []

@@ -60,7 +60,7 @@ def test_pymavlink_flies_ardupilot_guided_and_timeout_stops_one() -> None:
         b = _track(ms, cmds, 3.0 / SPEED, skip=(1,))
         moved = {i: ((b[i].x - a[i].x) ** 2 + (b[i].y - a[i].y) ** 2) ** 0.5 for i in a}
         assert moved[0] > 4.0, moved      # ~3 s at 2.2 m/s
-        assert moved[1] < 1.5, moved      # stopped (holding, outer noise only)
+        assert moved[1] < 2.5, moved      # stopped: holding (noise, GPS drift) vs 6.6 m flying
         assert ms[1].flightmode == "GUIDED"
         # land
         for m in ms:

@@ -230,7 +230,8 @@ def test_global_setpoint_and_mission_vehicle_heard_on_the_radio() -> None:
 
 def test_mavproxy_wp_load_and_mode_auto_on_the_gcs_port(tmp_path) -> None:
     """Unmodified MAVProxy on the GCS port: `wp load` of a QGC WPL 110 file, `mode GUIDED`,
-    `arm throttle`, `mode AUTO`; the mission flies to its end (no fence or FTP noise)."""
+    `arm throttle`, `mode AUTO`; the mission flies to its end.  With MAVProxy's default
+    modules (fence, ftp, ...) loaded: no "fence breach", no FTP time-outs."""
     import shutil
     import subprocess
     import threading
@@ -240,8 +241,7 @@ def test_mavproxy_wp_load_and_mode_auto_on_the_gcs_port(tmp_path) -> None:
     _wpl_file(f, DEFAULT_HOME)
     with sitl(1, "--speed", str(SPEED), "--flavour", "ardupilot") as s:
         p = subprocess.Popen([exe, f"--master=udpin:127.0.0.1:{s.base - 30}",
-                              f"--state-basedir={tmp_path}",
-                              "--default-modules=wp,mode,arm,cmdlong,param"],
+                              f"--state-basedir={tmp_path}"],        # default modules
                              stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                              stderr=subprocess.STDOUT, text=True, cwd=tmp_path)
         lines: list[str] = []
@@ -275,5 +275,5 @@ def test_mavproxy_wp_load_and_mode_auto_on_the_gcs_port(tmp_path) -> None:
         summary = s.stop()
     out = "".join(lines)
     assert "Loaded 8 waypoints" in out and "Sent all 8 waypoints" in out
-    assert "fence breach" not in out.lower() and "FTP" not in out
+    assert "fence breach" not in out.lower() and "timed out" not in out.lower()
     assert summary["handler_errors"] == 0
