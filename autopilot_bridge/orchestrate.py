@@ -265,7 +265,8 @@ def _report(args, plan: FleetPlan, log: str, start_s: float, duration: float, wa
            "late_ticks_s": [t / 1000 for t in tot["late_ticks_ms"]],
            **{k: tot[k] for k in ("missed", "late", "late_scenario", "frames_in", "frames_out", "utm_in")},
            "sitl": {k: sitl.get(k) for k in ("ticks", "frames_in", "frames_out", "radio_relayed",
-                                              "lockstep_timeouts", "overruns")}}
+                                              "lockstep_timeouts", "overruns", "handler_errors",
+                                              "crashes")}}
     if args.json:
         print(json.dumps(out))
         return 0
@@ -280,7 +281,8 @@ def _report(args, plan: FleetPlan, log: str, start_s: float, duration: float, wa
                             else "n/a (lockstep)"),
              "lost companions": ",".join(map(str, lost_agents)) or "none",
              "failsafe vehicles": ",".join(map(str, failsafes)) or "none",
-             "SITL overruns/timeouts": f"{sitl.get('overruns')}/{sitl.get('lockstep_timeouts')}"}
+             "SITL overruns/timeouts": f"{sitl.get('overruns')}/{sitl.get('lockstep_timeouts')}",
+             "SITL handler errors": str(sitl.get("handler_errors"))}
     print(format_table(metrics, extra))
     for x in lost:
         print(f"  lost: agents {x['agents']}: {x['why']}")
