@@ -24,6 +24,7 @@ import numpy as np
 
 from autopilot_bridge import wire
 from autopilot_bridge.neighbours import NeighbourTable
+from autopilot_bridge.tcp_reconnect import TcpReconnect
 from logs.geo import DEFAULT_HOME, EARTH_RADIUS_M, geodetic_to_ned
 from sitl.mavframe import Signer
 
@@ -45,7 +46,6 @@ SENSOR_GPS = 0x20
 OFFSET_SNAP_M = 0.02                            # HOME_POSITION lat/lon quantisation ~1 cm
 UNUSED_STREAMS = (24, 30, 33)                  # GPS_RAW_INT, ATTITUDE, GLOBAL_POSITION_INT
 COMMAND_TIMEOUT_S, COMMAND_RETRIES = 0.5, 3     # MAVSDK's defaults
-TCP_RECONNECT_S = 1.0                           # wait between TCP reconnect attempts
 
 WANTED = {k: wire.STRUCTS[k] for k in (
     wire.HEARTBEAT, wire.SYS_STATUS, wire.SYSTEM_TIME, wire.LOCAL_POSITION_NED,
@@ -143,7 +143,7 @@ class Telemetry:
         return bool(self.base_mode & MAV_MODE_FLAG_SAFETY_ARMED)
 
 
-class Link:
+class Link(TcpReconnect):
     """One companion's connection to one autopilot (see module docstring)."""
 
     def __init__(self, url: str, *, target_sysid: int | None = None,
@@ -215,50 +215,6 @@ class Link:
 
     def fileno(self) -> int:
         return self.sock.fileno()
-
-    # ------------------------------------------------------------ tcp reconnect
-    def _swap_socket(self, new: socket.socket) -> None:
-        old = self.sock
-        if self.on_socket_change is not None:
-            self.on_socket_change(old, new)      # e.g. a Runner re-registers its selector
-        self.sock = new
-        try:
-            old.close()
-        except OSError:
-            pass
-
-    def _tcp_lost(self) -> None:
-        """The TCP connection dropped: park on a socket that is never readable, retry soon."""
-        if self._tcp_state == "waiting" or self.closed:
-            return
-        self._tcp_state = "waiting"
-        self._tcp_buf = b""
-        self._next_reconnect = time.monotonic() + TCP_RECONNECT_S
-        park = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        park.setblocking(False)
-        self._swap_socket(park)
-
-    def _tcp_service(self, now: float) -> None:
-        if self._tcp_state == "waiting" and now >= self._next_reconnect:
-            s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-            s.setblocking(False)
-            s.connect_ex((self.ep.host, self.ep.port))
-            self._swap_socket(s)
-            self._tcp_state = "connecting"
-            self._next_reconnect = now + TCP_RECONNECT_S
-        elif self._tcp_state == "connecting":
-            _, w, _ = select.select([], [self.sock], [], 0)
-            if w:
-                err = self.sock.getsockopt(socket.SOL_SOCKET, socket.SO_ERROR)
-                if err == 0:
-                    self._tcp_state = "up"
-                    self.reconnects += 1
-                    return
-                self._tcp_state = "up"           # so that _tcp_lost parks and retries
-                self._tcp_lost()
-            elif now >= self._next_reconnect:
-                self._tcp_state = "up"
-                self._tcp_lost()
 
     def close(self) -> None:
         self.closed = True

@@ -359,7 +359,6 @@ class MessageHandlers:
             self._reply(i, link, mid, payload)
 
     def _on_mission_count(self, i: int, link, fr, msg) -> None:
-        v = self.vehicles[i]
         replies, cleared = mp.on_count(self.transfers[i], self._partner(fr), msg.count,
                                        msg.mission_type)
         if cleared:

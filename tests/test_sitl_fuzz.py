@@ -21,7 +21,7 @@ from pymavlink.dialects.v20 import common as mav
 from sitl import flavours as fl
 from sitl.mavframe import FrameTx
 from sitl.server import SitlServer
-from test_sitl_util import GCS_BIND_OFFSET, ack, command, connect, latest, send_velocity, sitl
+from test_sitl_util import GCS_BIND_OFFSET, command, connect, latest, send_velocity, sitl
 
 M = mavutil.mavlink
 F32_MAX = 3.4028234e38
