@@ -3,6 +3,7 @@
     nice -n 19 python scripts/evolve_shipped.py [--step 5] [--max-generations 60]
         [--until HH:MM] [--popsize 12] [--workers 2] [--only NAME[,NAME...]]
     python scripts/evolve_shipped.py --ship          # copy results into the package
+    python scripts/evolve_shipped.py --reselect      # make every final choice again
 
 Each set's evolution lives in ``evolutions/<name>/`` (checkpoint included, so a later
 session resumes it with the same command).  A round gives every set ``--step`` more
@@ -67,6 +68,21 @@ def evolve_round(args: argparse.Namespace, target: int) -> None:
         subprocess.run(cmd, check=False)
 
 
+def reselect(args: argparse.Namespace) -> None:
+    """Make the final choice again (after the selection rule changed), for every set."""
+    from traffic_algos.evolve import load_checkpoint, save_checkpoint
+
+    for name, *_ in names(args.only):
+        out = EVOLUTIONS / name
+        if not (out / "checkpoint.pkl").exists():
+            continue
+        state = load_checkpoint(out)
+        state.selection = None
+        save_checkpoint(out, state)
+        subprocess.run([sys.executable, "-m", "uavtraffic", "evolve", "--resume", str(out),
+                        "--workers", str(args.workers)], check=False)
+
+
 def ship() -> None:
     for name, *_ in names(None):
         src = EVOLUTIONS / name
@@ -88,7 +104,11 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--only", default=None)
     ap.add_argument("--ship", action="store_true")
+    ap.add_argument("--reselect", action="store_true", help="make every final choice again")
     args = ap.parse_args()
+    if args.reselect:
+        reselect(args)
+        return
     if args.ship:
         ship()
         return

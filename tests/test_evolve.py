@@ -52,7 +52,7 @@ def test_outputs_are_complete_and_loadable(reference):
     assert all(float(r["best_so_far"]) >= float(r["best_fitness"]) - 1e-12 for r in rows)
     prov = json.loads((reference / "provenance.json").read_text())
     assert prov["budget"] == {"generations": 3, "popsize": 4, "evaluations": 12, "runs": 24}
-    assert prov["finished"] and prov["final_selection"]["chosen"] in ("best_ever", "mean")
+    assert prov["finished"] and prov["final_selection"]["chosen"] in ("best_ever", "mean", "start")
     assert prov["commit"] and prov["wall_s"] > 0
     assert (reference / "fitness.png").stat().st_size > 1000
     params = resolve_params(reference)                      # --params DIR works

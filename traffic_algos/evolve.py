@@ -9,8 +9,8 @@ random numbers: their ranking is not decided by luck of the draw), fresh every g
 
 State lives on disk: after every generation ``checkpoint.pkl`` (the pickled optimiser, its
 random state, the history) is replaced atomically, and ``--resume`` continues bit-for-bit.
-At the end, the best candidate ever seen and the distribution's mean are flown again on
-``final_seeds`` fresh seeds and the better of the two becomes ``params.json``.
+At the end, the best candidate ever seen, the distribution's mean and the starting point
+are flown again on ``final_seeds`` fresh seeds and the best of them becomes ``params.json``.
 """
 from __future__ import annotations
 
@@ -231,11 +231,13 @@ def run_generation(state: EvolveState, evaluator: Evaluator,
 
 
 def final_selection(state: EvolveState, evaluator: Evaluator) -> dict:
-    """Fly the best-ever candidate and the distribution mean on fresh seeds; keep the better."""
+    """Fly the best-ever candidate, the distribution mean and the starting point on fresh
+    seeds; keep the best (an evolution never ships a set worse than where it began)."""
     cfg = state.config
     seeds = final_seeds(cfg.seed, cfg.final_seeds)
     candidates = {"best_ever": np.asarray(state.best["x"]),
-                  "mean": np.clip(np.asarray(state.es.mean), 0.0, 1.0)}
+                  "mean": np.clip(np.asarray(state.es.mean), 0.0, 1.0),
+                  "start": to_unit(default_params(cfg.algo))}
     tasks, per = [], None
     for x in candidates.values():
         runs = sim_configs(cfg, to_params(cfg, x), seeds)

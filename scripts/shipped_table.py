@@ -1,0 +1,28 @@
+"""Print the shipped evolved sets as a Markdown table (README), from their provenance."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+PARAMSETS = Path(__file__).resolve().parent.parent / "traffic_algos" / "paramsets"
+
+
+def main() -> None:
+    print("| set | MFP (m) | budget: generations × popsize (runs) | wall | chosen | F | v_eff (m/s) | collisions per run | best-ever / mean / start F |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for d in sorted(PARAMSETS.iterdir()):
+        f = d / "provenance.json"
+        if not f.is_file():
+            continue
+        p = json.loads(f.read_text())
+        sel, b, cfg = p["final_selection"], p["budget"], p["config"]
+        c = sel["scores"][sel["chosen"]]
+        alt = " / ".join(f"{sel['scores'][k]['fitness']:.3f}" for k in ("best_ever", "mean", "start")
+                         if k in sel["scores"])
+        print(f"| `{d.name}` | {cfg['mfp_m'][0]:g} | {b['generations']} × {cfg['popsize']} ({b['runs']}) | "
+              f"{p['wall_s'] / 60:.1f} min | {sel['chosen']} | {c['fitness']:.3f} | {c['v_eff']:.2f} | "
+              f"{c['collisions']:.1f} | {alt} |")
+
+
+if __name__ == "__main__":
+    main()
