@@ -23,7 +23,7 @@ from logs.reader import logged_until_s
 from traffic_algos.cli import check_duration, progress_bar
 from logs.metrics import R_COLL_M
 from logs.paths import output_file
-from sitl.config import OFFBOARD_REMOTE_OFFSET      # SITL binds P+i and sends to P-40+i
+from sitl.config import MAX_VEHICLES, OFFBOARD_REMOTE_OFFSET   # SITL binds P+i, sends to P-40+i
 from traffic_algos.scenarios import TRANSIENT_S
 
 
@@ -92,6 +92,9 @@ def run_job(args: argparse.Namespace) -> int:
     check_duration(args)
     plan = plan_from_args(args)
     sc = plan.scenario
+    if sc.n > MAX_VEHICLES:
+        raise ValueError(f"--n {sc.n}: one SITL hosts at most {MAX_VEHICLES} vehicles (MAVLink "
+                         "system ids are 8 bits); use `uavtraffic sim` for larger fleets")
     start_s = plan.start_time_s()
     duration = args.duration or sc.duration_s(plan.params.v0_m_s)
     lockstep = args.speed is None
@@ -126,6 +129,7 @@ def run_job(args: argparse.Namespace) -> int:
     sitl_err = open(td / "sitl.stderr", "w+")
     interrupted = False
     procs: list[tuple[subprocess.Popen, list[int]]] = []
+    comp_errs: list = []
     sitl = None
     wall0 = time.monotonic()
 
@@ -155,12 +159,15 @@ def run_job(args: argparse.Namespace) -> int:
             for a, t in faults.items():
                 if a in agents:
                     cmd += ["--fault", f"{a}@{t:g}"]
-            procs.append((_proc(cmd, stdout=subprocess.PIPE, text=True), agents))
+            err = open(td / f"companions{j}.stderr", "w+")
+            comp_errs.append(err)
+            procs.append((_proc(cmd, stdout=subprocess.PIPE, stderr=err, text=True), agents))
         # companions first (their sockets must listen before the SITL's clock starts)
         _wait_files([td / f"companions{j}.ready" for j in range(len(procs))],
-                    [p for p, _ in procs], args.ready_timeout, "companions", lambda: interrupted)
+                    [p for p, _ in procs], args.ready_timeout, "companions", lambda: interrupted,
+                    comp_errs)
         sitl = _proc(sitl_cmd, stdout=subprocess.DEVNULL, stderr=sitl_err)
-        _wait_files([ready], [sitl], args.ready_timeout, "SITL", lambda: interrupted, sitl_err)
+        _wait_files([ready], [sitl], args.ready_timeout, "SITL", lambda: interrupted, [sitl_err])
         if args.live is not None:
             sys.stderr.write(f"uavtraffic run: Foxglove live view on "
                              f"ws://{args.live_host}:{args.live}\n")
@@ -173,19 +180,21 @@ def run_job(args: argparse.Namespace) -> int:
                 t = logged_until_s(log)
                 if t is not None:
                     show(min(max(t, 0.0) / (start_s + duration), 0.999))
-            if any(p.poll() == 3 for p, _ in procs):
-                raise JobError("a companion could not set its vehicle up (see above); "
-                               f"log kept: {log}")
+            bad = [j for j, (p, _) in enumerate(procs) if p.poll() == 3]
+            if bad:
+                raise JobError("a companion could not set its vehicle up; log kept: "
+                               f"{log}{_tail(comp_errs[bad[0]], 'companion stderr')}")
             if all(p.poll() is not None for p, _ in procs):      # every companion gone
                 raise JobError("all companions exited early: "
-                               + "; ".join(_exit_text(p.returncode) for p, _ in procs))
+                               + "; ".join(_exit_text(p.returncode) for p, _ in procs)
+                               + _tail(comp_errs[0], "companion stderr"))
         if interrupted:
             raise KeyboardInterrupt
         if show is not None and sitl.returncode == 0:
             show(1.0)
         if sitl.returncode != 0:
             raise JobError(f"SITL exited unexpectedly ({_exit_text(sitl.returncode)}); "
-                           f"log kept: {log}")
+                           f"log kept: {log}{_tail(sitl_err, 'SITL stderr')}")
     except KeyboardInterrupt:
         _shutdown(procs, sitl)
         sys.stderr.write(f"uavtraffic run: interrupted; log kept: {log}\n")
@@ -208,15 +217,17 @@ def run_job(args: argparse.Namespace) -> int:
 
 
 def _wait_files(paths: list, procs: list, timeout_s: float, what: str, interrupted,
-                errfile=None) -> None:
-    """Until every file exists; a process exiting first or a timeout is a JobError."""
+                errfiles: list) -> None:
+    """Until every file exists; a process exiting first or a timeout is a JobError
+    (with the last lines of that process's stderr)."""
     deadline = time.monotonic() + timeout_s
     while not all(p.exists() for p in paths):
-        for pr in procs:
+        for k, pr in enumerate(procs):
             if pr.poll() is not None:
-                why = f": {_tail(errfile)}" if errfile is not None else " (see above)"
-                raise JobError(f"{what} failed to start ({_exit_text(pr.returncode)}){why}",
-                               2 if pr.returncode == 2 else 1)
+                if pr.returncode == 2:          # it refused its input: its one line, exit 2
+                    raise JobError(f"{what} refused to start: {_last_line(errfiles[k])}", 2)
+                raise JobError(f"{what} failed to start ({_exit_text(pr.returncode)})"
+                               + _tail(errfiles[k], f"{what} stderr"))
         if interrupted():
             raise KeyboardInterrupt
         if time.monotonic() > deadline:
@@ -224,11 +235,23 @@ def _wait_files(paths: list, procs: list, timeout_s: float, what: str, interrupt
         time.sleep(0.02)
 
 
-def _tail(fh) -> str:
-    fh.flush()
-    fh.seek(0)
-    lines = [ln for ln in fh.read().strip().splitlines() if ln.strip()]
-    return lines[-1] if lines else "no output"
+def _last_line(fh) -> str:
+    """The last non-empty line of a child's stderr file."""
+    text = _tail(fh, "stderr", 1)
+    return text.rsplit("\n", 1)[-1].strip() if "\n" in text else "no output"
+
+
+def _tail(fh, what: str, n: int = 6) -> str:
+    """The last ``n`` non-empty lines of a child's stderr file, indented below a heading."""
+    try:
+        fh.flush()
+        fh.seek(0)
+        lines = [ln for ln in fh.read().splitlines() if ln.strip()][-n:]
+    except (OSError, ValueError):
+        lines = []
+    if not lines:
+        return f"; {what}: no output"
+    return f"\n  last lines of the {what}:\n" + "\n".join(f"    {ln}" for ln in lines)
 
 
 def _shutdown(procs: list, sitl: subprocess.Popen | None) -> None:
@@ -289,7 +312,8 @@ def _report(args, plan: FleetPlan, log: str, start_s: float, duration: float, wa
            "late_ticks_s": [t / 1000 for t in tot["late_ticks_ms"]],
            **{k: tot[k] for k in ("missed", "late", "late_scenario", "frames_in", "frames_out", "utm_in")},
            "sitl": {k: sitl.get(k) for k in ("ticks", "frames_in", "frames_out", "radio_relayed",
-                                              "lockstep_timeouts", "overruns")}}
+                                              "lockstep_timeouts", "overruns", "handler_errors",
+                                              "crashes")}}
     if args.json:
         print(json.dumps(out))
         return 0
@@ -304,7 +328,8 @@ def _report(args, plan: FleetPlan, log: str, start_s: float, duration: float, wa
                             else "n/a (lockstep)"),
              "lost companions": ",".join(map(str, lost_agents)) or "none",
              "failsafe vehicles": ",".join(map(str, failsafes)) or "none",
-             "SITL overruns/timeouts": f"{sitl.get('overruns')}/{sitl.get('lockstep_timeouts')}"}
+             "SITL overruns/timeouts": f"{sitl.get('overruns')}/{sitl.get('lockstep_timeouts')}",
+             "SITL handler errors": str(sitl.get("handler_errors"))}
     print(format_table(metrics, extra))
     for x in lost:
         print(f"  lost: agents {x['agents']}: {x['why']}")
