@@ -12,9 +12,13 @@ from autopilot_bridge.runner import (FleetPlan, Runner, build_companions, instal
                                      report_failure)
 from logs.geo import DEFAULT_HOME
 from sitl.cli import parse_home
-from traffic_algos.cli import (ALGOS, add_scenario_args, int_at_least, nonneg_float,
-                                positive_float, positive_int, scenario_and_params)
+from traffic_algos.algo_cli import add_algo_arg
+from traffic_algos.cli import (add_scenario_args, int_at_least, nonneg_float, positive_float,
+                                positive_int, scenario_and_params)
 from traffic_algos.scenarios import SCENARIOS
+
+
+EXIT_CONTROLLER_FAILED = 4   # `companions`: an agent's controller raised or returned NaN
 
 
 def parse_agents(text: str | None, n: int) -> list[int]:
@@ -70,7 +74,10 @@ def cmd_companions(args: argparse.Namespace) -> int:
         if args.strict_setup and c.failed_in_setup:   # a held lockstep clock would wait forever
             runner.stop()
             runner.setup_failed = True
-    runner.setup_failed = False
+        if c.controller_failed:                       # the algorithm broke: the run ends
+            runner.stop()
+            runner.controller_failed = True
+    runner.setup_failed = runner.controller_failed = False
     runner.on_fail = on_fail
     install_signal_handlers(runner)
     if args.ready_file:                       # sockets are bound: the SITL may start
@@ -96,6 +103,8 @@ def cmd_companions(args: argparse.Namespace) -> int:
               file=sys.stderr)
     if runner.setup_failed:
         return 3
+    if runner.controller_failed:
+        return EXIT_CONTROLLER_FAILED
     return 1 if summ["failed"] else 0
 
 
@@ -122,7 +131,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                        description="Host one companion per vehicle link in one process: connect, "
                        "arm, take off, offboard/GUIDED, then fly the scenario in vehicle time.")
     p.add_argument("--n", type=positive_int, required=True, help="number of agents in the scenario")
-    p.add_argument("--algo", choices=ALGOS, default="cv")
+    add_algo_arg(p, "cv", fast_path=False)
     p.add_argument("--scenario", choices=SCENARIOS, default="random")
     p.add_argument("--dim", type=int, choices=(2, 3), default=2)
     p.add_argument("--mfp", type=positive_float, default=25.0, help="mean free path (m)")
@@ -151,7 +160,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("run", help="the main job: SITL + companions over MAVLink, then metrics",
                        description="Start the SITL (which writes the run log) and the companions "
                        "as processes, fly the scenario over UDP on loopback, print the metrics.")
-    add_scenario_args(p)
+    add_scenario_args(p, fast_path=False)
     p.set_defaults(n=20)
     clock = p.add_mutually_exclusive_group()
     clock.add_argument("--speed", type=positive_float, default=None,

@@ -17,8 +17,9 @@ from typing import Optional
 import numpy as np
 
 from autopilot_bridge.link import CMD_NAV_LAND, Action, Link, LinkError, Wait
-from traffic_algos.controllers import controller_for, floor_guard
-from traffic_algos.params import AlgoParams
+from traffic_algos.controllers import floor_guard
+from traffic_algos.paramset import ParamSet
+from traffic_algos.registry import algorithm_of
 from traffic_algos.scenarios import Scenario, TargetSchedule
 
 SETUP, POSITION, SCENARIO, DONE, FAILED = "setup", "position", "scenario", "done", "failed"
@@ -39,7 +40,7 @@ def default_start_s(sc: Scenario, v0_m_s: float, f_s_hz: float = 5.0) -> float:
 class Companion:
     """One agent's companion (see module docstring)."""
 
-    def __init__(self, agent: int, link: Link, params: AlgoParams, scenario: Scenario,
+    def __init__(self, agent: int, link: Link, params: ParamSet, scenario: Scenario,
                  schedule: TargetSchedule, start_ned_m: np.ndarray, start_s: float,
                  end_s: float | None = None, speed: float | None = 1.0,
                  connect_timeout_s: float = 10.0, land_at_end: bool = False,
@@ -49,7 +50,9 @@ class Companion:
         self.schedule = schedule
         self.prm = params.to_vector()
         self.v0 = params.v0_m_s
-        self.ctrl = controller_for(params.algo)
+        self.algorithm = algorithm_of(params)
+        self.ctrl = self.algorithm.controller
+        self.controller_failed = False
         self.start = np.asarray(start_ned_m, dtype=np.float64)
         self.period_ms = link.period_ms
         self.start_ms = int(round(start_s * 1000))
@@ -157,7 +160,16 @@ class Companion:
                 self.targets_reached += 1
             self.link.send_utm(p, v, tgt)
             nb_pos, nb_vel, n_nb = self.link.nb.current(t_ms, period)
-            self.ctrl(self.prm, p, v, tgt, nb_pos, nb_vel, n_nb, out)
+            try:
+                self.ctrl(self.prm, p, v, tgt, nb_pos, nb_vel, n_nb, out)
+            except Exception as exc:
+                self._controller_failure(t_ms, n_nb, f"controller raised {type(exc).__name__}: "
+                                         f"{str(exc).strip() or '(no message)'}")
+                return
+            if not (math.isfinite(out[0]) and math.isfinite(out[1]) and math.isfinite(out[2])):
+                self._controller_failure(t_ms, n_nb, "controller returned a non-finite velocity "
+                                         f"{out.tolist()}")
+                return
             if self.hold_alt:
                 out[2] = KP_POSITION_1_S * (self.start[2] - p[2])
             else:
@@ -244,6 +256,15 @@ class Companion:
         self.phase = FAILED
         self.streaming = False
         self.error = why
+
+    def _controller_failure(self, t_ms: int, n_nb: int, what: str) -> None:
+        """The algorithm failed: stop this agent (zero setpoint, then silence: the autopilot
+        holds) and flag it, so the runner can end the run."""
+        self.out[:] = 0.0
+        self.link.send_velocity_ned(0.0, 0.0, 0.0, t_ms)
+        self.controller_failed = True
+        self._fail(f"algorithm {self.algorithm.name!r}: agent {self.agent} at "
+                   f"t={t_ms / 1000:g} s: {what} ({n_nb} neighbours)")
 
     def _die(self) -> None:
         """Fault injection: stop answering as if the process had been killed."""

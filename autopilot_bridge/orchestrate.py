@@ -17,7 +17,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from autopilot_bridge.cli import parse_faults, plan_from_args
+from autopilot_bridge.cli import EXIT_CONTROLLER_FAILED, parse_faults, plan_from_args
 from autopilot_bridge.runner import FleetPlan, merge_summaries
 from logs.metrics import R_COLL_M
 from sitl.config import OFFBOARD_REMOTE_OFFSET      # SITL binds P+i and sends to P-40+i
@@ -115,7 +115,7 @@ def run_job(args: argparse.Namespace) -> int:
         for j, agents in enumerate(shards):
             if not agents:
                 continue
-            cmd = py + ["companions", "--n", str(sc.n), "--algo", plan.params.algo,
+            cmd = py + ["companions", "--n", str(sc.n), "--algo", args.algo,
                         "--scenario", sc.name, "--dim", str(sc.dim), "--mfp", f"{sc.mfp_m:g}",
                         "--seed", str(args.seed), "--agents", ",".join(map(str, agents)),
                         "--connect-base", base, "--home", home, "--start-s", f"{start_s:g}",
@@ -139,6 +139,9 @@ def run_job(args: argparse.Namespace) -> int:
             if any(p.poll() == 3 for p, _ in procs):
                 raise JobError("a companion could not set its vehicle up (see above); "
                                f"log kept: {log}")
+            broken = [p for p, _ in procs if p.poll() == EXIT_CONTROLLER_FAILED]
+            if broken:
+                raise JobError(f"{_controller_failure(broken[0])}; log kept: {log}")
             if all(p.poll() is not None for p, _ in procs):      # every companion gone
                 raise JobError("all companions exited early: "
                                + "; ".join(_exit_text(p.returncode) for p, _ in procs))
@@ -166,6 +169,16 @@ def run_job(args: argparse.Namespace) -> int:
         sitl_summary = {}
     tmp.cleanup()
     return _report(args, plan, log, start_s, duration, wall, summaries, lost, sitl_summary)
+
+
+def _controller_failure(p: subprocess.Popen) -> str:
+    """The failure line of a companion process that stopped because a controller broke."""
+    try:
+        out, _ = p.communicate(timeout=5)
+        summary = json.loads([ln for ln in out.splitlines() if ln.startswith("{")][-1])
+        return next(f["error"] for f in summary["failed"] if f["error"].startswith("algorithm"))
+    except (subprocess.TimeoutExpired, ValueError, IndexError, KeyError, StopIteration):
+        return "a companion's controller failed (see above)"
 
 
 def _wait_files(paths: list, procs: list, timeout_s: float, what: str, interrupted,

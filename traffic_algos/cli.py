@@ -11,10 +11,10 @@ from typing import Callable
 
 from logs.metrics import format_table
 from sitl.radio import RadioParams
-from traffic_algos.params import AlgoParams, resolve_params, scenario_default
+from traffic_algos.algo_cli import add_algo_arg
+from traffic_algos.params import resolve_params, scenario_default
+from traffic_algos.paramset import ParamSet
 from traffic_algos.scenarios import SCENARIOS, Scenario
-
-ALGOS = ("cv", "fifo")
 
 
 def int_at_least(minimum: int):
@@ -50,9 +50,9 @@ positive_float = _float_type(lambda v: v > 0, "a positive number")
 nonneg_float = _float_type(lambda v: v >= 0, ">= 0")
 
 
-def add_scenario_args(p: argparse.ArgumentParser) -> None:
+def add_scenario_args(p: argparse.ArgumentParser, fast_path: bool = True) -> None:
     """The flags `sim` and `run` share."""
-    p.add_argument("--algo", choices=ALGOS, default="cv", help="traffic algorithm (default cv)")
+    add_algo_arg(p, "cv", fast_path)
     p.add_argument("--scenario", choices=SCENARIOS, default="random", help="default random")
     p.add_argument("--dim", type=int, choices=(2, 3), default=2, help="2 or 3 (default 2)")
     p.add_argument("--n", type=positive_int, default=100, help="number of agents (default 100)")
@@ -68,7 +68,7 @@ def add_scenario_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="print one JSON object")
 
 
-def scenario_and_params(args: argparse.Namespace) -> tuple[Scenario, AlgoParams]:
+def scenario_and_params(args: argparse.Namespace) -> tuple[Scenario, ParamSet]:
     """The scenario and parameter set the shared flags name (ValueError on bad content)."""
     params = (resolve_params(args.params, args.algo) if args.params
               else scenario_default(args.algo, args.scenario, args.dim))
@@ -103,7 +103,7 @@ def progress_bar(stream=sys.stderr, after_s: float = 2.0) -> Callable[[float], N
 
 
 def cmd_sim(args: argparse.Namespace) -> int:
-    from traffic_algos.fastpath import run_sim
+    from traffic_algos.fastpath import ControllerError, run_sim
 
     cfg = sim_config_from_args(args)
     writer = None
@@ -116,6 +116,12 @@ def cmd_sim(args: argparse.Namespace) -> int:
         on_samples = _log_samples(writer) if writer else None
         result = run_sim(cfg, on_samples=on_samples,
                          progress=None if args.json else progress_bar())
+    except ControllerError as exc:   # the run ends; what it recorded stays
+        if writer is not None:
+            writer.event(exc.t_s, exc.agent, "controller-failure", str(exc))
+        kept = f"; log kept: {args.log}" if args.log else ""
+        sys.stderr.write(f"uavtraffic sim: error: {exc}{kept}\n")
+        return 1
     finally:   # an interrupted run keeps what it recorded
         if writer is not None:
             writer.close({"metrics": result.metrics.to_dict()} if result else None)

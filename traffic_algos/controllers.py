@@ -4,7 +4,8 @@
 vector of :mod:`traffic_algos.params`, ``pos``/``vel`` the agent's own GPS estimate,
 ``nb_pos[:n_nb]``/``nb_vel[:n_nb]`` its neighbour table (as received: delayed, noisy),
 ``target`` its current target; the desired velocity is written to ``out``.  The fast path
-calls these from numba, companions through :func:`desired_velocity`.
+calls these from numba, companions directly; :func:`desired_velocity` is the Python entry
+for any registered algorithm (:mod:`traffic_algos.registry`).
 """
 from __future__ import annotations
 
@@ -16,7 +17,8 @@ import numpy as np
 from traffic_algos.params import (
     IDX_A_PREF, IDX_ALPHA_FIFO, IDX_ALPHA_FRICT, IDX_C_FRICT, IDX_D_FRICT, IDX_GAMMA_FRICT,
     IDX_GAMMA_REP, IDX_P_BRAKE, IDX_R0, IDX_R_FIFO, IDX_TAU_FIFO, IDX_V0, IDX_V_FRICT_MAX,
-    IDX_V_REF, IDX_V_REP, IDX_V_REP_MAX, AlgoParams)
+    IDX_V_REF, IDX_V_REP, IDX_V_REP_MAX)
+from traffic_algos.paramset import ParamSet
 from traffic_algos.terms import braking, friction, repulsion, target_direction
 
 # "Parallel" under the model's noise.  The outer (wind-like) noise keeps every true
@@ -154,26 +156,17 @@ def floor_guard(out, pos, floor_z_ned_m) -> None:
         out[2] = lim
 
 
-CONTROLLERS = {"cv": cv_control, "fifo": fifo_control}
-
-
-def controller_for(algo: str):
-    """The numba controller registered under ``algo``."""
-    try:
-        return CONTROLLERS[algo]
-    except KeyError:
-        raise ValueError(f"unknown algorithm {algo!r}; choose one of {', '.join(CONTROLLERS)}") from None
-
-
-def desired_velocity(params: AlgoParams, pos_ned_m: np.ndarray, vel_ned_m_s: np.ndarray,
+def desired_velocity(params: ParamSet, pos_ned_m: np.ndarray, vel_ned_m_s: np.ndarray,
                      target_ned_m: np.ndarray, nb_pos_ned_m: np.ndarray,
                      nb_vel_ned_m_s: np.ndarray) -> np.ndarray:
-    """Python entry to the same controller: the desired velocity (m/s, NED)."""
+    """Python entry to the controller of any algorithm's set: the desired velocity (m/s, NED)."""
     nb_pos = np.ascontiguousarray(nb_pos_ned_m, dtype=np.float64).reshape(-1, 3)
     nb_vel = np.ascontiguousarray(nb_vel_ned_m_s, dtype=np.float64).reshape(-1, 3)
     out = np.zeros(3)
-    controller_for(params.algo)(params.to_vector(), np.asarray(pos_ned_m, dtype=np.float64),
-                                np.asarray(vel_ned_m_s, dtype=np.float64),
-                                np.asarray(target_ned_m, dtype=np.float64),
-                                nb_pos, nb_vel, nb_pos.shape[0], out)
+    from traffic_algos.registry import algorithm_of
+
+    algorithm_of(params).controller(params.to_vector(), np.asarray(pos_ned_m, dtype=np.float64),
+                                    np.asarray(vel_ned_m_s, dtype=np.float64),
+                                    np.asarray(target_ned_m, dtype=np.float64),
+                                    nb_pos, nb_vel, nb_pos.shape[0], out)
     return out

@@ -8,8 +8,8 @@ import time
 from dataclasses import asdict
 from pathlib import Path
 
+from traffic_algos.algo_cli import add_algo_arg
 from traffic_algos.cli import int_at_least, nonneg_float, positive_float, positive_int
-from traffic_algos.params import PARAM_CLASSES
 from traffic_algos.scenarios import SCENARIOS
 
 EVOLVE_DEFAULTS = {"dim": 2, "mfp": (25.0,), "n": 100, "popsize": 100, "generations": 100,
@@ -85,6 +85,7 @@ def _out_dir(args: argparse.Namespace) -> Path:
 def cmd_evolve(args: argparse.Namespace) -> int:
     from traffic_algos import evolve as ev
     from traffic_algos.evaluate import make_evaluator
+    from traffic_algos.fastpath import ControllerError
 
     out = _out_dir(args)
     if args.resume:
@@ -121,6 +122,12 @@ def cmd_evolve(args: argparse.Namespace) -> int:
         sys.stderr.write(f"uavtraffic evolve: interrupted after generation {state.generation}; "
                          f"continue with --resume {out}\n")
         return 130
+    except ControllerError as exc:   # a candidate's run failed: stop, keep what is done
+        if state.rows:
+            ev.write_outputs(out, state, None)
+        sys.stderr.write(f"uavtraffic evolve: error: {exc} (in generation {state.generation + 1}); "
+                         f"results of earlier generations kept in {out}\n")
+        return 1
     finally:
         evaluator.close()
     _report(out, state, args.json)
@@ -183,9 +190,9 @@ def _utc() -> str:
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("evolve", help="CMA-ES evolution of an algorithm's parameters (fast path)",
-                       description="Evolve CV or FIFO parameters with CMA-ES on the fast path, "
+                       description="Evolve an algorithm's parameters with CMA-ES on the fast path, "
                        "fitness F over the paper's setup; checkpoint every generation.")
-    p.add_argument("--algo", choices=tuple(PARAM_CLASSES), default=None, help="cv or fifo")
+    add_algo_arg(p, default=None)
     p.add_argument("--scenario", type=scenario_list, default=None, metavar="S[,S...]",
                    help="scenario(s); several are evolved together (see --combine)")
     p.add_argument("--dim", type=int, choices=(2, 3), default=None, help="2 or 3 (default 2)")

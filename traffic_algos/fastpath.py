@@ -5,7 +5,10 @@ Per control tick k (period T = 1/f_s): targets reached within r_target (own esti
 replaced → every agent broadcasts its estimate and target → each controller runs on its
 delayed neighbour table → the setpoints are held for T while the vehicle model steps at
 dt → the GPS noise advances one period.  The whole tick loop runs in numba; Python only
-hands over chunks (for targets, radio capacity, progress and logging).
+hands over chunks (for targets, radio capacity, progress and logging).  The loop is
+compiled once per controller (:mod:`traffic_algos.tickloop`), so every registered
+algorithm runs the same loop; a controller that raises or returns a non-finite velocity
+ends the run with a :class:`ControllerError` naming the agent.
 """
 from __future__ import annotations
 
@@ -13,18 +16,17 @@ import time
 from dataclasses import dataclass, field
 from typing import Callable
 
-import numba
 import numpy as np
 
 from logs.metrics import R_COLL_M, Metrics, MetricsAccumulator
-from sitl.radio import RadioParams, RadioRing, build_rx_lists, gather_neighbours
-from sitl.world import VehicleParams, gps_step_inplace, vehicle_step_inplace
-from traffic_algos.controllers import cv_control, fifo_control, floor_guard
-from traffic_algos.params import AlgoParams, default_params
+from sitl.radio import RadioParams, RadioRing
+from sitl.world import VehicleParams
+from traffic_algos.params import default_params
+from traffic_algos.paramset import ParamSet
+from traffic_algos.registry import BUILTINS, Algorithm, algorithm_of, get_algorithm
 from traffic_algos.scenarios import TRANSIENT_S, Scenario, TargetSchedule, initial_positions
+from traffic_algos.tickloop import CTRL_RAISED, NEED_RADIO, NEED_TARGETS, loop_for
 
-ALGO_IDS = {"cv": 0, "fifo": 1}
-NEED_TARGETS, NEED_RADIO = 1, 2
 TARGET_BLOCK = 16
 
 
@@ -33,7 +35,7 @@ class SimConfig:
     """Everything that defines a fast-path run."""
 
     scenario: Scenario = field(default_factory=Scenario)
-    params: AlgoParams = field(default_factory=lambda: default_params("cv"))
+    params: ParamSet = field(default_factory=lambda: default_params("cv"))
     duration_s: float | None = None      # None: the scenario's full length, 10·L/v0
     seed: int = 0
     vehicle: VehicleParams = field(default_factory=VehicleParams)
@@ -96,81 +98,15 @@ class SimResult:
     jammed_share: float = 0.0   # agents that reached no target in the whole run
 
 
-@numba.njit(cache=True)
-def _control(algo, prm, pos, vel, target, nb_pos, nb_vel, n_nb, out) -> None:
-    if algo == 0:
-        cv_control(prm, pos, vel, target, nb_pos, nb_vel, n_nb, out)
-    else:
-        fifo_control(prm, pos, vel, target, nb_pos, nb_vel, n_nb, out)
+class ControllerError(RuntimeError):
+    """A controller raised or returned a non-finite velocity mid-run: the run ends there."""
 
+    def __init__(self, algo: str, agent: int, t_s: float, detail: str) -> None:
+        super().__init__(algo, agent, t_s, detail)
+        self.algo, self.agent, self.t_s, self.detail = algo, agent, t_s, detail
 
-@numba.njit(cache=True)
-def _run_ticks(k0, k1, algo, prm, hold_alt, floor_z, pos, vel, gerr_p, gerr_v, vsp, active,
-               veh, outer_std, sigma_gps, steps_per_tick, r_target, tgt_table, tgt_idx,
-               snap, ptr, idx, valid, delay, timeout, radio, stamp, nb_pos, nb_vel,
-               sample_every, s_t, s_pos, s_vel, s_last, s_next, rng):
-    """Advance ticks k0..k1−1 in place; returns (next tick, samples written, status, radio
-    capacity needed).  A tick that needs more targets or radio room returns before it
-    changes anything, so Python can make room and resume at the same tick."""
-    n = pos.shape[0]
-    v_max, a_max, tau, dt, period = veh[0], veh[1], veh[2], veh[3], veh[4]
-    r2 = r_target * r_target
-    est_p = np.empty(3)
-    est_v = np.empty(3)
-    out = np.empty(3)
-    ns = 0
-    slots = snap.shape[0]
-    for k in range(k0, k1):
-        for i in range(n):                      # targets: never run out mid-tick
-            if tgt_idx[i] + 1 >= tgt_table.shape[1]:
-                return k, ns, 1, 0
-        s = k % slots
-        m = build_rx_lists(pos, radio[0], radio[1], radio[2], rng, ptr[s], idx[s])
-        if m < 0:                               # nothing done yet this tick: grow, redo
-            return k, ns, 2, -m
-        for i in range(n):                      # arrivals, then the broadcast snapshot
-            d2 = 0.0
-            for c in range(3):
-                e = pos[i, c] + gerr_p[i, c] - tgt_table[i, tgt_idx[i], c]
-                d2 += e * e
-            if d2 < r2:
-                tgt_idx[i] += 1
-            for c in range(3):
-                snap[s, i, c] = pos[i, c] + gerr_p[i, c]
-                snap[s, i, 3 + c] = vel[i, c] + gerr_v[i, c]
-                snap[s, i, 6 + c] = tgt_table[i, tgt_idx[i], c]
-        valid[s] = True
-        for i in range(n):                      # controllers on delayed neighbour tables
-            if not active[i]:
-                continue
-            stamp_val = k * n + i + 1
-            n_nb = gather_neighbours(i, k, delay, timeout, snap, ptr, idx, valid, stamp,
-                                     stamp_val, nb_pos, nb_vel)
-            for c in range(3):
-                est_p[c] = snap[s, i, c]
-                est_v[c] = snap[s, i, 3 + c]
-            _control(algo, prm, est_p, est_v, tgt_table[i, tgt_idx[i]], nb_pos, nb_vel, n_nb, out)
-            for c in range(3):
-                vsp[i, c] = out[c]
-            if hold_alt:
-                vsp[i, 2] = 0.0
-            else:
-                floor_guard(vsp[i], est_p, floor_z)
-        for st in range(steps_per_tick):
-            vehicle_step_inplace(pos, vel, gerr_v, vsp, active, v_max, a_max, tau, dt,
-                                 outer_std, rng)
-            g = k * steps_per_tick + st + 1
-            if g % sample_every == 0:
-                s_t[ns] = g * dt
-                for i in range(n):
-                    for c in range(3):
-                        s_pos[ns, i, c] = pos[i, c]
-                        s_vel[ns, i, c] = vel[i, c]
-                        s_last[ns, i, c] = tgt_table[i, tgt_idx[i] - 1, c]
-                        s_next[ns, i, c] = tgt_table[i, tgt_idx[i], c]
-                ns += 1
-        gps_step_inplace(gerr_p, gerr_v, sigma_gps, period, rng)
-    return k1, ns, 0, 0
+    def __str__(self) -> str:
+        return f"algorithm {self.algo!r}: agent {self.agent} at t={self.t_s:g} s: {self.detail}"
 
 
 class FleetSim:
@@ -200,9 +136,11 @@ class FleetSim:
         self.outer_std = np.sqrt(2.0 * veh.sigma_outer() * veh.dt_s)
         self.radio = np.array([rad.r_c_m, rad.loss_ratio, rad.loss_distance_m])
         self.prm = cfg.params.to_vector()
-        self.algo = ALGO_IDS[cfg.params.algo]
+        self.algorithm = algorithm_of(cfg.params)
+        self.loop = loop_for(self.algorithm.controller)
         self.tick = 0
         self.n_ticks = int(round(cfg.length_s * veh.f_s_hz))
+        self.failure: ControllerError | None = None
 
     def _extend_targets(self, first: bool = False) -> None:
         n = self.cfg.scenario.n
@@ -227,10 +165,10 @@ class FleetSim:
         buf = Samples(np.empty(cap), *(np.empty((cap, n, 3)) for _ in range(4)))
         written = 0
         rad = self.cfg.radio
-        while self.tick < k1:
+        while self.tick < k1 and self.failure is None:
             o = written
-            k, ns, status, need = _run_ticks(
-                self.tick, k1, self.algo, self.prm, self.cfg.scenario.dim == 2,
+            k, ns, status, need, n_nb = self.loop(
+                self.tick, k1, self.prm, self.cfg.scenario.dim == 2,
                 self.cfg.scenario.floor_z_ned_m, self.pos,
                 self.vel, self.gerr_p, self.gerr_v, self.vsp, self.active, self.veh,
                 self.outer_std, self.cfg.vehicle.sigma_gps(), self.steps_per_tick,
@@ -245,27 +183,46 @@ class FleetSim:
                 self._extend_targets()
             elif status == NEED_RADIO:
                 self.ring.grow(need)
+            elif status:
+                self.failure = self._failure(k, need, n_nb, status == CTRL_RAISED)
         return Samples(*(a[:written] for a in (buf.times_s, buf.pos_ned_m, buf.vel_ned_m_s,
                                                buf.tgt_last_ned_m, buf.tgt_next_ned_m)))
 
+    def _failure(self, k: int, agent: int, n_nb: int, raised: bool) -> ControllerError:
+        """Describe a controller failure; a raise is repeated from Python for its message."""
+        s = k % self.ring.snap.shape[0]
+        args = (self.prm.copy(), self.ring.snap[s, agent, 0:3].copy(),
+                self.ring.snap[s, agent, 3:6].copy(), self.tgt_table[agent, self.tgt_idx[agent]].copy(),
+                self.nb[0].copy(), self.nb[1].copy(), n_nb, np.zeros(3))
+        detail = "controller returned a non-finite velocity"
+        try:
+            self.algorithm.controller(*args)
+            if not raised:
+                detail += f" {args[-1].tolist()}"
+        except Exception as exc:
+            detail = f"controller raised {type(exc).__name__}: {str(exc).strip() or '(no message)'}"
+        return ControllerError(self.algorithm.name, agent, k / self.cfg.vehicle.f_s_hz,
+                               detail + f" ({n_nb} neighbours)")
+
     @property
     def done(self) -> bool:
-        return self.tick >= self.n_ticks
+        return self.tick >= self.n_ticks or self.failure is not None
 
 
-_WARM = False
+_WARM: set[str] = set()
 
 
-def warm_up() -> float:
-    """Compile (or load from cache) the kernels on a tiny run, once per process; returns
-    the seconds it took (0 after the first call)."""
-    global _WARM
-    if _WARM:
+def warm_up(algorithm: Algorithm | None = None) -> float:
+    """Compile (or load from cache) the kernels of ``algorithm`` (default: the built-ins)
+    on a tiny run, once per process; returns the seconds it took (0 once warm)."""
+    algs = [algorithm] if algorithm is not None else [get_algorithm(a) for a in BUILTINS]
+    todo = [a for a in algs if a.name not in _WARM]
+    if not todo:
         return 0.0
-    _WARM = True
     t = time.perf_counter()
-    for algo in ALGO_IDS:
-        cfg = SimConfig(scenario=Scenario(n=4, mfp_m=30.0), params=default_params(algo),
+    for alg in todo:
+        _WARM.add(alg.name)
+        cfg = SimConfig(scenario=Scenario(n=4, mfp_m=30.0), params=alg.defaults(),
                         duration_s=0.4)
         sim = FleetSim(cfg)
         smp = sim.advance(10)
@@ -278,8 +235,9 @@ def run_sim(cfg: SimConfig,
             on_samples: Callable[[Samples, list[tuple[float, int, int]]], None] | None = None,
             progress: Callable[[float], None] | None = None, chunk_s: float = 10.0) -> SimResult:
     """Run the whole scenario; ``on_samples`` sees every chunk and the collision events
-    (t_s, i, j) counted in it (e.g. a log writer)."""
-    compile_s = warm_up()
+    (t_s, i, j) counted in it (e.g. a log writer) — also the last one before a
+    :class:`ControllerError`, which ends the run."""
+    compile_s = warm_up(algorithm_of(cfg.params))
     t0 = time.perf_counter()
     sim = FleetSim(cfg)
     acc = MetricsAccumulator(cfg.scenario.n, v0_m_s=cfg.params.v0_m_s, mfp_m=cfg.scenario.mfp_m,
@@ -291,6 +249,8 @@ def run_sim(cfg: SimConfig,
                 samples.tgt_last_ned_m, samples.tgt_next_ned_m)
         if on_samples is not None:
             on_samples(samples, acc.last_events)
+        if sim.failure is not None:
+            raise sim.failure
         if progress is not None:
             progress(sim.tick / sim.n_ticks)
     wall = time.perf_counter() - t0

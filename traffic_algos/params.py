@@ -1,18 +1,22 @@
-"""Typed parameter sets of the traffic algorithms, with declared ranges and JSON I/O.
+"""Typed parameter sets of CV and FIFO, and loading any algorithm's sets from JSON.
 
-Every evolvable field declares its (low, high) range: that box is what CMA-ES searches,
-and values outside it are refused on load.  Controllers receive the set as a flat float
-vector (:meth:`AlgoParams.to_vector`) whose layout is fixed by the ``IDX_*`` constants.
+The machinery (fields with units, defaults and declared ranges) is
+:class:`traffic_algos.paramset.ParamSet`, shared with every other algorithm.  Every
+evolvable field declares its (low, high) range: that box is what CMA-ES searches, and
+values outside it are refused on load.  CV and FIFO receive the set as a flat float vector
+(:meth:`AlgoParams.to_vector`) whose layout is fixed by the ``IDX_*`` constants.
 """
 from __future__ import annotations
 
 import json
 import math
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any, ClassVar
 
 import numpy as np
+
+from traffic_algos.paramset import ParamSet, param
 
 (IDX_V0, IDX_V_REP, IDX_R0, IDX_GAMMA_REP, IDX_V_REP_MAX, IDX_C_FRICT, IDX_D_FRICT,
  IDX_GAMMA_FRICT, IDX_ALPHA_FRICT, IDX_V_FRICT_MAX, IDX_V_REF, IDX_R_FIFO, IDX_TAU_FIFO,
@@ -21,12 +25,11 @@ VECTOR_LEN = 16
 GAMMA_MIN_M = 0.1       # shortest decay length of a sigmoid
 
 
-def _p(default: float, lo: float, hi: float, unit: str, evolve: bool = True) -> Any:
-    return field(default=default, metadata={"range": (lo, hi), "unit": unit, "evolve": evolve})
+_p = param
 
 
 @dataclass(frozen=True)
-class AlgoParams:
+class AlgoParams(ParamSet):
     """Parameters shared by CV and FIFO (paper eqs. 1–4 and the target term).
 
     Defaults are hand-tuned (fast path, N = 100, 2D RANDOM, MFP = 25 m, t_del = 1 s) to
@@ -49,15 +52,7 @@ class AlgoParams:
     v_frict_max_m_s: float = _p(2.0, 0.0, 8.0, "m/s")
     v_ref_m_s: float = _p(1.0, 0.1, 10.0, "m/s", evolve=False)
 
-    def __post_init__(self) -> None:
-        for f in fields(self):
-            value = getattr(self, f.name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)):
-                raise ValueError(f"{self.algo} parameter {f.name!r} must be a number, got {value!r}")
-            lo, hi = f.metadata["range"]
-            if not math.isfinite(value) or not lo <= value <= hi:
-                raise ValueError(f"{self.algo} parameter {f.name!r} = {value!r} is outside its range [{lo}, {hi}]")
-            object.__setattr__(self, f.name, float(value))
+    def check(self) -> None:
         if self.r0_m + self.d_frict_m < 0:
             raise ValueError(f"{self.algo} parameters: friction range r0_m + d_frict_m must be >= 0")
         if self.gamma_rep_m > self.r0_m:
@@ -85,21 +80,8 @@ class AlgoParams:
         return v
 
     @classmethod
-    def evolvable(cls) -> list[str]:
-        """Names of the fields CMA-ES searches, in a fixed order."""
-        return [f.name for f in fields(cls) if f.metadata["evolve"]]
-
-    @classmethod
-    def bounds(cls) -> tuple[np.ndarray, np.ndarray]:
-        """(low, high) arrays of the evolvable fields' declared ranges."""
-        rng = [f.metadata["range"] for f in fields(cls) if f.metadata["evolve"]]
-        return np.array([r[0] for r in rng]), np.array([r[1] for r in rng])
-
-    def to_dict(self) -> dict[str, Any]:
-        return {"algo": self.algo, **asdict(self)}
-
-    def save(self, path: str | Path) -> None:
-        Path(path).write_text(json.dumps(self.to_dict(), indent=2) + "\n")
+    def constrain(cls, values: dict[str, float]) -> dict[str, float]:
+        return _constrained(values)
 
 
 @dataclass(frozen=True)
@@ -132,19 +114,16 @@ class FIFOParams(AlgoParams):
         return v
 
 
-PARAM_CLASSES: dict[str, type[AlgoParams]] = {"cv": CVParams, "fifo": FIFOParams}
-
-
-def default_params(algo: str) -> AlgoParams:
-    """The hand-tuned default set of ``algo``."""
+def default_params(algo: str) -> ParamSet:
+    """The hand-tuned default set of ``algo`` (a name or ``module:name``)."""
     return param_class(algo)()
 
 
-def param_class(algo: str) -> type[AlgoParams]:
-    try:
-        return PARAM_CLASSES[algo]
-    except KeyError:
-        raise ValueError(f"unknown algorithm {algo!r}; choose one of {', '.join(PARAM_CLASSES)}") from None
+def param_class(algo: str) -> type[ParamSet]:
+    """The parameter class of ``algo``, through the algorithm registry."""
+    from traffic_algos.registry import get_algorithm
+
+    return get_algorithm(algo).params
 
 
 def params_from_dict(data: Any, algo: str | None = None) -> AlgoParams:
@@ -153,9 +132,9 @@ def params_from_dict(data: Any, algo: str | None = None) -> AlgoParams:
         raise ValueError("parameter file must hold a JSON object")
     data = dict(data)
     file_algo = data.pop("algo", None)
-    if algo is not None and file_algo is not None and file_algo != algo:
-        raise ValueError(f"parameter file is for algorithm {file_algo!r}, not {algo!r}")
-    cls = param_class(file_algo or algo or "")
+    cls = param_class(algo if algo is not None else (file_algo or ""))
+    if file_algo is not None and file_algo != cls.algo:
+        raise ValueError(f"parameter file is for algorithm {file_algo!r}, not {cls.algo!r}")
     names = [f.name for f in fields(cls)]
     unknown = sorted(set(data) - set(names))
     if unknown:
@@ -198,8 +177,9 @@ def resolve_params(spec: str | Path, algo: str | None = None) -> AlgoParams:
 def scenario_default(algo: str, scenario: str, dim: int) -> AlgoParams:
     """The default set for a scenario: its shipped evolved set if there is one, else the
     hand-tuned default of ``algo``."""
-    path = PARAMSETS_DIR / set_name(algo, scenario, dim) / SET_FILE
-    return load_params(path, algo) if path.is_file() else default_params(algo)
+    cls = param_class(algo)
+    path = PARAMSETS_DIR / set_name(cls.algo, scenario, dim) / SET_FILE
+    return load_params(path, algo) if path.is_file() else cls()
 
 
 def load_params(path: str | Path, algo: str | None = None) -> AlgoParams:
@@ -215,7 +195,7 @@ def load_params(path: str | Path, algo: str | None = None) -> AlgoParams:
     return params_from_dict(data, algo)
 
 
-def params_from_vector(algo: str, x: np.ndarray, base: AlgoParams | None = None) -> AlgoParams:
+def params_from_vector(algo: str, x: np.ndarray, base: ParamSet | None = None) -> ParamSet:
     """A set with the evolvable fields taken from ``x`` (clipped to their ranges)."""
     cls = param_class(algo)
     base = base or cls()
@@ -224,7 +204,7 @@ def params_from_vector(algo: str, x: np.ndarray, base: AlgoParams | None = None)
     values = base.to_dict()
     values.pop("algo")
     values.update(dict(zip(cls.evolvable(), x.tolist())))
-    return cls(**_constrained(values))
+    return cls(**cls.constrain(values))
 
 
 def _constrained(values: dict[str, float]) -> dict[str, float]:

@@ -12,7 +12,7 @@ import sys
 from typing import Sequence
 
 COMMAND_MODULES = ("traffic_algos.cli", "traffic_algos.experiment_cli", "sitl.cli",
-                   "autopilot_bridge.cli", "logs.cli")
+                   "autopilot_bridge.cli", "logs.cli", "traffic_algos.algo_cli")
 
 
 class UsageError(Exception):
