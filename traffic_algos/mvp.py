@@ -7,22 +7,21 @@ each neighbour's report is first brought forward by ``t_extrap`` along its veloc
 ATM detector extrapolates each report from its time of applicability; our table carries
 no time stamps, so the assumed report age is a parameter — the radio delay plus some of
 the vehicle's response lag), then its trajectory and the agent's own are extrapolated
-linearly; a neighbour is
-in conflict when the closest point of approach (CPA) lies inside the protected radius
-``r_pz`` and the protected zone is entered within the look-ahead time ``t_look`` (and not
-yet left).  For each conflict the MVP resolution moves the agent's predicted position at
+linearly; a neighbour is in conflict when the closest point of approach (CPA) lies inside
+the protected radius ``r_pz`` and the protected zone is entered within the look-ahead
+time ``t_look`` (and not yet left).  For each conflict the MVP resolution moves the agent's predicted position at
 CPA straight out of the zone: Δv = −(reso_fac·r_pz − |d_cpa|)·d̂_cpa / |t_cpa|, with
 BlueSky's correction when the agent is still outside the zone (so the new relative track
 is tangent to it, not just touching at CPA) and its rule for (nearly) head-on geometry
 (|d_cpa| → 0: the displacement is taken perpendicular to the line of sight, to the right
 in NED, so both agents turn right).  The resolutions of all conflicts are summed.
 
-The agent's own velocity in the detection is its intent — v0 towards its target — not its
-measured velocity: the controller stays a pure function of what it is given, the
-resolution holds exactly as long as the direct course would conflict, and when that course
-is clear the agent flies it again (back to the target).  BlueSky keeps a resolution until
-CPA is passed with a stored state; this is the stateless equivalent.  The vehicle clamps
-the setpoint to v_max.
+As in BlueSky, detection uses the agent's current velocity (its own GPS estimate) and the
+new setpoint is that velocity plus the summed resolutions.  When no conflict is left, the
+agent flies v0 towards its target again ("back to the target") if that direct course is
+conflict-free too, and otherwise keeps its current velocity: BlueSky keeps a resolution
+until CPA is passed with stored state, this is the stateless equivalent (the controller
+stays a pure function of its inputs).  The vehicle clamps the setpoint to v_max.
 """
 from __future__ import annotations
 
@@ -41,10 +40,10 @@ class MVPParams(ParamSet):
     """MVP's parameters; defaults hand-tuned on 2D RANDOM, N = 100, MFP 25 m, t_del 1 s."""
 
     v0_m_s: float = param(4.0, 0.1, 20.0, "m/s", evolve=False)
-    r_pz_m: float = param(15.0, 3.0, 80.0, "m")       # protected radius, from r_coll up
-    t_look_s: float = param(10.0, 1.0, 60.0, "s")     # look-ahead time
+    r_pz_m: float = param(10.0, 3.0, 80.0, "m")       # protected radius, from r_coll up
+    t_look_s: float = param(7.0, 1.0, 60.0, "s")     # look-ahead time
     reso_fac: float = param(1.5, 1.0, 3.0, "1")       # resolve to reso_fac·r_pz (margin)
-    t_extrap_s: float = param(1.5, 0.0, 3.0, "s")     # assumed age of a neighbour's report
+    t_extrap_s: float = param(1.0, 0.0, 3.0, "s")     # assumed age of a neighbour's report
 
 
 IDX_V0 = MVPParams.index("v0_m_s")
@@ -107,15 +106,26 @@ def mvp_resolution(px, py, pz, ux, uy, uz, nb_pos, nb_vel, n_nb, r_pz, t_look, r
 
 @numba.njit(cache=True)
 def mvp_control(prm, pos, vel, target, nb_pos, nb_vel, n_nb, out) -> None:
-    """v0 towards the target plus the MVP resolution of every conflict of that course."""
+    """In conflict: own velocity + the summed MVP resolution.  Clear: v0 towards the target
+    if that course is conflict-free too, else keep the current velocity (the resolution
+    holds until the way to the target is free)."""
     v0 = prm[IDX_V0]
+    r_pz, t_look, reso, t_ex = prm[IDX_R_PZ], prm[IDX_T_LOOK], prm[IDX_RESO], prm[IDX_T_EXTRAP]
+    ax, ay, az, n_conf = mvp_resolution(pos[0], pos[1], pos[2], vel[0], vel[1], vel[2], nb_pos,
+                                        nb_vel, n_nb, r_pz, t_look, reso, t_ex)
+    if n_conf > 0:
+        out[0] = vel[0] + ax
+        out[1] = vel[1] + ay
+        out[2] = vel[2] + az
+        return
     _, t0, t1, t2 = target_direction(pos, target)
     ux, uy, uz = v0 * t0, v0 * t1, v0 * t2
-    ax, ay, az, _ = mvp_resolution(pos[0], pos[1], pos[2], ux, uy, uz, nb_pos, nb_vel, n_nb,
-                                   prm[IDX_R_PZ], prm[IDX_T_LOOK], prm[IDX_RESO], prm[IDX_T_EXTRAP])
-    out[0] = ux + ax
-    out[1] = uy + ay
-    out[2] = uz + az
+    _, _, _, n_direct = mvp_resolution(pos[0], pos[1], pos[2], ux, uy, uz, nb_pos, nb_vel, n_nb,
+                                       r_pz, t_look, reso, t_ex)
+    if n_direct > 0:
+        out[0], out[1], out[2] = vel[0], vel[1], vel[2]
+    else:
+        out[0], out[1], out[2] = ux, uy, uz
 
 
 MVP = Algorithm("mvp", MVPParams, mvp_control,
