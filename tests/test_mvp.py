@@ -1,0 +1,94 @@
+"""MVP, the third built-in: its geometry against the published formulas, its behaviour in
+the fast path (it avoids; same seed, same result) and over MAVLink."""
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from traffic_algos.controllers import desired_velocity
+from traffic_algos.fastpath import FleetSim, SimConfig, run_sim
+from traffic_algos.mvp import MVPParams
+from traffic_algos.scenarios import Scenario
+
+NONE = np.zeros((0, 3))
+
+
+def v_des(p, pos, vel, target, nb_pos=NONE, nb_vel=NONE):
+    return desired_velocity(p, pos, vel, target, np.atleast_2d(nb_pos), np.atleast_2d(nb_vel))
+
+
+def test_clear_sky_flies_to_the_target_at_v0():
+    p = MVPParams()
+    v = v_des(p, [0, 0, -20], [1, 1, 0], [30, 40, -20])
+    np.testing.assert_allclose(v, [2.4, 3.2, 0.0])
+    # a neighbour far away, or whose conflict lies beyond the look-ahead, changes nothing
+    far = v_des(p, [0, 0, -20], [4, 0, 0], [300, 0, -20], [[300, 0, -20]], [[-4, 0, 0]])
+    np.testing.assert_allclose(far, [4, 0, 0])
+
+
+def test_resolution_is_the_published_mvp_vector():
+    """Own at the origin at 4 m/s north, intruder 40 m ahead and 5 m east, southbound: CPA
+    in 5 s at 5 m (inside r_pz = 10); Δv moves the CPA out to reso·r_pz with BlueSky's
+    tangent correction, away from the intruder (west)."""
+    p = MVPParams(r_pz_m=10.0, t_look_s=7.0, reso_fac=1.5, t_extrap_s=0.0)
+    v = v_des(p, [0, 0, 0], [4, 0, 0], [100, 0, 0], [[40, 5, 0]], [[-4, 0, 0]])
+    rr, dabs, dist, tcpa = 15.0, 5.0, math.hypot(40, 5), 5.0
+    err = math.cos(math.asin(rr / dist) - math.asin(dabs / dist))
+    k = (rr / err - dabs) / (tcpa * dabs)
+    np.testing.assert_allclose(v, [4.0, -k * 5.0, 0.0], rtol=1e-12)
+
+
+def test_head_on_both_turn_right():
+    p = MVPParams(t_extrap_s=0.0)
+    a = v_des(p, [0, 0, -20], [4, 0, 0], [200, 0, -20], [[60, 0, -20]], [[-4, 0, 0]])
+    b = v_des(p, [60, 0, -20], [-4, 0, 0], [-200, 0, -20], [[0, 0, -20]], [[4, 0, 0]])
+    assert a[1] > 0.5 and b[1] < -0.5       # NED: northbound goes east, southbound west
+
+
+def test_report_extrapolation_sees_a_stale_neighbour_where_it_is_now():
+    """A crossing neighbour whose report is 2 s old: brought forward by the report age it
+    meets the agent at the crossing in 3 s (conflict); taken as is it misses by 5.7 m."""
+    stale = dict(nb_pos=[[12, -20, 0]], nb_vel=[[0, 4, 0]])
+    base = v_des(MVPParams(t_extrap_s=0.0, r_pz_m=5.0, t_look_s=3.0), [0, 0, 0], [4, 0, 0],
+                 [100, 0, 0], **stale)
+    moved = v_des(MVPParams(t_extrap_s=2.0, r_pz_m=5.0, t_look_s=3.0), [0, 0, 0], [4, 0, 0],
+                  [100, 0, 0], **stale)
+    np.testing.assert_allclose(base, [4, 0, 0])
+    assert not np.allclose(moved, [4, 0, 0])
+
+
+def _cfg(params, seed=1, n=60, duration=200.0, dim=2):
+    return SimConfig(scenario=Scenario(n=n, mfp_m=25.0, dim=dim), params=params,
+                     duration_s=duration, seed=seed)
+
+
+def test_mvp_avoids_in_the_fast_path_under_delay_and_noise():
+    """Default MVP against the same fleet with avoidance all but off (smallest zone,
+    shortest look-ahead): far fewer collisions over three seeds."""
+    off = MVPParams(r_pz_m=3.0, t_look_s=1.0, reso_fac=1.0, t_extrap_s=0.0)
+    on = [run_sim(_cfg(MVPParams(), s)).metrics.collisions for s in (1, 2, 3)]
+    blind = [run_sim(_cfg(off, s)).metrics.collisions for s in (1, 2, 3)]
+    assert sum(on) < 0.5 * sum(blind), (on, blind)
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_mvp_same_seed_same_result(dim):
+    a, b = (FleetSim(_cfg(MVPParams(), n=20, dim=dim)) for _ in range(2))
+    np.testing.assert_array_equal(a.advance(150).pos_ned_m, b.advance(150).pos_ned_m)
+
+
+def test_mvp_flies_over_mavlink(tmp_path):
+    port = 27000 + (os.getpid() % 200) * 20 + 5
+    p = subprocess.run([sys.executable, "-m", "uavtraffic", "run", "--algo", "mvp", "--n", "3",
+                        "--mfp", "30", "--duration", "30", "--json", "--base-port", str(port),
+                        "--log", str(tmp_path / "mvp.mcap")],
+                       capture_output=True, text=True, timeout=180)
+    assert p.returncode == 0, p.stderr
+    out = json.loads(p.stdout)
+    assert out["algo"] == "mvp" and out["losses"]["companions"] == [] and out["v_eff"] > 1.0
