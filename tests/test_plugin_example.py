@@ -76,7 +76,7 @@ def test_example_flies_over_mavlink_in_lockstep(site, tmp_path):
 def test_example_evolves_one_generation(site, tmp_path):
     out = tmp_path / "ev"
     uavtraffic(site, "evolve", "--algo", "repel", "--scenario", "random", "--n", "8",
-               "--duration", "30", "--popsize", "4", "--generations", "1", "--workers", "1",
+               "--duration", "40", "--popsize", "4", "--generations", "1", "--workers", "1",
                "--final-seeds", "2", "--out", str(out), "--json", timeout=300)
     params = json.loads((out / "params.json").read_text())
     assert params["algo"] == "repel" and set(params) == {"algo", "v0_m_s", "r_repel_m", "k_repel"}

@@ -72,7 +72,7 @@ def evolve_row() -> dict:
     from traffic_algos.evaluate import LocalEvaluator
 
     cfg = ev.EvolveConfig(algo="fifo", scenarios=("random",), n=8, popsize=4, generations=1,
-                          duration_s=30.0, seed=5)
+                          duration_s=40.0, seed=5)
     state = ev.new_state(cfg)
     row = ev.run_generation(state, LocalEvaluator(1))
     return {k: v for k, v in row.items() if k != "wall_s"}
