@@ -2,7 +2,7 @@
 
     python bench/fast_path.py [--repeat 3] [--big-duration 120]
 
-N = 100, 2D RANDOM, MFP = 25 m, full length (625 s) for CV and FIFO, and N = 5000 at the
+N = 100, 2D RANDOM, MFP = 25 m, full length (625 s) for CV, FIFO and MVP, and N = 5000 at the
 same density (the full 4419 s would take minutes, so a shorter run; the factor is per
 simulated second either way).  Compile/cache-load time is measured and excluded.
 """
@@ -39,7 +39,7 @@ def main() -> None:
     compile_s = warm_up()
     print(f"compile/cache load: {compile_s:.2f} s (first call; excluded below)")
     print(f"{'case':<34} {'sim s':>8} {'wall s':>8} {'RTF':>9}")
-    for algo, n, dur in (("cv", 100, None), ("fifo", 100, None),
+    for algo, n, dur in (("cv", 100, None), ("fifo", 100, None), ("mvp", 100, None),
                          ("cv", 5000, args.big_duration), ("fifo", 5000, args.big_duration)):
         sim_s, wall, _ = measure(algo, n, dur, args.repeat if n <= 100 else 1)
         case = f"{algo.upper()} N={n} 2D RANDOM MFP=25"

@@ -9,7 +9,6 @@ values outside it are refused on load.  CV and FIFO receive the set as a flat fl
 from __future__ import annotations
 
 import json
-import math
 from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any, ClassVar
@@ -126,7 +125,7 @@ def param_class(algo: str) -> type[ParamSet]:
     return get_algorithm(algo).params
 
 
-def params_from_dict(data: Any, algo: str | None = None) -> AlgoParams:
+def params_from_dict(data: Any, algo: str | None = None) -> ParamSet:
     """Build a parameter set from a mapping; every field is required, none may be unknown."""
     if not isinstance(data, dict):
         raise ValueError("parameter file must hold a JSON object")
@@ -159,7 +158,7 @@ def set_name(algo: str, scenario: str, dim: int) -> str:
     return f"{algo}-{dim}d-{scenario}"
 
 
-def resolve_params(spec: str | Path, algo: str | None = None) -> AlgoParams:
+def resolve_params(spec: str | Path, algo: str | None = None) -> ParamSet:
     """A parameter set from a JSON file, an ``evolve --out`` directory, or a shipped name."""
     path = Path(spec)
     if path.is_dir():
@@ -174,7 +173,7 @@ def resolve_params(spec: str | Path, algo: str | None = None) -> AlgoParams:
     return load_params(path, algo)
 
 
-def scenario_default(algo: str, scenario: str, dim: int) -> AlgoParams:
+def scenario_default(algo: str, scenario: str, dim: int) -> ParamSet:
     """The default set for a scenario: its shipped evolved set if there is one, else the
     hand-tuned default of ``algo``."""
     cls = param_class(algo)
@@ -182,7 +181,7 @@ def scenario_default(algo: str, scenario: str, dim: int) -> AlgoParams:
     return load_params(path, algo) if path.is_file() else cls()
 
 
-def load_params(path: str | Path, algo: str | None = None) -> AlgoParams:
+def load_params(path: str | Path, algo: str | None = None) -> ParamSet:
     """Load a parameter set from JSON, with one clear error for any bad content."""
     try:
         text = Path(path).read_text()
