@@ -19,7 +19,7 @@ import numpy as np
 from autopilot_bridge.companion import DONE, FAILED, GIVE_UP_S, Companion, default_start_s
 from autopilot_bridge.link import Link, parse_url
 from logs.geo import DEFAULT_HOME
-from traffic_algos.params import AlgoParams
+from traffic_algos.paramset import ParamSet
 from traffic_algos.scenarios import Scenario, TargetSchedule, initial_positions
 
 SERVICE_PERIOD_S = 0.05
@@ -30,7 +30,7 @@ class FleetPlan:
     """What the companions of one scenario run need to agree on."""
 
     scenario: Scenario
-    params: AlgoParams
+    params: ParamSet
     seed: int = 0
     start_s: Optional[float] = None      # vehicle time of the scenario start (default: derived)
     home: tuple = DEFAULT_HOME

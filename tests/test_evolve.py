@@ -149,7 +149,7 @@ def test_dask_local_cluster_gives_the_same_evolution(reference, tmp_path):
 
 @pytest.mark.parametrize("args, message", [
     (["--algo", "cv", "--scenario", "random,nowhere"], "unknown scenario 'nowhere'"),
-    (["--algo", "bogus", "--scenario", "random"], "invalid choice"),
+    (["--algo", "bogus", "--scenario", "random"], "unknown algorithm 'bogus'"),
     (["--scenario", "random"], "--algo is required"),
     (["--algo", "cv", "--scenario", "random", "--cluster", "tcp://127.0.0.1:9"],
      "cannot reach the Dask scheduler"),

@@ -178,3 +178,14 @@ def test_mavlink_run_ends_when_a_companion_controller_fails(plugdir, tmp_path):
     assert f"log kept: {log}" in err[0]
     run = read_run(log)
     assert len(run.times_s) > 0
+
+
+def test_evolve_stops_on_a_failing_candidate_and_keeps_its_directory(plugdir, tmp_path):
+    out = tmp_path / "ev"
+    p = uavtraffic(plugdir, "evolve", "--algo", "plug_raise:ALGORITHM", "--scenario", "random",
+                   "--n", "8", "--duration", "40", "--popsize", "4", "--generations", "2",
+                   "--workers", "1", "--out", str(out), "--json", timeout=300)
+    assert p.returncode == 1, p.stderr
+    line = one_line(p)
+    assert "raised ValueError: too crowded" in line and "agent " in line and str(out) in line
+    assert out.is_dir()
