@@ -34,7 +34,8 @@ def site(tmp_path_factory) -> Path:
 
 
 def uavtraffic(path: Path, *args: str, timeout: float = 300) -> subprocess.CompletedProcess:
-    env = {**os.environ, "PYTHONPATH": str(path)}
+    env = {**os.environ, "PYTHONPATH": str(path),
+           "UAVTRAFFIC_KERNEL_DIR": str(path.parent / "kernels")}   # not the user's cache
     p = subprocess.run(PY + list(args), capture_output=True, text=True, timeout=timeout, env=env)
     assert p.returncode == 0, p.stderr
     return p
@@ -52,7 +53,7 @@ def test_sim_by_entry_point_equals_sim_by_module_name(site, tmp_path):
     args = ["--n", "20", "--duration", "60", "--seed", "3", "--json"]
     by_name = json.loads(uavtraffic(site, "sim", "--algo", "repel", *args,
                                     "--log", str(tmp_path / "s.mcap")).stdout)
-    by_module = json.loads(uavtraffic(EXAMPLE, "sim", "--algo", "uavtraffic_repel:ALGORITHM",
+    by_module = json.loads(uavtraffic(site.parent / "src", "sim", "--algo", "uavtraffic_repel:ALGORITHM",
                                       *args).stdout)
     assert by_name["algo"] == by_module["algo"] == "repel"
     strip = ("wall_s", "compile_s", "log")
