@@ -21,6 +21,7 @@ import numpy as np
 from logs.metrics import R_COLL_M, Metrics, MetricsAccumulator
 from sitl.radio import RadioParams, RadioRing
 from sitl.world import VehicleParams
+from traffic_algos.faults import FleetFaults, StraightLineSchedule
 from traffic_algos.params import default_params
 from traffic_algos.paramset import ParamSet
 from traffic_algos.registry import BUILTINS, Algorithm, algorithm_of, get_algorithm
@@ -43,6 +44,7 @@ class SimConfig:
     r_coll_m: float = R_COLL_M
     transient_s: float = TRANSIENT_S
     sample_rate_hz: float = 10.0
+    faults: FleetFaults | None = None    # adverse roles (traffic_algos.faults); None: none
 
     def __post_init__(self) -> None:
         if self.duration_s is not None and not self.duration_s > 0:
@@ -74,7 +76,8 @@ class SimConfig:
                 "duration_s": self.length_s, "v0_m_s": self.params.v0_m_s,
                 "r_coll_m": self.r_coll_m, "transient_s": self.transient_s, "t0_s": 0.0,
                 "params": self.params.to_dict(), "vehicle": veh.__dict__.copy(),
-                "radio": rad.__dict__.copy(), "r_target_m": sc.r_target_m}
+                "radio": rad.__dict__.copy(), "r_target_m": sc.r_target_m,
+                **({"faults": self.faults.to_dict()} if self.faults else {})}
 
 
 @dataclass
@@ -124,6 +127,13 @@ class FleetSim:
         self.vsp = np.zeros((n, 3))
         self.active = np.ones(n, dtype=np.bool_)
         self.schedule = TargetSchedule(sc, cfg.seed)
+        faults = cfg.faults
+        (self.fail_tick, self.hold_tick, self.silent_tick,
+         self.straight) = (faults or FleetFaults()).arrays(n, veh.f_s_hz)
+        self.hold_pt = np.zeros((n, 3))
+        if faults is not None and faults.non_cooperative:
+            self.schedule = StraightLineSchedule(self.schedule, sc, cfg.seed,
+                                                 faults.non_cooperative, self.pos)
         self.tgt_table = np.zeros((n, 0, 3))
         self.tgt_idx = np.ones(n, dtype=np.int64)
         self._extend_targets(first=True)
@@ -177,7 +187,9 @@ class FleetSim:
                 rad.timeout_periods,
                 self.radio, self.stamp, *self.nb, self.sample_every, buf.times_s[o:],
                 buf.pos_ned_m[o:], buf.vel_ned_m_s[o:], buf.tgt_last_ned_m[o:],
-                buf.tgt_next_ned_m[o:], self.rng)
+                buf.tgt_next_ned_m[o:], self.rng, self.cfg.faults is not None, self.fail_tick,
+                self.hold_tick, self.silent_tick, self.straight, self.hold_pt,
+                self.cfg.faults.extra_loss if self.cfg.faults else 0.0)
             self.tick, written = k, written + ns
             if status == NEED_TARGETS:
                 self._extend_targets()

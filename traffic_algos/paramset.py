@@ -13,7 +13,8 @@ The controller receives :meth:`ParamSet.to_vector` — the fields in declaration
 (``SeekParams.index("r_avoid_m")`` gives a field's slot).  Every field declares a range;
 those marked ``evolve`` (the default) span the box CMA-ES searches; values outside the
 range are refused when a set is built or loaded.  ``v0_m_s`` (the preferred travel speed)
-is required: the scenario length and the metrics are normalised by it.
+is required as the first field (``prm[0]``): the scenario length, the metrics and the
+fault roles of pre-flight validation use it.
 """
 from __future__ import annotations
 
@@ -103,9 +104,9 @@ def contract_problem(cls: Any) -> str | None:
     if not is_dataclass(cls) or not cls.__dataclass_params__.frozen:
         return f"parameter class {cls.__name__} must be a @dataclass(frozen=True)"
     names = [f.name for f in fields(cls)]
-    for req in REQUIRED_FIELDS:
-        if req not in names:
-            return f"parameter class {cls.__name__} has no {req!r} field (the preferred speed)"
+    if not names or names[0] != REQUIRED_FIELDS[0]:
+        return (f"parameter class {cls.__name__} must declare {REQUIRED_FIELDS[0]!r} (the "
+                "preferred speed) as its first field")
     for f in fields(cls):
         meta = f.metadata
         if "range" not in meta or "unit" not in meta or "evolve" not in meta:

@@ -33,22 +33,26 @@ import numpy as np
 from sitl.radio import build_rx_lists, gather_neighbours
 from sitl.world import gps_step_inplace, vehicle_step_inplace
 from traffic_algos.controllers import floor_guard
+from traffic_algos.faults import fault_setpoint, filter_receptions
 
 NEED_TARGETS, NEED_RADIO, CTRL_RAISED, CTRL_NONFINITE = 1, 2, 3, 4
 __all__ = ["np", "math", "build_rx_lists", "gather_neighbours", "gps_step_inplace",
-           "vehicle_step_inplace", "floor_guard", "NEED_TARGETS", "NEED_RADIO", "CTRL_RAISED",
+           "vehicle_step_inplace", "floor_guard", "fault_setpoint", "filter_receptions", "NEED_TARGETS", "NEED_RADIO", "CTRL_RAISED",
            "CTRL_NONFINITE"]
 
 
 def tick_loop(ctrl, k0, k1, prm, hold_alt, floor_z, pos, vel, gerr_p, gerr_v, vsp, active,
               veh, outer_std, sigma_gps, steps_per_tick, r_target, tgt_table, tgt_idx,
               snap, ptr, idx, valid, delay, timeout, radio, stamp, nb_pos, nb_vel,
-              sample_every, s_t, s_pos, s_vel, s_last, s_next, rng):
+              sample_every, s_t, s_pos, s_vel, s_last, s_next, rng,
+              roles, fail_tick, hold_tick, silent_tick, straight, hold_pt, extra_loss):
     """Advance ticks k0..k1−1 in place; returns (next tick, samples written, status, aux,
     n_nb).  A tick that needs more targets or radio room returns before it changes
     anything (aux = radio capacity needed), so Python can make room and resume at the same
     tick.  A controller that raises or writes a non-finite velocity stops the loop at once
-    (aux = the agent, n_nb its neighbour count; its inputs are still in place)."""
+    (aux = the agent, n_nb its neighbour count; its inputs are still in place).  With
+    ``roles``, the fault roles of :mod:`traffic_algos.faults` apply (silent vehicles, extra
+    loss, failed / holding / non-cooperative agents)."""
     n = pos.shape[0]
     v_max, a_max, tau, dt, period = veh[0], veh[1], veh[2], veh[3], veh[4]
     r2 = r_target * r_target
@@ -65,6 +69,8 @@ def tick_loop(ctrl, k0, k1, prm, hold_alt, floor_z, pos, vel, gerr_p, gerr_v, vs
         m = build_rx_lists(pos, radio[0], radio[1], radio[2], rng, ptr[s], idx[s])
         if m < 0:                               # nothing done yet this tick: grow, redo
             return k, ns, NEED_RADIO, -m, 0
+        if roles:                               # silent vehicles, extra loss
+            filter_receptions(k, silent_tick, extra_loss, rng, ptr[s], idx[s])
         for i in range(n):                      # arrivals, then the broadcast snapshot
             d2 = 0.0
             for c in range(3):
@@ -86,12 +92,19 @@ def tick_loop(ctrl, k0, k1, prm, hold_alt, floor_z, pos, vel, gerr_p, gerr_v, vs
             for c in range(3):
                 est_p[c] = snap[s, i, c]
                 est_v[c] = snap[s, i, 3 + c]
-            try:
-                ctrl(prm, est_p, est_v, tgt_table[i, tgt_idx[i]], nb_pos, nb_vel, n_nb, out)
-            except Exception:
-                return k, ns, CTRL_RAISED, i, n_nb
-            if not (math.isfinite(out[0]) and math.isfinite(out[1]) and math.isfinite(out[2])):
-                return k, ns, CTRL_NONFINITE, i, n_nb
+            role = 0
+            if roles:
+                role = fault_setpoint(i, k, fail_tick, hold_tick, straight, hold_pt, est_p,
+                                      est_v, tgt_table[i, tgt_idx[i]], prm[0], tau, out)
+                if role == 2:
+                    continue
+            if role == 0:
+                try:
+                    ctrl(prm, est_p, est_v, tgt_table[i, tgt_idx[i]], nb_pos, nb_vel, n_nb, out)
+                except Exception:
+                    return k, ns, CTRL_RAISED, i, n_nb
+                if not (math.isfinite(out[0]) and math.isfinite(out[1]) and math.isfinite(out[2])):
+                    return k, ns, CTRL_NONFINITE, i, n_nb
             for c in range(3):
                 vsp[i, c] = out[c]
             if hold_alt:

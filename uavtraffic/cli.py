@@ -12,7 +12,8 @@ import sys
 from typing import Sequence
 
 COMMAND_MODULES = ("traffic_algos.cli", "traffic_algos.experiment_cli", "traffic_algos.study_cli", "sitl.cli",
-                   "autopilot_bridge.cli", "logs.cli", "traffic_algos.algo_cli")
+                   "autopilot_bridge.cli", "autopilot_bridge.validate_cli", "logs.cli",
+                   "traffic_algos.algo_cli")
 
 
 class UsageError(Exception):
