@@ -24,7 +24,9 @@ import numpy as np
 
 from autopilot_bridge import wire
 from autopilot_bridge.neighbours import NeighbourTable
+from autopilot_bridge.tcp_reconnect import TcpReconnect
 from logs.geo import DEFAULT_HOME, EARTH_RADIUS_M, geodetic_to_ned
+from sitl.mavframe import Signer
 
 MAV_TYPE_ONBOARD_CONTROLLER = 18
 MAV_AUTOPILOT_INVALID, MAV_AUTOPILOT_ARDUPILOTMEGA, MAV_AUTOPILOT_PX4 = 8, 3, 12
@@ -141,7 +143,7 @@ class Telemetry:
         return bool(self.base_mode & MAV_MODE_FLAG_SAFETY_ARMED)
 
 
-class Link:
+class Link(TcpReconnect):
     """One companion's connection to one autopilot (see module docstring)."""
 
     def __init__(self, url: str, *, target_sysid: int | None = None,
@@ -168,6 +170,12 @@ class Link:
         self._acks: dict[int, int] = {}
         self._packer: wire.Packer | None = None
         self._key = signing_key
+        self._verifier = Signer(signing_key) if signing_key else None
+        self.rejected = {"unsigned": 0, "bad_signature": 0}
+        self.reconnects = 0
+        self.on_socket_change: Callable[[socket.socket, socket.socket], None] | None = None
+        self._tcp_state = "up"               # tcp only: "up", "waiting", "connecting"
+        self._next_reconnect = 0.0
         self._next_hb = 0.0
         self._stream: tuple | None = None
         self._next_stream = 0.0
@@ -221,14 +229,21 @@ class Link:
             return
         try:
             if self.ep.kind == "tcp":
+                if self._tcp_state != "up":
+                    return
                 self.sock.send(frame)
             else:
                 self.sock.sendto(frame, self.peer)
             self.frames_out += 1
-        except (BlockingIOError, ConnectionRefusedError, InterruptedError):
+        except (BlockingIOError, InterruptedError):
             pass
+        except ConnectionRefusedError:
+            if self.ep.kind == "tcp":
+                self._tcp_lost()
         except OSError:
             self.send_errors += 1
+            if self.ep.kind == "tcp":
+                self._tcp_lost()
 
     # --------------------------------------------------------------- receive
     def on_readable(self) -> int:
@@ -238,9 +253,15 @@ class Link:
         while True:
             try:
                 if self.ep.kind == "tcp":
-                    data = sock.recv(65536)
-                    if not data:
-                        raise ConnectionResetError("autopilot closed the TCP connection")
+                    if self._tcp_state != "up":
+                        return count
+                    try:
+                        data = sock.recv(65536)
+                    except (ConnectionResetError, ConnectionRefusedError, TimeoutError):
+                        data = b""
+                    if not data:                 # autopilot closed the connection: reconnect
+                        self._tcp_lost()
+                        return count
                     data = self._tcp_buf + data
                     cut = wire.complete_len(data)   # keep a frame split across reads
                     self._tcp_buf = data[cut:]
@@ -259,7 +280,8 @@ class Link:
     def handle(self, data: bytes) -> None:
         """Handle one datagram (possibly several frames)."""
         tgt = self.target
-        for msgid, sysid, compid, f in wire.iter_frames(data, WANTED):
+        for msgid, sysid, compid, f in wire.iter_frames(data, WANTED, self._verifier,
+                                                         self._count_reject):
             self.frames_in += 1
             if msgid == wire.UTM_GLOBAL_POSITION:
                 if sysid != tgt:
@@ -306,6 +328,9 @@ class Link:
             elif msgid == wire.STATUSTEXT:
                 tel.statustext = f[1].rstrip(b"\0").decode("ascii", "replace")
 
+    def _count_reject(self, kind: str) -> None:
+        self.rejected[kind] += 1
+
     def _on_utm(self, sysid: int, f: tuple) -> None:
         """A neighbour's broadcast: wire units → shared NED SI, into the table."""
         h0, h1, h2 = self.home
@@ -318,7 +343,10 @@ class Link:
     # ------------------------------------------------------------------ send
     def service(self, now: float) -> None:
         """Periodic duties: own HEARTBEAT at 1 Hz (wall); the :meth:`set_velocity_ned`
-        stream at 20 Hz (wall), as MAVSDK's offboard plugin does."""
+        stream at 20 Hz (wall), as MAVSDK's offboard plugin does; a dropped TCP
+        connection is re-established every TCP_RECONNECT_S."""
+        if self.ep.kind == "tcp" and self._tcp_state != "up":
+            self._tcp_service(now)
         if self._stream is not None and now >= self._next_stream:
             self._next_stream = now + 0.05
             self.send_velocity_ned(*self._stream)

@@ -19,6 +19,7 @@ import numpy as np
 from autopilot_bridge.companion import DONE, FAILED, GIVE_UP_S, Companion, default_start_s
 from autopilot_bridge.link import Link, parse_url
 from logs.geo import DEFAULT_HOME
+from sitl.config import MAX_VEHICLES
 from traffic_algos.paramset import ParamSet
 from traffic_algos.scenarios import Scenario, TargetSchedule, initial_positions
 
@@ -62,6 +63,9 @@ def build_companions(plan: FleetPlan, agents: list[int], connect_base: str, *,
     bad = [a for a in agents if not 0 <= a < sc.n]
     if bad:
         raise ValueError(f"agent {bad[0]} out of range 0..{sc.n - 1}")
+    if max(agents, default=0) >= MAX_VEHICLES:
+        raise ValueError(f"agent {max(agents)}: autopilot system ids stop at {MAX_VEHICLES} "
+                         "(one SITL hosts at most that many vehicles)")
     start = plan.initial_positions()
     schedule = TargetSchedule(sc, plan.seed, agents=agents)
     out = []
@@ -88,10 +92,23 @@ class Runner:
         self.sel = selectors.DefaultSelector()
         for c in companions:
             self.sel.register(c.link.sock, selectors.EVENT_READ, c)
+            c.link.on_socket_change = self._swapper(c)
         self._stopped = False
         self._unregistered: set[int] = set()
         self.wall_s = 0.0
         self.on_fail: Callable[[Companion], None] | None = None
+
+    def _swapper(self, c: Companion) -> Callable:
+        """A TCP link reconnected on a new socket: watch that one instead."""
+        def swap(old, new) -> None:
+            if id(c) in self._unregistered:
+                return
+            try:
+                self.sel.unregister(old)
+            except (KeyError, ValueError, OSError):
+                pass
+            self.sel.register(new, selectors.EVENT_READ, c)
+        return swap
 
     def stop(self, *_: object) -> None:
         self._stopped = True
@@ -157,13 +174,13 @@ class Runner:
 
 
 SUMMED = ("ticks", "late", "late_scenario", "missed", "frames_in", "frames_out", "utm_in",
-          "targets_reached")
+          "targets_reached", "rejected_signature", "reconnects")
 
 
 def merge_summaries(parts: list[dict]) -> dict:
     """Tick/frame totals, late fraction, worst lateness and the first 50 late ticks of
     companion (or per-process runner) summaries."""
-    tot = {k: sum(p[k] for p in parts) for k in SUMMED}
+    tot = {k: sum(p.get(k, 0) for p in parts) for k in SUMMED}
     return {**tot, "late_fraction": tot["late"] / tot["ticks"] if tot["ticks"] else 0.0,
             "max_late_s": max((p["max_late_s"] for p in parts), default=0.0),
             "late_ticks_ms": sorted({t for p in parts for t in p.get("late_ticks_ms", ())})[:50]}
