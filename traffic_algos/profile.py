@@ -36,7 +36,7 @@ class Profile:
     name: str = "default"
     description: str = ""
     # [fleet]
-    algo: str = _f("fleet", 0, 0, "", "algorithm the parameter set must be for: cv, fifo or any", str)
+    algo: str = _f("fleet", 0, 0, "", "algorithm the parameter set must be for: cv, fifo, mvp, a plugin or any", str)
     scenarios: tuple = _f("fleet", 0, 0, "", "scenario(s) flown; each case runs once per scenario", list)
     dim: int = _f("fleet", 2, 3, "", "2 or 3 dimensions", int)
     n: int = _f("fleet", 2, 400, "", "vehicles flying the traffic algorithm", int)
@@ -77,8 +77,13 @@ class Profile:
         for key in ("name", "description"):
             if not isinstance(getattr(self, key), str):
                 raise ValueError(f"profile.{key} must be a string, got {getattr(self, key)!r}")
-        if self.algo not in ("cv", "fifo", "any"):
-            raise ValueError(f"fleet.algo must be cv, fifo or any, got {self.algo!r}")
+        if self.algo != "any":              # any registered algorithm (or a plugin)
+            from traffic_algos.registry import PluginError, get_algorithm
+
+            try:
+                get_algorithm(self.algo)
+            except PluginError as exc:
+                raise ValueError(f"fleet.algo must be an algorithm or any: {exc}") from None
         bad = [s for s in self.scenarios if s not in SCENARIOS]
         if not self.scenarios or bad or len(set(self.scenarios)) != len(self.scenarios):
             raise ValueError(f"fleet.scenarios must be distinct names from {', '.join(SCENARIOS)}, "
