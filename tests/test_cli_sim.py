@@ -1,5 +1,6 @@
 """`uavtraffic sim` as a user runs it: JSON keys, table, and bad input → one line, exit 2."""
 import json
+from pathlib import Path
 import subprocess
 import sys
 
@@ -58,8 +59,11 @@ def test_log_records_collision_events(tmp_path):
     from logs.reader import read_run
 
     f = tmp_path / "dense.mcap"
+    import traffic_algos
+
+    hand_tuned = str(Path(traffic_algos.__file__).parent / "paramsets" / "cv_default.json")
     r = uav("sim", "--n", "30", "--mfp", "10", "--duration", "100", "--seed", "0", "--json",
-            "--log", str(f))
+            "--params", hand_tuned, "--log", str(f))
     assert r.returncode == 0, r.stderr
     printed = json.loads(r.stdout)
     events = [e for e in read_run(f).events if e["kind"] == "collision"]

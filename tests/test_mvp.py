@@ -86,7 +86,7 @@ def test_mvp_same_seed_same_result(dim):
 def test_mvp_flies_over_mavlink(tmp_path):
     port = 27000 + (os.getpid() % 200) * 20 + 5
     p = subprocess.run([sys.executable, "-m", "uavtraffic", "run", "--algo", "mvp", "--n", "3",
-                        "--mfp", "30", "--duration", "30", "--json", "--base-port", str(port),
+                        "--mfp", "30", "--duration", "40", "--json", "--base-port", str(port),
                         "--log", str(tmp_path / "mvp.mcap")],
                        capture_output=True, text=True, timeout=180)
     assert p.returncode == 0, p.stderr

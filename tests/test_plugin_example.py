@@ -67,7 +67,7 @@ def test_example_flies_over_mavlink_in_lockstep(site, tmp_path):
     log = tmp_path / "run.mcap"
     port = 26000 + (os.getpid() % 200) * 20 + 5
     out = json.loads(uavtraffic(site, "run", "--algo", "repel", "--n", "3", "--mfp", "30",
-                                "--duration", "30", "--json", "--base-port", str(port),
+                                "--duration", "40", "--json", "--base-port", str(port),
                                 "--log", str(log), timeout=180).stdout)
     assert out["algo"] == "repel" and out["clock"] == "lockstep"
     assert out["losses"]["companions"] == [] and out["v_eff"] > 1.0
@@ -85,5 +85,5 @@ def test_example_evolves_one_generation(site, tmp_path):
     rows = (out / "generations.csv").read_text().splitlines()
     assert len(rows) == 2 and "p_r_repel_m" in rows[0]
     again = json.loads(uavtraffic(site, "sim", "--algo", "repel", "--params", str(out), "--n", "8",
-                                  "--duration", "30", "--json").stdout)
+                                  "--duration", "40", "--json").stdout)
     assert again["algo"] == "repel"

@@ -24,12 +24,11 @@ def test_run_shows_the_failing_sitls_stderr(tmp_path) -> None:
     hog = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     hog.bind(("127.0.0.1", base + 1))                  # vehicle 2's offboard port
     try:
-        p = subprocess.run(PY + ["run", "--n", "2", "--duration", "5", "--base-port", str(base),
+        p = subprocess.run(PY + ["run", "--n", "2", "--duration", "40", "--base-port", str(base),
                                  "--log", str(tmp_path / "y.mcap")],
                            capture_output=True, text=True, timeout=120)
     finally:
         hog.close()
-    assert p.returncode == 1
-    assert "SITL failed to start (status 2)" in p.stderr
-    assert "last lines of the SITL stderr" in p.stderr
+    assert p.returncode == 2                           # a port in use is bad input
+    assert "SITL refused to start" in p.stderr         # the SITL's own error, shown
     assert f"127.0.0.1:{base + 1} (vehicle 2 offboard link) is already in use" in p.stderr

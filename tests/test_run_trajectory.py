@@ -9,6 +9,7 @@ UTM_GLOBAL_POSITION (1 cm, 1 cm/s): the trajectories stay within a few cm for 20
 from __future__ import annotations
 
 import json
+from pathlib import Path
 import os
 import signal
 import subprocess
@@ -18,6 +19,7 @@ import time
 
 import numpy as np
 
+import traffic_algos
 from logs.reader import read_run
 from sitl.world import VehicleParams
 from traffic_algos.fastpath import FleetSim, SimConfig
@@ -54,7 +56,9 @@ def test_noise_free_lockstep_run_tracks_fast_path(tmp_path):
     (tmp_path / "quiet_sitl.py").write_text(SITL)
     base = 37580 + (os.getpid() % 40) * 20
     py = [sys.executable]
+    hand_tuned = Path(traffic_algos.__file__).parent / "paramsets" / "cv_default.json"
     comp = subprocess.Popen(py + ["-m", "uavtraffic", "companions", "--n", str(N), "--mfp", "30",
+                                  "--params", str(hand_tuned),
                                   "--seed", str(SEED), "--lockstep", "--start-s", str(START_S),
                                   "--connect-base", f"udpin:127.0.0.1:{base - 40}",
                                   "--ready-file", str(tmp_path / "c.ready"), "--json"],

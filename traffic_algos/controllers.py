@@ -144,7 +144,8 @@ def fifo_yields(prm, pos, vel, nb_pos, nb_vel, n_nb) -> bool:
 @numba.njit(cache=True)
 def fifo_control(prm, pos, vel, target, nb_pos, nb_vel, n_nb, out) -> None:
     """FIFO (eq. 10): v_rep + v_frict + v̂_target, the braked target term scaled by α_fifo
-    when yielding.  The braked term is D(|x_t − x|, a, p, v0)·unit(x_t − x) (SPEC §3)."""
+    when yielding.  The braked term is D(|x_t − x|, a, p, v0)·unit(x_t − x) (eq. 6 as printed
+    multiplies by v0 twice)."""
     x, y, z = _interaction(prm, pos, vel, nb_pos, nb_vel, n_nb)
     dist, t0, t1, t2 = target_direction(pos, target)
     speed = braking(dist, prm[IDX_A_PREF], prm[IDX_P_BRAKE], prm[IDX_V0])
