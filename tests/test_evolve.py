@@ -80,6 +80,12 @@ def test_resume_continues_bit_for_bit(reference, tmp_path):
     assert [s["from_generation"] for s in prov["sessions"]] == [0, 1]
 
 
+def _start_evolve(*args) -> subprocess.Popen:
+    """An evolution in the background, to be interrupted."""
+    return subprocess.Popen([sys.executable, "-m", "uavtraffic", "evolve", *args],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
 def _wait_rows(out: Path, rows: int, proc: subprocess.Popen, timeout_s: float = 300.0) -> None:
     t0 = time.monotonic()
     while time.monotonic() - t0 < timeout_s:
@@ -95,9 +101,7 @@ def test_killed_run_resumes_to_the_uninterrupted_result(tmp_path):
     whole = tmp_path / "whole"
     _evolve(*SLOW, "--generations", "5", "--workers", "1", "--out", str(whole))
     out = tmp_path / "killed"
-    proc = subprocess.Popen([sys.executable, "-m", "uavtraffic", "evolve", *SLOW, "--generations",
-                             "5", "--workers", "1", "--out", str(out)],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = _start_evolve(*SLOW, "--generations", "5", "--workers", "1", "--out", str(out))
     _wait_rows(out, 2, proc)
     proc.send_signal(signal.SIGKILL)
     proc.wait()
@@ -125,9 +129,7 @@ def test_a_dying_worker_is_replaced_and_the_result_is_unchanged(tmp_path):
     whole = tmp_path / "whole"
     _evolve(*SLOW, "--generations", "4", "--workers", "1", "--out", str(whole))
     out = tmp_path / "dies"
-    proc = subprocess.Popen([sys.executable, "-m", "uavtraffic", "evolve", *SLOW, "--generations",
-                             "4", "--workers", "2", "--out", str(out)],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = _start_evolve(*SLOW, "--generations", "4", "--workers", "2", "--out", str(out))
     _wait_rows(out, 1, proc)
     workers = _pool_workers(proc.pid)
     assert workers, "no pool workers found"
