@@ -45,13 +45,15 @@ async def connect(port: int, deadline_s: float = 60.0, **kw):
             await asyncio.sleep(0.1)
 
 
-async def advertised(ws) -> dict[str, dict]:
-    """topic → channel as advertised (serverInfo, then advertise)."""
+async def advertised(ws, expect: set[str] | None = None) -> dict[str, dict]:
+    """topic → channel as advertised (serverInfo, then advertise), until every topic of
+    ``expect`` is known: a viewer that connects while channels are still being added sees
+    them in several advertise messages."""
     channels: dict[str, dict] = {}
-    while not channels:
+    while not channels or (expect is not None and not expect <= set(channels)):
         msg = json.loads(await asyncio.wait_for(ws.recv(), 30))
         if msg["op"] == "advertise":
-            channels = {c["topic"]: c for c in msg["channels"]}
+            channels.update({c["topic"]: c for c in msg["channels"]})
     return channels
 
 
@@ -146,7 +148,7 @@ def test_sim_live_advertises_the_log_channels_and_streams_decodable_messages(tmp
             channels = await advertised(ws)
             subs = await subscribe(ws, channels)
             got = await collect(ws, subs, {"/scene/vehicles", "/map/v1", "/tf",
-                                           "/uavtraffic/metrics"}, 60)
+                                           "/uavtraffic/metrics"}, 60, channels)
             return channels, got
 
     try:
@@ -256,7 +258,7 @@ def test_replay_foxglove_serves_a_recorded_log(tmp_path):
     async def view():
         ws = await connect(port)
         async with ws:
-            channels = await advertised(ws)
+            channels = await advertised(ws, set(file_channels(log)))
             subs = await subscribe(ws, channels)
             return channels, await collect(ws, subs, {"/scene/vehicles", "/map/v1"}, 60)
 
