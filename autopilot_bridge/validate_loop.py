@@ -28,6 +28,7 @@ import numpy as np
 from autopilot_bridge.companion import default_start_s
 from logs.reader import read_run
 from traffic_algos.params import AlgoParams
+from traffic_algos.registry import loading_spec
 from traffic_algos.profile import Profile
 from traffic_algos.validate import LOST_AGENT, CaseResult, nominal_parts
 
@@ -64,7 +65,7 @@ def run_command(profile: Profile, params: AlgoParams, params_file: Path, scenari
     sc, radio, veh = nominal_parts(profile, scenario)
     start_s = default_start_s(sc, params.v0_m_s, profile.f_s_hz)
     cmd = [sys.executable, "-m", "uavtraffic", "run", "--n", str(sc.n), "--algo",
-           params.algo, "--scenario", sc.name, "--dim", str(sc.dim),
+           loading_spec(params), "--scenario", sc.name, "--dim", str(sc.dim),
            "--mfp", f"{sc.mfp_m!r}", "--duration", f"{profile.flight_s!r}", "--seed", str(seed),
            "--params", str(params_file), "--t-del", f"{radio.t_del_s!r}",
            "--r-c", f"{radio.r_c_m!r}", "--loss-ratio", f"{radio.loss_ratio!r}",

@@ -29,8 +29,13 @@ SETS = [("star", 2, 25), ("random", 2, 25), ("edge", 2, 25), ("cross", 2, 55), (
 SHIPPED_FILES = ("params.json", "generations.csv", "fitness.png", "provenance.json")
 
 
-def names(only: str | None) -> list[tuple[str, str, int, int]]:
-    out = [(f"{a}-{d}d-{s}", a, s, d, m) for s, d, m in SETS for a in ("cv", "fifo")]
+# MVP, the air-traffic baseline, is evolved for the 2D scenarios of the delay study
+ALGOS = {"cv": (2, 3), "fifo": (2, 3), "mvp": (2,)}
+
+
+def names(only: str | None) -> list[tuple[str, str, str, int, int]]:
+    out = [(f"{a}-{d}d-{s}", a, s, d, m) for s, d, m in SETS for a, dims in ALGOS.items()
+           if d in dims]
     if only:
         keep = set(only.split(","))
         out = [o for o in out if o[0] in keep]

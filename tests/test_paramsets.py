@@ -41,4 +41,4 @@ def test_sim_flies_a_shipped_set_by_name():
     assert r.returncode == 0, r.stderr
     r = subprocess.run([sys.executable, "-m", "uavtraffic", "sim", "--params", "cv-2d-nowhere"],
                        capture_output=True, text=True, timeout=120)
-    assert r.returncode == 2 and "no parameter file or shipped set named 'cv-2d-nowhere'" in r.stderr
+    assert r.returncode == 2 and "no parameter file, shipped set or algorithm named 'cv-2d-nowhere'" in r.stderr

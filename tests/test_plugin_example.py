@@ -87,3 +87,49 @@ def test_example_evolves_one_generation(site, tmp_path):
     again = json.loads(uavtraffic(site, "sim", "--algo", "repel", "--params", str(out), "--n", "8",
                                   "--duration", "40", "--json").stdout)
     assert again["algo"] == "repel"
+
+
+TINY_PROFILE = """
+[profile]
+name = "tiny"
+[fleet]
+algo = "uavtraffic_repel:ALGORITHM"
+n = 6
+mfp_m = 30.0
+flight_s = 50.0
+[runs]
+seeds = 2
+loop_seeds = 1
+companion_lost_at_s = 36.0
+"""
+
+
+def test_module_name_plugin_evolves_scans_and_validates(site, tmp_path):
+    """Not installed, only importable: `--algo package.module:name` evolves; the saved set
+    names the plugin by module:name, so `scan` (in spawned workers) and `validate` load it
+    in fresh processes; `scan` also takes an algorithm's defaults by name."""
+    src = tmp_path / "mod"                     # the package alone: no metadata, no entry point
+    shutil.copytree(EXAMPLE / "uavtraffic_repel", src / "uavtraffic_repel")
+    out = tmp_path / "ev"
+    uavtraffic(src, "evolve", "--algo", "uavtraffic_repel:ALGORITHM", "--scenario", "random",
+               "--n", "8", "--duration", "40", "--popsize", "4", "--generations", "1",
+               "--workers", "1", "--final-seeds", "2", "--out", str(out), "--json")
+    assert json.loads((out / "params.json").read_text())["algo"] == "uavtraffic_repel:ALGORITHM"
+    scan = json.loads(uavtraffic(src, "scan", "--params", f"{out},uavtraffic_repel:ALGORITHM,mvp",
+                                 "--scenario", "random", "--mfp", "30", "--seeds", "2", "--n", "8",
+                                 "--duration", "40", "--workers", "2", "--out",
+                                 str(tmp_path / "scan"), "--json").stdout)
+    assert [(r["set"], r["algo"]) for r in scan["rows"]] == [
+        ("ev", "repel"), ("uavtraffic_repel:ALGORITHM", "repel"), ("mvp", "mvp")]
+    assert all(r["runs"] == 2 and r["v_eff"] > 0.5 for r in scan["rows"])
+    prof = tmp_path / "tiny.toml"
+    prof.write_text(TINY_PROFILE)
+    env = {**os.environ, "PYTHONPATH": str(src), "UAVTRAFFIC_KERNEL_DIR": str(site.parent / "kernels")}
+    p = subprocess.run(PY + ["validate", str(out), "--profile", str(prof), "--workers", "2",
+                             "--report", str(tmp_path / "report"), "--json"],
+                       capture_output=True, text=True, timeout=600, env=env)
+    assert p.returncode in (0, 1), p.stderr
+    summ = json.loads((tmp_path / "report" / "summary.json").read_text())
+    assert summ["verdict"] in ("PASS", "FAIL", "INCONCLUSIVE")
+    nominal = next(c for c in summ["cases"] if c["case"] == "nominal")
+    assert nominal["loop"]["flights"][0]["losses"]["companions"] == []   # flew in the loop

@@ -7,7 +7,7 @@ import sys
 import pytest
 
 from traffic_algos.params import PARAMSETS_DIR
-from traffic_algos.study import PAPER_TABLE_II, parse_mfp_range
+from traffic_algos.study import PAPER_TABLE_II, STUDY_SCENARIOS, parse_mfp_range
 
 
 def _cli(*args) -> subprocess.CompletedProcess:
@@ -42,7 +42,7 @@ def test_scan_two_sets_over_densities(tmp_path):
 
 @pytest.mark.parametrize("args, message", [
     (["--mfp", "40:10:10"], "START <= STOP"),
-    (["--mfp", "10:40:10", "--params", "no-such-set"], "no parameter file or shipped set"),
+    (["--mfp", "10:40:10", "--params", "no-such-set"], "no parameter file, shipped set or algorithm"),
     (["--mfp", "10:40:10", "--cluster", "tcp://127.0.0.1:9"], "cannot reach the Dask scheduler"),
 ])
 def test_scan_bad_input(tmp_path, args, message):
@@ -60,10 +60,24 @@ def test_delay_study_rows_beside_the_paper():
     assert r.returncode == 0, r.stderr
     out = json.loads(r.stdout)
     rows = out["rows"]
-    assert {(x["algo"], x["scenario"]) for x in rows} == set(PAPER_TABLE_II)
-    for x in rows:
+    paper_rows = [x for x in rows if x["algo"] != "mvp"]
+    assert {(x["algo"], x["scenario"]) for x in paper_rows} == set(PAPER_TABLE_II)
+    for x in paper_rows:
         assert x["paper"]["mfp_m"] == x["mfp_m"] == PAPER_TABLE_II[(x["algo"], x["scenario"])][0]
         assert x["v_eff_ratio"] == pytest.approx(x["v_eff_0"] / x["v_eff_1"])
+    # MVP, which the paper did not fly, gets every scenario at the paper's density for it
+    mvp = [x for x in rows if x["algo"] == "mvp"]
+    assert [(x["scenario"], x["mfp_m"]) for x in mvp] == list(STUDY_SCENARIOS.items())
+    assert all(x["paper"] is None and x["meets_paper_at_1s"] is None for x in mvp)
     assert set(out["averages"]) >= {"v_eff_ratio", "collision_ratio", "decrease"}
-    text = _cli("delay-study", "--seeds", "1", "--n", "10", "--duration", "40", "--workers", "1")
+    assert list(out["averages_by_algo"]) == ["mvp"]
+    text = _cli("delay-study", "--algos", "cv,fifo", "--seeds", "1", "--n", "10", "--duration", "40",
+                "--workers", "1")
     assert text.returncode == 0 and "(1.92)" in text.stdout and "average" in text.stdout
+    assert "MVP" not in text.stdout
+
+
+def test_delay_study_refuses_an_unknown_algorithm():
+    r = _cli("delay-study", "--algos", "cv,nonesuch", "--seeds", "1")
+    assert r.returncode == 2 and "unknown algorithm 'nonesuch'" in r.stderr, r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1

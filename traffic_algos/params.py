@@ -125,6 +125,16 @@ def param_class(algo: str) -> type[ParamSet]:
     return get_algorithm(algo).params
 
 
+def _names_class(spec: Any, cls: type[ParamSet]) -> bool:
+    """``spec`` (e.g. a plugin's module:name) loads the algorithm of ``cls``."""
+    from traffic_algos.registry import PluginError
+
+    try:
+        return isinstance(spec, str) and ":" in spec and param_class(spec) is cls
+    except PluginError:
+        return False
+
+
 def params_from_dict(data: Any, algo: str | None = None) -> ParamSet:
     """Build a parameter set from a mapping; every field is required, none may be unknown."""
     if not isinstance(data, dict):
@@ -132,7 +142,7 @@ def params_from_dict(data: Any, algo: str | None = None) -> ParamSet:
     data = dict(data)
     file_algo = data.pop("algo", None)
     cls = param_class(algo if algo is not None else (file_algo or ""))
-    if file_algo is not None and file_algo != cls.algo:
+    if file_algo is not None and file_algo != cls.algo and not _names_class(file_algo, cls):
         raise ValueError(f"parameter file is for algorithm {file_algo!r}, not {cls.algo!r}")
     names = [f.name for f in fields(cls)]
     unknown = sorted(set(data) - set(names))
@@ -159,7 +169,12 @@ def set_name(algo: str, scenario: str, dim: int) -> str:
 
 
 def resolve_params(spec: str | Path, algo: str | None = None) -> ParamSet:
-    """A parameter set from a JSON file, an ``evolve --out`` directory, or a shipped name."""
+    """A parameter set from a JSON file, an ``evolve --out`` directory, a shipped name, or
+    an algorithm (``mvp``, ``mvp_default``, a plugin's ``package.module:name``) for its
+    hand-tuned defaults."""
+    defaults = _algorithm_defaults(str(spec))
+    if defaults is not None and (algo is None or param_class(algo) is type(defaults)):
+        return defaults
     path = Path(spec)
     if path.is_dir():
         path = path / SET_FILE
@@ -168,9 +183,30 @@ def resolve_params(spec: str | Path, algo: str | None = None) -> ParamSet:
     elif not path.exists() and (PARAMSETS_DIR / str(spec) / SET_FILE).is_file():
         path = PARAMSETS_DIR / str(spec) / SET_FILE
     elif not path.exists() and "/" not in str(spec) and not str(spec).endswith(".json"):
-        raise ValueError(f"no parameter file or shipped set named {str(spec)!r}; shipped sets: "
-                         f"{', '.join(shipped_sets()) or 'none'}")
+        raise ValueError(f"no parameter file, shipped set or algorithm named {str(spec)!r}; "
+                         f"shipped sets: {', '.join(shipped_sets()) or 'none'}")
     return load_params(path, algo)
+
+
+def _algorithm_defaults(spec: str) -> ParamSet | None:
+    """The defaults of the algorithm ``spec`` names (``NAME``, ``NAME_default`` or
+    ``module:name``) if it is not a file or a shipped set; None otherwise.  A module:name
+    that fails to load is an error; a plain word that is no algorithm is None."""
+    from traffic_algos.registry import BUILTINS, PluginError, get_algorithm
+
+    if Path(spec).exists() or (PARAMSETS_DIR / spec / SET_FILE).is_file():
+        return None
+    if ":" in spec and "/" not in spec:
+        return get_algorithm(spec).defaults()          # PluginError: its one line
+    name = spec[:-len("_default")] if spec.endswith("_default") else spec
+    if not name.isidentifier():
+        return None
+    try:
+        return get_algorithm(name).defaults()
+    except PluginError:
+        if name in BUILTINS:
+            raise
+        return None
 
 
 def scenario_default(algo: str, scenario: str, dim: int) -> ParamSet:

@@ -94,7 +94,12 @@ class ParamSet:
         return {"algo": self.algo, **asdict(self)}
 
     def save(self, path: str | Path) -> None:
-        Path(path).write_text(json.dumps(self.to_dict(), indent=2) + "\n")
+        """JSON with the algorithm named so that the file loads in a fresh process (a
+        plugin known only by module:name is saved under that)."""
+        from traffic_algos.registry import loading_spec
+
+        Path(path).write_text(json.dumps({**self.to_dict(), "algo": loading_spec(self)},
+                                         indent=2) + "\n")
 
 
 def contract_problem(cls: Any) -> str | None:

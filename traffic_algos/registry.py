@@ -47,6 +47,7 @@ class Algorithm:
     controller: Callable
     description: str = ""
     source: str = field(default="", compare=False)   # filled by the registry
+    spec: str = field(default="", compare=False)     # module:name it was loaded by, if so
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name.isidentifier():
@@ -136,6 +137,7 @@ def _load(spec: str) -> Algorithm:
         what = f"algorithm plugin {spec!r}"
         alg = _as_algorithm(_import_object(spec, what), what)
         alg.source = alg.source or f"module {spec}"
+        alg.spec = alg.spec or spec
     else:
         ep = _entry_points().get(spec)
         if ep is None:
@@ -161,6 +163,16 @@ def _load(spec: str) -> Algorithm:
         raise PluginError(f"algorithm plugin {spec!r}: another algorithm is already named {alg.name!r}")
     _LOADED[spec] = _LOADED[alg.name] = alg
     return alg
+
+
+def loading_spec(params: ParamSet) -> str:
+    """What a saved set names as its algorithm: the plain name if the registry finds it
+    by name (built-in, entry point), else the module:name it was loaded by, so that the
+    file loads again in a process that has not seen the plugin yet."""
+    alg = _BY_CLASS.get(type(params))
+    if alg is None or alg.name in BUILTINS or alg.name in _entry_points() or not alg.spec:
+        return params.algo
+    return alg.spec
 
 
 def algorithm_of(params: ParamSet) -> Algorithm:

@@ -34,6 +34,10 @@ PAPER_TABLE_II: dict[tuple[str, str], tuple[float, ...]] = {
 }
 PAPER_COLUMNS = ("mfp_m", "v_eff_0", "v_eff_1", "v_eff_ratio", "coll_0", "coll_1", "coll_ratio")
 PAPER_AVERAGES = {"v_eff_ratio": 1.22, "collision_ratio": 0.10, "decrease": 0.90}
+# the study's situations: each 2D scenario at the paper's density for it (the same MFP for
+# both of its algorithms); algorithms the paper did not fly (MVP, plugins) get these rows too
+STUDY_SCENARIOS: dict[str, float] = {sc: row[0] for (algo, sc), row in PAPER_TABLE_II.items()
+                                     if algo == "cv"}
 
 
 def parse_mfp_range(text: str) -> list[float]:
@@ -103,10 +107,11 @@ def density_scan(evaluator: Evaluator, sets: Sequence[tuple[str, AlgoParams]], s
 def delay_study(evaluator: Evaluator, sets: dict[tuple[str, str], tuple[str, AlgoParams]],
                 seeds: int, n: int = 100, duration_s: float | None = None,
                 progress: Callable[[int, int], None] | None = None) -> list[dict]:
-    """Table II: each (algo, scenario) row at its MFP with t_del = 0 s and 1 s."""
+    """Table II: each (algo, scenario) row at the scenario's MFP with t_del = 0 s and 1 s;
+    rows of an algorithm the paper did not fly carry ``paper`` None."""
     points = []
     for (algo, scenario), (name, params) in sets.items():
-        mfp = PAPER_TABLE_II[(algo, scenario)][0]
+        mfp = STUDY_SCENARIOS[scenario]
         for t_del in (0.0, 1.0):
             meta = {"algo": algo, "scenario": scenario, "set": name, "mfp_m": mfp, "t_del_s": t_del}
             points.append((meta, [_config(params, scenario, 2, n, mfp, s, t_del, duration_s)
@@ -114,7 +119,7 @@ def delay_study(evaluator: Evaluator, sets: dict[tuple[str, str], tuple[str, Alg
     flat = _run_points(evaluator, points, progress)
     rows = []
     for zero, one in zip(flat[0::2], flat[1::2]):
-        paper = PAPER_TABLE_II[(zero["algo"], zero["scenario"])]
+        paper = PAPER_TABLE_II.get((zero["algo"], zero["scenario"]))
         rows.append({"algo": zero["algo"], "scenario": zero["scenario"], "set": zero["set"],
                      "mfp_m": zero["mfp_m"], "runs": zero["runs"],
                      "v_eff_0": zero["v_eff"], "v_eff_1": one["v_eff"],
@@ -123,8 +128,9 @@ def delay_study(evaluator: Evaluator, sets: dict[tuple[str, str], tuple[str, Alg
                      "coll_0_sem": zero["collisions_sem"], "coll_1_sem": one["collisions_sem"],
                      "v_eff_ratio": _ratio(zero["v_eff"], one["v_eff"]),
                      "coll_ratio": _ratio(zero["collisions"], one["collisions"]),
-                     "paper": dict(zip(PAPER_COLUMNS, paper)),
-                     "meets_paper_at_1s": bool(one["v_eff"] >= paper[2] and one["collisions"] <= paper[5])})
+                     "paper": None if paper is None else dict(zip(PAPER_COLUMNS, paper)),
+                     "meets_paper_at_1s": None if paper is None else
+                     bool(one["v_eff"] >= paper[2] and one["collisions"] <= paper[5])})
     return rows
 
 
@@ -134,7 +140,8 @@ def _ratio(a: float, b: float) -> float:
 
 def averages(rows: Sequence[dict]) -> dict:
     """The table's bottom line as in the paper: mean ratios and the mean collision decrease
-    (rows without collisions at 1 s count in the v_eff ratio only)."""
+    (rows without collisions at 1 s count in the v_eff ratio only).  Pass the rows the
+    bottom line is about (the paper's: CV and FIFO; or one algorithm's)."""
     v = [r["v_eff_ratio"] for r in rows if math.isfinite(r["v_eff_ratio"])]
     c = [r["coll_ratio"] for r in rows if math.isfinite(r["coll_ratio"])]
     return {"v_eff_ratio": float(np.mean(v)) if v else math.nan,

@@ -85,17 +85,23 @@ def cmd_scan(args: argparse.Namespace) -> int:
     return 0
 
 
-def study_sets() -> dict:
-    """The (algo, scenario) rows of Table II with the set each one flies: the shipped
-    evolved set where there is one, else the hand-tuned default."""
-    from traffic_algos.params import PARAMSETS_DIR, SET_FILE, scenario_default, set_name
-    from traffic_algos.study import PAPER_TABLE_II
+def study_sets(algos: list[str]) -> dict:
+    """The (algo, scenario) rows of the delay study with the set each one flies: the paper's
+    Table II rows for CV and FIFO, every 2D scenario for any other algorithm; the shipped
+    evolved set where there is one, else the algorithm's hand-tuned default."""
+    from traffic_algos.params import PARAMSETS_DIR, SET_FILE, param_class, scenario_default, set_name
+    from traffic_algos.study import PAPER_TABLE_II, STUDY_SCENARIOS
 
     out = {}
-    for algo, scenario in PAPER_TABLE_II:
-        name = set_name(algo, scenario, 2)
-        shipped = (PARAMSETS_DIR / name / SET_FILE).is_file()
-        out[(algo, scenario)] = (name if shipped else f"{algo}_default", scenario_default(algo, scenario, 2))
+    paper_algos = [a for a, _ in PAPER_TABLE_II]
+    order = sorted(algos, key=lambda a: paper_algos.index(a) if a in paper_algos else len(paper_algos))
+    for algo in order:
+        for scenario in STUDY_SCENARIOS:
+            tag = param_class(algo).algo
+            name = set_name(tag, scenario, 2)
+            shipped = (PARAMSETS_DIR / name / SET_FILE).is_file()
+            out[(tag, scenario)] = (name if shipped else f"{tag}_default",
+                                    scenario_default(algo, scenario, 2))
     return out
 
 
@@ -103,27 +109,38 @@ def _fmt(x: float, nd: int = 2) -> str:
     return "  n/a" if not math.isfinite(x) else f"{x:.{nd}f}"
 
 
-def delay_table(rows: list[dict], avg: dict) -> str:
-    """The delay study as text, each figure with the paper's in parentheses."""
+def _paren(x: float | None, width: int = 4) -> str:
+    return f"({'—':>{width}})" if x is None else f"({x:{width}.2f})"
+
+
+def delay_table(rows: list[dict], avg: dict, by_algo: dict[str, dict]) -> str:
+    """The delay study as text, each figure with the paper's in parentheses (— where the
+    paper has no such row)."""
     from traffic_algos.study import PAPER_AVERAGES
 
     head = (f"  {'situation':<16} {'MFP':>4} {'set':<15} {'v_eff 0 s':>12} {'v_eff 1 s':>12} "
             f"{'ratio':>12} {'coll. 0 s':>13} {'coll. 1 s':>13} {'ratio':>12}  meets paper at 1 s")
     lines = [head]
     for r in rows:
-        p = r["paper"]
-        pr_v, pr_c = p["v_eff_ratio"], p["coll_ratio"]
+        p = r["paper"] or dict.fromkeys(("v_eff_0", "v_eff_1", "v_eff_ratio", "coll_0",
+                                         "coll_1", "coll_ratio"))
+        meets = {True: "yes", False: "NO", None: "(no paper row)"}[r["meets_paper_at_1s"]]
         lines.append(
             f"  {r['algo'].upper() + ' 2D ' + r['scenario']:<16} {r['mfp_m']:4g} {r['set']:<15} "
-            f"{_fmt(r['v_eff_0'])} ({p['v_eff_0']:.2f}) {_fmt(r['v_eff_1'])} ({p['v_eff_1']:.2f}) "
-            f"{_fmt(r['v_eff_ratio'])} ({pr_v:.2f}) {_fmt(r['coll_0'], 2):>6} ({p['coll_0']:5.2f}) "
-            f"{_fmt(r['coll_1'], 2):>6} ({p['coll_1']:5.2f}) {_fmt(r['coll_ratio'])} ({pr_c:.2f})  "
-            f"{'yes' if r['meets_paper_at_1s'] else 'NO'}")
+            f"{_fmt(r['v_eff_0'])} {_paren(p['v_eff_0'])} {_fmt(r['v_eff_1'])} {_paren(p['v_eff_1'])} "
+            f"{_fmt(r['v_eff_ratio'])} {_paren(p['v_eff_ratio'])} {_fmt(r['coll_0'], 2):>6} "
+            f"{_paren(p['coll_0'], 5)} {_fmt(r['coll_1'], 2):>6} {_paren(p['coll_1'], 5)} "
+            f"{_fmt(r['coll_ratio'])} {_paren(p['coll_ratio'])}  {meets}")
     pa = PAPER_AVERAGES
-    lines.append(f"  average: v_eff ratio {_fmt(avg['v_eff_ratio'])} ({pa['v_eff_ratio']:.2f}), "
-                 f"collision ratio {_fmt(avg['collision_ratio'])} ({pa['collision_ratio']:.2f}), "
-                 f"decrease of collisions 1 s → 0 s {_fmt(100 * avg['decrease'], 0)} % "
-                 f"({100 * pa['decrease']:.0f} %); paper's figures in parentheses")
+    lines.append(f"  average of the paper's rows: v_eff ratio {_fmt(avg['v_eff_ratio'])} "
+                 f"({pa['v_eff_ratio']:.2f}), collision ratio {_fmt(avg['collision_ratio'])} "
+                 f"({pa['collision_ratio']:.2f}), decrease of collisions 1 s → 0 s "
+                 f"{_fmt(100 * avg['decrease'], 0)} % ({100 * pa['decrease']:.0f} %); paper's "
+                 f"figures in parentheses")
+    for algo, a in by_algo.items():
+        lines.append(f"  average of {algo.upper()}: v_eff ratio {_fmt(a['v_eff_ratio'])}, "
+                     f"collision ratio {_fmt(a['collision_ratio'])}, decrease of collisions "
+                     f"1 s → 0 s {_fmt(100 * a['decrease'], 0)} % (not in the paper)")
     return "\n".join(lines)
 
 
@@ -131,7 +148,14 @@ def cmd_delay_study(args: argparse.Namespace) -> int:
     from traffic_algos.evaluate import make_evaluator
     from traffic_algos.study import averages, delay_study
 
-    sets = study_sets()
+    from traffic_algos.params import param_class
+
+    algos = [a for a in args.algos.split(",") if a]
+    if not algos:
+        raise ValueError("--algos names no algorithm")
+    for a in algos:
+        param_class(a)                            # unknown or broken plugin: refused up front
+    sets = study_sets(algos)
     out = _out_dir(args.out, "delay-study") if args.out else None   # refused before the study
     evaluator = make_evaluator(args.workers, args.cluster)
     try:
@@ -139,15 +163,19 @@ def cmd_delay_study(args: argparse.Namespace) -> int:
                            progress=_bar("delay study", args.json))
     finally:
         evaluator.close()
-    avg = averages(rows)
-    text = delay_table(rows, avg)
+    avg = averages([r for r in rows if r["paper"] is not None])
+    others = dict.fromkeys(r["algo"] for r in rows if r["paper"] is None)
+    by_algo = {a: averages([r for r in rows if r["algo"] == a]) for a in others}
+    text = delay_table(rows, avg, by_algo)
     if out is not None:
         _write_csv(out / "delay_study.csv", rows)
-        (out / "delay_study.json").write_text(json.dumps({"rows": rows, "averages": avg},
+        (out / "delay_study.json").write_text(json.dumps({"rows": rows, "averages": avg,
+                                                          "averages_by_algo": by_algo},
                                                          indent=1, default=float) + "\n")
         (out / "delay_study.txt").write_text(text + "\n")
     if args.json:
-        print(json.dumps({"rows": rows, "averages": avg}, default=float))
+        print(json.dumps({"rows": rows, "averages": avg, "averages_by_algo": by_algo},
+                         default=float))
         return 0
     print(f"uavtraffic delay-study: N={args.n}, 2D, seeds 1–{args.seeds}, mean per run "
           f"(paper's Table II in parentheses)")
@@ -178,6 +206,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("delay-study", help="the paper's Table II for the shipped 2D sets",
                        description="v_eff and collisions at t_del = 0 s and 1 s for every 2D "
                        "scenario and algorithm, beside the paper's figures.")
+    p.add_argument("--algos", default="cv,fifo,mvp", metavar="A[,A...]",
+                   help="algorithms: built-in names or plugins (default cv,fifo,mvp; the paper "
+                   "has figures for cv and fifo)")
     p.add_argument("--seeds", type=int_at_least(1), default=10, help="seeds per row and delay (default 10)")
     p.add_argument("--n", type=positive_int, default=100, help="agents (default 100)")
     p.add_argument("--duration", type=positive_float, default=None,
