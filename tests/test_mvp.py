@@ -92,3 +92,22 @@ def test_mvp_flies_over_mavlink(tmp_path):
     assert p.returncode == 0, p.stderr
     out = json.loads(p.stdout)
     assert out["algo"] == "mvp" and out["losses"]["companions"] == [] and out["v_eff"] > 1.0
+
+
+def test_mvp_is_validated_like_cv_and_fifo():
+    """Every case of the default profile (a small fleet) flies MVP on the fast path and is
+    judged; the fleet flies and the verdicts come from the measured flights."""
+    from dataclasses import replace
+
+    from traffic_algos.evaluate import LocalEvaluator
+    from traffic_algos.profile import load_profile
+    from traffic_algos.validate import CASES, run_fast_cases, seeds_of
+
+    prof = replace(load_profile("default"), n=10, flight_s=60.0, seeds=3, companion_lost_at_s=40.0)
+    results = run_fast_cases(prof, MVPParams(), LocalEvaluator(1), seeds_of(prof))
+    assert {r.spec.case for r in results} == {c[0] for c in CASES}
+    for r in results:
+        assert r.verdict in ("PASS", "FAIL", "INCONCLUSIVE") and len(r.flights) == 3
+        assert all(f.cooperative > 0 and f.vehicle_hours > 0 for f in r.flights)
+    nominal = next(r for r in results if r.spec.case == "nominal")
+    assert np.mean([f.v_eff_m_s for f in nominal.flights]) > 1.0
