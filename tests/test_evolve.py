@@ -112,6 +112,13 @@ def test_killed_run_resumes_to_the_uninterrupted_result(tmp_path):
     _same_evolution(whole, out)
 
 
+def _is_pool_worker(pid: int) -> bool:
+    try:
+        return b"spawn_main" in Path(f"/proc/{pid}/cmdline").read_bytes()
+    except OSError:
+        return False
+
+
 def _pool_workers(pid: int) -> list[int]:
     """Process-pool workers (spawned children) of ``pid``."""
     kids = []
@@ -137,6 +144,20 @@ def test_a_dying_worker_is_replaced_and_the_result_is_unchanged(tmp_path):
     _, err = proc.communicate(timeout=600)
     assert proc.returncode == 0, err
     _same_evolution(whole, out)
+
+
+def test_workers_exit_when_the_evolution_is_killed(tmp_path):
+    """SIGKILL of the parent (a scheduler's kill, not Ctrl-C) leaves no worker behind."""
+    proc = _start_evolve(*SLOW, "--generations", "50", "--workers", "2", "--out", str(tmp_path / "k"))
+    _wait_rows(tmp_path / "k", 1, proc)
+    workers = _pool_workers(proc.pid)
+    assert len(workers) == 2, workers
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    end = time.monotonic() + 30
+    while any(_is_pool_worker(w) for w in workers):
+        assert time.monotonic() < end, "orphaned pool workers still running"
+        time.sleep(0.2)
 
 
 def test_dask_local_cluster_gives_the_same_evolution(reference, tmp_path):

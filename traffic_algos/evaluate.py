@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import multiprocessing
 import os
+import threading
+import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
@@ -51,9 +53,23 @@ class Evaluator(Protocol):
     def close(self) -> None: ...
 
 
-def _init_worker() -> None:
+PARENT_POLL_S = 1.0   # how often a worker checks that the process that started it lives
+
+
+def _exit_with_parent(parent_pid: int) -> None:
+    """A worker whose parent is gone exits.  The pool's queues keep their own write ends
+    open in every worker, so a parent killed by SIGTERM or SIGKILL (not Ctrl-C, which
+    reaches the whole process group) would leave its workers waiting for work forever."""
+    while True:
+        time.sleep(PARENT_POLL_S)
+        if os.getppid() != parent_pid:
+            os._exit(0)
+
+
+def _init_worker(parent_pid: int) -> None:
     for var in ("NUMBA_NUM_THREADS", "OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS"):
         os.environ.setdefault(var, "1")
+    threading.Thread(target=_exit_with_parent, args=(parent_pid,), daemon=True).start()
     warm_up()
 
 
@@ -69,7 +85,7 @@ class LocalEvaluator:
 
     def _new_pool(self) -> ProcessPoolExecutor:
         return ProcessPoolExecutor(self.workers, mp_context=multiprocessing.get_context("spawn"),
-                                   initializer=_init_worker)
+                                   initializer=_init_worker, initargs=(os.getpid(),))
 
     def map(self, fn: Callable, items: Sequence, progress: Callable[[int], None] | None = None) -> list:
         if self.workers == 1:
