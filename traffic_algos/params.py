@@ -173,7 +173,10 @@ def resolve_params(spec: str | Path, algo: str | None = None) -> ParamSet:
     an algorithm (``mvp``, ``mvp_default``, a plugin's ``package.module:name``) for its
     hand-tuned defaults."""
     defaults = _algorithm_defaults(str(spec))
-    if defaults is not None and (algo is None or param_class(algo) is type(defaults)):
+    if defaults is not None:
+        if algo is not None and param_class(algo) is not type(defaults):
+            raise ValueError(f"parameter set {str(spec)!r} is the defaults of algorithm "
+                             f"{defaults.algo!r}, not {param_class(algo).algo!r}")
         return defaults
     path = Path(spec)
     if path.is_dir():
