@@ -22,7 +22,8 @@ def cmd_metrics(args: argparse.Namespace) -> int:
     from logs.info import metrics_report
     from logs.metrics import format_table
 
-    log, m = metrics_report(args.file, {"v0_m_s": args.v0, "mfp_m": args.mfp, "t0_s": args.t0})
+    overrides = {"v0_m_s": args.v0, "mfp_m": args.mfp, "t0_s": args.t0}
+    log, m = metrics_report(args.file, overrides)
     if args.json:
         out = {**m.to_dict(), "sim_s": float(log.times_s[-1]), "complete": not log.truncated}
         for key in ("algo", "scenario", "dim", "seed"):
@@ -32,15 +33,28 @@ def cmd_metrics(args: argparse.Namespace) -> int:
             out["missing"] = log.missing
         print(json.dumps(out))
     else:
-        cfg = log.config
-        head = " ".join(str(cfg.get(k, "")).upper() for k in ("algo", "scenario")).strip()
-        print(f"uavtraffic metrics: {args.file}: {head} {cfg.get('dim', '?')}D, "
-              f"N={log.n_vehicles}, MFP={cfg.get('mfp_m', '?')} m, seed={cfg.get('seed')}")
+        print(f"uavtraffic metrics: {args.file}: {_heading(log, overrides)}")
         print(format_table(m, {"logged (s)": f"{float(log.times_s[-1]):.1f}",
                                "source": log.metadata.get("source")}))
         if log.truncated:
             print(f"warning: {log.missing}", file=sys.stderr)
     return 0
+
+
+def _heading(log, overrides: dict) -> str:
+    """What the log flew, as the run printed it (``CV RANDOM 2D, N=20, MFP=25 m, seed=0``);
+    values given on the command line replace the log's, and what neither records is left out."""
+    cfg = {**log.config, **{k: v for k, v in overrides.items() if v is not None}}
+    parts = [" ".join(str(cfg[k]).upper() for k in ("algo", "scenario") if cfg.get(k))
+             + (f" {cfg['dim']}D" if cfg.get("dim") else "")]
+    parts.append(f"N={log.n_vehicles}")
+    if cfg.get("mfp_m") is not None:
+        parts.append(f"MFP={float(cfg['mfp_m']):g} m")
+    if cfg.get("v0_m_s") is not None and "algo" not in log.config:
+        parts.append(f"v0={float(cfg['v0_m_s']):g} m/s")
+    if cfg.get("seed") is not None:
+        parts.append(f"seed={cfg['seed']}")
+    return ", ".join(p.strip() for p in parts if p.strip())
 
 
 def cmd_info(args: argparse.Namespace) -> int:

@@ -272,7 +272,7 @@ def format_table(metrics: Metrics | dict, extra: dict | None = None) -> str:
     lines = []
     for key, label, unit, fmt in _ROWS:
         if d[key] is None:
-            lines.append(f"  {label:<24} {'n/a':>12} {unit}")
+            lines.append(f"  {label:<24} {'n/a':>12}")
             continue
         lines.append(f"  {label:<24} {fmt.format(d[key]):>12} {unit}")
     for key, value in (extra or {}).items():

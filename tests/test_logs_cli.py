@@ -124,3 +124,20 @@ def test_truncated_file_reads_prefix_and_says_what_is_missing(tmp_path, capsys):
     assert code == 0 and "truncated" in out and "of the configured 200.0 s missing" in out
     code, out, err = run_cli(capsys, "metrics", cut)
     assert code == 0 and "truncated" in err
+
+
+def test_metrics_table_prints_n_a_without_a_unit(tmp_path, capsys):
+    """No pair within 12 m: the separation row reads "n/a", not "n/a m"; a log's heading
+    takes the MFP given on the command line over the recorded one."""
+    log = str(tmp_path / "sparse.mcap")
+    # 3 agents in a huge arena never come within 12 m of each other
+    code, out, err = run_cli(capsys, "sim", "--n", "3", "--mfp", "400", "--duration", "60",
+                             "--log", log)
+    assert code == 0, err
+    row = [line for line in out.splitlines() if "minimum separation" in line]
+    assert row and row[0].split()[-1] == "n/a", out
+    code, out, _ = run_cli(capsys, "metrics", log, "--mfp", "300")
+    assert code == 0
+    assert out.splitlines()[0] == f"uavtraffic metrics: {log}: CV RANDOM 2D, N=3, MFP=300 m, seed=0"
+    row = [line for line in out.splitlines() if "minimum separation" in line]
+    assert row[0].split()[-1] == "n/a", out

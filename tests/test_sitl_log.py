@@ -69,6 +69,9 @@ def test_metrics_and_plot_of_a_bare_sitl_log(tmp_path, capsys) -> None:
     assert main(["metrics", path, "--v0", "4", "--mfp", "25", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
     assert out["mfp"] == 25.0 and out["samples"] > 0
+    assert main(["metrics", path, "--v0", "4", "--mfp", "25"]) == 0   # the heading uses them
+    head = capsys.readouterr().out.splitlines()[0]
+    assert head == f"uavtraffic metrics: {path}: N=2, MFP=25 m, v0=4 m/s, seed=0", head
     run = reader.read_run(path)
     dim = infer_dim(run.pos_ned_m)
     assert dim == 2

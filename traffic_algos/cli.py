@@ -97,8 +97,10 @@ def sim_config_from_args(args: argparse.Namespace):
                      radio=replace(RadioParams(), t_del_s=args.t_del))
 
 
-def progress_bar(stream=sys.stderr, after_s: float = 2.0) -> Callable[[float], None]:
-    """A one-line progress bar on a terminal, shown once a run has taken ``after_s``."""
+def progress_bar(stream=None, after_s: float = 2.0) -> Callable[[float], None]:
+    """A one-line progress bar on a terminal (default: the current stderr, looked up when
+    called, not when imported), shown once a run has taken ``after_s``."""
+    stream = sys.stderr if stream is None else stream
     t0 = time.perf_counter()
     tty = stream.isatty()
 
