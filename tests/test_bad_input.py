@@ -131,3 +131,19 @@ def test_run_with_a_port_in_use_exits_2():
     assert r.returncode == 2, r.stderr
     assert "already in use" in r.stderr and "Traceback" not in r.stderr
     Path(f"/tmp/uavtraffic-port-{base}.mcap").unlink(missing_ok=True)
+
+
+def test_output_into_a_closed_pipe_is_no_traceback():
+    """`uavtraffic algorithms --json | head -c 100`: the reader leaving early is not an error.
+    The pipe's read end is closed before the command starts, so its first write fails."""
+    import os
+
+    r_fd, w_fd = os.pipe()
+    os.close(r_fd)
+    try:
+        proc = subprocess.run(PY + ["algorithms", "--json"], stdout=w_fd, stderr=subprocess.PIPE,
+                              text=True, timeout=120)
+    finally:
+        os.close(w_fd)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stderr == "", proc.stderr

@@ -28,7 +28,8 @@ class _Parser(argparse.ArgumentParser):
 
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="uavtraffic", description="MAVLink SITL testbed for dense, "
-                     "self-organized multirotor traffic (CV and FIFO algorithms).")
+                     "self-organized multirotor traffic (CV, FIFO, MVP and plugin "
+                     "algorithms).")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
     for name in COMMAND_MODULES:
@@ -49,6 +50,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (UsageError, ValueError) as exc:
         sys.stderr.write(f"uavtraffic {args.command}: error: {exc}\n")
         return 2
+    except BrokenPipeError:  # e.g. `uavtraffic log info F | head`: not an error
+        import os              # (before OSError, of which it is a subclass)
+
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
     except OSError as exc:    # a file the user named cannot be read or written
         if exc.filename is None:
             raise
@@ -57,8 +63,3 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         sys.stderr.write(f"uavtraffic {args.command}: interrupted\n")
         return 130
-    except BrokenPipeError:  # e.g. `uavtraffic log info F | head`: not an error
-        import os
-
-        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
-        return 0
