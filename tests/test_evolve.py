@@ -205,3 +205,28 @@ def test_unit_box_round_trip():
     x = to_unit(default_params("fifo"))
     assert ((0 <= x) & (x <= 1)).all()
     assert to_params(cfg, x) == default_params("fifo")
+
+
+def test_interrupted_before_the_first_checkpoint_does_not_promise_a_resume(tmp_path):
+    """Ctrl-C during generation 1 leaves no checkpoint: the message must not send the user to
+    --resume (which would refuse), and the same command then starts afresh in that --out."""
+    out = tmp_path / "early"
+    long_gen = ["--algo", "cv", "--scenario", "random", "--n", "100", "--popsize", "40",
+                "--generations", "2", "--workers", "2", "--out", str(out)]
+    proc = _start_evolve(*long_gen)
+    t0 = time.monotonic()
+    while not _pool_workers(proc.pid):              # generation 1 is being flown
+        assert proc.poll() is None, proc.stderr.read()
+        assert time.monotonic() - t0 < 120, "no worker started"
+        time.sleep(0.05)
+    time.sleep(1.0)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert not (out / CHECKPOINT).exists(), "generation 1 finished before the interrupt"
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err and "--resume" not in err, err
+    assert "nothing to resume" in err, err
+    r = _evolve("--resume", str(out), check=False)
+    assert r.returncode == 2 and "no evolution checkpoint" in r.stderr, r.stderr
+    _evolve(*TINY, "--generations", "1", "--workers", "1", "--out", str(out))
+    assert (out / CHECKPOINT).exists() and (out / "params.json").exists()

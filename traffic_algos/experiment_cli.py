@@ -120,8 +120,12 @@ def cmd_evolve(args: argparse.Namespace) -> int:
                        wall_s=round(time.perf_counter() - t_start, 1))
         if state.rows:
             ev.write_outputs(out, state, None)
-        sys.stderr.write(f"uavtraffic evolve: interrupted after generation {state.generation}; "
-                         f"continue with --resume {out}\n")
+        if (out / ev.CHECKPOINT).exists():
+            sys.stderr.write(f"uavtraffic evolve: interrupted after generation {state.generation}; "
+                             f"continue with --resume {out}\n")
+        else:                                     # no generation finished: nothing to resume
+            sys.stderr.write(f"uavtraffic evolve: interrupted in generation 1, before the first "
+                             f"checkpoint; nothing to resume, run the same command again\n")
         return 130
     except ControllerError as exc:   # a candidate's run failed: stop, keep what is done
         if state.rows:
