@@ -40,6 +40,24 @@ def test_scan_two_sets_over_densities(tmp_path):
     assert (tmp_path / "scan.png").stat().st_size > 1000
 
 
+def test_scan_table_stays_aligned_with_long_set_names(tmp_path):
+    """A plugin's module:name or a long file name is wider than the set column: every row's
+    MFP figure still ends where the header's "MFP m" does."""
+    long = tmp_path / "cv-defaults-with-a-rather-long-name.json"
+    long.write_text((PARAMSETS_DIR / "cv_default.json").read_text())
+    r = _cli("scan", "--params", f"cv,{long}", "--scenario", "random", "--mfp", "25",
+             "--seeds", "1", "--n", "8", "--duration", "40", "--workers", "1",
+             "--out", str(tmp_path / "scan"))
+    assert r.returncode == 0, r.stderr
+    lines = r.stdout.splitlines()
+    header = next(ln for ln in lines if "MFP m" in ln)
+    end = header.index("MFP m") + len("MFP m")
+    rows = [ln for ln in lines if ln.startswith("  cv")]
+    assert len(rows) == 2, r.stdout
+    for row in rows:
+        assert row[:end].rstrip().endswith("25") and row[end] == " ", r.stdout
+
+
 @pytest.mark.parametrize("args, message", [
     (["--mfp", "40:10:10"], "START <= STOP"),
     (["--mfp", "10:40:10", "--params", "no-such-set"], "no parameter file, shipped set or algorithm"),

@@ -75,10 +75,11 @@ def cmd_scan(args: argparse.Namespace) -> int:
         print(json.dumps({"out": str(out), "rows": rows}, default=float))
         return 0
     print(f"uavtraffic scan: {args.scenario.upper()} {args.dim}D, N={args.n}, {args.seeds} seeds per point")
-    print(f"  {'set':<22} {'MFP m':>6} {'v_eff m/s':>14} {'ψ':>18} {'Φ 1/s':>8} {'coll.':>6} "
+    w = max([22] + [len(r["set"]) for r in rows])       # long names keep the columns aligned
+    print(f"  {'set':<{w}} {'MFP m':>6} {'v_eff m/s':>14} {'ψ':>18} {'Φ 1/s':>8} {'coll.':>6} "
           f"{'jammed':>7}")
     for r in rows:
-        print(f"  {r['set']:<22} {r['mfp_m']:6g} {r['v_eff']:7.3f} ±{r['v_eff_sem']:5.3f} "
+        print(f"  {r['set']:<{w}} {r['mfp_m']:6g} {r['v_eff']:7.3f} ±{r['v_eff_sem']:5.3f} "
               f"{r['collision_risk']:9.2e} ±{r['collision_risk_sem']:7.1e} {r['flux']:8.4f} "
               f"{r['collisions']:6.1f} {100 * r['jammed_share']:6.1f}%")
     print(f"  table and plot: {out}/scan.csv, {out}/scan.png")
