@@ -136,14 +136,18 @@ def register(sub: argparse._SubParsersAction) -> None:
                        "arm, take off, offboard/GUIDED, then fly the scenario in vehicle time.")
     p.add_argument("--n", type=positive_int, required=True, help="number of agents in the scenario")
     add_algo_arg(p, "cv", fast_path=False)
-    p.add_argument("--scenario", choices=SCENARIOS, default="random")
-    p.add_argument("--dim", type=int, choices=(2, 3), default=2)
-    p.add_argument("--mfp", type=positive_float, default=25.0, help="mean free path (m)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--params", metavar="FILE", default=None)
+    p.add_argument("--scenario", choices=SCENARIOS, default="random", help="default random")
+    p.add_argument("--dim", type=int, choices=(2, 3), default=2, help="2 or 3 (default 2)")
+    p.add_argument("--mfp", type=positive_float, default=25.0,
+                   help="mean free path in m (default 25)")
+    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument("--params", metavar="SET", default=None,
+                   help="parameter set, as for `run` (default: the scenario's shipped evolved "
+                        "set, else the hand-tuned default)")
     p.add_argument("--agents", default=None, help="which agents to host, e.g. 0-9,12 (default all)")
     p.add_argument("--connect-base", default="udpin:127.0.0.1:14540",
-                   help="connection string of agent 0; agent i uses port + i")
+                   help="connection string of agent 0; agent i uses port + i (default "
+                        "udpin:127.0.0.1:14540)")
     p.add_argument("--duration", type=positive_float, default=None,
                    help="scenario seconds to fly, then land (default: until stopped)")
     clock = p.add_mutually_exclusive_group()

@@ -165,7 +165,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                        "the MAVLink loop, a confidence-bound verdict per case and a report. Exit 0: "
                        "all PASS, 1: any FAIL or INCONCLUSIVE, 2: bad input.")
     p.add_argument("params", metavar="PARAMS",
-                   help="parameter set: a JSON file, an `evolve --out` directory or a shipped name")
+                   help="parameter set: a JSON file, an `evolve --out` directory, a shipped "
+                        "name or an algorithm for its defaults")
     p.add_argument("--profile", default="default", metavar="default|strict|FILE",
                    help="flight profile: a built-in name or a TOML file (default: default)")
     p.add_argument("--seeds", type=int_at_least(1), default=None,

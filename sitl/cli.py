@@ -36,7 +36,9 @@ def _key(text: str) -> bytes:
 
 def register(subparsers) -> None:
     p = subparsers.add_parser("sitl", help="run N simulated autopilots (MAVLink over UDP)",
-                              description=__doc__)
+                              description="Host N simulated PX4 or ArduPilot autopilots, each its "
+                              "own MAVLink 2 system on its own UDP ports; the endpoint table is "
+                              "printed at start.")
     p.add_argument("--n", type=int_at_least(1), default=1, help="number of vehicles (default 1)")
     p.add_argument("--flavour", choices=("px4", "ardupilot"), default="px4",
                    help="autopilot behaviour and MAVLink dialect to mimic (default px4)")
@@ -88,9 +90,11 @@ def register(subparsers) -> None:
     p.add_argument("--loss-distance", type=positive_float, default=RadioParams.loss_distance_m,
                    help=f"d_loss of the loss model in m (default {RadioParams.loss_distance_m:g})")
     p.add_argument("--gps-noise", type=nonneg_float, default=VehicleParams.sigma_gps_xy_m2_s2,
-                   help="GPS noise strength (m²/s², horizontal)")
+                   help="GPS noise strength (m²/s², horizontal; default "
+                        f"{VehicleParams.sigma_gps_xy_m2_s2:g})")
     p.add_argument("--wind-noise", type=nonneg_float, default=VehicleParams.sigma_outer_xy_m2_s3,
-                   help="outer (wind) noise strength on velocity (m²/s³, horizontal)")
+                   help="outer (wind) noise strength on velocity (m²/s³, "
+                        f"horizontal; default {VehicleParams.sigma_outer_xy_m2_s3:g})")
     p.add_argument("--summary", metavar="FILE", default=None,
                    help="write the run summary (counters) as JSON here")
     p.add_argument("--quiet", action="store_true", help="do not print the endpoint table")

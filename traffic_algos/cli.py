@@ -67,16 +67,19 @@ def add_scenario_args(p: argparse.ArgumentParser, default_n: int = 100,
     add_algo_arg(p, "cv", fast_path)
     p.add_argument("--scenario", choices=SCENARIOS, default="random", help="default random")
     p.add_argument("--dim", type=int, choices=(2, 3), default=2, help="2 or 3 (default 2)")
+    from sitl.config import MAX_VEHICLES   # one SITL: 8-bit system ids
+
+    most = MAX_AGENTS if fast_path else MAX_VEHICLES
     p.add_argument("--n", type=fleet_size, default=default_n,
-                   help=f"number of agents, 2 … {MAX_AGENTS} (default {default_n})")
+                   help=f"number of agents, 2 … {most} (default {default_n})")
     p.add_argument("--mfp", type=positive_float, default=25.0, help="mean free path in m (default 25)")
     p.add_argument("--duration", type=positive_float, default=None,
                    help="simulated seconds (default: the time to travel 10·L at v0)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     p.add_argument("--params", metavar="SET", default=None,
-                   help="parameter set: a JSON file, an `evolve --out` directory or a shipped "
-                        "name such as cv-2d-star (default: the scenario's shipped evolved set, "
-                        "else the hand-tuned default)")
+                   help="parameter set: a JSON file, an `evolve --out` directory, a shipped "
+                        "name such as cv-2d-star or an algorithm for its defaults (default: the "
+                        "scenario's shipped evolved set, else the hand-tuned default)")
     p.add_argument("--t-del", type=nonneg_float, default=1.0, help="radio delay in s (default 1)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
 

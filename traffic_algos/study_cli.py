@@ -188,7 +188,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("scan", help="density scan: v_eff, ψ and Φ against MFP (the paper's Fig. 5)",
                        description="Fly parameter sets over a range of densities on the fast path.")
     p.add_argument("--params", required=True, metavar="P[,P...]",
-                   help="parameter sets: JSON files, evolve output dirs or shipped names")
+                   help="parameter sets: JSON files, evolve output dirs, shipped names or "
+                        "algorithms for their defaults (cv, mvp, package.module:name)")
     p.add_argument("--scenario", choices=SCENARIOS, required=True)
     p.add_argument("--dim", type=int, choices=(2, 3), default=2, help="default 2")
     p.add_argument("--mfp", required=True, metavar="START:STOP:STEP",
