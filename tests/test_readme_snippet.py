@@ -1,4 +1,4 @@
-"""The README's MAVSDK-Python 4 snippet runs as written against `uavtraffic sitl`.
+"""The README's MAVSDK-Python 4 and pymavlink snippets run as written against `uavtraffic sitl`.
 
 Only the port changes (a free one instead of 14540, so the test cannot collide with a
 SITL someone else runs on this machine)."""
@@ -14,10 +14,10 @@ from test_sitl_util import sitl
 README = Path(__file__).resolve().parent.parent / "README.md"
 
 
-def snippet() -> str:
+def snippet(name: str = "mavsdk") -> str:
     text = README.read_text()
-    m = re.search(r"<!-- mavsdk-snippet -->\n```python\n(.*?)```", text, re.S)
-    assert m, "README lost its MAVSDK snippet"
+    m = re.search(rf"<!-- {name}-snippet -->\n```python\n(.*?)```", text, re.S)
+    assert m, f"README lost its {name} snippet"
     return m.group(1)
 
 
@@ -25,6 +25,22 @@ def test_readme_mavsdk_snippet_flies_takes_off_first_and_lands(tmp_path):
     code = snippet()
     assert code.count('"udpin://127.0.0.1:14540"') == 1
     with sitl(1, "--speed", "2") as s:
+        path = tmp_path / "snippet.py"
+        path.write_text(code.replace("14540", str(s.remote(0))))
+        r = subprocess.run([sys.executable, str(path)], capture_output=True, text=True,
+                           timeout=180)
+    assert r.returncode == 0, r.stderr[-2000:]
+    m = re.search(r"flew (-?[0-9.]+) m north", r.stdout)
+    assert m, r.stdout
+    # 5 s wall at --speed 2 = 10 s of vehicle time at 2 m/s north: ~18 m (tau = 1 s)
+    assert 10.0 < float(m.group(1)) < 25.0, r.stdout
+    assert r.stdout.strip().endswith("landed")
+
+
+def test_readme_pymavlink_snippet_flies_ardupilot_guided_and_lands(tmp_path):
+    code = snippet("pymavlink")
+    assert code.count('"udpin:127.0.0.1:14540"') == 1
+    with sitl(1, "--flavour", "ardupilot", "--speed", "2") as s:
         path = tmp_path / "snippet.py"
         path.write_text(code.replace("14540", str(s.remote(0))))
         r = subprocess.run([sys.executable, str(path)], capture_output=True, text=True,
