@@ -55,6 +55,11 @@ def replay(path: str, *, gcs: str = "udp:127.0.0.1:14550", speed: float = 1.0,
         raise ValueError("speed must be > 0")
     dest = parse_udp(gcs)
     chans = select_channels(path, vehicles, ("offboard", "gcs", "radio"), ("out",))
+    if vehicles is not None:                  # a sysid the log never had is a typo, not silence
+        absent = sorted(set(vehicles) - {int(c["metadata"]["sysid"]) for c in chans.values()})
+        if absent:
+            raise ValueError(f"{path}: no recorded outgoing MAVLink for vehicle "
+                             f"{', '.join(map(str, absent))} (--vehicles are sysids 1 … N)")
     if links is None:
         by_vehicle: dict[int, set[str]] = {}
         for ch in chans.values():

@@ -95,3 +95,18 @@ def test_replay_argument_parsing():
         parse_vehicles("a,b")
     with pytest.raises(ValueError):
         parse_vehicles("0")
+
+
+def test_replay_refuses_a_vehicle_the_log_does_not_have(mav_log, capsys):
+    """`--vehicles 1,9` of a 3-vehicle log: one error line naming 9, exit 2, nothing sent
+    (it used to replay vehicle 1 and say nothing about 9)."""
+    port = _free_port()
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as rx:
+        rx.bind(("127.0.0.1", port))
+        rx.settimeout(0.5)
+        assert main(["replay", mav_log, "--vehicles", "1,9", "--speed", "50",
+                     "--gcs", f"udp:127.0.0.1:{port}", "--base-port", str(_free_port())]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "vehicle 9" in err[0] and "Traceback" not in err[0], err
+        with pytest.raises(socket.timeout):
+            rx.recv(2048)
