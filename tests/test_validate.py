@@ -175,7 +175,10 @@ def test_validate_end_to_end_with_a_companion_really_lost(tmp_path):
     # replaced whole: the old content is gone, no temporary directory is left behind
     assert not (report / "old.txt").exists()
     assert [d.name for d in tmp_path.iterdir() if d.name.startswith(".")] == []
-    assert (report / "report.md").read_text().startswith("# Pre-flight validation")
+    md = (report / "report.md").read_text()
+    assert md.startswith("# Pre-flight validation")
+    # TINY has no description: the set's line ends with the profile's name, no dangling dash
+    assert md.splitlines()[2].endswith("against profile **tiny**"), md.splitlines()[2]
     assert (report / "plots" / "margins.png").stat().st_size > 1000
     assert len(list((report / "plots").glob("*.png"))) == len(CASES) + 1
     # JUnit: one testcase per case, failures = the cases that did not pass

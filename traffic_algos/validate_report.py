@@ -81,7 +81,8 @@ def report_md(s: dict, results: list[CaseResult]) -> str:
     out = [f"# Pre-flight validation: {s['verdict']}", "",
            f"Parameter set `{s['params_source']}` ({s['params']['algo']}, sha256 "
            f"`{s['params_sha256'][:16]}…`) against profile **{prof['profile']['name']}**"
-           f" — {prof['profile'].get('description', '')}", "",
+           + (f" — {prof['profile']['description']}" if prof['profile'].get('description') else ""),
+           "",
            f"{len(s['seeds'])} fast-path flights per case (seeds {s['seeds'][0]}–{s['seeds'][-1]}), "
            f"one-sided bounds at {100 * prof['acceptance']['confidence']:g} % confidence; "
            f"the nominal case once more in the loop (`uavtraffic run`, lockstep) over seeds "
