@@ -25,6 +25,10 @@ def parse_udp(addr: str) -> tuple[str, int]:
         raise ValueError(f"bad UDP address {addr!r} (expected udp:HOST:PORT)")
     if not 0 < int(port) < 65536:
         raise ValueError(f"bad UDP address {addr!r}: port must be 1 … 65535")
+    try:                                   # an unknown host fails here, not at the first send
+        socket.getaddrinfo(host, int(port), socket.AF_INET, socket.SOCK_DGRAM)
+    except socket.gaierror as exc:
+        raise ValueError(f"bad UDP address {addr!r}: cannot resolve {host!r} ({exc.strerror})") from None
     return host, int(port)
 
 

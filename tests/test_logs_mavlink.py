@@ -110,3 +110,11 @@ def test_replay_refuses_a_vehicle_the_log_does_not_have(mav_log, capsys):
         assert len(err) == 1 and "vehicle 9" in err[0] and "Traceback" not in err[0], err
         with pytest.raises(socket.timeout):
             rx.recv(2048)
+
+
+def test_replay_to_an_unknown_host_is_one_line_exit_2(mav_log, capsys):
+    """`--gcs udp:no-such-host.invalid:14550` used to raise socket.gaierror at the first send
+    (traceback, exit 1); the address is now checked before the log is read."""
+    assert main(["replay", mav_log, "--gcs", "udp:no-such-host.invalid:14550"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "cannot resolve 'no-such-host.invalid'" in err[0], err
