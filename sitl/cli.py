@@ -4,6 +4,7 @@ from __future__ import annotations
 import argparse
 import json
 import signal
+import socket
 import sys
 
 from logs.argtypes import int_at_least, nonneg_float, port_number, positive_float
@@ -32,6 +33,16 @@ def _key(text: str) -> bytes:
         return parse_signing_key(text)
     except ValueError as exc:
         raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def _host(text: str) -> str:
+    """A host the links can send to: refused at start if it does not resolve (the sends
+    would otherwise fail silently for the whole run)."""
+    try:
+        socket.getaddrinfo(text, None, socket.AF_INET, socket.SOCK_DGRAM)
+    except socket.gaierror as exc:
+        raise argparse.ArgumentTypeError(f"cannot resolve {text!r} ({exc.strerror})") from None
+    return text
 
 
 def register(subparsers) -> None:
@@ -65,7 +76,7 @@ def register(subparsers) -> None:
                         "or --insecure)")
     p.add_argument("--insecure", action="store_true",
                    help="allow a non-loopback --bind without --signing-key (warns every start)")
-    p.add_argument("--remote", default="127.0.0.1",
+    p.add_argument("--remote", type=_host, default="127.0.0.1",
                    help="host the links send to (default 127.0.0.1)")
     p.add_argument("--signing-key", type=_key, default=None, help="32-byte MAVLink 2 key (hex)")
     p.add_argument("--log", metavar="FILE", default=None,

@@ -147,3 +147,10 @@ def test_output_into_a_closed_pipe_is_no_traceback():
         os.close(w_fd)
     assert proc.returncode == 0, proc.stderr
     assert proc.stderr == "", proc.stderr
+
+
+def test_sitl_remote_host_that_does_not_resolve_is_refused():
+    """`sitl --remote no-such-host.invalid` used to start and drop every frame it sent."""
+    r = uav("sitl", "--n", "1", "--remote", "no-such-host.invalid", "--duration", "2",
+            "--base-port", str(free_base(1)), timeout=60)
+    assert_one_line_exit_2(r, "cannot resolve 'no-such-host.invalid'")
