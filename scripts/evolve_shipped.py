@@ -9,11 +9,13 @@ Each set's evolution lives in ``evolutions/<name>/`` (checkpoint included, so a 
 session resumes it with the same command).  A round gives every set ``--step`` more
 generations; rounds repeat until ``--max-generations`` or the ``--until`` wall-clock time
 (UTC).  ``--ship`` copies params.json, generations.csv, fitness.png and provenance.json of
-every finished evolution to ``traffic_algos/paramsets/<name>/``.
+every finished evolution to ``traffic_algos/paramsets/<name>/``, unless the set shipped
+there scored better on the same final-selection seeds.
 """
 from __future__ import annotations
 
 import argparse
+import json
 import shutil
 import subprocess
 import sys
@@ -88,16 +90,35 @@ def reselect(args: argparse.Namespace) -> None:
                         "--workers", str(args.workers)], check=False)
 
 
+def chosen_fitness(folder: Path) -> float | None:
+    """F of a finished evolution's final choice on its final-selection seeds (the same
+    seeds in every session of one evolution), or None."""
+    try:
+        prov = json.loads((folder / "provenance.json").read_text())
+        sel = prov["final_selection"]
+        return float(sel["scores"][sel["chosen"]]["fitness"])
+    except (OSError, KeyError, TypeError, ValueError):
+        return None
+
+
 def ship() -> None:
+    """Copy each finished evolution into the package unless the set shipped now scored
+    better on the same final-selection seeds (a longer evolution whose final choice came
+    out worse does not replace a better earlier one)."""
     for name, *_ in names(None):
         src = EVOLUTIONS / name
-        if not (src / "params.json").exists():
+        new = chosen_fitness(src)
+        if not (src / "params.json").exists() or new is None:
             continue
         dst = PARAMSETS / name
+        old = chosen_fitness(dst)
+        if old is not None and old > new:
+            print(f"kept {name}: shipped F {old:.4f} > new F {new:.4f}")
+            continue
         dst.mkdir(parents=True, exist_ok=True)
         for f in SHIPPED_FILES:
             shutil.copy2(src / f, dst / f)
-        print(f"shipped {name}")
+        print(f"shipped {name}: F {new:.4f}" + (f" (was {old:.4f})" if old is not None else ""))
 
 
 def main() -> None:
