@@ -1,4 +1,4 @@
-"""``uavtraffic evolve``, ``scan`` and ``delay-study``: experiments on the fast path."""
+"""``uavtraffic evolve``: CMA-ES on the fast path (scan and delay-study are in study_cli)."""
 from __future__ import annotations
 
 import argparse
