@@ -66,11 +66,18 @@ def _exit_with_parent(parent_pid: int) -> None:
             os._exit(0)
 
 
-def _init_worker(parent_pid: int) -> None:
+def _init_dask_worker() -> None:
+    """One thread per numeric library and warm numba caches (a Dask worker is no child of
+    ours and outlives the client, so it does not watch our pid)."""
     for var in ("NUMBA_NUM_THREADS", "OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS"):
         os.environ.setdefault(var, "1")
-    threading.Thread(target=_exit_with_parent, args=(parent_pid,), daemon=True).start()
     warm_up()
+
+
+def _init_worker(parent_pid: int) -> None:
+    """A local pool worker: as a Dask worker, and it exits when ``parent_pid`` is gone."""
+    threading.Thread(target=_exit_with_parent, args=(parent_pid,), daemon=True).start()
+    _init_dask_worker()
 
 
 class LocalEvaluator:
@@ -133,7 +140,7 @@ class DaskEvaluator:
         except (OSError, TimeoutError, ValueError) as exc:
             raise ValueError(f"cannot reach the Dask scheduler at {address}: {exc}") from None
         self.workers = max(1, sum(self._client.nthreads().values()))
-        self._client.run(_init_worker)
+        self._client.run(_init_dask_worker)
 
     def map(self, fn: Callable, items: Sequence, progress: Callable[[int], None] | None = None) -> list:
         futures = self._client.map(fn, list(items), pure=False, retries=MAX_RESTARTS)
