@@ -73,11 +73,16 @@ def test_scan_bad_input(tmp_path, args, message):
     assert len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr
 
 
-def test_delay_study_rows_beside_the_paper():
-    r = _cli("delay-study", "--seeds", "1", "--n", "10", "--duration", "40", "--workers", "2", "--json")
+def test_delay_study_rows_beside_the_paper(tmp_path):
+    r = _cli("delay-study", "--seeds", "1", "--n", "10", "--duration", "40", "--workers", "2", "--json",
+             "--out", str(tmp_path))
     assert r.returncode == 0, r.stderr
     out = json.loads(r.stdout)
     rows = out["rows"]
+    with open(tmp_path / "delay_study.csv") as fh:          # MVP rows: the paper's columns empty
+        table = list(csv.DictReader(fh))
+    assert len(table) == len(rows) and table[0]["paper_v_eff_1"] and not table[-1]["paper_v_eff_1"]
+    assert (tmp_path / "delay_study.txt").read_text().count("(no paper row)") == len(STUDY_SCENARIOS)
     paper_rows = [x for x in rows if x["algo"] != "mvp"]
     assert {(x["algo"], x["scenario"]) for x in paper_rows} == set(PAPER_TABLE_II)
     for x in paper_rows:

@@ -40,10 +40,22 @@ def _out_dir(arg: str | None, stem: str) -> Path:
     return Path(output_dir(out, "--out"))      # the one output-path rule (logs.paths)
 
 
+def _flat(row: dict) -> dict:
+    """Nested figures as ``key_sub`` columns (``paper_v_eff_1``); None stays empty."""
+    out: dict = {}
+    for k, v in row.items():
+        if isinstance(v, dict):
+            out.update({f"{k}_{kk}": vv for kk, vv in v.items()})
+        elif v is not None:
+            out[k] = v
+    return out
+
+
 def _write_csv(path: Path, rows: list[dict]) -> None:
-    flat = [{k: v for k, v in r.items() if not isinstance(v, dict)} for r in rows]
+    flat = [_flat(r) for r in rows]
+    names = list(dict.fromkeys(k for r in flat for k in r))    # every column, first-seen order
     with open(path, "w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=list(flat[0]))
+        w = csv.DictWriter(fh, fieldnames=names, restval="")
         w.writeheader()
         w.writerows(flat)
 
