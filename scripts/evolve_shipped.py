@@ -1,14 +1,19 @@
 """Evolve (or continue evolving) every shipped parameter set, round-robin, and ship them.
 
     nice -n 19 python scripts/evolve_shipped.py [--step 5] [--max-generations 60]
-        [--until HH:MM] [--popsize 12] [--workers 2] [--only NAME[,NAME...]]
-    python scripts/evolve_shipped.py --ship          # copy results into the package
+        [--until HH:MM] [--popsize 12] [--seeds-per-eval 1] [--workers 2]
+        [--only NAME[,NAME...]] [--dir evolutions]
+    python scripts/evolve_shipped.py --ship [--dir D]  # copy results into the package
     python scripts/evolve_shipped.py --reselect      # make every final choice again
 
 Each set's evolution lives in ``evolutions/<name>/`` (checkpoint included, so a later
 session resumes it with the same command).  A round gives every set ``--step`` more
 generations; rounds repeat until ``--max-generations`` or the ``--until`` wall-clock time
-(UTC).  ``--ship`` copies params.json, generations.csv, fitness.png and provenance.json of
+(UTC).  ``--dir`` keeps a second lineage of evolutions (e.g. with more seeds per
+candidate: ``--dir evolutions-spe3 --popsize 16 --seeds-per-eval 3``); ``--popsize`` and
+``--seeds-per-eval`` apply when an evolution starts, a resumed one keeps its own.  The
+final-selection seeds depend only on the evolution seed (1), so every lineage's final
+choices are scored on the same 10 seeds.  ``--ship`` copies params.json, generations.csv, fitness.png and provenance.json of
 every finished evolution to ``traffic_algos/paramsets/<name>/``, unless the set shipped
 there scored better on the same final-selection seeds.
 """
@@ -61,7 +66,7 @@ def evolve_round(args: argparse.Namespace, target: int) -> None:
     for name, algo, scenario, dim, mfp in names(args.only):
         if past(args.until):
             return
-        out = EVOLUTIONS / name
+        out = args.dir / name
         if generations_done(out) >= target:
             continue
         cmd = [sys.executable, "-m", "uavtraffic", "evolve", "--generations", str(target),
@@ -70,7 +75,8 @@ def evolve_round(args: argparse.Namespace, target: int) -> None:
             cmd += ["--resume", str(out)]
         else:
             cmd += ["--algo", algo, "--scenario", scenario, "--dim", str(dim), "--mfp", str(mfp),
-                    "--popsize", str(args.popsize), "--seed", "1", "--out", str(out)]
+                    "--popsize", str(args.popsize), "--seeds-per-eval", str(args.seeds_per_eval),
+                    "--seed", "1", "--out", str(out)]
         print(f"[{datetime.now(timezone.utc):%H:%M:%S}] {name} -> generation {target}", flush=True)
         subprocess.run(cmd, check=False)
 
@@ -80,7 +86,7 @@ def reselect(args: argparse.Namespace) -> None:
     from traffic_algos.evolve import load_checkpoint, save_checkpoint
 
     for name, *_ in names(args.only):
-        out = EVOLUTIONS / name
+        out = args.dir / name
         if not (out / "checkpoint.pkl").exists():
             continue
         state = load_checkpoint(out)
@@ -101,12 +107,12 @@ def chosen_fitness(folder: Path) -> float | None:
         return None
 
 
-def ship() -> None:
+def ship(source: Path) -> None:
     """Copy each finished evolution into the package unless the set shipped now scored
     better on the same final-selection seeds (a longer evolution whose final choice came
     out worse does not replace a better earlier one)."""
     for name, *_ in names(None):
-        src = EVOLUTIONS / name
+        src = source / name
         new = chosen_fitness(src)
         if not (src / "params.json").exists() or new is None:
             continue
@@ -127,6 +133,8 @@ def main() -> None:
     ap.add_argument("--max-generations", type=int, default=60)
     ap.add_argument("--until", default=None, help="stop starting work after HH:MM UTC")
     ap.add_argument("--popsize", type=int, default=12)
+    ap.add_argument("--seeds-per-eval", type=int, default=1)
+    ap.add_argument("--dir", type=Path, default=EVOLUTIONS, help="where the evolutions live")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--only", default=None)
     ap.add_argument("--ship", action="store_true")
@@ -136,7 +144,7 @@ def main() -> None:
         reselect(args)
         return
     if args.ship:
-        ship()
+        ship(args.dir)
         return
     target = args.step
     while target <= args.max_generations and not past(args.until):
