@@ -80,10 +80,18 @@ def test_resume_continues_bit_for_bit(reference, tmp_path):
     assert [s["from_generation"] for s in prov["sessions"]] == [0, 1]
 
 
+def _default_sigint() -> None:
+    """SIGINT as at a terminal: a suite started in the background (``cmd &`` in a script)
+    runs with SIGINT ignored, which its children inherit, and Python then raises no
+    KeyboardInterrupt."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _start_evolve(*args) -> subprocess.Popen:
     """An evolution in the background, to be interrupted."""
     return subprocess.Popen([sys.executable, "-m", "uavtraffic", "evolve", *args],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=_default_sigint)
 
 
 def _wait_rows(out: Path, rows: int, proc: subprocess.Popen, timeout_s: float = 300.0) -> None:
