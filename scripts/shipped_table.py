@@ -1,7 +1,11 @@
-"""Print the shipped evolved sets as a Markdown table (README), from their provenance."""
+"""Print the shipped evolved sets as a Markdown table (README), from their provenance.
+
+    python scripts/shipped_table.py [DIR]     # DIR: another folder of sets (evolutions-spe3)
+"""
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 
 PARAMSETS = Path(__file__).resolve().parent.parent / "traffic_algos" / "paramsets"
@@ -10,12 +14,15 @@ PARAMSETS = Path(__file__).resolve().parent.parent / "traffic_algos" / "paramset
 def main() -> None:
     print("| set | MFP (m) | budget: generations × popsize (runs) | wall | chosen | F | v_eff (m/s) | collisions per run | best-ever / mean / start F |")
     print("|---|---|---|---|---|---|---|---|---|")
-    for d in sorted(PARAMSETS.iterdir()):
+    root = Path(sys.argv[1]) if len(sys.argv) > 1 else PARAMSETS
+    for d in sorted(root.iterdir()):
         f = d / "provenance.json"
         if not f.is_file():
             continue
         p = json.loads(f.read_text())
         sel, b, cfg = p["final_selection"], p["budget"], p["config"]
+        if sel is None:                # an evolution stopped before its final choice
+            continue
         c = sel["scores"][sel["chosen"]]
         alt = " / ".join(f"{sel['scores'][k]['fitness']:.3f}" for k in ("best_ever", "mean", "start")
                          if k in sel["scores"])
