@@ -21,10 +21,12 @@ def snippet(name: str = "mavsdk") -> str:
     return m.group(1)
 
 
-def test_readme_mavsdk_snippet_flies_takes_off_first_and_lands(tmp_path):
-    code = snippet()
-    assert code.count('"udpin://127.0.0.1:14540"') == 1
-    with sitl(1, "--speed", "2") as s:
+def _fly(tmp_path, name: str, url: str, *sitl_args: str) -> None:
+    """Run the README's ``name`` snippet as written (its port swapped for the SITL's) and
+    check that it flew north and landed."""
+    code = snippet(name)
+    assert code.count(url) == 1
+    with sitl(1, *sitl_args, "--speed", "2") as s:
         path = tmp_path / "snippet.py"
         path.write_text(code.replace("14540", str(s.remote(0))))
         r = subprocess.run([sys.executable, str(path)], capture_output=True, text=True,
@@ -35,19 +37,11 @@ def test_readme_mavsdk_snippet_flies_takes_off_first_and_lands(tmp_path):
     # 5 s wall at --speed 2 = 10 s of vehicle time at 2 m/s north: ~18 m (tau = 1 s)
     assert 10.0 < float(m.group(1)) < 25.0, r.stdout
     assert r.stdout.strip().endswith("landed")
+
+
+def test_readme_mavsdk_snippet_flies_takes_off_first_and_lands(tmp_path):
+    _fly(tmp_path, "mavsdk", '"udpin://127.0.0.1:14540"')
 
 
 def test_readme_pymavlink_snippet_flies_ardupilot_guided_and_lands(tmp_path):
-    code = snippet("pymavlink")
-    assert code.count('"udpin:127.0.0.1:14540"') == 1
-    with sitl(1, "--flavour", "ardupilot", "--speed", "2") as s:
-        path = tmp_path / "snippet.py"
-        path.write_text(code.replace("14540", str(s.remote(0))))
-        r = subprocess.run([sys.executable, str(path)], capture_output=True, text=True,
-                           timeout=180)
-    assert r.returncode == 0, r.stderr[-2000:]
-    m = re.search(r"flew (-?[0-9.]+) m north", r.stdout)
-    assert m, r.stdout
-    # 5 s wall at --speed 2 = 10 s of vehicle time at 2 m/s north: ~18 m (tau = 1 s)
-    assert 10.0 < float(m.group(1)) < 25.0, r.stdout
-    assert r.stdout.strip().endswith("landed")
+    _fly(tmp_path, "pymavlink", '"udpin:127.0.0.1:14540"', "--flavour", "ardupilot")
