@@ -125,6 +125,30 @@ def check_messages(got: dict[str, list], n: int) -> None:
     assert {"t_s", "psi", "min_separation_m"} <= set(rec)
 
 
+def watch(proc: subprocess.Popen, port: int, want: set[str], timeout_s: float,
+          connect_s: float = 60.0, expect: set[str] | None = None,
+          while_running: bool = False) -> tuple[dict, dict, str, str]:
+    """A viewer on ``port`` subscribed to everything until every topic of ``want`` arrived
+    (``while_running``: before ``proc`` ended); then ``proc``'s output.  Returns
+    (channels, messages by topic, stdout, stderr)."""
+    async def view():
+        ws = await connect(port, connect_s)
+        async with ws:
+            channels = await advertised(ws, expect)
+            subs = await subscribe(ws, channels)
+            got = await collect(ws, subs, want, timeout_s, channels)
+            if while_running:
+                assert proc.poll() is None            # received while the run still flies
+            return channels, got
+
+    try:
+        channels, got = asyncio.run(view())
+        out, err = proc.communicate(timeout=300)
+    finally:
+        proc.kill()
+    return channels, got, out, err
+
+
 def sim_cmd(*extra: str) -> list[str]:
     return PY + ["sim", "--n", "6", "--duration", "60", "--seed", "3", "--json", *extra]
 
@@ -141,21 +165,8 @@ def test_sim_live_advertises_the_log_channels_and_streams_decodable_messages(tmp
     log = tmp_path / "live.mcap"
     proc = subprocess.Popen(sim_cmd("--live", str(port), "--speed", "6", "--log", str(log)),
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-
-    async def view():
-        ws = await connect(port)
-        async with ws:
-            channels = await advertised(ws)
-            subs = await subscribe(ws, channels)
-            got = await collect(ws, subs, {"/scene/vehicles", "/map/v1", "/tf",
-                                           "/uavtraffic/metrics"}, 60, channels)
-            return channels, got
-
-    try:
-        channels, got = asyncio.run(view())
-        out, err = proc.communicate(timeout=300)
-    finally:
-        proc.kill()
+    channels, got, out, err = watch(proc, port, {"/scene/vehicles", "/map/v1", "/tf",
+                                                 "/uavtraffic/metrics"}, 60)
     assert proc.returncode == 0, err
     assert "Foxglove live view on ws://127.0.0.1:" in err
     check_messages(got, 6)
@@ -219,22 +230,9 @@ def test_run_live_streams_while_it_flies_and_results_do_not_change(tmp_path):
                 "--base-port", str(base)]
     proc = subprocess.Popen(cmd + ["--live", str(port), "--log", str(tmp_path / "a.mcap")],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-
-    async def view():
-        ws = await connect(port, 90)
-        async with ws:
-            channels = await advertised(ws)
-            subs = await subscribe(ws, channels)
-            got = await collect(ws, subs, {"/scene/vehicles", "/map/v1", "/uavtraffic/metrics",
-                                           "/mavlink/v1/offboard/out"}, 90, channels)
-            assert proc.poll() is None            # received while the run still flies
-            return channels, got
-
-    try:
-        channels, got = asyncio.run(view())
-        out, err = proc.communicate(timeout=300)
-    finally:
-        proc.kill()
+    channels, got, out, err = watch(proc, port, {"/scene/vehicles", "/map/v1", "/uavtraffic/metrics",
+                                                 "/mavlink/v1/offboard/out"}, 90, connect_s=90,
+                                    while_running=True)
     assert proc.returncode == 0, err
     assert any(t.startswith("/mavlink/v1/") for t in channels)
     assert set(channels) <= set(file_channels(tmp_path / "a.mcap"))
@@ -254,19 +252,8 @@ def test_replay_foxglove_serves_a_recorded_log(tmp_path):
     port = free_tcp_port()
     proc = subprocess.Popen(PY + ["replay", str(log), "--foxglove", str(port), "--speed", "10"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-
-    async def view():
-        ws = await connect(port)
-        async with ws:
-            channels = await advertised(ws, set(file_channels(log)))
-            subs = await subscribe(ws, channels)
-            return channels, await collect(ws, subs, {"/scene/vehicles", "/map/v1"}, 60)
-
-    try:
-        channels, got = asyncio.run(view())
-        out, err = proc.communicate(timeout=300)
-    finally:
-        proc.kill()
+    channels, got, out, err = watch(proc, port, {"/scene/vehicles", "/map/v1"}, 60,
+                                    expect=set(file_channels(log)))
     assert proc.returncode == 0, err
     assert set(channels) == set(file_channels(log))
     check_messages({**got, "/uavtraffic/metrics": [b'{"t_s":0,"psi":0,"min_separation_m":null}']}, 6)
