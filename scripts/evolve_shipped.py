@@ -5,6 +5,7 @@
         [--only NAME[,NAME...]] [--dir evolutions]
     python scripts/evolve_shipped.py --ship [--dir D]  # copy results into the package
     python scripts/evolve_shipped.py --reselect      # make every final choice again
+    python scripts/evolve_shipped.py --tableii [--seeds-per-eval 3] ...  # the -tableii sets
 
 Each set's evolution lives in ``evolutions/<name>/`` (checkpoint included, so a later
 session resumes it with the same command).  A round gives every set ``--step`` more
@@ -16,6 +17,11 @@ final-selection seeds depend only on the evolution seed (1), so every lineage's 
 choices are scored on the same 10 seeds.  ``--ship`` copies params.json, generations.csv, fitness.png and provenance.json of
 every finished evolution to ``traffic_algos/paramsets/<name>/``, unless the set shipped
 there scored better on the same final-selection seeds.
+
+``--tableii`` works on the ten ``<algo>-2d-<scenario>-tableii`` sets instead: constrained
+evolutions (``--objective v_eff --max-collisions C``, C = the paper's collisions per run at
+t_del = 1 s in Table II) started from the shipped F-optimal set, at least 3 seeds per
+candidate; ``--ship --tableii`` compares by the constrained rule, not by F.
 """
 from __future__ import annotations
 
@@ -40,9 +46,22 @@ SHIPPED_FILES = ("params.json", "generations.csv", "fitness.png", "provenance.js
 ALGOS = {"cv": (2, 3), "fifo": (2, 3), "mvp": (2,)}
 
 
-def names(only: str | None) -> list[tuple[str, str, str, int, int]]:
-    out = [(f"{a}-{d}d-{s}", a, s, d, m) for s, d, m in SETS for a, dims in ALGOS.items()
-           if d in dims]
+def tableii_caps() -> dict[str, float]:
+    """``<algo>-2d-<scenario>-tableii`` → the paper's collisions per run at t_del = 1 s."""
+    from traffic_algos.study import PAPER_COLUMNS, PAPER_TABLE_II
+
+    col = PAPER_COLUMNS.index("coll_1")
+    return {f"{a}-2d-{s}-tableii": row[col] for (a, s), row in PAPER_TABLE_II.items()}
+
+
+def names(only: str | None, tableii: bool = False) -> list[tuple[str, str, str, int, int]]:
+    if tableii:
+        mfp = {s: m for s, d, m in SETS if d == 2}
+        out = [(name, name.split("-")[0], name.split("-")[2], 2, mfp[name.split("-")[2]])
+               for name in tableii_caps()]
+    else:
+        out = [(f"{a}-{d}d-{s}", a, s, d, m) for s, d, m in SETS for a, dims in ALGOS.items()
+               if d in dims]
     if only:
         keep = set(only.split(","))
         out = [o for o in out if o[0] in keep]
@@ -63,7 +82,8 @@ def past(until: str | None) -> bool:
 
 
 def evolve_round(args: argparse.Namespace, target: int) -> None:
-    for name, algo, scenario, dim, mfp in names(args.only):
+    caps = tableii_caps()
+    for name, algo, scenario, dim, mfp in names(args.only, args.tableii):
         if past(args.until):
             return
         out = args.dir / name
@@ -77,6 +97,9 @@ def evolve_round(args: argparse.Namespace, target: int) -> None:
             cmd += ["--algo", algo, "--scenario", scenario, "--dim", str(dim), "--mfp", str(mfp),
                     "--popsize", str(args.popsize), "--seeds-per-eval", str(args.seeds_per_eval),
                     "--seed", "1", "--out", str(out)]
+            if args.tableii:
+                cmd += ["--objective", "v_eff", "--max-collisions", f"{caps[name]:g}",
+                        "--start", f"{algo}-2d-{scenario}"]
         print(f"[{datetime.now(timezone.utc):%H:%M:%S}] {name} -> generation {target}", flush=True)
         subprocess.run(cmd, check=False)
 
@@ -85,7 +108,7 @@ def reselect(args: argparse.Namespace) -> None:
     """Make the final choice again (after the selection rule changed), for every set."""
     from traffic_algos.evolve import load_checkpoint, save_checkpoint
 
-    for name, *_ in names(args.only):
+    for name, *_ in names(args.only, args.tableii):
         out = args.dir / name
         if not (out / "checkpoint.pkl").exists():
             continue
@@ -107,24 +130,40 @@ def chosen_fitness(folder: Path) -> float | None:
         return None
 
 
-def ship(source: Path) -> None:
+def chosen_key(folder: Path) -> tuple | None:
+    """The constrained rank key of a finished evolution's final choice (larger better), or
+    None: (feasible, -excess, v_eff) under that evolution's own --max-collisions."""
+    from traffic_algos import constrained as con
+
+    try:
+        prov = json.loads((folder / "provenance.json").read_text())
+        sel, cfg = prov["final_selection"], prov["config"]
+        bounds = (() if cfg.get("max_collisions") is None
+                  else (con.Bound("collisions", float(cfg["max_collisions"])),))
+        return con.rank_key(sel["scores"][sel["chosen"]], cfg.get("objective", "fitness"), bounds)
+    except (OSError, KeyError, TypeError, ValueError):
+        return None
+
+
+def ship(source: Path, tableii: bool = False) -> None:
     """Copy each finished evolution into the package unless the set shipped now scored
     better on the same final-selection seeds (a longer evolution whose final choice came
-    out worse does not replace a better earlier one)."""
-    for name, *_ in names(None):
+    out worse does not replace a better earlier one); ``tableii``: by the constrained rule."""
+    score = chosen_key if tableii else chosen_fitness
+    for name, *_ in names(None, tableii):
         src = source / name
-        new = chosen_fitness(src)
+        new = score(src)
         if not (src / "params.json").exists() or new is None:
             continue
         dst = PARAMSETS / name
-        old = chosen_fitness(dst)
+        old = score(dst)
         if old is not None and old > new:
-            print(f"kept {name}: shipped F {old:.4f} > new F {new:.4f}")
+            print(f"kept {name}: shipped {old} beats new {new}")
             continue
         dst.mkdir(parents=True, exist_ok=True)
-        for f in SHIPPED_FILES:
+        for f in SHIPPED_FILES + (("candidates.csv",) if (src / "candidates.csv").exists() else ()):
             shutil.copy2(src / f, dst / f)
-        print(f"shipped {name}: F {new:.4f}" + (f" (was {old:.4f})" if old is not None else ""))
+        print(f"shipped {name}: {new}" + (f" (was {old})" if old is not None else ""))
 
 
 def main() -> None:
@@ -139,12 +178,16 @@ def main() -> None:
     ap.add_argument("--only", default=None)
     ap.add_argument("--ship", action="store_true")
     ap.add_argument("--reselect", action="store_true", help="make every final choice again")
+    ap.add_argument("--tableii", action="store_true",
+                    help="the <algo>-2d-<scenario>-tableii sets: constrained evolutions")
     args = ap.parse_args()
+    if args.tableii and args.seeds_per_eval < 3:
+        ap.error("--tableii judges feasibility on >= 3 seeds per candidate: --seeds-per-eval 3")
     if args.reselect:
         reselect(args)
         return
     if args.ship:
-        ship(args.dir)
+        ship(args.dir, args.tableii)
         return
     target = args.step
     while target <= args.max_generations and not past(args.until):

@@ -11,6 +11,13 @@ State lives on disk: after every generation ``checkpoint.pkl`` (the pickled opti
 random state, the history) is replaced atomically, and ``--resume`` continues bit-for-bit.
 At the end, the best candidate ever seen, the distribution's mean and the starting point
 are flown again on ``final_seeds`` fresh seeds and the best of them becomes ``params.json``.
+
+With ``objective="v_eff"`` and/or ``max_collisions`` the evolution is *constrained*: it
+maximises the objective's mean subject to mean collisions per run ≤ ``max_collisions``,
+candidates ranked by :mod:`traffic_algos.constrained` (feasible ones above every
+infeasible one, those by their excess), CMA-ES told each candidate's rank, and every
+candidate's figures kept in ``candidates.csv`` (for trade-off fronts).  Feasibility needs
+at least ``MIN_CONSTRAINED_SEEDS`` seeds per candidate.
 """
 from __future__ import annotations
 
@@ -26,6 +33,7 @@ from typing import Callable
 import numpy as np
 
 from sitl.radio import RadioParams
+from traffic_algos import constrained as con
 from traffic_algos.evaluate import Evaluator, RunOutcome, evaluate
 from traffic_algos.fastpath import SimConfig
 from traffic_algos.params import SET_FILE, AlgoParams, default_params, param_class, params_from_vector
@@ -34,10 +42,13 @@ from traffic_algos.scenarios import SCENARIOS, TRANSIENT_S, Scenario
 
 CHECKPOINT = "checkpoint.pkl"
 CSV_FILE = "generations.csv"
+CANDIDATES_FILE = "candidates.csv"      # every candidate flown: its figures and parameters
 PLOT_FILE = "fitness.png"
 PROVENANCE = "provenance.json"
 CHECKPOINT_VERSION = 1
 COMBINE = ("mean", "worst")
+OBJECTIVES = ("fitness", "v_eff")       # what is maximised (fitness: F, the paper's)
+MIN_CONSTRAINED_SEEDS = 3               # seeds per candidate a feasibility verdict needs
 
 
 @dataclass(frozen=True)
@@ -58,6 +69,10 @@ class EvolveConfig:
     sigma0: float = 0.2                     # initial step size, in normalised units
     duration_s: float | None = None         # None: each scenario's full length
     final_seeds: int = 10
+    objective: str = "fitness"
+    max_collisions: float | None = None     # mean collisions per run allowed; None: no bound
+    start: str | None = None                # parameter set the search starts from (default:
+                                            # the algorithm's hand-tuned default)
 
     def __post_init__(self) -> None:
         param_class(self.algo)
@@ -83,6 +98,30 @@ class EvolveConfig:
             raise ValueError(f"sigma0 must be in (0, 1], got {self.sigma0}")
         for sc, mfp in zip(self.scenarios, self.mfps):
             Scenario(sc, dim=self.dim, n=self.n, mfp_m=mfp)   # validates dim, n, mfp
+        if self.objective not in OBJECTIVES:
+            raise ValueError(f"objective must be one of {', '.join(OBJECTIVES)}, got {self.objective!r}")
+        if self.max_collisions is not None and not (math.isfinite(self.max_collisions)
+                                                    and self.max_collisions >= 0):
+            raise ValueError(f"--max-collisions must be >= 0, got {self.max_collisions:g}")
+        if self.constrained:
+            for name, flag in (("seeds_per_eval", "--seeds-per-eval"), ("final_seeds", "--final-seeds")):
+                if getattr(self, name) < MIN_CONSTRAINED_SEEDS:
+                    raise ValueError(f"--objective {self.objective}"
+                                     + (f" --max-collisions {self.max_collisions:g}"
+                                        if self.max_collisions is not None else "")
+                                     + f" judges feasibility on >= {MIN_CONSTRAINED_SEEDS} seeds "
+                                     f"per candidate; got {flag} {getattr(self, name)}")
+
+    @property
+    def constrained(self) -> bool:
+        """Ranked by :mod:`traffic_algos.constrained` (not by F alone, the paper's way)."""
+        return self.objective != "fitness" or self.max_collisions is not None
+
+    @property
+    def bounds(self) -> tuple[con.Bound, ...]:
+        if self.max_collisions is None:
+            return ()
+        return (con.Bound("collisions", float(self.max_collisions)),)
 
     @property
     def mfps(self) -> tuple[float, ...]:
@@ -94,6 +133,11 @@ class EvolveConfig:
         d.pop("generations")
         d.pop("final_seeds")
         return d
+
+
+def rank_key(cfg: EvolveConfig, score: dict) -> tuple:
+    """Sort key of a candidate's score under ``cfg``'s objective and bounds (larger better)."""
+    return con.rank_key(score, cfg.objective, cfg.bounds)
 
 
 def eval_seeds(seed: int, generation: int, k: int) -> list[int]:
@@ -156,6 +200,27 @@ class EvolveState:
     sessions: list[dict] = field(default_factory=list)
     selection: dict | None = None    # the final choice, once made
     version: int = CHECKPOINT_VERSION
+    candidates: list[dict] = field(default_factory=list)   # every candidate flown (CSV rows)
+    start_x: list[float] | None = None  # the starting point (unit box), None: the default
+
+    def __setstate__(self, d: dict) -> None:
+        """Checkpoints written before a field existed load with that field's default."""
+        d.setdefault("candidates", [])
+        d.setdefault("start_x", None)
+        self.__dict__.update(d)
+
+
+def start_unit(cfg: EvolveConfig) -> np.ndarray:
+    """The starting point: ``cfg.start``'s set (if given) or the hand-tuned default."""
+    if cfg.start is None:
+        return to_unit(default_params(cfg.algo))
+    from traffic_algos.params import resolve_params
+
+    params = resolve_params(cfg.start)
+    if type(params) is not param_class(cfg.algo):
+        raise ValueError(f"--start {cfg.start!r} is a parameter set of another algorithm "
+                         f"({type(params).__name__}), not {cfg.algo}")
+    return np.clip(to_unit(params), 0.0, 1.0)
 
 
 def new_state(cfg: EvolveConfig) -> EvolveState:
@@ -165,8 +230,10 @@ def new_state(cfg: EvolveConfig) -> EvolveState:
             "verbose": -9, "verb_log": 0, "verb_disp": 0,
             "maxiter": 10**9, "tolfun": 0, "tolx": 0, "tolfunhist": 0, "tolstagnation": 10**9,
             "tolflatfitness": 10**9}
-    es = cma.CMAEvolutionStrategy(to_unit(default_params(cfg.algo)).tolist(), cfg.sigma0, opts)
-    return EvolveState(config=cfg, es=es, np_random_state=np.random.get_state())
+    x0 = start_unit(cfg)
+    es = cma.CMAEvolutionStrategy(x0.tolist(), cfg.sigma0, opts)
+    return EvolveState(config=cfg, es=es, np_random_state=np.random.get_state(),
+                       start_x=None if cfg.start is None else x0.tolist())
 
 
 def load_checkpoint(out: Path) -> EvolveState:
@@ -209,12 +276,19 @@ def run_generation(state: EvolveState, evaluator: Evaluator,
     outcomes = evaluator.map(evaluate, tasks,
                              progress=(lambda k: progress(k, len(tasks))) if progress else None)
     scores = [combine(cfg, outcomes[i * per:(i + 1) * per]) for i in range(len(xs))]
-    es.tell([x.tolist() for x in xs], [-s["fitness"] for s in scores])
+    if cfg.constrained:
+        costs = con.cost_values(scores, cfg.objective, cfg.bounds)
+        top = con.best_index(scores, cfg.objective, cfg.bounds)
+    else:                              # the paper's way, bit for bit as it always was
+        costs = [-s["fitness"] for s in scores]
+        top = int(np.argmax([s["fitness"] for s in scores]))
+    es.tell([x.tolist() for x in xs], costs)
     state.np_random_state = np.random.get_state()
     fits = np.array([s["fitness"] for s in scores])
-    top = int(np.argmax(fits))
-    if state.best is None or fits[top] > state.best["score"]["fitness"]:
+    if state.best is None or (rank_key(cfg, scores[top]) > rank_key(cfg, state.best["score"])
+                              if cfg.constrained else fits[top] > state.best["score"]["fitness"]):
         state.best = {"x": xs[top].tolist(), "score": scores[top], "generation": state.generation}
+    _keep_candidates(state, xs, scores)
     wall = time.perf_counter() - t0
     state.generation += 1
     state.evaluations += len(xs)
@@ -225,9 +299,30 @@ def run_generation(state: EvolveState, evaluator: Evaluator,
            "best_so_far": state.best["score"]["fitness"], "best_v_eff": scores[top]["v_eff"],
            "best_collisions": scores[top]["collisions"], "sigma": float(es.sigma),
            "wall_s": round(wall, 3)}
+    if cfg.constrained:
+        best = state.best["score"]
+        row.update({"objective": cfg.objective, "best_feasible": con.feasible(scores[top], cfg.bounds),
+                    "feasible_candidates": sum(con.feasible(s, cfg.bounds) for s in scores),
+                    "best_so_far_v_eff": best["v_eff"],
+                    "best_so_far_collisions": best["collisions"],
+                    "best_so_far_feasible": con.feasible(best, cfg.bounds)})
     row.update({f"p_{k}": getattr(params, k) for k in type(params).evolvable()})
     state.rows.append(row)
     return row
+
+
+def _keep_candidates(state: EvolveState, xs: list[np.ndarray], scores: list[dict]) -> None:
+    """One ``candidates.csv`` row per candidate of the generation just flown."""
+    cfg = state.config
+    for i, (x, s) in enumerate(zip(xs, scores)):
+        params = to_params(cfg, x)
+        row = {"generation": state.generation + 1, "candidate": i, "fitness": s["fitness"],
+               "v_eff": s["v_eff"], "collisions": s["collisions"],
+               "collision_risk": s["collision_risk"]}
+        if cfg.constrained:
+            row["feasible"] = con.feasible(s, cfg.bounds)
+        row.update({f"p_{k}": getattr(params, k) for k in type(params).evolvable()})
+        state.candidates.append(row)
 
 
 def final_selection(state: EvolveState, evaluator: Evaluator) -> dict:
@@ -237,7 +332,8 @@ def final_selection(state: EvolveState, evaluator: Evaluator) -> dict:
     seeds = final_seeds(cfg.seed, cfg.final_seeds)
     candidates = {"best_ever": np.asarray(state.best["x"]),
                   "mean": np.clip(np.asarray(state.es.mean), 0.0, 1.0),
-                  "start": to_unit(default_params(cfg.algo))}
+                  "start": (np.asarray(state.start_x) if state.start_x is not None
+                            else to_unit(default_params(cfg.algo)))}
     tasks, per = [], None
     for x in candidates.values():
         runs = sim_configs(cfg, to_params(cfg, x), seeds)
@@ -246,15 +342,21 @@ def final_selection(state: EvolveState, evaluator: Evaluator) -> dict:
     outcomes = evaluator.map(evaluate, tasks)
     scored = {name: combine(cfg, outcomes[i * per:(i + 1) * per])
               for i, name in enumerate(candidates)}
-    winner = max(scored, key=lambda k: scored[k]["fitness"])
-    return {"chosen": winner, "x": candidates[winner].tolist(), "seeds": seeds,
-            "scores": scored}
+    if cfg.constrained:                # the first of equals, in the order above
+        winner = list(scored)[con.best_index(list(scored.values()), cfg.objective, cfg.bounds)]
+    else:
+        winner = max(scored, key=lambda k: scored[k]["fitness"])
+    sel = {"chosen": winner, "x": candidates[winner].tolist(), "seeds": seeds, "scores": scored}
+    if cfg.constrained:
+        sel["feasible"] = {k: con.feasible(v, cfg.bounds) for k, v in scored.items()}
+    return sel
 
 
 def write_outputs(out: Path, state: EvolveState, selection: dict | None) -> None:
     """CSV, plot, provenance and (with a selection) the chosen ``params.json``."""
     cfg = state.config
     write_csv(out / CSV_FILE, state.rows)
+    write_csv(out / CANDIDATES_FILE, state.candidates)
     from traffic_algos.figures import plot_fitness
 
     plot_fitness(out / PLOT_FILE, state.rows, f"{cfg.algo.upper()} {'+'.join(cfg.scenarios)} "
@@ -275,18 +377,31 @@ def write_outputs(out: Path, state: EvolveState, selection: dict | None) -> None
                            "final_selection": selection["seeds"] if selection else None},
                  "fitness": "F (paper eq. 15, A = 2e-6), mean over seeds; "
                             f"{cfg.combine} over scenarios",
+                 "objective": objective_text(cfg),
+                 "start": cfg.start or "the hand-tuned default",
                  "wall_s": round(state.wall_s, 1), "sessions": state.sessions,
                  "best_ever": state.best, "final_selection": selection,
                  "finished": selection is not None})
     write_json_atomic(out / PROVENANCE, prov)
 
 
+def objective_text(cfg: EvolveConfig) -> dict:
+    """What was maximised, under which bounds, by which ranking rule (for provenance)."""
+    if not cfg.constrained:
+        return {"maximise": "fitness", "bounds": [], "rule": "by F, larger first"}
+    return {"maximise": f"mean {cfg.objective} over every run of a candidate",
+            "bounds": [b.describe() + " (over every run of a candidate)" for b in cfg.bounds],
+            "max_collisions": cfg.max_collisions, "rule": con.RULE,
+            "seeds_per_candidate": cfg.seeds_per_eval}
+
+
 def write_csv(path: Path, rows: list[dict]) -> None:
     if not rows:
         return
     tmp = path.with_suffix(".tmp")
+    fields = list(dict.fromkeys(k for r in rows for k in r))   # rows of older sessions may lack columns
     with open(tmp, "w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        w = csv.DictWriter(fh, fieldnames=fields)
         w.writeheader()
         w.writerows(rows)
     os.replace(tmp, path)

@@ -15,7 +15,8 @@ from traffic_algos.scenarios import SCENARIOS
 
 EVOLVE_DEFAULTS = {"dim": 2, "mfp": (25.0,), "n": 100, "popsize": 100, "generations": 100,
                    "seeds_per_eval": 1, "seed": 1, "t_del": 1.0, "combine": "mean",
-                   "sigma0": 0.2, "duration": None, "final_seeds": 10}
+                   "sigma0": 0.2, "duration": None, "final_seeds": 10,
+                   "objective": "fitness", "max_collisions": None, "start": None}
 
 
 def scenario_list(text: str) -> tuple[str, ...]:
@@ -51,7 +52,8 @@ def _evolve_config(args: argparse.Namespace, base: dict | None):
              "popsize": "popsize", "generations": "generations",
              "seeds_per_eval": "seeds_per_eval", "seed": "seed", "t_del": "t_del_s",
              "combine": "combine", "sigma0": "sigma0", "duration": "duration_s",
-             "final_seeds": "final_seeds"}
+             "final_seeds": "final_seeds", "objective": "objective",
+             "max_collisions": "max_collisions", "start": "start"}
     values = {}
     for flag, key in names.items():
         given = getattr(args, flag)
@@ -63,6 +65,11 @@ def _evolve_config(args: argparse.Namespace, base: dict | None):
             values[key] = EVOLVE_DEFAULTS[flag]
         else:
             raise ValueError(f"--{flag.replace('_', '-')} is required (or --resume DIR)")
+    if (base is None and args.seeds_per_eval is None
+            and (values["objective"] != "fitness" or values["max_collisions"] is not None)):
+        from traffic_algos.evolve import MIN_CONSTRAINED_SEEDS
+
+        values["seeds_per_eval"] = MIN_CONSTRAINED_SEEDS   # a feasibility verdict needs them
     values["scenarios"] = tuple(values["scenarios"])
     values["mfp_m"] = tuple(values["mfp_m"])
     return EvolveConfig(**values)
@@ -174,7 +181,8 @@ def _report(out: Path, state, as_json: bool) -> None:
     sel = state.selection
     summary = {"out": str(out), "generations": state.generation, "evaluations": state.evaluations,
                "wall_s": round(state.wall_s, 1), "chosen": sel["chosen"] if sel else None,
-               "fitness": sel["scores"][sel["chosen"]] if sel else None}
+               "fitness": sel["scores"][sel["chosen"]] if sel else None,
+               "feasible": sel["feasible"][sel["chosen"]] if sel and "feasible" in sel else None}
     if as_json:
         print(json.dumps(summary))
         return
@@ -183,7 +191,10 @@ def _report(out: Path, state, as_json: bool) -> None:
     if sel:
         s = sel["scores"][sel["chosen"]]
         print(f"  chosen ({sel['chosen']}, {len(sel['seeds'])} fresh seeds): F {s['fitness']:.4f}, "
-              f"v_eff {s['v_eff']:.3f} m/s, {s['collisions']:.2f} collisions per run")
+              f"v_eff {s['v_eff']:.3f} m/s, {s['collisions']:.2f} collisions per run"
+              + ("" if "feasible" not in sel else
+                 " (feasible)" if sel["feasible"][sel["chosen"]] else
+                 f" (INFEASIBLE: above --max-collisions {state.config.max_collisions:g})"))
     print(f"  parameter set: {out / 'params.json'} (use it as --params {out})")
 
 
@@ -219,6 +230,15 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="simulated s per run (default: the scenario's full length, 10·L/v0)")
     p.add_argument("--final-seeds", type=int_at_least(1), default=None,
                    help="fresh seeds on which the final choice is flown (default 10)")
+    p.add_argument("--objective", choices=("fitness", "v_eff"), default=None,
+                   help="what is maximised: F, the paper's fitness (default), or mean v_eff")
+    p.add_argument("--max-collisions", type=nonneg_float, default=None, metavar="C",
+                   help="constrained evolution: mean collisions per run must stay <= C "
+                        "(judged on >= 3 seeds per candidate; violations rank below every "
+                        "feasible candidate, by their excess)")
+    p.add_argument("--start", metavar="SET", default=None,
+                   help="parameter set to start the search from (a shipped name, JSON file or "
+                        "evolve --out directory; default: the hand-tuned default)")
     add_parallel_args(p)
     p.add_argument("--resume", metavar="DIR", default=None, help="continue the evolution in DIR")
     p.add_argument("--out", metavar="DIR", default=None,
