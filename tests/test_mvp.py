@@ -77,6 +77,29 @@ def test_mvp_avoids_in_the_fast_path_under_delay_and_noise():
     assert sum(on) < 0.5 * sum(blind), (on, blind)
 
 
+def test_clear_but_blocked_holds_the_heading_at_v0_not_the_noisy_velocity():
+    """No conflict on the current course, one on the direct course to the target: the agent
+    keeps its heading at v0.  Setting the (noisy) velocity estimate itself as the setpoint
+    integrated the wind noise into the speed."""
+    p = MVPParams(r_pz_m=10.0, t_look_s=20.0, reso_fac=1.5, t_extrap_s=0.0)
+    # target north, a hovering neighbour 40 m north on the way; flying east at 5.5 m/s
+    v = v_des(p, [0, 0, -20], [0.3, 5.5, 0], [300, 0, -20], [[40, 0, -20]], [[0, 0, 0]])
+    assert np.linalg.norm(v) == pytest.approx(p.v0_m_s)
+    np.testing.assert_allclose(v / np.linalg.norm(v), np.array([0.3, 5.5, 0]) / math.hypot(0.3, 5.5))
+
+
+def test_mvp_speed_does_not_random_walk_in_the_fast_path():
+    """Share of agent-time above 1.5·v0 (2D RANDOM, N = 60, 300 s, after a 50 s transient,
+    three seeds): 15 % when the setpoint was the agent's own velocity estimate, 9 % with the
+    heading held at v0 (what is left comes from the conflict branch, own velocity + Δv)."""
+    shares = []
+    for seed in (1, 2, 3):
+        s = FleetSim(_cfg(MVPParams(), seed=seed, duration=300.0)).advance(10**9)
+        speed = np.linalg.norm(s.vel_ned_m_s[s.times_s > 50.0], axis=-1)
+        shares.append(float((speed > 1.5 * MVPParams().v0_m_s).mean()))
+    assert np.mean(shares) < 0.12, shares
+
+
 @pytest.mark.parametrize("dim", [2, 3])
 def test_mvp_same_seed_same_result(dim):
     a, b = (FleetSim(_cfg(MVPParams(), n=20, dim=dim)) for _ in range(2))

@@ -19,9 +19,13 @@ in NED, so both agents turn right).  The resolutions of all conflicts are summed
 As in BlueSky, detection uses the agent's current velocity (its own GPS estimate) and the
 new setpoint is that velocity plus the summed resolutions.  When no conflict is left, the
 agent flies v0 towards its target again ("back to the target") if that direct course is
-conflict-free too, and otherwise keeps its current velocity: BlueSky keeps a resolution
-until CPA is passed with stored state, this is the stateless equivalent (the controller
-stays a pure function of its inputs).  The vehicle clamps the setpoint to v_max.
+conflict-free too, and otherwise holds its current heading at v0: BlueSky keeps a
+resolution until CPA is passed with stored state, this is the stateless equivalent (the
+controller stays a pure function of its inputs).  Holding the heading, not the velocity:
+the velocity is the agent's own noisy estimate, and a setpoint equal to it integrates the
+noise every tick, so the speed random-walked (15 % of the time above 1.5·v0 in 2D RANDOM);
+the direction of the estimate carries the resolution, its magnitude is reset to v0.  The
+vehicle clamps the setpoint to v_max.
 """
 from __future__ import annotations
 
@@ -54,6 +58,7 @@ IDX_T_EXTRAP = MVPParams.index("t_extrap_s")
 T_CPA_MIN_S = 0.5        # |t_cpa| floor: inside the zone at CPA the push is finite
 HEAD_ON_FRAC = 0.05      # |d_cpa| below this fraction of r_pz counts as head-on
 V_REL_MIN2 = 1e-6        # (m/s)²: BlueSky's floor on the squared relative speed
+V_HEADING_MIN_M_S = 0.1  # below this speed the velocity estimate gives no heading
 
 
 @numba.njit(cache=True)
@@ -107,8 +112,8 @@ def mvp_resolution(px, py, pz, ux, uy, uz, nb_pos, nb_vel, n_nb, r_pz, t_look, r
 @numba.njit(cache=True)
 def mvp_control(prm, pos, vel, target, nb_pos, nb_vel, n_nb, out) -> None:
     """In conflict: own velocity + the summed MVP resolution.  Clear: v0 towards the target
-    if that course is conflict-free too, else keep the current velocity (the resolution
-    holds until the way to the target is free)."""
+    if that course is conflict-free too, else v0 along the current heading (the resolution
+    holds until the way to the target is free, without integrating the velocity noise)."""
     v0 = prm[IDX_V0]
     r_pz, t_look, reso, t_ex = prm[IDX_R_PZ], prm[IDX_T_LOOK], prm[IDX_RESO], prm[IDX_T_EXTRAP]
     ax, ay, az, n_conf = mvp_resolution(pos[0], pos[1], pos[2], vel[0], vel[1], vel[2], nb_pos,
@@ -122,9 +127,11 @@ def mvp_control(prm, pos, vel, target, nb_pos, nb_vel, n_nb, out) -> None:
     ux, uy, uz = v0 * t0, v0 * t1, v0 * t2
     _, _, _, n_direct = mvp_resolution(pos[0], pos[1], pos[2], ux, uy, uz, nb_pos, nb_vel, n_nb,
                                        r_pz, t_look, reso, t_ex)
-    if n_direct > 0:
-        out[0], out[1], out[2] = vel[0], vel[1], vel[2]
-    else:
+    speed = math.sqrt(vel[0] * vel[0] + vel[1] * vel[1] + vel[2] * vel[2])
+    if n_direct > 0 and speed > V_HEADING_MIN_M_S:
+        k = v0 / speed
+        out[0], out[1], out[2] = vel[0] * k, vel[1] * k, vel[2] * k
+    else:                          # clear, or too slow for a heading: back to the target
         out[0], out[1], out[2] = ux, uy, uz
 
 
