@@ -90,6 +90,8 @@ def _rx_scan(pos, r_c, loss_ratio, loss_distance, rng, ptr, idx, fill) -> int:
     order, start, cid, nx, ny, _ = _cell_sort(pos, r_c)
     r2 = r_c * r_c
     m = 0
+    cap = idx.shape[0] if fill else 0
+    lossless = not loss_ratio > 0.0
     for i in range(n):
         if fill:
             ptr[i] = m
@@ -106,10 +108,15 @@ def _rx_scan(pos, r_c, loss_ratio, loss_distance, rng, ptr, idx, fill) -> int:
                     for k in range(3):
                         dd = pos[i, k] - pos[j, k]
                         d2 += dd * dd
+                    if lossless:             # no branch on the distance: half the pairs
+                        if m < cap:          # of a cell block are out of range, unpredictably
+                            idx[m] = j
+                        m += d2 <= r2
+                        continue
                     if d2 > r2:
                         continue
                     if fill:
-                        if loss_ratio > 0.0 and rng.random() < loss_probability(d2, loss_ratio, loss_distance):
+                        if rng.random() < loss_probability(d2, loss_ratio, loss_distance):
                             continue
                         idx[m] = j
                     m += 1

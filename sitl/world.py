@@ -101,44 +101,81 @@ class FleetState:
 
 
 @numba.njit(cache=True)
-def vehicle_step_inplace(pos, vel, gps_err_vel, vel_sp, active, v_max, a_max, tau, dt,
-                         outer_std, rng) -> None:
-    """One Euler step of every active vehicle (robotsim order), in place.
+def draw_outer_kicks(kick, active, outer_std, rng) -> None:
+    """One step's outer-noise velocity kicks, kick[i, c] = outer_std[c]·ξ, drawn for the
+    active vehicles and noisy axes in the order (vehicle, axis) :func:`vehicle_step_inplace`
+    always used.  Drawing them in a loop of their own keeps the random generator's calls
+    out of the kinematics loop (its opaque calls stopped the compiler from keeping the
+    fleet's state in registers)."""
+    o0, o1, o2 = outer_std[0], outer_std[1], outer_std[2]
+    for i in range(kick.shape[0]):
+        if not active[i]:
+            continue
+        if o0 > 0.0:
+            kick[i, 0] = o0 * rng.standard_normal()
+        if o1 > 0.0:
+            kick[i, 1] = o1 * rng.standard_normal()
+        if o2 > 0.0:
+            kick[i, 2] = o2 * rng.standard_normal()
 
-    ``vel_sp`` is clamped to v_max before use; the tracking change is capped at a_max·dt;
-    ``outer_std`` is sqrt(2·sigma_outer·dt) per axis.  Inactive vehicles do not move.
-    Scalar code, no allocation: this is the innermost loop of every simulation.
+
+@numba.njit(cache=True)
+def vehicle_kinematics(pos, vel, gps_err_vel, vel_sp, active, v_max, a_max, tau, dt,
+                       outer_std, kick) -> None:
+    """One Euler step of every active vehicle (robotsim order), in place, with the outer
+    noise ``kick`` of :func:`draw_outer_kicks` (read only on axes with outer_std > 0).
+
+    ``vel_sp`` is clamped to v_max before use; the tracking change is capped at a_max·dt.
+    Inactive vehicles do not move.  Scalar code, no allocation, no calls: this is the
+    innermost loop of every simulation.
     """
     dv_max2 = (a_max * dt) ** 2
     gain = dt / tau
-    o0, o1, o2 = outer_std[0], outer_std[1], outer_std[2]
+    v_max2 = v_max * v_max
+    n0, n1, n2_ = outer_std[0] > 0.0, outer_std[1] > 0.0, outer_std[2] > 0.0
     for i in range(pos.shape[0]):
         if not active[i]:
             continue
-        pos[i, 0] += vel[i, 0] * dt
-        pos[i, 1] += vel[i, 1] * dt
-        pos[i, 2] += vel[i, 2] * dt
+        v0, v1, v2 = vel[i, 0], vel[i, 1], vel[i, 2]
+        pos[i, 0] += v0 * dt
+        pos[i, 1] += v1 * dt
+        pos[i, 2] += v2 * dt
         s0, s1, s2 = vel_sp[i, 0], vel_sp[i, 1], vel_sp[i, 2]
         n2 = s0 * s0 + s1 * s1 + s2 * s2
-        if n2 > v_max * v_max:
+        if n2 > v_max2:
             k = v_max / np.sqrt(n2)
             s0, s1, s2 = s0 * k, s1 * k, s2 * k
-        d0 = gain * (s0 - (vel[i, 0] + gps_err_vel[i, 0]))
-        d1 = gain * (s1 - (vel[i, 1] + gps_err_vel[i, 1]))
-        d2 = gain * (s2 - (vel[i, 2] + gps_err_vel[i, 2]))
+        d0 = gain * (s0 - (v0 + gps_err_vel[i, 0]))
+        d1 = gain * (s1 - (v1 + gps_err_vel[i, 1]))
+        d2 = gain * (s2 - (v2 + gps_err_vel[i, 2]))
         n2 = d0 * d0 + d1 * d1 + d2 * d2
         if n2 > dv_max2:
             k = np.sqrt(dv_max2 / n2)
             d0, d1, d2 = d0 * k, d1 * k, d2 * k
-        vel[i, 0] += d0
-        vel[i, 1] += d1
-        vel[i, 2] += d2
-        if o0 > 0.0:
-            vel[i, 0] += o0 * rng.standard_normal()
-        if o1 > 0.0:
-            vel[i, 1] += o1 * rng.standard_normal()
-        if o2 > 0.0:
-            vel[i, 2] += o2 * rng.standard_normal()
+        v0 += d0
+        v1 += d1
+        v2 += d2
+        if n0:
+            v0 += kick[i, 0]
+        if n1:
+            v1 += kick[i, 1]
+        if n2_:
+            v2 += kick[i, 2]
+        vel[i, 0] = v0
+        vel[i, 1] = v1
+        vel[i, 2] = v2
+
+
+@numba.njit(cache=True)
+def vehicle_step_inplace(pos, vel, gps_err_vel, vel_sp, active, v_max, a_max, tau, dt,
+                         outer_std, rng) -> None:
+    """One Euler step of every active vehicle with fresh outer noise (``outer_std`` is
+    sqrt(2·sigma_outer·dt) per axis): :func:`draw_outer_kicks` then
+    :func:`vehicle_kinematics`."""
+    kick = np.zeros((pos.shape[0], 3))
+    draw_outer_kicks(kick, active, outer_std, rng)
+    vehicle_kinematics(pos, vel, gps_err_vel, vel_sp, active, v_max, a_max, tau, dt,
+                       outer_std, kick)
 
 
 @numba.njit(cache=True)

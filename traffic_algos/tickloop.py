@@ -31,13 +31,13 @@ import numba
 import numpy as np
 
 from sitl.radio import build_rx_lists, gather_neighbours
-from sitl.world import gps_step_inplace, vehicle_step_inplace
+from sitl.world import draw_outer_kicks, gps_step_inplace, vehicle_kinematics
 from traffic_algos.controllers import floor_guard
 from traffic_algos.faults import fault_setpoint, filter_receptions
 
 NEED_TARGETS, NEED_RADIO, CTRL_RAISED, CTRL_NONFINITE = 1, 2, 3, 4
 __all__ = ["np", "math", "build_rx_lists", "gather_neighbours", "gps_step_inplace",
-           "vehicle_step_inplace", "floor_guard", "fault_setpoint", "filter_receptions", "NEED_TARGETS", "NEED_RADIO", "CTRL_RAISED",
+           "draw_outer_kicks", "vehicle_kinematics", "floor_guard", "fault_setpoint", "filter_receptions", "NEED_TARGETS", "NEED_RADIO", "CTRL_RAISED",
            "CTRL_NONFINITE"]
 
 
@@ -59,6 +59,7 @@ def tick_loop(ctrl, k0, k1, prm, hold_alt, floor_z, pos, vel, gerr_p, gerr_v, vs
     est_p = np.empty(3)
     est_v = np.empty(3)
     out = np.empty(3)
+    kick = np.zeros((n, 3))
     ns = 0
     slots = snap.shape[0]
     for k in range(k0, k1):
@@ -112,8 +113,9 @@ def tick_loop(ctrl, k0, k1, prm, hold_alt, floor_z, pos, vel, gerr_p, gerr_v, vs
             else:
                 floor_guard(vsp[i], est_p, floor_z)
         for st in range(steps_per_tick):
-            vehicle_step_inplace(pos, vel, gerr_v, vsp, active, v_max, a_max, tau, dt,
-                                 outer_std, rng)
+            draw_outer_kicks(kick, active, outer_std, rng)
+            vehicle_kinematics(pos, vel, gerr_v, vsp, active, v_max, a_max, tau, dt,
+                               outer_std, kick)
             g = k * steps_per_tick + st + 1
             if g % sample_every == 0:
                 s_t[ns] = g * dt

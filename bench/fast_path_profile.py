@@ -1,0 +1,186 @@
+"""Where the fast path's time goes: per-stage timers over one realistic fleet state.
+
+    python bench/fast_path_profile.py [--algo cv] [--n 100] [--mfp 25] [--reps 200]
+
+A fleet (2D RANDOM) is flown for 60 s, then each stage of the tick loop is timed alone on
+that state, in compiled loops (no Python per call): the vehicle step with its outer-noise
+draws (every dt), the noise draws alone, the sample copy (every sample period), the radio
+reception lists, the neighbour tables and the controllers (every 1/f_s), the GPS noise
+(every 1/f_s) and the metrics of the samples.  Each stage is reported in ns per
+agent-step (dt = 0.01 s) beside the whole run's figure; the rest is Python's share
+(chunk hand-over, targets).
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import time
+
+for _var in ("NUMBA_NUM_THREADS", "OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import numba  # noqa: E402
+import numpy as np  # noqa: E402
+
+from logs.metrics import MetricsAccumulator  # noqa: E402
+from sitl.radio import build_rx_lists, gather_neighbours  # noqa: E402
+from sitl.world import gps_step_inplace, vehicle_step_inplace  # noqa: E402
+from traffic_algos.fastpath import FleetSim, SimConfig, run_sim, warm_up  # noqa: E402
+from traffic_algos.params import default_params  # noqa: E402
+from traffic_algos.registry import algorithm_of  # noqa: E402
+from traffic_algos.scenarios import Scenario  # noqa: E402
+
+
+@numba.njit
+def _vehicle(reps, pos, vel, gerr_v, vsp, active, veh, outer_std, rng):
+    for _ in range(reps):
+        vehicle_step_inplace(pos, vel, gerr_v, vsp, active, veh[0], veh[1], veh[2], veh[3],
+                             outer_std, rng)
+
+
+@numba.njit
+def _normals(reps, n, rng):
+    s = 0.0
+    for _ in range(reps):
+        for _i in range(2 * n):
+            s += rng.standard_normal()
+    return s
+
+
+@numba.njit
+def _sample_copy(reps, pos, vel, tgt_table, tgt_idx, s_pos, s_vel, s_last, s_next):
+    n = pos.shape[0]
+    for r in range(reps):
+        ns = r % s_pos.shape[0]
+        for i in range(n):
+            for c in range(3):
+                s_pos[ns, i, c] = pos[i, c]
+                s_vel[ns, i, c] = vel[i, c]
+                s_last[ns, i, c] = tgt_table[i, tgt_idx[i] - 1, c]
+                s_next[ns, i, c] = tgt_table[i, tgt_idx[i], c]
+
+
+@numba.njit
+def _radio(reps, pos, radio, rng, ptr, idx):
+    m = 0
+    for _ in range(reps):
+        m = build_rx_lists(pos, radio[0], radio[1], radio[2], rng, ptr, idx)
+    return m
+
+
+@numba.njit
+def _gather(reps, k, delay, timeout, snap, ptr, idx, valid, stamp, nb_pos, nb_vel):
+    n = snap.shape[1]
+    tot = 0
+    for r in range(reps):
+        for i in range(n):
+            tot += gather_neighbours(i, k, delay, timeout, snap, ptr, idx, valid, stamp,
+                                     (r * n + i + 1) * 7919, nb_pos, nb_vel)
+    return tot
+
+
+@numba.njit
+def _tables(k, delay, timeout, snap, ptr, idx, valid, stamp, width):
+    """Every agent's neighbour table at tick k, stacked (so the controllers alone can be timed)."""
+    n = snap.shape[1]
+    nbp = np.zeros((n, width, 3))
+    nbv = np.zeros((n, width, 3))
+    cnt = np.zeros(n, dtype=np.int64)
+    for i in range(n):
+        cnt[i] = gather_neighbours(i, k, delay, timeout, snap, ptr, idx, valid, stamp,
+                                   -(i + 1), nbp[i], nbv[i])
+    return nbp, nbv, cnt
+
+
+@numba.njit
+def _control(ctrl, reps, prm, snap_s, tgt, nbp, nbv, cnt):
+    n = nbp.shape[0]
+    out = np.empty(3)
+    acc = 0.0
+    for _ in range(reps):
+        for i in range(n):
+            ctrl(prm, snap_s[i, 0:3], snap_s[i, 3:6], tgt[i], nbp[i], nbv[i], cnt[i], out)
+            acc += out[0]
+    return acc
+
+
+@numba.njit
+def _gps(reps, gerr_p, gerr_v, sigma, period, rng):
+    for _ in range(reps):
+        gps_step_inplace(gerr_p, gerr_v, sigma, period, rng)
+
+
+def _timed(fn, *args) -> float:
+    fn(*args)                        # compile / warm
+    t = time.perf_counter()
+    fn(*args)
+    return time.perf_counter() - t
+
+
+def profile(algo: str, n: int, mfp: float, reps: int) -> None:
+    cfg = SimConfig(scenario=Scenario(n=n, mfp_m=mfp), params=default_params(algo),
+                    duration_s=None if n <= 100 else 60.0, seed=1)
+    warm_up(algorithm_of(cfg.params))
+    whole = run_sim(cfg)
+    steps_total = whole.sim_s / cfg.vehicle.dt_s * n
+    whole_ns = whole.wall_s / steps_total * 1e9
+
+    sim = FleetSim(cfg)
+    sim.advance(300)
+    spt, every = sim.steps_per_tick, sim.sample_every          # 20 steps per tick, 10 per sample
+    per_step = 1.0 / (reps * n)                                 # seconds → per agent-step
+    rng = np.random.default_rng(7)
+    rows = []
+    p, v = sim.pos.copy(), sim.vel.copy()
+    t = _timed(_vehicle, reps, p, v, sim.gerr_v, sim.vsp, sim.active, sim.veh, sim.outer_std, rng)
+    t_noise = _timed(_normals, reps, n, rng)
+    rows.append(("vehicle step (incl. outer noise)", t * per_step))
+    rows.append(("  of which 2 normal draws", t_noise * per_step))
+    buf = [np.empty((16, n, 3)) for _ in range(4)]
+    t = _timed(_sample_copy, reps, sim.pos, sim.vel, sim.tgt_table, sim.tgt_idx, *buf)
+    rows.append(("sample copy (every 10 steps)", t * per_step / every))
+    ring = sim.ring
+    s = (sim.tick - 1) % ring.snap.shape[0]
+    ptr, idx = ring.ptr[s].copy(), ring.idx[s].copy()
+    r_reps = max(1, reps // spt)
+    t = _timed(_radio, r_reps, sim.pos, sim.radio, rng, ptr, idx)
+    rows.append(("radio reception lists (per tick)", t / (r_reps * n) / spt))
+    rad = cfg.radio
+    stamp = np.zeros(n, dtype=np.int64)
+    nbp, nbv = np.zeros((n, 3)), np.zeros((n, 3))
+    t = _timed(_gather, r_reps, sim.tick - 1 + rad.delay_periods(), rad.delay_periods(),
+               rad.timeout_periods, ring.snap, ring.ptr, ring.idx, ring.valid, stamp, nbp, nbv)
+    rows.append(("neighbour tables (per tick)", t / (r_reps * n) / spt))
+    tabs = _tables(sim.tick - 1 + rad.delay_periods(), rad.delay_periods(), rad.timeout_periods,
+                   ring.snap, ring.ptr, ring.idx, ring.valid, np.zeros(n, dtype=np.int64), n)
+    tgt = np.ascontiguousarray(sim.tgt_table[np.arange(n), sim.tgt_idx])
+    t = _timed(_control, sim.algorithm.controller, r_reps, sim.prm, ring.snap[s], tgt, *tabs)
+    rows.append((f"{algo} controllers (per tick; {tabs[2].mean():.0f} nb)", t / (r_reps * n) / spt))
+    t = _timed(_gps, r_reps, sim.gerr_p.copy(), sim.gerr_v.copy(), cfg.vehicle.sigma_gps(),
+               0.2, rng)
+    rows.append(("GPS noise (per tick)", t / (r_reps * n) / spt))
+    smp = sim.advance(250)
+    acc = MetricsAccumulator(n, v0_m_s=4.0, mfp_m=mfp, transient_s=0.0)
+    t = _timed(lambda: acc.add(smp.times_s, smp.pos_ned_m, smp.vel_ned_m_s, smp.tgt_last_ned_m,
+                               smp.tgt_next_ned_m))
+    rows.append(("metrics of the samples (ψ, v_eff)", t / (smp.times_s.shape[0] * every * n)))
+    staged = sum(r[1] for r in rows if not r[0].startswith("  "))
+    print(f"{algo.upper()} N={n} 2D RANDOM MFP={mfp:g}: whole run {whole_ns:.1f} ns per agent-step "
+          f"(RTF {whole.sim_s / whole.wall_s:.0f}x)")
+    for name, sec in rows:
+        print(f"  {name:<44} {sec * 1e9:7.1f} ns")
+    print(f"  {'rest (Python, targets, loop glue)':<44} {whole_ns - staged * 1e9:7.1f} ns")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--algo", default="cv")
+    ap.add_argument("--n", type=int, default=100)
+    ap.add_argument("--mfp", type=float, default=25.0)
+    ap.add_argument("--reps", type=int, default=2000, help="integration steps timed per stage")
+    args = ap.parse_args()
+    profile(args.algo, args.n, args.mfp, args.reps)
+
+
+if __name__ == "__main__":
+    main()
