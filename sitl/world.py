@@ -100,7 +100,7 @@ class FleetState:
         return self.vel_ned_m_s + self.gps_err_vel_m_s
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def draw_outer_kicks(kick, active, outer_std, rng) -> None:
     """One step's outer-noise velocity kicks, kick[i, c] = outer_std[c]·ξ, drawn for the
     active vehicles and noisy axes in the order (vehicle, axis) :func:`vehicle_step_inplace`
@@ -119,7 +119,7 @@ def draw_outer_kicks(kick, active, outer_std, rng) -> None:
             kick[i, 2] = o2 * rng.standard_normal()
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def vehicle_kinematics(pos, vel, gps_err_vel, vel_sp, active, v_max, a_max, tau, dt,
                        outer_std, kick) -> None:
     """One Euler step of every active vehicle (robotsim order), in place, with the outer

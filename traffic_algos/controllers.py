@@ -19,7 +19,7 @@ from traffic_algos.params import (
     IDX_GAMMA_REP, IDX_P_BRAKE, IDX_R0, IDX_R_FIFO, IDX_TAU_FIFO, IDX_V0, IDX_V_FRICT_MAX,
     IDX_V_REF, IDX_V_REP, IDX_V_REP_MAX)
 from traffic_algos.paramset import ParamSet
-from traffic_algos.terms import braking, friction, repulsion, target_direction
+from traffic_algos.terms import braking, repulsion_friction, target_direction
 
 # "Parallel" under the model's noise.  The outer (wind-like) noise keeps every true
 # velocity fluctuating by ≈ 0.45 m/s per axis around its setpoint, and a neighbour's
@@ -40,18 +40,16 @@ PARALLEL_SIN = math.sin(math.radians(PARALLEL_DEG))
 V_MIN_M_S = 1.0
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def _interaction(prm, pos, vel, nb_pos, nb_vel, n_nb) -> tuple:
     """v_rep + v_frict (each capped), as (x, y, z)."""
-    r0, r1, r2 = repulsion(pos, nb_pos, n_nb, prm[IDX_V_REP], prm[IDX_R0], prm[IDX_GAMMA_REP],
-                           prm[IDX_V_REP_MAX])
-    f0, f1, f2 = friction(pos, vel, nb_pos, nb_vel, n_nb, prm[IDX_C_FRICT],
-                          prm[IDX_R0] + prm[IDX_D_FRICT], prm[IDX_GAMMA_FRICT],
-                          prm[IDX_ALPHA_FRICT], prm[IDX_V_REF], prm[IDX_V_FRICT_MAX])
-    return r0 + f0, r1 + f1, r2 + f2
+    return repulsion_friction(pos, vel, nb_pos, nb_vel, n_nb, prm[IDX_V_REP], prm[IDX_R0],
+                              prm[IDX_GAMMA_REP], prm[IDX_V_REP_MAX], prm[IDX_C_FRICT],
+                              prm[IDX_R0] + prm[IDX_D_FRICT], prm[IDX_GAMMA_FRICT],
+                              prm[IDX_ALPHA_FRICT], prm[IDX_V_REF], prm[IDX_V_FRICT_MAX])
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def cv_control(prm, pos, vel, target, nb_pos, nb_vel, n_nb, out) -> None:
     """CV (eq. 7): v0 · unit(v_rep + v_frict + v0·unit(x_t − x)); zero if they cancel."""
     v0 = prm[IDX_V0]
@@ -127,7 +125,7 @@ def fifo_encounter(xi, vi, xj, vj, r_fifo: float, tau_fifo: float) -> tuple:
     return _encounter(*args, float(r_fifo), float(tau_fifo))
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def fifo_yields(prm, pos, vel, nb_pos, nb_vel, n_nb) -> bool:
     """True if some neighbour j is in the impact zone first: τ_in_i ∈ [τ_in_j, τ_out_j]."""
     r_fifo = prm[IDX_R_FIFO]
@@ -141,7 +139,7 @@ def fifo_yields(prm, pos, vel, nb_pos, nb_vel, n_nb) -> bool:
     return False
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def fifo_control(prm, pos, vel, target, nb_pos, nb_vel, n_nb, out) -> None:
     """FIFO (eq. 10): v_rep + v_frict + v̂_target, the braked target term scaled by α_fifo
     when yielding.  The braked term is D(|x_t − x|, a, p, v0)·unit(x_t − x) (eq. 6 as printed
@@ -159,7 +157,7 @@ def fifo_control(prm, pos, vel, target, nb_pos, nb_vel, n_nb, out) -> None:
 FLOOR_GAIN_1_S = 0.5   # descent limit per metre above the 3D arena's floor
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def floor_guard(out, pos, floor_z_ned_m) -> None:
     """3D arenas have a floor: descend no faster than FLOOR_GAIN·(height above it), climb
     back when below.  Applied to every 3D setpoint, in the fast path and the companions."""

@@ -47,23 +47,40 @@ def cap3(x: float, y: float, z: float, limit: float) -> tuple:
     return x, y, z
 
 
+@numba.njit(cache=True, inline="always")
+def repulsion_weight(q, v_rep, r0, gamma_rep):
+    """Eq. 1 for one neighbour at squared distance q: the factor w of w·(x_i − x_j)."""
+    if q <= 0.0 or q >= r0 * r0:
+        return 0.0
+    dist = math.sqrt(q)
+    return v_rep * sigmoid(dist, r0, gamma_rep) / dist
+
+
+@numba.njit(cache=True, inline="always")
+def friction_weight(q, u0, u1, u2, c_frict, r_frict, gamma_frict, alpha_frict, v_ref):
+    """Eq. 3 for one neighbour at squared distance q with velocity difference u: the factor
+    w of w·u."""
+    if q >= r_frict * r_frict:
+        return 0.0
+    w = c_frict * sigmoid(math.sqrt(q), r_frict, gamma_frict)
+    if alpha_frict != 0.0:
+        w *= (math.sqrt(u0 * u0 + u1 * u1 + u2 * u2) / v_ref) ** alpha_frict
+    return w
+
+
 @numba.njit(cache=True)
 def repulsion(pos, nb_pos, n_nb, v_rep, r0, gamma_rep, v_rep_max) -> tuple:
     """Eq. 1 + cap: v_rep·Σ S(|x_j − x_i|, r0, γ_rep)·unit(x_i − x_j), as (x, y, z)."""
     o0 = o1 = o2 = 0.0
-    r0_2 = r0 * r0
     for j in range(n_nb):
         d0 = pos[0] - nb_pos[j, 0]
         d1 = pos[1] - nb_pos[j, 1]
         d2 = pos[2] - nb_pos[j, 2]
-        q = d0 * d0 + d1 * d1 + d2 * d2
-        if q <= 0.0 or q >= r0_2:
-            continue
-        dist = math.sqrt(q)
-        w = v_rep * sigmoid(dist, r0, gamma_rep) / dist
-        o0 += w * d0
-        o1 += w * d1
-        o2 += w * d2
+        w = repulsion_weight(d0 * d0 + d1 * d1 + d2 * d2, v_rep, r0, gamma_rep)
+        if w != 0.0:
+            o0 += w * d0
+            o1 += w * d1
+            o2 += w * d2
     return cap3(o0, o1, o2, v_rep_max)
 
 
@@ -74,28 +91,61 @@ def friction(pos, vel, nb_pos, nb_vel, n_nb, c_frict, r_frict, gamma_frict, alph
     o0 = o1 = o2 = 0.0
     if c_frict == 0.0:
         return o0, o1, o2
-    rf2 = r_frict * r_frict
+    for j in range(n_nb):
+        d0 = pos[0] - nb_pos[j, 0]
+        d1 = pos[1] - nb_pos[j, 1]
+        d2 = pos[2] - nb_pos[j, 2]
+        u0 = nb_vel[j, 0] - vel[0]
+        u1 = nb_vel[j, 1] - vel[1]
+        u2 = nb_vel[j, 2] - vel[2]
+        w = friction_weight(d0 * d0 + d1 * d1 + d2 * d2, u0, u1, u2, c_frict, r_frict,
+                            gamma_frict, alpha_frict, v_ref)
+        if w != 0.0:
+            o0 += w * u0
+            o1 += w * u1
+            o2 += w * u2
+    return cap3(o0, o1, o2, v_frict_max)
+
+
+@numba.njit(cache=True, inline="always")
+def repulsion_friction(pos, vel, nb_pos, nb_vel, n_nb, v_rep, r0, gamma_rep, v_rep_max,
+                       c_frict, r_frict, gamma_frict, alpha_frict, v_ref, v_frict_max) -> tuple:
+    """:func:`repulsion` + :func:`friction` (each capped) in one pass over the neighbours,
+    as (x, y, z): the same sums in the same order, one distance per neighbour, and
+    neighbours beyond both ranges skipped at once (most of a radio neighbourhood)."""
+    r0_2 = r0 * r0
+    rf_2 = r_frict * r_frict if c_frict != 0.0 else 0.0
+    reach2 = max(r0_2, rf_2)
+    a0 = a1 = a2 = 0.0
+    b0 = b1 = b2 = 0.0
     for j in range(n_nb):
         d0 = pos[0] - nb_pos[j, 0]
         d1 = pos[1] - nb_pos[j, 1]
         d2 = pos[2] - nb_pos[j, 2]
         q = d0 * d0 + d1 * d1 + d2 * d2
-        if q >= rf2:
+        if q >= reach2:
             continue
-        s = sigmoid(math.sqrt(q), r_frict, gamma_frict)
-        u0 = nb_vel[j, 0] - vel[0]
-        u1 = nb_vel[j, 1] - vel[1]
-        u2 = nb_vel[j, 2] - vel[2]
-        w = c_frict * s
-        if alpha_frict != 0.0:
-            w *= (math.sqrt(u0 * u0 + u1 * u1 + u2 * u2) / v_ref) ** alpha_frict
-        o0 += w * u0
-        o1 += w * u1
-        o2 += w * u2
-    return cap3(o0, o1, o2, v_frict_max)
+        w = repulsion_weight(q, v_rep, r0, gamma_rep)
+        if w != 0.0:
+            a0 += w * d0
+            a1 += w * d1
+            a2 += w * d2
+        if q < rf_2:
+            u0 = nb_vel[j, 0] - vel[0]
+            u1 = nb_vel[j, 1] - vel[1]
+            u2 = nb_vel[j, 2] - vel[2]
+            w = friction_weight(q, u0, u1, u2, c_frict, r_frict, gamma_frict, alpha_frict, v_ref)
+            b0 += w * u0
+            b1 += w * u1
+            b2 += w * u2
+    r0_, r1_, r2_ = cap3(a0, a1, a2, v_rep_max)
+    f0 = f1 = f2 = 0.0
+    if c_frict != 0.0:
+        f0, f1, f2 = cap3(b0, b1, b2, v_frict_max)
+    return r0_ + f0, r1_ + f1, r2_ + f2
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def target_direction(pos, target) -> tuple:
     """(distance, unit vector x, y, z) from pos to target; a zero vector at the target."""
     t0 = target[0] - pos[0]
