@@ -10,7 +10,7 @@ import sys
 
 from autopilot_bridge.runner import (FleetPlan, Runner, build_companions, install_signal_handlers,
                                      report_failure)
-from logs.argtypes import port_number
+from logs.argtypes import UsageError, port_number, usage_errors
 from logs.geo import DEFAULT_HOME
 from logs.live import add_live_args
 from logs.paths import output_file
@@ -34,9 +34,9 @@ def parse_agents(text: str | None, n: int) -> list[int]:
             a, _, b = part.partition("-")
             out.extend(range(int(a), int(b or a) + 1))
     except ValueError:
-        raise ValueError(f"bad --agents {text!r}: expected e.g. 0-9,12") from None
+        raise UsageError(f"bad --agents {text!r}: expected e.g. 0-9,12") from None
     if not out or len(set(out)) != len(out):
-        raise ValueError(f"bad --agents {text!r}: empty or repeated")
+        raise UsageError(f"bad --agents {text!r}: empty or repeated")
     return out
 
 
@@ -48,10 +48,11 @@ def parse_faults(items: list[str] | None) -> dict[int, float]:
         try:
             out[int(a)] = float(t)
         except ValueError:
-            raise ValueError(f"bad --fault {it!r}: expected AGENT@SECONDS") from None
+            raise UsageError(f"bad --fault {it!r}: expected AGENT@SECONDS") from None
     return out
 
 
+@usage_errors()
 def plan_from_args(args: argparse.Namespace) -> FleetPlan:
     sc, params = scenario_and_params(args)
     return FleetPlan(sc, params, seed=args.seed, start_s=args.start_s, home=args.home)
@@ -63,12 +64,13 @@ def cmd_companions(args: argparse.Namespace) -> int:
     plan = plan_from_args(args)
     agents = parse_agents(args.agents, plan.scenario.n)
     end_s = None if args.duration is None else plan.start_time_s() + args.duration
-    comps = build_companions(plan, agents, args.connect_base, end_s=end_s,
-                             speed=None if args.lockstep else args.speed,
-                             connect_timeout_s=args.connect_timeout,
-                             signing_key=parse_signing_key(args.signing_key),
-                             land_at_end=end_s is not None, faults=parse_faults(args.fault),
-                             give_up_s=args.link_timeout)
+    with usage_errors():                      # a bad key or connection string
+        comps = build_companions(plan, agents, args.connect_base, end_s=end_s,
+                                 speed=None if args.lockstep else args.speed,
+                                 connect_timeout_s=args.connect_timeout,
+                                 signing_key=parse_signing_key(args.signing_key),
+                                 land_at_end=end_s is not None, faults=parse_faults(args.fault),
+                                 give_up_s=args.link_timeout)
     gc.freeze()                               # long-lived setup objects: out of the collector's way
     runner = Runner(comps)
 

@@ -22,6 +22,7 @@ from autopilot_bridge.runner import FleetPlan, merge_summaries
 from logs.reader import logged_until_s
 from traffic_algos.cli import check_duration, progress_bar
 from logs.metrics import R_COLL_M
+from logs.argtypes import UsageError, usage_errors
 from logs.paths import output_file
 from sitl.config import MAX_VEHICLES, OFFBOARD_REMOTE_OFFSET   # SITL binds P+i, sends to P-40+i
 from traffic_algos.scenarios import TRANSIENT_S
@@ -69,11 +70,11 @@ def check_capacity(n: int, base_port: int) -> None:
     top = max(base_port, remote) + n - 1
     if top > 65535:
         most = (65535 - base_port + 1) // 2
-        raise ValueError(f"--n {n} needs UDP ports up to {top} (> 65535); with --base-port "
+        raise UsageError(f"--n {n} needs UDP ports up to {top} (> 65535); with --base-port "
                          f"{base_port} at most {most} vehicles")
     soft, _ = resource.getrlimit(resource.RLIMIT_NOFILE)
     if soft != resource.RLIM_INFINITY and n + 64 > soft:
-        raise ValueError(f"--n {n} needs {n + 64} open files per process but the limit is "
+        raise UsageError(f"--n {n} needs {n + 64} open files per process but the limit is "
                          f"{soft} (raise it with `ulimit -n`)")
 
 
@@ -93,7 +94,7 @@ def run_job(args: argparse.Namespace) -> int:
     plan = plan_from_args(args)
     sc = plan.scenario
     if sc.n > MAX_VEHICLES:
-        raise ValueError(f"--n {sc.n}: one SITL hosts at most {MAX_VEHICLES} vehicles (MAVLink "
+        raise UsageError(f"--n {sc.n}: one SITL hosts at most {MAX_VEHICLES} vehicles (MAVLink "
                          "system ids are 8 bits); use `uavtraffic sim` for larger fleets")
     start_s = plan.start_time_s()
     duration = args.duration or sc.duration_s(plan.params.v0_m_s)
@@ -102,7 +103,8 @@ def run_job(args: argparse.Namespace) -> int:
     check_capacity(sc.n, args.base_port)
     faults = parse_faults(args.fault)
     from sitl.mavframe import parse_signing_key
-    key = parse_signing_key(args.signing_key)            # ValueError -> one line, exit 2
+    with usage_errors():
+        key = parse_signing_key(args.signing_key)        # ValueError -> one line, exit 2
     signing = ["--signing-key", key.hex()] if key else []
     tmp = tempfile.TemporaryDirectory(prefix="uavtraffic-run-")
     td = Path(tmp.name)

@@ -15,6 +15,7 @@ import sys
 import time
 from pathlib import Path
 
+from logs.argtypes import UsageError, usage_errors
 from logs.paths import output_dir, output_file
 from traffic_algos.cli import int_at_least
 from traffic_algos.experiment_cli import add_parallel_args
@@ -46,8 +47,9 @@ def _bar(total_cases: int, quiet: bool):
     return show, end
 
 
+@usage_errors()
 def _inputs(args: argparse.Namespace):
-    """Profile, parameter set and its source text (ValueError on bad input)."""
+    """Profile, parameter set and its source text (UsageError on bad input)."""
     from traffic_algos.params import resolve_params
     from traffic_algos.profile import load_profile
 
@@ -76,12 +78,13 @@ def cmd_validate(args: argparse.Namespace) -> int:
     if args.junit:                        # the one output-path rule (logs.paths)
         output_file(args.junit, "--junit")
     if target.exists() and not target.is_dir():
-        raise ValueError(f"--report {str(target)!r} exists and is not a directory")
+        raise UsageError(f"--report {str(target)!r} exists and is not a directory")
     output_dir(target.parent, "--report")
     seeds = va.seeds_of(profile)
     specs = va.case_specs(profile)
     n_loop = sum(s.case in ("nominal", "companion_lost") for s in specs)
-    evaluator = make_evaluator(args.workers, args.cluster)       # unreachable cluster: ValueError
+    with usage_errors():
+        evaluator = make_evaluator(args.workers, args.cluster)   # unreachable cluster: ValueError
     tmp = vr.new_report_dir(target)
     bar, end_bar = _bar(len(specs) + n_loop, args.json)
     t0 = time.perf_counter()

@@ -9,7 +9,8 @@ from pathlib import Path
 
 from logs.paths import output_dir, output_file
 from logs.live import add_live_args
-from logs.argtypes import int_at_least, nonneg_float, port_number, positive_float
+from logs.argtypes import (UsageError, int_at_least, nonneg_float, port_number, positive_float,
+                           usage_errors)
 
 
 def default_output(log: str, suffix: str) -> str:
@@ -23,7 +24,8 @@ def cmd_metrics(args: argparse.Namespace) -> int:
     from logs.metrics import format_table
 
     overrides = {"v0_m_s": args.v0, "mfp_m": args.mfp, "t0_s": args.t0}
-    log, m = metrics_report(args.file, overrides)
+    with usage_errors():              # the log the user named is unreadable or incomplete
+        log, m = metrics_report(args.file, overrides)
     if args.json:
         out = {**m.to_dict(), "sim_s": float(log.times_s[-1]), "complete": not log.truncated}
         for key in ("algo", "scenario", "dim", "seed"):
@@ -60,7 +62,8 @@ def _heading(log, overrides: dict) -> str:
 def cmd_info(args: argparse.Namespace) -> int:
     from logs.info import format_info, log_info
 
-    info = log_info(args.file)
+    with usage_errors():
+        info = log_info(args.file)
     print(json.dumps(info, default=str) if args.json else format_info(info))
     return 0
 
@@ -69,9 +72,10 @@ def cmd_export_tlog(args: argparse.Namespace) -> int:
     from logs.tlog import export_tlog
 
     if args.vehicle < 1:
-        raise ValueError("--vehicle is a MAVLink sysid (1 … N)")
+        raise UsageError("--vehicle is a MAVLink sysid (1 … N)")
     out = output_file(args.out or default_output(args.file, f"-v{args.vehicle}.tlog"), "--out")
-    count, link = export_tlog(args.file, args.vehicle, out, args.link)
+    with usage_errors():
+        count, link = export_tlog(args.file, args.vehicle, out, args.link)
     print(f"wrote {out}: {count} frames of vehicle {args.vehicle} ({link} link, in+out)")
     return 0
 
@@ -80,13 +84,14 @@ def cmd_replay(args: argparse.Namespace) -> int:
     from logs.replay import parse_udp, parse_vehicles, replay
 
     gcs = args.gcs or (None if args.foxglove is not None else "udp:127.0.0.1:14550")
-    if gcs is not None:
-        parse_udp(gcs)                    # a bad address fails before the log is read
-    if args.foxglove is not None:
-        return _replay_foxglove(args, gcs)
-    sent = replay(args.file, gcs=gcs, speed=args.speed,
-                  vehicles=parse_vehicles(args.vehicles), base_port=args.base_port,
-                  links=(args.link,) if args.link else None)
+    with usage_errors():
+        if gcs is not None:
+            parse_udp(gcs)                # a bad address fails before the log is read
+        if args.foxglove is not None:
+            return _replay_foxglove(args, gcs)
+        sent = replay(args.file, gcs=gcs, speed=args.speed,
+                      vehicles=parse_vehicles(args.vehicles), base_port=args.base_port,
+                      links=(args.link,) if args.link else None)
     print(f"replayed {sum(sent.values())} frames from {len(sent)} vehicles to {gcs}")
     return 0
 
@@ -100,8 +105,9 @@ def _replay_foxglove(args: argparse.Namespace, gcs: str | None) -> int:
     from logs.reader import read_run
     from logs.replay import parse_vehicles, replay
 
-    read_run(args.file)                   # a bad or missing log: one line before serving
-    server = LiveServer(args.foxglove, args.foxglove_host)
+    with usage_errors():
+        read_run(args.file)               # a bad or missing log: one line before serving
+        server = LiveServer(args.foxglove, args.foxglove_host)
     errors: list[BaseException] = []
     try:
         sys.stderr.write(f"uavtraffic replay: Foxglove on {server.url}; waiting for a viewer "
@@ -120,13 +126,14 @@ def _replay_foxglove(args: argparse.Namespace, gcs: str | None) -> int:
                     errors.append(exc)
             thread = threading.Thread(target=mavlink, daemon=True)
             thread.start()
-        count = serve_log(args.file, server, args.speed)
+        with usage_errors():
+            count = serve_log(args.file, server, args.speed)
         if thread is not None:
             thread.join()
     finally:
         server.close()
     if errors:
-        raise ValueError(str(errors[0]))
+        raise UsageError(str(errors[0]))
     print(f"served {count} messages of {args.file} to Foxglove"
           + (f" and its MAVLink to {gcs}" if gcs else ""))
     return 0
@@ -137,7 +144,8 @@ def cmd_plot(args: argparse.Namespace) -> int:
     from logs.reader import read_run
 
     out = output_dir(args.out or default_output(args.file, "-plots"), "--out")
-    log = read_run(args.file)
+    with usage_errors():
+        log = read_run(args.file)
     for p in plot_run(log, out, animate=args.animate):
         print(p)
     return 0

@@ -143,7 +143,10 @@ def open_live(port: int | None, host: str, command: str) -> LiveServer | None:
         return None
     import sys
 
-    server = LiveServer(port, host)
+    from logs.argtypes import usage_errors
+
+    with usage_errors():                         # the port the user chose is taken
+        server = LiveServer(port, host)
     sys.stderr.write(f"uavtraffic {command}: Foxglove live view on {server.url}\n")
     sys.stderr.flush()
     return server

@@ -7,7 +7,8 @@ import signal
 import socket
 import sys
 
-from logs.argtypes import int_at_least, nonneg_float, port_number, positive_float
+from logs.argtypes import (UsageError, int_at_least, nonneg_float, port_number, positive_float,
+                           usage_errors)
 from logs.geo import DEFAULT_HOME
 from logs.live import add_live_args, open_live
 from logs.paths import output_file
@@ -116,6 +117,7 @@ def register(subparsers) -> None:
     p.set_defaults(func=main)
 
 
+@usage_errors()
 def build_config(args) -> ServerConfig:
     spawn = None
     if args.spawn:
@@ -123,7 +125,7 @@ def build_config(args) -> ServerConfig:
             with open(args.spawn) as fh:
                 spawn = json.load(fh)["pos_ned_m"]
         except (OSError, KeyError, TypeError, json.JSONDecodeError) as exc:
-            raise ValueError(f"cannot read --spawn {args.spawn}: {exc}") from None
+            raise UsageError(f"cannot read --spawn {args.spawn}: {exc}") from None
     radio = RadioParams(t_del_s=args.t_del, r_c_m=args.r_c, loss_ratio=args.loss_ratio,
                         loss_distance_m=args.loss_distance, f_s_hz=1.0 / args.period)
     vp = VehicleParams(f_s_hz=1.0 / args.period, sigma_gps_xy_m2_s2=args.gps_noise,
@@ -162,12 +164,13 @@ def main(args) -> int:
             with open(args.run_config) as fh:
                 run_config = dict(json.load(fh))
         except (OSError, TypeError, ValueError) as exc:
-            raise ValueError(f"cannot read --run-config {args.run_config}: {exc}") from None
+            raise UsageError(f"cannot read --run-config {args.run_config}: {exc}") from None
     if cfg.insecure and cfg.signing_key is None and not is_loopback(cfg.bind):
         print(f"uavtraffic sitl: WARNING: --insecure: unsigned links bound to {cfg.bind}; anyone "
               "who can reach this machine can command the vehicles", file=sys.stderr, flush=True)
     server = SitlServer(cfg)
-    server.open()                           # PortInUseError (ValueError) -> one line, exit 2
+    with usage_errors():
+        server.open()                       # PortInUseError (ValueError) -> one line, exit 2
     live = None
     try:
         live = open_live(args.live, args.live_host, "sitl")

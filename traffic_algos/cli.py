@@ -9,6 +9,7 @@ import time
 from dataclasses import replace
 from typing import Callable
 
+from logs.argtypes import UsageError, usage_errors
 from logs.live import add_live_args
 from logs.metrics import format_table
 from logs.paths import output_file
@@ -84,15 +85,17 @@ def add_scenario_args(p: argparse.ArgumentParser, default_n: int = 100,
     p.add_argument("--json", action="store_true", help="print one JSON object")
 
 
+@usage_errors()
 def scenario_and_params(args: argparse.Namespace) -> tuple[Scenario, ParamSet]:
-    """The scenario and parameter set the shared flags name (ValueError on bad content)."""
+    """The scenario and parameter set the shared flags name (UsageError on bad content)."""
     params = (resolve_params(args.params, args.algo) if args.params
               else scenario_default(args.algo, args.scenario, args.dim))
     return Scenario(name=args.scenario, dim=args.dim, n=args.n, mfp_m=args.mfp), params
 
 
+@usage_errors()
 def sim_config_from_args(args: argparse.Namespace):
-    """SimConfig from the shared flags (ValueError on bad content)."""
+    """SimConfig from the shared flags (UsageError on bad content)."""
     from traffic_algos.fastpath import SimConfig
 
     sc, params = scenario_and_params(args)
@@ -131,7 +134,7 @@ def check_duration(args: argparse.Namespace) -> None:
     from logs.metrics import TRANSIENT_S
 
     if args.duration is not None and args.duration <= TRANSIENT_S:
-        raise ValueError(f"--duration {args.duration:g}: statistics skip the first "
+        raise UsageError(f"--duration {args.duration:g}: statistics skip the first "
                          f"{TRANSIENT_S:g} s, so give more than {TRANSIENT_S:g} s")
 
 
@@ -140,7 +143,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
 
     check_duration(args)
     if args.speed is not None and args.live is None:
-        raise ValueError("--speed paces the live view; use it with --live")
+        raise UsageError("--speed paces the live view; use it with --live")
     cfg = sim_config_from_args(args)
     if cfg.scenario.n > 5000 and not args.json:
         print(f"uavtraffic sim: setting up {cfg.scenario.n} agents (seconds per 10 000; a "

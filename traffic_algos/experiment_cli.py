@@ -8,6 +8,7 @@ import time
 from dataclasses import asdict
 from pathlib import Path
 
+from logs.argtypes import UsageError, usage_errors
 from logs.paths import output_dir
 from traffic_algos.algo_cli import add_algo_arg
 from traffic_algos.cli import int_at_least, nonneg_float, positive_float, positive_int
@@ -42,6 +43,7 @@ def add_parallel_args(p: argparse.ArgumentParser) -> None:
                    help="run on a Dask distributed scheduler instead (pip install 'uavtraffic[dask]')")
 
 
+@usage_errors()
 def _evolve_config(args: argparse.Namespace, base: dict | None):
     """The EvolveConfig the flags ask for; with ``base`` (a checkpoint's), unset flags take
     its values and set ones must agree with it."""
@@ -62,7 +64,7 @@ def _evolve_config(args: argparse.Namespace, base: dict | None):
         elif flag in EVOLVE_DEFAULTS:
             values[key] = EVOLVE_DEFAULTS[flag]
         else:
-            raise ValueError(f"--{flag.replace('_', '-')} is required (or --resume DIR)")
+            raise UsageError(f"--{flag.replace('_', '-')} is required (or --resume DIR)")
     values["scenarios"] = tuple(values["scenarios"])
     values["mfp_m"] = tuple(values["mfp_m"])
     return EvolveConfig(**values)
@@ -74,12 +76,12 @@ def _differences(a: dict, b: dict) -> list[str]:
 
 def _out_dir(args: argparse.Namespace) -> Path:
     if args.resume and args.out and Path(args.out).resolve() != Path(args.resume).resolve():
-        raise ValueError("--out must be the --resume directory (an evolution continues in place)")
+        raise UsageError("--out must be the --resume directory (an evolution continues in place)")
     out = Path(args.resume or args.out or "")
     if not (args.resume or args.out):
-        raise ValueError("--out DIR is required")
+        raise UsageError("--out DIR is required")
     if out.exists() and not out.is_dir():
-        raise ValueError(f"--out {str(out)!r} exists and is not a directory")
+        raise UsageError(f"--out {str(out)!r} exists and is not a directory")
     return out
 
 
@@ -90,20 +92,22 @@ def cmd_evolve(args: argparse.Namespace) -> int:
 
     out = _out_dir(args)
     if args.resume:
-        state = ev.load_checkpoint(out)
+        with usage_errors():                      # not an evolution directory
+            state = ev.load_checkpoint(out)
         cfg = _evolve_config(args, asdict(state.config))
         diff = _differences(cfg.identity(), state.config.identity())
         if diff:
-            raise ValueError(f"--resume {str(out)!r} is an evolution of another configuration "
+            raise UsageError(f"--resume {str(out)!r} is an evolution of another configuration "
                              f"(differs in: {', '.join(diff)})")
         state.config = cfg
     else:
         cfg = _evolve_config(args, None)
         if (out / ev.CHECKPOINT).exists():
-            raise ValueError(f"{str(out)!r} already holds an evolution; continue it with --resume {out}")
+            raise UsageError(f"{str(out)!r} already holds an evolution; continue it with --resume {out}")
         output_dir(out, "--out")                  # the one output-path rule (logs.paths)
         state = ev.new_state(cfg)
-    evaluator = make_evaluator(args.workers, args.cluster)
+    with usage_errors():                          # an unreachable cluster
+        evaluator = make_evaluator(args.workers, args.cluster)
     session = {"started_utc": _utc(), "from_generation": state.generation,
                "workers": evaluator.workers, "cluster": bool(args.cluster)}
     state.sessions.append(session)

@@ -26,6 +26,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from logs.argtypes import UsageError
 from traffic_algos.paramset import ParamSet, contract_problem
 
 ENTRY_POINT_GROUP = "uavtraffic.algorithms"
@@ -34,8 +35,9 @@ BUILTINS = {"cv": "traffic_algos.builtin:CV", "fifo": "traffic_algos.builtin:FIF
 SIGNATURE = ("prm", "pos", "vel", "target", "nb_pos", "nb_vel", "n_nb", "out")
 
 
-class PluginError(ValueError):
-    """An algorithm that cannot be used: one line naming the plugin and what is wrong."""
+class PluginError(UsageError):
+    """An algorithm that cannot be used: one line naming the plugin and what is wrong (the
+    user named or installed it, so the CLI reports it as bad input, exit 2)."""
 
 
 @dataclass(eq=False)

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from logs.argtypes import UsageError
 from logs.metrics import TRANSIENT_S  # noqa: F401  (re-exported: the scenario clock skips it)
 
 SCENARIOS = ("random", "line", "cross", "star", "edge")
@@ -154,9 +155,10 @@ def initial_positions(sc: Scenario, rng: np.random.Generator, max_tries: int = 2
 
     Candidates are drawn and accepted in order (the result depends only on ``rng``); the
     spacing test looks only at the neighbouring cells of a 6 m grid, so 100 000 agents
-    take about a second.  More than MAX_AGENTS agents are refused."""
+    take about a second.  More than MAX_AGENTS agents, or more than the arena holds, are
+    refused as the user's mistake (UsageError: the CLI says so in one line, exit 2)."""
     if sc.n > MAX_AGENTS:
-        raise ValueError(f"at most {MAX_AGENTS} agents can be placed, got {sc.n}")
+        raise UsageError(f"at most {MAX_AGENTS} agents can be placed, got {sc.n}")
     pos = np.empty((sc.n, 3))
     axes = 3 if sc.dim == 3 else 2          # 2D placements share one altitude
     grid: dict[tuple[int, ...], list[int]] = {}
@@ -167,7 +169,7 @@ def initial_positions(sc: Scenario, rng: np.random.Generator, max_tries: int = 2
         while True:
             tries += 1
             if tries > max_tries:
-                raise ValueError(f"cannot place {sc.n} agents {MIN_SPACING_M} m apart in this arena; raise mfp")
+                raise UsageError(f"cannot place {sc.n} agents {MIN_SPACING_M} m apart in this arena; raise mfp")
             p = _candidate(sc, sched.line_of(i), rng)
             cell = tuple(int(c) for c in np.floor(p[:axes] / MIN_SPACING_M))
             if _clear(pos, grid, cell, offsets, p):

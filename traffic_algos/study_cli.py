@@ -9,6 +9,7 @@ import sys
 import time
 from pathlib import Path
 
+from logs.argtypes import UsageError, usage_errors
 from logs.paths import output_dir
 from traffic_algos.cli import int_at_least, nonneg_float, positive_float, positive_int
 from traffic_algos.experiment_cli import add_parallel_args
@@ -66,13 +67,15 @@ def cmd_scan(args: argparse.Namespace) -> int:
     from traffic_algos.params import resolve_params
     from traffic_algos.study import density_scan, parse_mfp_range
 
-    mfps = parse_mfp_range(args.mfp)
-    specs = [s for s in args.params.split(",") if s]
-    if not specs:
-        raise ValueError("--params names no parameter set")
-    sets = [(Path(s).stem if s.endswith(".json") else Path(s).name, resolve_params(s)) for s in specs]
-    out = _out_dir(args.out, f"scan-{args.scenario}")
-    evaluator = make_evaluator(args.workers, args.cluster)
+    with usage_errors():                          # the settings the user typed
+        mfps = parse_mfp_range(args.mfp)
+        specs = [s for s in args.params.split(",") if s]
+        if not specs:
+            raise UsageError("--params names no parameter set")
+        sets = [(Path(s).stem if s.endswith(".json") else Path(s).name, resolve_params(s))
+                for s in specs]
+        out = _out_dir(args.out, f"scan-{args.scenario}")
+        evaluator = make_evaluator(args.workers, args.cluster)
     try:
         rows = density_scan(evaluator, sets, args.scenario, args.dim, mfps, args.seeds, n=args.n,
                             t_del_s=args.t_del, duration_s=args.duration,
@@ -165,12 +168,13 @@ def cmd_delay_study(args: argparse.Namespace) -> int:
 
     algos = [a for a in args.algos.split(",") if a]
     if not algos:
-        raise ValueError("--algos names no algorithm")
-    for a in algos:
-        param_class(a)                            # unknown or broken plugin: refused up front
-    sets = study_sets(algos)
-    out = _out_dir(args.out, "delay-study") if args.out else None   # refused before the study
-    evaluator = make_evaluator(args.workers, args.cluster)
+        raise UsageError("--algos names no algorithm")
+    with usage_errors():                          # the settings the user typed
+        for a in algos:
+            param_class(a)                        # unknown or broken plugin: refused up front
+        sets = study_sets(algos)
+        out = _out_dir(args.out, "delay-study") if args.out else None   # refused before the study
+        evaluator = make_evaluator(args.workers, args.cluster)
     try:
         rows = delay_study(evaluator, sets, args.seeds, n=args.n, duration_s=args.duration,
                            progress=_bar("delay study", args.json))

@@ -2,7 +2,9 @@
 
 A package's ``cli`` module exposes ``register(subparsers)`` which adds its subcommands,
 each with ``set_defaults(func=handler)``; a handler returns the exit status.  Bad input
-raises :class:`UsageError` (or ValueError) and becomes one line on stderr and exit 2.
+raises :class:`UsageError` (a handler builds its settings inside ``usage_errors()``, which
+turns a ValueError from the user's input into one) and becomes one line on stderr and exit 2;
+any other exception is a bug and shows its traceback (exit 1).
 """
 from __future__ import annotations
 
@@ -11,13 +13,11 @@ import importlib
 import sys
 from typing import Sequence
 
+from logs.argtypes import UsageError, usage_errors  # noqa: F401  (re-exported for handlers)
+
 COMMAND_MODULES = ("traffic_algos.cli", "traffic_algos.experiment_cli", "traffic_algos.study_cli", "sitl.cli",
                    "autopilot_bridge.cli", "autopilot_bridge.validate_cli", "logs.cli",
                    "traffic_algos.algo_cli")
-
-
-class UsageError(Exception):
-    """A user mistake: reported as one line, exit status 2."""
 
 
 class _Parser(argparse.ArgumentParser):
@@ -47,7 +47,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return int(args.func(args) or 0)
-    except (UsageError, ValueError) as exc:
+    except UsageError as exc:
         sys.stderr.write(f"uavtraffic {args.command}: error: {exc}\n")
         return 2
     except BrokenPipeError:  # e.g. `uavtraffic log info F | head`: not an error
