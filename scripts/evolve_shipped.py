@@ -13,9 +13,12 @@ generations; rounds repeat until ``--max-generations`` or the ``--until`` wall-c
 candidate: ``--dir evolutions-spe3 --popsize 16 --seeds-per-eval 3``); ``--popsize`` and
 ``--seeds-per-eval`` apply when an evolution starts, a resumed one keeps its own.  The
 final-selection seeds depend only on the evolution seed (1), so every lineage's final
-choices are scored on the same 10 seeds.  ``--ship`` copies params.json, generations.csv, fitness.png and provenance.json of
-every finished evolution to ``traffic_algos/paramsets/<name>/``, unless the set shipped
-there scored better on the same final-selection seeds.
+choices are scored on the same 10 seeds.  ``--ship`` moves params.json and provenance.json
+of every finished evolution to ``traffic_algos/paramsets/<name>/`` (the package ships them;
+no file is kept twice), unless the set shipped there scored better on the same
+final-selection seeds.  The history stays in ``evolutions/<name>/`` (generations.csv,
+fitness.png, checkpoint.pkl, which a later round resumes): the shipped set's history is its
+first ``budget.generations`` rows of generations.csv (a resumed evolution only appends).
 """
 from __future__ import annotations
 
@@ -33,7 +36,7 @@ PARAMSETS = ROOT / "traffic_algos" / "paramsets"
 # (scenario, dim, MFP): the paper's evolution densities
 SETS = [("star", 2, 25), ("random", 2, 25), ("edge", 2, 25), ("cross", 2, 55), ("line", 2, 110),
         ("random", 3, 25), ("star", 3, 25)]
-SHIPPED_FILES = ("params.json", "generations.csv", "fitness.png", "provenance.json")
+SHIPPED_FILES = ("params.json", "provenance.json")      # the wheel carries these only
 
 
 # MVP, the air-traffic baseline, is evolved for the 2D scenarios of the delay study
@@ -123,7 +126,7 @@ def ship(source: Path) -> None:
             continue
         dst.mkdir(parents=True, exist_ok=True)
         for f in SHIPPED_FILES:
-            shutil.copy2(src / f, dst / f)
+            shutil.move(src / f, dst / f)       # one copy: the package's
         print(f"shipped {name}: F {new:.4f}" + (f" (was {old:.4f})" if old is not None else ""))
 
 

@@ -4,11 +4,13 @@ import csv
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
 from traffic_algos.params import PARAMSETS_DIR, resolve_params, scenario_default, shipped_sets
 
+EVOLUTIONS = Path(__file__).resolve().parent.parent / "evolutions"
 TABLE_II_SETS = [f"{a}-2d-{s}" for a in ("cv", "fifo") for s in ("random", "star", "edge", "cross", "line")]
 
 
@@ -27,11 +29,28 @@ def test_shipped_set_is_complete(name):
     cfg = prov["config"]
     assert (cfg["algo"], cfg["scenarios"], cfg["dim"]) == (algo, [scenario], int(dim[0]))
     assert prov["finished"] and prov["commit"] and prov["wall_s"] > 0
-    with open(folder / "generations.csv") as fh:
+    # its history stays in the repository's evolution folder, of which the shipped choice
+    # saw the first budget.generations rows (a resumed evolution only appends)
+    history = EVOLUTIONS / name
+    with open(history / "generations.csv") as fh:
         rows = list(csv.DictReader(fh))
-    assert len(rows) == prov["budget"]["generations"] > 0
-    assert int(rows[-1]["evaluations"]) == prov["budget"]["evaluations"]
-    assert (folder / "fitness.png").stat().st_size > 1000
+    g = prov["budget"]["generations"]
+    assert 0 < g <= len(rows) and int(rows[g - 1]["generation"]) == g
+    assert int(rows[g - 1]["evaluations"]) == prov["budget"]["evaluations"]
+    assert (history / "fitness.png").stat().st_size > 1000
+
+
+def test_package_data_is_json_only_and_kept_once():
+    """The wheel's parameter sets: JSON only, ≤ 500 KB, and no file also kept elsewhere in
+    the repository (byte-identical copies go stale apart)."""
+    files = [p for p in PARAMSETS_DIR.rglob("*") if p.is_file() and "__pycache__" not in p.parts
+             and p.name != "__init__.py"]
+    assert files and all(p.suffix == ".json" for p in files), [p for p in files if p.suffix != ".json"]
+    assert sum(p.stat().st_size for p in files) <= 500_000
+    shipped = {p.read_bytes() for p in files}
+    copies = [p for root in EVOLUTIONS.parent.glob("evolutions*") for p in root.rglob("*")
+              if p.is_file() and p.read_bytes() in shipped]
+    assert not copies, copies
 
 
 def test_sim_flies_a_shipped_set_by_name():
