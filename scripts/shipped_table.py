@@ -1,20 +1,30 @@
-"""Print the shipped evolved sets as a Markdown table (README), from their provenance.
+"""The evolved sets as a Markdown table, from their provenance — the tables of
+docs/experiments.md are this script's output, never copied by hand.
 
-    python scripts/shipped_table.py [DIR]     # DIR: another folder of sets (evolutions-spe3)
+    python scripts/shipped_table.py [DIR]     # print; DIR: another folder of sets (evolutions-spe3)
+    python scripts/shipped_table.py --write   # regenerate every marked table in docs/
+    python scripts/shipped_table.py --check   # exit 1 if a committed table is stale
+
+A generated table sits between ``<!-- shipped-table DIR -->`` and ``<!-- /shipped-table -->``,
+DIR relative to the repository (tests/test_docs_tables.py runs the check).
 """
 from __future__ import annotations
 
 import json
+import re
 import sys
 from pathlib import Path
 
-PARAMSETS = Path(__file__).resolve().parent.parent / "traffic_algos" / "paramsets"
+ROOT = Path(__file__).resolve().parent.parent
+PARAMSETS = ROOT / "traffic_algos" / "paramsets"
+DOCS = ROOT / "docs"
+SECTION = re.compile(r"(<!-- shipped-table (\S+) -->\n)(.*?)(<!-- /shipped-table -->)", re.S)
 
 
-def main() -> None:
-    print("| set | MFP (m) | budget: generations × popsize (runs) | wall | chosen | F | v_eff (m/s) | collisions per run | best-ever / mean / start F |")
-    print("|---|---|---|---|---|---|---|---|---|")
-    root = Path(sys.argv[1]) if len(sys.argv) > 1 else PARAMSETS
+def table(root: Path) -> str:
+    """The table of every finished evolution (one with a final choice) under ``root``."""
+    lines = ["| set | MFP (m) | budget: generations × popsize (runs) | wall | chosen | F | v_eff (m/s) | collisions per run | best-ever / mean / start F |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for d in sorted(root.iterdir()):
         f = d / "provenance.json"
         if not f.is_file():
@@ -26,10 +36,37 @@ def main() -> None:
         c = sel["scores"][sel["chosen"]]
         alt = " / ".join(f"{sel['scores'][k]['fitness']:.3f}" for k in ("best_ever", "mean", "start")
                          if k in sel["scores"])
-        print(f"| `{d.name}` | {cfg['mfp_m'][0]:g} | {b['generations']} × {cfg['popsize']} ({b['runs']}) | "
-              f"{p['wall_s'] / 60:.1f} min | {sel['chosen']} | {c['fitness']:.3f} | {c['v_eff']:.2f} | "
-              f"{c['collisions']:.1f} | {alt} |")
+        lines.append(f"| `{d.name}` | {cfg['mfp_m'][0]:g} | {b['generations']} × {cfg['popsize']} ({b['runs']}) | "
+                     f"{p['wall_s'] / 60:.1f} min | {sel['chosen']} | {c['fitness']:.3f} | {c['v_eff']:.2f} | "
+                     f"{c['collisions']:.1f} | {alt} |")
+    return "\n".join(lines) + "\n"
+
+
+def regenerate(text: str) -> str:
+    """``text`` with every marked table replaced by the script's output."""
+    return SECTION.sub(lambda m: m.group(1) + table(ROOT / m.group(2)) + m.group(4), text)
+
+
+def stale_docs() -> list[Path]:
+    """The docs/*.md files whose generated tables differ from what the script prints now."""
+    return [p for p in sorted(DOCS.glob("*.md")) if regenerate(p.read_text()) != p.read_text()]
+
+
+def main(argv: list[str]) -> int:
+    if argv[:1] == ["--write"]:
+        for p in stale_docs():
+            p.write_text(regenerate(p.read_text()))
+            print(f"rewrote {p.relative_to(ROOT)}")
+        return 0
+    if argv[:1] == ["--check"]:
+        stale = stale_docs()
+        for p in stale:
+            print(f"{p.relative_to(ROOT)}: a generated table is stale; run "
+                  "python scripts/shipped_table.py --write", file=sys.stderr)
+        return 1 if stale else 0
+    sys.stdout.write(table(Path(argv[0]) if argv else PARAMSETS))
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main(sys.argv[1:]))
