@@ -17,7 +17,8 @@ import tempfile
 import time
 from pathlib import Path
 
-from autopilot_bridge.cli import EXIT_CONTROLLER_FAILED, parse_faults, plan_from_args, world_flags
+from autopilot_bridge.fleet_args import (EXIT_CONTROLLER_FAILED, parse_faults, plan_from_args,
+                                         world_flags)
 from autopilot_bridge.runner import FleetPlan, merge_summaries
 from logs.reader import logged_until_s
 from traffic_algos.cli import check_duration, progress_bar

@@ -22,11 +22,27 @@ import json
 import math
 from dataclasses import asdict, dataclass, field, fields, is_dataclass
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import Any, Callable, ClassVar
 
 import numpy as np
 
 REQUIRED_FIELDS = ("v0_m_s",)
+
+
+def _plain_name(params: "ParamSet") -> str:
+    return params.algo
+
+
+# How a saved set names its algorithm.  traffic_algos.registry installs its rule when it is
+# imported (a plugin known only by module:name is saved under that; a plugin's set exists
+# only once the registry loaded it), so this module stays below the registry.
+_algo_spec: Callable[["ParamSet"], str] = _plain_name
+
+
+def set_algo_spec(rule: Callable[["ParamSet"], str]) -> None:
+    """Install the rule :meth:`ParamSet.save` names the algorithm by (the registry's)."""
+    global _algo_spec
+    _algo_spec = rule
 
 
 def param(default: float, lo: float, hi: float, unit: str, evolve: bool = True) -> Any:
@@ -96,9 +112,7 @@ class ParamSet:
     def save(self, path: str | Path) -> None:
         """JSON with the algorithm named so that the file loads in a fresh process (a
         plugin known only by module:name is saved under that)."""
-        from traffic_algos.registry import loading_spec
-
-        Path(path).write_text(json.dumps({**self.to_dict(), "algo": loading_spec(self)},
+        Path(path).write_text(json.dumps({**self.to_dict(), "algo": _algo_spec(self)},
                                          indent=2) + "\n")
 
 

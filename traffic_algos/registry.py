@@ -27,7 +27,7 @@ from typing import Any, Callable
 import numpy as np
 
 from logs.argtypes import UsageError
-from traffic_algos.paramset import ParamSet, contract_problem
+from traffic_algos.paramset import ParamSet, contract_problem, set_algo_spec
 
 ENTRY_POINT_GROUP = "uavtraffic.algorithms"
 BUILTINS = {"cv": "traffic_algos.builtin:CV", "fifo": "traffic_algos.builtin:FIFO",
@@ -175,6 +175,9 @@ def loading_spec(params: ParamSet) -> str:
     if alg is None or alg.name in BUILTINS or alg.name in _entry_points() or not alg.spec:
         return params.algo
     return alg.spec
+
+
+set_algo_spec(loading_spec)        # ParamSet.save names a module:name plugin by its spec
 
 
 def algorithm_of(params: ParamSet) -> Algorithm:
