@@ -8,8 +8,8 @@ import json
 import os
 import sys
 
-from autopilot_bridge.fleet_args import (EXIT_CONTROLLER_FAILED, add_world_args,  # noqa: F401
-                                         parse_agents, parse_faults, plan_from_args, world_flags)
+from autopilot_bridge.fleet_args import (EXIT_CONTROLLER_FAILED, add_world_args, parse_agents,
+                                         parse_faults, plan_from_args)
 from autopilot_bridge.runner import Runner, build_companions, install_signal_handlers, report_failure
 from logs.argtypes import port_number, usage_errors
 from logs.geo import DEFAULT_HOME

@@ -8,25 +8,18 @@ from __future__ import annotations
 
 import socket
 import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 
+from conftest import UAV as PY, one_error_line, uav
 from test_sitl_util import free_base
-
-PY = [sys.executable, "-m", "uavtraffic"]
-
-
-def uav(*argv: str, timeout: float = 300) -> subprocess.CompletedProcess:
-    return subprocess.run(PY + list(argv), capture_output=True, text=True, timeout=timeout)
 
 
 def assert_one_line_exit_2(r: subprocess.CompletedProcess, needle: str) -> None:
-    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
     assert r.returncode == 2, (r.returncode, r.stderr)
-    assert len(lines) == 1 and "Traceback" not in r.stderr, r.stderr
-    assert needle in lines[0], lines[0]
+    line = one_error_line(r)
+    assert needle in line, line
 
 
 @pytest.fixture(scope="module")

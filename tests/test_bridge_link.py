@@ -16,15 +16,8 @@ from autopilot_bridge.link import (CMD_ARM_DISARM, CommandError, ConnectTimeout,
                                    MAV_COMP_ID_ONBOARD_COMPUTER, MAV_TYPE_ONBOARD_CONTROLLER,
                                    parse_url)
 from autopilot_bridge.neighbours import NeighbourTable
+from conftest import free_udp_port as free_port
 from logs.geo import DEFAULT_HOME, geodetic_to_ned
-
-
-def free_port() -> int:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
 
 
 def test_parse_url_forms():

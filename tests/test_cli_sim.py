@@ -1,20 +1,14 @@
 """`uavtraffic sim` as a user runs it: JSON keys, table, and bad input → one line, exit 2."""
 import json
 from pathlib import Path
-import subprocess
-import sys
 
 import pytest
 
+from conftest import uav
 from traffic_algos.params import default_params
 
 KEYS = {"v_eff", "collision_risk", "collisions", "flux", "fitness", "min_separation", "mfp",
         "sim_s", "wall_s"}
-
-
-def uav(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "uavtraffic", *args], capture_output=True,
-                          text=True, timeout=300)
 
 
 def test_json_output_has_the_contract_keys():

@@ -9,7 +9,6 @@ import base64
 import json
 import socket
 import subprocess
-import sys
 import time
 
 import pytest
@@ -19,17 +18,11 @@ from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 from google.protobuf.descriptor_pb2 import FileDescriptorSet
 from mcap.reader import make_reader
 
+from conftest import UAV as PY, free_tcp_port
 from logs.geo import DEFAULT_HOME
 from test_sitl_util import free_base
 
-PY = [sys.executable, "-m", "uavtraffic"]
 SUBPROTOCOL = "foxglove.sdk.v1"
-
-
-def free_tcp_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 async def connect(port: int, deadline_s: float = 60.0, **kw):

@@ -8,6 +8,7 @@ import time
 import pytest
 from pymavlink import mavutil
 
+from conftest import free_udp_port as _free_port
 from logs.replay import parse_udp, parse_vehicles, replay
 from logs.synth import synth_config, synth_fleet, write_synth_log
 from logs.tlog import iter_frames, select_channels
@@ -43,12 +44,6 @@ def test_export_tlog_read_by_mavutil(mav_log, tmp_path, capsys):
     assert stamps[0] == pytest.approx(recorded[0][0] / 1e9, abs=1e-5)
     assert stamps[-1] - stamps[0] == pytest.approx(6.0 - 0.0, abs=0.25)
     assert main(["log", "export-tlog", mav_log, "--vehicle", "9", "--out", out]) == 2
-
-
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def test_replay_reaches_pymavlink_listener_with_timing(mav_log):

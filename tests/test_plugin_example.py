@@ -12,11 +12,12 @@ from pathlib import Path
 
 import pytest
 
+from conftest import UAV
 from logs.reader import read_run
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLE = ROOT / "examples" / "plugin_algorithm"
-PY = [sys.executable, "-m", "uavtraffic"]
+PY = UAV
 
 
 @pytest.fixture(scope="module")

@@ -6,19 +6,19 @@ from __future__ import annotations
 import json
 import os
 import subprocess
-import sys
 import textwrap
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from conftest import UAV, one_error_line
 from logs.reader import read_run
 from traffic_algos.controllers import desired_velocity
 from traffic_algos.params import default_params, params_from_vector
 from traffic_algos.registry import BUILTINS, PluginError, algorithm_of, get_algorithm, list_algorithms
 
-PY = [sys.executable, "-m", "uavtraffic"]
+PY = UAV
 
 HEADER = """
 import math
@@ -72,10 +72,7 @@ def uavtraffic(plugdir: Path, *args: str, timeout: float = 300) -> subprocess.Co
     return subprocess.run(PY + list(args), capture_output=True, text=True, timeout=timeout, env=env)
 
 
-def one_line(p: subprocess.CompletedProcess) -> str:
-    lines = [ln for ln in p.stderr.splitlines() if ln.strip()]
-    assert len(lines) == 1 and "Traceback" not in p.stderr, p.stderr
-    return lines[0]
+one_line = one_error_line
 
 
 # ------------------------------------------------------------------ registry in-process

@@ -15,9 +15,10 @@ import json
 import math
 import os
 import subprocess
-import sys
 
-PY = [sys.executable, "-m", "uavtraffic"]
+from conftest import UAV
+
+PY = UAV
 SEEDS = (0, 1, 2, 3)
 ARGS = ["--n", "20", "--mfp", "25", "--duration", "100", "--t-del", "3", "--json"]
 V_EFF_TOL_M_S = 0.3

@@ -3,11 +3,11 @@ from __future__ import annotations
 
 import socket
 import subprocess
-import sys
 
+from conftest import UAV
 from test_sitl_util import free_base
 
-PY = [sys.executable, "-m", "uavtraffic"]
+PY = UAV
 
 
 def test_run_refuses_fleet_beyond_sysid_space_in_one_line(tmp_path) -> None:

@@ -9,14 +9,14 @@ import os
 import signal
 import socket
 import subprocess
-import sys
 import time
 from pathlib import Path
 
 
+from conftest import UAV
 from logs.reader import read_run
 
-PY = [sys.executable, "-m", "uavtraffic"]
+PY = UAV
 _next = [0]
 
 

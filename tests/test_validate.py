@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import json
 import subprocess
-import sys
 import xml.etree.ElementTree as ET
 from dataclasses import replace
 from pathlib import Path
@@ -15,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from conftest import UAV
 from logs.reader import read_run
 from traffic_algos import verdict as vd
 from traffic_algos.evaluate import DaskEvaluator, LocalEvaluator
@@ -23,7 +23,7 @@ from traffic_algos.profile import field_table, load_profile
 from traffic_algos.validate import CASES, case_specs, run_fast_cases, seeds_of
 from traffic_algos.validate_report import case_dict
 
-PY = [sys.executable, "-m", "uavtraffic"]
+PY = UAV
 CV = str(Path(__file__).parent.parent / "traffic_algos" / "paramsets" / "cv_default.json")
 
 
