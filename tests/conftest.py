@@ -7,8 +7,8 @@ The SITL's port layout helpers (free_base, Sitl, sitl) stay in test_sitl_util.
 Tiers: tests that take more than about 10 s on a busy 2-core machine are marked ``slow``
 (``python -m pytest -m "not slow"`` is the fast tier); tests that start SITL processes and
 companions over loopback are marked ``loop``.  The marks are listed here, by file and test
-name, so that they are in one place; a name listed for a collected file that matches no
-test is an error (a renamed test would otherwise silently leave its tier).
+name (MARKS), so that they are in one place; a name listed for a collected file that
+matches no test is an error (a renamed test would otherwise silently leave its tier).
 """
 from __future__ import annotations
 
@@ -50,24 +50,40 @@ def free_tcp_port() -> int:
         return s.getsockname()[1]
 
 
-# file -> test names (without parameters) marked slow; "*" marks the whole file
-SLOW: dict[str, set[str]] = {}
-# files whose tests start SITL processes and companions over loopback
-LOOP: set[str] = set()
+ALL = "*"
+# marker -> file -> the test names (without parameters) it marks; ALL marks the whole file
+MARKS: dict[str, dict[str, set[str]]] = {
+    "slow": {},
+    "loop": {
+        **dict.fromkeys(["test_run_job.py", "test_run_agreement.py", "test_run_errors.py",
+                         "test_run_trajectory.py", "test_readme_snippet.py", "test_logs_run.py",
+                         "test_sitl_ardupilot.py", "test_sitl_clock.py", "test_sitl_faults.py",
+                         "test_sitl_fuzz.py", "test_sitl_log.py", "test_sitl_mavsdk.py",
+                         "test_sitl_mission.py", "test_sitl_params.py", "test_sitl_safety.py",
+                         "test_sitl_setpoints.py"], {ALL}),
+        "test_mvp.py": {"test_mvp_flies_over_mavlink", "test_mvp_is_validated_like_cv_and_fifo"},
+        "test_live.py": {"test_run_live_streams_while_it_flies_and_results_do_not_change"},
+        "test_plugin_example.py": {"test_example_flies_over_mavlink_in_lockstep",
+                                   "test_module_name_plugin_evolves_scans_and_validates"},
+        "test_plugins.py": {"test_mavlink_run_ends_when_a_companion_controller_fails"},
+        "test_validate.py": {"test_validate_end_to_end_with_a_companion_really_lost"},
+        "test_bridge_link.py": {"test_mavsdk_shaped_flight_against_the_sitl"},
+        "test_bad_input.py": {"test_run_with_a_port_in_use_exits_2"},
+    },
+}
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
     files = {}
     for item in items:
-        file = item.path.name
-        files.setdefault(file, item.path)
-        wanted = SLOW.get(file, set())
-        if "*" in wanted or getattr(item, "originalname", item.name) in wanted:
-            item.add_marker(pytest.mark.slow)
-        if file in LOOP:
-            item.add_marker(pytest.mark.loop)
-    stale = [f"{file}::{name}" for file, path in files.items()
-             for name in SLOW.get(file, set()) - {"*"}
+        files.setdefault(item.path.name, item.path)
+        name = getattr(item, "originalname", item.name)
+        for marker, table in MARKS.items():
+            wanted = table.get(item.path.name, set())
+            if ALL in wanted or name in wanted:
+                item.add_marker(getattr(pytest.mark, marker))
+    stale = [f"{marker}: {file}::{name}" for marker, table in MARKS.items()
+             for file, path in files.items() for name in table.get(file, set()) - {ALL}
              if f"def {name}(" not in path.read_text()]
     if stale:
-        raise pytest.UsageError(f"conftest.SLOW names tests that do not exist: {', '.join(stale)}")
+        raise pytest.UsageError(f"conftest.MARKS names tests that do not exist: {', '.join(stale)}")
