@@ -26,7 +26,8 @@ from typing import Any, Callable
 
 import numpy as np
 
-from traffic_algos.paramset import ParamSet, contract_problem
+from logs.argtypes import UsageError
+from traffic_algos.paramset import ParamSet, contract_problem, set_algo_spec
 
 ENTRY_POINT_GROUP = "uavtraffic.algorithms"
 BUILTINS = {"cv": "traffic_algos.builtin:CV", "fifo": "traffic_algos.builtin:FIFO",
@@ -34,8 +35,9 @@ BUILTINS = {"cv": "traffic_algos.builtin:CV", "fifo": "traffic_algos.builtin:FIF
 SIGNATURE = ("prm", "pos", "vel", "target", "nb_pos", "nb_vel", "n_nb", "out")
 
 
-class PluginError(ValueError):
-    """An algorithm that cannot be used: one line naming the plugin and what is wrong."""
+class PluginError(UsageError):
+    """An algorithm that cannot be used: one line naming the plugin and what is wrong (the
+    user named or installed it, so the CLI reports it as bad input, exit 2)."""
 
 
 @dataclass(eq=False)
@@ -173,6 +175,9 @@ def loading_spec(params: ParamSet) -> str:
     if alg is None or alg.name in BUILTINS or alg.name in _entry_points() or not alg.spec:
         return params.algo
     return alg.spec
+
+
+set_algo_spec(loading_spec)        # ParamSet.save names a module:name plugin by its spec
 
 
 def algorithm_of(params: ParamSet) -> Algorithm:
