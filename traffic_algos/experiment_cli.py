@@ -112,7 +112,8 @@ def cmd_evolve(args: argparse.Namespace) -> int:
         if (out / ev.CHECKPOINT).exists():
             raise UsageError(f"{str(out)!r} already holds an evolution; continue it with --resume {out}")
         output_dir(out, "--out")                  # the one output-path rule (logs.paths)
-        state = ev.new_state(cfg)
+        with usage_errors():                      # --start: a set of another algorithm
+            state = ev.new_state(cfg)
     with usage_errors():                          # an unreachable cluster
         evaluator = make_evaluator(args.workers, args.cluster)
     session = {"started_utc": _utc(), "from_generation": state.generation,
