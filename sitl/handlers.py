@@ -63,7 +63,10 @@ class MessageHandlers:
         kinds[kind] = kinds.get(kind, 0) + 1
         if kinds[kind] > 1:
             return
-        self._reply(i, link, 253, statustext(mav.MAV_SEVERITY_ERROR, f"SITL error: {kind}"))
+        try:                             # the report itself must not raise out of run()
+            self._reply(i, link, 253, statustext(mav.MAV_SEVERITY_ERROR, f"SITL error: {kind}"))
+        except Exception:
+            pass
         if self.log is not None:
             self.log.event(self.t, i, "error", f"handler error {kind}: {exc}")
         sys.stderr.write(f"uavtraffic sitl: vehicle {i + 1}: handler error {kind} (reported "

@@ -8,7 +8,11 @@ pure-Python fallback.
 Signing follows the MAVLink 2 spec: signature = link_id(1) | timestamp(6, 10 µs since
 2015-01-01) | sha256(key | frame-up-to-crc | link_id | timestamp)[:6]; a stream
 (link_id, sysid, compid) must use increasing timestamps, and a new stream may not be more
-than one minute behind our clock.
+than one minute behind our clock.  The spec lets a receiver adopt the newest timestamp it
+accepted (pymavlink does, without limit); a frame signed one minute or more AHEAD of our
+clock is refused here instead (``check`` answers ``future_timestamp``) and never adopted, so
+one frame stamped near 2^48 cannot push the outgoing timestamps past the 48-bit field.
+Outgoing timestamps saturate at 2^48 - 1 in any case.
 """
 from __future__ import annotations
 
@@ -39,6 +43,8 @@ HDR = struct.Struct("<BBBBBBBHB")   # stx len incompat compat seq sys comp msgid
 CRC = struct.Struct("<H")
 TS48 = struct.Struct("<IH")
 EPOCH_2015 = 1420070400.0           # MAVLink signing timestamp origin
+TS_MAX = (1 << 48) - 1              # the 48-bit field's largest value
+TS_AHEAD_MAX = 6_000_000            # 60 s in 10 us units: the most a frame may lead our clock
 CRC_EXTRA: dict[int, int] = {i: c.crc_extra for i, c in mav.mavlink_map.items()}
 FULL_LEN: dict[int, int] = {i: c.unpacker.size for i, c in mav.mavlink_map.items()}
 PACKERS: dict[int, struct.Struct] = {i: c.unpacker for i, c in mav.mavlink_map.items()}
@@ -70,8 +76,8 @@ class Signer:
     streams: dict = field(default_factory=dict)
 
     def next_ts(self) -> int:
-        """A signing timestamp, strictly increasing and never behind the clock."""
-        self.ts = max(self.ts + 1, signing_now())
+        """A signing timestamp, increasing and never behind the clock (saturates at TS_MAX)."""
+        self.ts = min(max(self.ts + 1, signing_now()), TS_MAX)
         return self.ts
 
     def sign(self, frame: bytes, link_id: int) -> bytes:
@@ -80,22 +86,30 @@ class Signer:
         tail = EXTRA_BYTE[link_id] + TS48.pack(ts & 0xFFFFFFFF, ts >> 32)
         return frame + tail + hashlib.sha256(self.key + frame + tail).digest()[:6]
 
-    def verify(self, frame: bytes, sysid: int, compid: int) -> bool:
-        """Check the 13-byte signature block at the end of ``frame`` (spec rules)."""
+    def check(self, frame: bytes, sysid: int, compid: int) -> str | None:
+        """Check the 13-byte signature block at the end of ``frame`` (spec rules, plus the
+        future bound): None if good, else ``bad_signature`` or ``future_timestamp``."""
         link_id = frame[-13]
         lo, hi = TS48.unpack_from(frame, len(frame) - 12)
         ts = lo | (hi << 32)
         key = (link_id, sysid, compid)
         last = self.streams.get(key)
         if last is not None and ts <= last:
-            return False
-        if last is None and ts + 6_000_000 < max(self.ts, signing_now()):
-            return False
+            return "bad_signature"
+        now = max(self.ts, signing_now())
+        if last is None and ts + 6_000_000 < now:
+            return "bad_signature"
         if hashlib.sha256(self.key + frame[:-6]).digest()[:6] != frame[-6:]:
-            return False
+            return "bad_signature"
+        if ts > signing_now() + TS_AHEAD_MAX:
+            return "future_timestamp"       # signed with our key, but far ahead: not adopted
         self.streams[key] = ts
         self.ts = max(self.ts, ts)
-        return True
+        return None
+
+    def verify(self, frame: bytes, sysid: int, compid: int) -> bool:
+        """True if ``frame``'s signature is good (see :meth:`check`)."""
+        return self.check(frame, sysid, compid) is None
 
 
 class FrameTx:

@@ -28,7 +28,7 @@ UTM = mav.MAVLink_utm_global_position_message.unpacker              # UTM_GLOBAL
 MSG_SPT = 84
 MSG_UTM = 340
 REJECT_KINDS = ("garbage", "truncated", "crc", "mavlink1", "unknown_msg", "unsigned",
-                "bad_signature", "wrong_target", "bad_setpoint", "bad_command")
+                "bad_signature", "future_timestamp", "wrong_target", "bad_setpoint", "bad_command")
 
 
 @dataclass(slots=True)
@@ -99,8 +99,9 @@ def split_frames(data: bytes, signer: Signer | None,
                 reject("unsigned")
                 pos = end
                 continue
-            if not signer.verify(raw, sysid, compid):
-                reject("bad_signature")
+            why = signer.check(raw, sysid, compid)
+            if why is not None:
+                reject(why)
                 pos = end
                 continue
         full = FULL_LEN[msgid]

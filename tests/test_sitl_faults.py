@@ -214,8 +214,9 @@ def test_signing_accepts_signed_rejects_unsigned_and_wrong_key() -> None:
     with sitl(1, "--signing-key", KEY.hex(), "--speed", str(SPEED)) as s:
         m = mavutil.mavlink_connection(f"udpin:127.0.0.1:{s.remote(0)}", source_system=255,
                                        source_component=190, dialect="common")
+        m.wait_heartbeat(timeout=10)   # pymavlink switches to MAVLink 2 here (a new parser)
         m.setup_signing(KEY, sign_outgoing=True)   # also rejects unsigned/forged telemetry
-        m.wait_heartbeat(timeout=10)
+        latest(m, "HEARTBEAT")
         assert m.mav.signing.goodsig_count > 0 and m.mav.signing.badsig_count == 0
         assert command(m, M.MAV_CMD_REQUEST_MESSAGE, 148) == M.MAV_RESULT_ACCEPTED
         # unsigned command: no ACK, counted
