@@ -14,7 +14,7 @@ from logs.argtypes import port_number
 from logs.geo import DEFAULT_HOME
 from logs.live import add_live_args
 from logs.paths import output_file
-from sitl.cli import parse_home
+from sitl.cli import allow_negative_values, parse_home
 from traffic_algos.algo_cli import add_algo_arg
 from traffic_algos.cli import (add_scenario_args, int_at_least, nonneg_float, positive_float,
                                 positive_int, scenario_and_params)
@@ -119,6 +119,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 def _common(p: argparse.ArgumentParser) -> None:
+    allow_negative_values(p)                 # --home -33.9,151.2,0 (as the SITL's)
     p.add_argument("--home", type=parse_home, default=DEFAULT_HOME,
                    help="LAT,LON,ALT of the shared NED origin (the SITL's --home)")
     p.add_argument("--start-s", type=nonneg_float, default=None,

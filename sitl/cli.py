@@ -3,12 +3,14 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
+import re
 import signal
 import socket
 import sys
 
 from logs.argtypes import int_at_least, nonneg_float, port_number, positive_float
-from logs.geo import DEFAULT_HOME
+from logs.geo import DEFAULT_HOME, MAX_HOME_LAT_DEG
 from logs.live import add_live_args, open_live
 from logs.paths import output_file
 from sitl.config import is_loopback
@@ -19,13 +21,28 @@ from sitl.world import VehicleParams
 
 
 def parse_home(text: str) -> tuple[float, float, float]:
+    """LAT,LON,ALT: |LAT| <= 89.9 (east has no finite scale at a pole), LON wrapped to
+    [-180, 180), all finite."""
     try:
         lat, lon, alt = (float(x) for x in text.split(","))
     except ValueError:
         raise argparse.ArgumentTypeError(f"--home wants LAT,LON,ALT, got {text!r}") from None
-    if not (-90 <= lat <= 90 and -180 <= lon <= 180):
-        raise argparse.ArgumentTypeError(f"--home out of range: {text!r}")
-    return (lat, lon, alt)
+    if not all(math.isfinite(x) for x in (lat, lon, alt)):
+        raise argparse.ArgumentTypeError(f"--home must be finite, got {text!r}")
+    if abs(lat) > MAX_HOME_LAT_DEG:
+        raise argparse.ArgumentTypeError(f"--home latitude {lat:g} is outside ±{MAX_HOME_LAT_DEG:g}° "
+                                         "(the local frame has no east scale at a pole)")
+    return (lat, (lon + 180.0) % 360.0 - 180.0, alt)
+
+
+# "-33.9,151.2,0" looks like an option to argparse (only "-1" or "-.5" pass as values)
+_NEGATIVE_VALUE = re.compile(r"^-\.?\d[\d.,eE+-]*$")
+
+
+def allow_negative_values(parser: argparse.ArgumentParser) -> None:
+    """Let option values like ``--home -33.9,151.2,0`` parse (as ``--home=-33.9,…`` does);
+    the parser has no option that looks like a negative number, so nothing is shadowed."""
+    parser._negative_number_matcher = _NEGATIVE_VALUE
 
 
 def _key(text: str) -> bytes:
@@ -50,6 +67,7 @@ def register(subparsers) -> None:
                               description="Host N simulated PX4 or ArduPilot autopilots, each its "
                               "own MAVLink 2 system on its own UDP ports; the endpoint table is "
                               "printed at start.")
+    allow_negative_values(p)
     p.add_argument("--n", type=int_at_least(1), default=1, help="number of vehicles (default 1)")
     p.add_argument("--flavour", choices=("px4", "ardupilot"), default="px4",
                    help="autopilot behaviour and MAVLink dialect to mimic (default px4)")
@@ -70,7 +88,8 @@ def register(subparsers) -> None:
                    help="offboard remote port of vehicle 0 (default P-40; needed for n > 40)")
     p.add_argument("--gcs-remote", type=port_number, default=None,
                    help="GCS remote port (default P-30)")
-    p.add_argument("--home", type=parse_home, default=DEFAULT_HOME, help="LAT,LON,ALT of the NED origin")
+    p.add_argument("--home", type=parse_home, default=DEFAULT_HOME, help="LAT,LON,ALT of the NED origin (|LAT| <= 89.9, LON wrapped; "
+                   "--home -33.9,151.2,0 and --home=-33.9,151.2,0 both work)")
     p.add_argument("--bind", default="127.0.0.1",
                    help="address to bind (default loopback only; any other needs --signing-key "
                         "or --insecure)")
