@@ -42,6 +42,8 @@ _IGN_ACC = 64 | 128 | 256
 _FRAMES = (mav.MAV_FRAME_LOCAL_NED, mav.MAV_FRAME_LOCAL_OFFSET_NED, mav.MAV_FRAME_BODY_NED,
            mav.MAV_FRAME_BODY_OFFSET_NED)
 G_M_S2 = 9.80665
+FORCE_ARM_DISARM, AP_FORCE_ARM = 21196.0, 2989.0   # param2 force values (see _forced)
+
 
 @dataclass
 class Vehicle(Navigation):
@@ -153,7 +155,7 @@ class Vehicle(Navigation):
     def command(self, cmd: int, prm: tuple, t: float, tg: float, p_est: np.ndarray) -> int:
         """Execute a COMMAND_LONG / COMMAND_INT; returns the MAV_RESULT for the ACK."""
         if cmd == mav.MAV_CMD_COMPONENT_ARM_DISARM:
-            return self._arm(prm[0] > 0.5, abs(prm[1] - 21196.0) < 0.5, tg, p_est)
+            return self._arm(prm[0] > 0.5, self._forced(prm[0] > 0.5, prm[1]), tg, p_est)
         if cmd == mav.MAV_CMD_NAV_TAKEOFF:
             return self._takeoff(prm[6], tg, p_est)
         if cmd == mav.MAV_CMD_NAV_LAND:
@@ -187,6 +189,14 @@ class Vehicle(Navigation):
                 return self._set_mode_cmd((main, sub), tg, p_est)
             return self._set_mode_cmd(int(prm[1]) if math.isfinite(prm[1]) else -1, tg, p_est)
         return R.MAV_RESULT_UNSUPPORTED
+
+    def _forced(self, arm: bool, param2: float) -> bool:
+        """Force value of MAV_CMD_COMPONENT_ARM_DISARM: 21196 (both firmwares, arm and
+        disarm); ArduPilot also arms past its checks on its magic_force_arm_value 2989
+        (what MAVProxy's ``arm throttle force`` sends; GCS_Common.cpp)."""
+        if abs(param2 - FORCE_ARM_DISARM) < 0.5:
+            return True
+        return arm and not self.px4 and abs(param2 - AP_FORCE_ARM) < 0.5
 
     def _arm(self, arm: bool, force: bool, tg: float, p_est: np.ndarray) -> int:
         if arm:

@@ -164,3 +164,16 @@ def test_px4_wrong_state_nacks_and_params() -> None:
         m.mav.timesync_send(0, 12345)
         ts = m.recv_match(type="TIMESYNC", blocking=True, timeout=3)
         assert ts.ts1 == 12345 and ts.tc1 > 0
+
+
+def test_ardupilot_force_arm_2989_as_mavproxy_sends() -> None:
+    """MAVProxy's ``arm throttle force`` sends param2 = 2989 (ArduPilot's
+    magic_force_arm_value): it arms past the mode check, as 21196 does."""
+    with sitl(1, "--flavour", "ardupilot", "--speed", str(SPEED)) as s:
+        m = connect(s.remote(0))
+        m.set_mode("LAND")                                 # not an armable mode
+        assert ack(m, M.MAV_CMD_DO_SET_MODE) == M.MAV_RESULT_ACCEPTED
+        assert command(m, M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_FAILED
+        assert command(m, M.MAV_CMD_COMPONENT_ARM_DISARM, 1, 2989) == M.MAV_RESULT_ACCEPTED
+        assert command(m, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 21196) == M.MAV_RESULT_ACCEPTED
+        assert command(m, M.MAV_CMD_COMPONENT_ARM_DISARM, 1, 21196) == M.MAV_RESULT_ACCEPTED
