@@ -51,6 +51,7 @@ PX4_PARAMS: dict[str, tuple[float, int, float, float]] = {
     "MPC_LAND_SPEED": (0.7, F32, 0.6, 5.0),       # landing descent rate (m/s)
     "MPC_XY_CRUISE": (5.0, F32, 3.0, 20.0),       # auto-mode horizontal speed (m/s)
     "NAV_ACC_RAD": (2.0, F32, 0.05, 200.0),       # waypoint acceptance radius (m)
+    "MIS_DIST_1WP": (900.0, F32, 0.0, 10000.0),   # max home -> first waypoint (m; 0 = off)
     "MAV_SYS_ID": (1, I32, 1, 250),
     "MAV_TYPE": (2, I32, 0, 50),
 }

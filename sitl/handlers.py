@@ -366,25 +366,32 @@ class MessageHandlers:
                                        msg.mission_type)
         if cleared:
             self._store_mission(i, [])
-        self.transfer_links[i] = link
+        if self.transfers[i].partner == self._partner(fr):    # not when refused as busy
+            self.transfer_links[i] = link
         self._send_all(i, link, replies)
 
     def _on_mission_item(self, i: int, link, fr, msg) -> None:
         is_int = fr.msgid == mav.MAVLINK_MSG_ID_MISSION_ITEM_INT
         f = (mp.ITEM_INT if is_int else mp.ITEM_F).unpack(fr.payload)
+        why = None
         replies, items = mp.on_item(self.transfers[i], self._partner(fr), f, is_int,
                                     lambda frame, la, lo, al: self._item_target(i, frame, la, lo, al))
         if items is not None:
-            self._store_mission(i, items)
+            v = self.vehicles[i]
+            why = (mp.first_wp_too_far(items, self.homes[i], v.params["MIS_DIST_1WP"])
+                   if v.px4 else None)
+            self._store_mission(i, items, why)
         self._send_all(i, link, replies)
+        if items is not None and why is not None:       # after the ACK, as PX4's navigator
+            self._notice(i, mav.MAV_SEVERITY_CRITICAL, why)
 
     def _item_target(self, i: int, frame: int, lat: float, lon: float, alt: float) -> np.ndarray:
         got = self._global_to_ned(i, frame, lat, lon, alt)
         return np.full(3, np.nan) if got is None else got
 
-    def _store_mission(self, i: int, items: list) -> None:
+    def _store_mission(self, i: int, items: list, invalid: str | None = None) -> None:
         v = self.vehicles[i]
-        v.mission.replace(items, v.px4)
+        v.mission.replace(items, v.px4, invalid)
         v.mission_replaced(self._pe[i])
         if self.log is not None:
             self.log.event(self.t, i, "mission", f"mission of {len(items)} items stored")
@@ -399,6 +406,9 @@ class MessageHandlers:
                                             msg.seq, as_int, msg.mission_type))
 
     def _on_mission_clear(self, i: int, link, fr, msg) -> None:
+        if mp.busy(self.transfers[i]):          # PX4: STATUSTEXT only, nothing cleared
+            self._notice(i, mav.MAV_SEVERITY_CRITICAL, "WPM: IGN CLEAR CMD: Busy")
+            return
         if msg.mission_type == mav.MAV_MISSION_TYPE_MISSION:
             self._store_mission(i, [])
         self._reply(i, link, *mp.ack(self._partner(fr), mav.MAV_MISSION_ACCEPTED,

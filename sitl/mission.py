@@ -63,15 +63,17 @@ class MissionPlan:
     wait_until_t: float = math.nan
     reached: list = field(default_factory=list)       # seqs to report (MISSION_ITEM_REACHED)
     current_dirty: bool = False                       # MISSION_CURRENT to send now
+    invalid: str | None = None                        # why PX4's feasibility check refused it
 
     def first(self, px4: bool) -> int:
         return 0 if px4 else min(1, len(self.items))
 
     def flyable(self, px4: bool) -> bool:
-        return len(self.items) > self.first(px4)
+        return len(self.items) > self.first(px4) and self.invalid is None
 
-    def replace(self, items: list, px4: bool) -> None:
+    def replace(self, items: list, px4: bool, invalid: str | None = None) -> None:
         self.items = items
+        self.invalid = invalid
         self.seq = self.first(px4) if items else 0
         self.state = STATE_NOT_STARTED if self.flyable(px4) else STATE_NONE
         self.current_dirty = True

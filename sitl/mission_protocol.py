@@ -6,9 +6,16 @@ A request not answered within 1 s (wall) is repeated, five times at most, then t
 ends with MAV_MISSION_OPERATION_CANCELLED; a new MISSION_COUNT restarts it.  Every item is
 checked as it arrives: unsupported command → MAV_MISSION_UNSUPPORTED, unsupported frame →
 MAV_MISSION_UNSUPPORTED_FRAME, non-finite/absurd coordinates → MAV_MISSION_INVALID_PARAM5_X…;
-the stored mission changes only when the whole upload succeeded.  Download:
+the stored mission changes only when the whole upload succeeded.  A position more than
+100 km from home (not flyable in a run) → MAV_MISSION_INVALID_PARAM5_X.  PX4 also checks
+MIS_DIST_1WP (first waypoint within that distance of home, 0 disables) as its navigator's
+feasibility check does: the upload is acknowledged (as PX4's mission manager does) but the
+plan is invalid: STATUSTEXT "Mission rejected: 1st WP too far: D m > MAX m", and the
+mission mode is refused.  While an upload runs, PX4 answers a MISSION_COUNT from another
+partner MISSION_ACK MAV_MISSION_ERROR (the upload goes on) and MISSION_CLEAR_ALL only with
+the STATUSTEXT "WPM: IGN CLEAR CMD: Busy" (no ACK, nothing cleared); both flavours do so here.  Download:
 MISSION_REQUEST_LIST → MISSION_COUNT, then items on MISSION_REQUEST_INT / MISSION_REQUEST.
-MISSION_CLEAR_ALL → MISSION_ACK.  Geofence and rally plans are not implemented: uploading
+MISSION_CLEAR_ALL → MISSION_ACK (when no upload runs).  Geofence and rally plans are not implemented: uploading
 one is answered MAV_MISSION_UNSUPPORTED (clearing or downloading one: an empty plan).
 """
 from __future__ import annotations
@@ -65,6 +72,10 @@ def on_count(tr: Transfer, partner: tuple, count: int, mission_type: int) -> tup
     if mission_type != mav.MAV_MISSION_TYPE_MISSION:
         res = mav.MAV_MISSION_ACCEPTED if count == 0 else mav.MAV_MISSION_UNSUPPORTED
         return [ack(partner, res, mission_type)], False
+    if tr.next_seq >= 0 and partner != tr.partner:
+        # busy: PX4 answers another partner MAV_MISSION_ERROR and keeps the upload going
+        # (mavlink_mission.cpp handle_mission_count, "Request from another partner")
+        return [ack(partner, mav.MAV_MISSION_ERROR)], False
     tr.partner, tr.items, tr.retries = partner, [], 0
     if count == 0:
         tr.next_seq = -1
@@ -124,6 +135,9 @@ def on_item(tr: Transfer, partner: tuple, f: tuple, is_int: bool,
     if command in ms.NAV_ITEMS:
         here = xi == 0 and yi == 0
         target = to_ned(frame, math.nan if here else lat, math.nan if here else lon, z)
+        if not here and np.isnan(target[:2]).any():
+            tr.next_seq = -1                 # too far to fly (not "here"): refuse the plan
+            return [ack(partner, mav.MAV_MISSION_INVALID_PARAM5_X)], None
     tr.items.append(ms.MissionItem(seq, frame, command, current, autoc, (p1, p2, p3, p4),
                                    xi, yi, float(z), target))
     tr.next_seq += 1
@@ -174,3 +188,22 @@ def current_payload(plan: ms.MissionPlan, in_mission_mode: bool) -> bytes:
 
 def reached_payload(seq: int) -> bytes:
     return REACHED.pack(seq)
+
+
+def busy(tr: Transfer) -> bool:
+    """An upload is under way (PX4's MAVLINK_WPM_STATE_GETLIST)."""
+    return tr.next_seq >= 0
+
+
+def first_wp_too_far(items: list, home_ned_m: np.ndarray, max_m: float) -> str | None:
+    """PX4's MIS_DIST_1WP check: the STATUSTEXT if the first item with a position lies
+    farther than ``max_m`` (horizontally) from home; None if fine or ``max_m`` <= 0."""
+    if max_m <= 0:
+        return None
+    for it in items:
+        if it.command in ms.NAV_ITEMS and not np.isnan(it.target_ned_m[:2]).any():
+            d = float(np.hypot(*(it.target_ned_m[:2] - home_ned_m[:2])))
+            if d > max_m:
+                return f"Mission rejected: 1st WP too far: {d:.0f} m > {max_m:.0f} m"
+            return None
+    return None
