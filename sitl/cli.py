@@ -170,6 +170,12 @@ def open_log(cfg: ServerConfig, run_config: dict | None = None, live=None):
     return RunLogWriter(cfg.log, conf, cfg.n, "sitl", mode_names=BEHAVIOUR_NAMES, live=live)
 
 
+def _dropped(d: dict) -> str:
+    """The isolation drop counters (sitl.isolation) in one phrase."""
+    return (f"{d['input_datagrams']} datagrams ({d['input_bytes']} B), {d['radio']} radio "
+            f"frames, {d['replies']} replies")
+
+
 def main(args) -> int:
     for flag, path in (("--log", args.log), ("--summary", args.summary)):
         if path:
@@ -218,5 +224,6 @@ def main(args) -> int:
     print(f"uavtraffic sitl: stopped at t={summary['t_end_s']:.1f} s; frames in "
           f"{summary['frames_in']} out {summary['frames_out']}; rejected "
           f"{sum(tot.values())}; handler errors {summary['handler_errors']}; lockstep "
-          f"timeouts {summary['lockstep_timeouts']}", file=sys.stderr, flush=True)
+          f"timeouts {summary['lockstep_timeouts']}; dropped over budget "
+          f"{_dropped(summary['dropped_total'])}", file=sys.stderr, flush=True)
     return 0

@@ -7,6 +7,8 @@ sends to P−40+i; the GCS link binds P+3990+i and sends to P−30 (18570+i → 
 from __future__ import annotations
 
 import ipaddress
+import json
+import os
 import math
 import socket
 from dataclasses import asdict, dataclass, field
@@ -118,3 +120,11 @@ class ServerConfig:
         d["clock"] = "lockstep" if self.lockstep else f"speed {self.speed:g}"
         d["source"] = "sitl"
         return d
+
+
+def write_ready_file(path: str, cfg: ServerConfig) -> None:
+    tmp = f"{path}.tmp{os.getpid()}"
+    with open(tmp, "w") as fh:
+        json.dump({"pid": os.getpid(), "n": cfg.n, "flavour": cfg.flavour,
+                   "ports": [cfg.ports(i) for i in range(cfg.n)]}, fh)
+    os.replace(tmp, path)

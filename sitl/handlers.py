@@ -4,7 +4,8 @@ Every incoming frame goes through :meth:`MessageHandlers._datagram`, which runs 
 handler behind one guard: an exception there is counted (``handler_errors`` in the run
 summary, per kind ``MSGNAME: ExceptionType``), reported once per kind (STATUSTEXT on the
 link, an ``error`` log event, the traceback on stderr) and the frame is dropped — no input
-can end the process or stall the other vehicles.
+can end the process; what one vehicle's input may cost per tick is bounded by
+:mod:`sitl.isolation`, so it cannot stall the other vehicles.
 
 Replies go to the address a valid frame last came from.  Only the offboard link feeds the
 radio: UTM_GLOBAL_POSITION arriving on the GCS link is not relayed.
@@ -42,7 +43,7 @@ class MessageHandlers:
     # ------------------------------------------------------------------ guard
     def _datagram(self, i: int, link, data: bytes, addr) -> None:
         try:
-            frames = mw.split_frames(data, self.signers[i], lambda kind: self._reject(i, kind))
+            frames = self._split_budgeted(i, data)       # sitl.isolation: bounded per tick
         except Exception as exc:                     # the splitter itself: count, go on
             self._fault(i, link, "datagram", exc)
             return
@@ -97,7 +98,7 @@ class MessageHandlers:
             return
         if fr.msgid == mw.MSG_UTM:
             link.remote = addr
-            if link.name == "offboard":              # only the offboard link feeds the radio
+            if link.name == "offboard" and self._radio_room(i):   # only offboard feeds the radio
                 self._radio_pending.append((i, fr.raw))
                 self._utm_heard_t[i] = self.t
                 self._note_target(i, mw.UTM.unpack(fr.payload))
@@ -142,6 +143,8 @@ class MessageHandlers:
         d = self._deferred
         if d is not None and d[0] is link:
             d[1].append((msgid, payload))
+            return
+        if not self._reply_room(i, link):
             return
         if not link.out:
             self._pending_links.append((i, link))
@@ -324,9 +327,7 @@ class MessageHandlers:
 
     # ------------------------------------------------------------------ params
     def _on_param_list(self, i: int, link, fr, msg) -> None:
-        store = self.vehicles[i].params
-        for name in store.names:
-            self._reply(i, link, 22, store.value_payload(name))
+        self._start_param_stream(i, link)        # paced, one per link (sitl.isolation)
 
     def _on_param_read(self, i: int, link, fr, msg) -> None:
         store = self.vehicles[i].params

@@ -19,7 +19,7 @@ from pymavlink.dialects.v20 import common as mav
 from sitl.mavframe import (CRC_EXTRA, FULL_LEN, IFLAG_SIGNED, PACKERS, STX1, STX2, FrameTx,
                            Signer, crc_ok)
 
-__all__ = ["PACKERS", "Signer", "FrameTx", "Frame", "split_frames", "decode", "SPT", "UTM",
+__all__ = ["PACKERS", "Signer", "FrameTx", "Frame", "split_frames", "split_limited", "decode", "SPT", "UTM",
            "MSG_SPT", "MSG_UTM", "REJECT_KINDS"]
 
 # the two hot incoming messages, unpacked without pymavlink
@@ -45,10 +45,25 @@ class Frame:
 def split_frames(data: bytes, signer: Signer | None,
                  reject: Callable[[str], None]) -> list[Frame]:
     """Validate and split one datagram; every bad piece calls ``reject(kind)`` once."""
+    return split_limited(data, signer, reject)[0]
+
+
+def split_limited(data: bytes, signer: Signer | None, reject: Callable[[str], None],
+                  limit: int = 1 << 62) -> tuple[list[Frame], int]:
+    """:func:`split_frames` that stops once ``limit`` pieces (frames plus rejected
+    pieces) were taken; returns the frames and the offset where it stopped."""
     out: list[Frame] = []
     n = len(data)
     pos = 0
+    rejects = [0]
+    _reject = reject
+
+    def reject(kind: str) -> None:
+        rejects[0] += 1
+        _reject(kind)
     while pos < n:
+        if len(out) + rejects[0] >= limit:
+            return out, pos
         b = data[pos]
         if b != STX2:
             if b == STX1 and pos + 8 <= n:
@@ -112,7 +127,7 @@ def split_frames(data: bytes, signer: Signer | None,
             payload = payload[:full]
         out.append(Frame(msgid, sysid, compid, payload, raw))
         pos = end
-    return out
+    return out, n
 
 
 _DECODER = mav.MAVLink(None)

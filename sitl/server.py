@@ -28,9 +28,7 @@ from __future__ import annotations
 
 import errno
 import itertools
-import json
 import math
-import os
 import selectors
 import socket
 import time
@@ -44,8 +42,10 @@ from sitl import mavwire as mw
 from sitl import mission as ms
 from sitl import mission_protocol as mp
 from sitl.autopilot import G_M_S2, Vehicle
-from sitl.config import LINKS, MAX_DATAGRAM, MAX_READS_PER_SOCKET, PortInUseError, ServerConfig
+from sitl.config import (LINKS, MAX_DATAGRAM, MAX_READS_PER_SOCKET, PortInUseError,  # noqa: F401
+                         ServerConfig, write_ready_file)
 from sitl.handlers import MessageHandlers
+from sitl.isolation import Isolation
 from sitl.radio import receivers_of
 from sitl.telemetry import DEFAULT_RATES_HZ, FleetTelemetry, period_ticks, utm_payload
 from sitl.world import gps_step_inplace, vehicle_step_inplace
@@ -83,7 +83,7 @@ class _Link:
         self.relay: list[bytes] = []   # radio frames to deliver: logged once, as radio/in
 
 
-class SitlServer(MessageHandlers):
+class SitlServer(MessageHandlers, Isolation):
     """Hosts the fleet; :meth:`run` is the single-threaded selector loop."""
 
     def __init__(self, cfg: ServerConfig, log_writer=None) -> None:
@@ -125,6 +125,7 @@ class SitlServer(MessageHandlers):
         self.vehicles = [Vehicle(i, self.flavour, spawn[i].copy(), limits) for i in range(n)]
         self.signers = [mw.Signer(cfg.signing_key) if cfg.signing_key else None for _ in range(n)]
         self.rejected = [dict.fromkeys(mw.REJECT_KINDS, 0) for _ in range(n)]
+        self._iso_init(n)
         self.handler_errors = 0
         self.handler_error_kinds: dict[str, int] = {}
         self.transfers = [mp.Transfer() for _ in range(n)]
@@ -355,7 +356,9 @@ class SitlServer(MessageHandlers):
         self._send_telemetry()
 
     def _service_transfers(self) -> None:
-        """Repeat unanswered mission item requests (mission protocol time-outs)."""
+        """Repeat unanswered mission item requests (mission protocol time-outs); refill
+        the input budgets and pace the parameter streams (sitl.isolation)."""
+        self._new_tick()
         now = time.monotonic()
         for i, tr in enumerate(self.transfers):
             if tr.next_seq >= 0 and self.transfer_links[i] is not None:
@@ -478,7 +481,8 @@ class SitlServer(MessageHandlers):
                 "rejected_total": tot, "rejected_per_vehicle": self.rejected,
                 "handler_errors": self.handler_errors,
                 "handler_error_kinds": dict(self.handler_error_kinds),
-                "utm_broadcast": self.utm_broadcast, "crashes": self.crashes}
+                "utm_broadcast": self.utm_broadcast, "crashes": self.crashes,
+                **self.isolation_summary()}
 
     def close(self) -> dict:
         s = self.summary()
@@ -488,10 +492,3 @@ class SitlServer(MessageHandlers):
             self.log = None
         return s
 
-
-def write_ready_file(path: str, cfg: ServerConfig) -> None:
-    tmp = f"{path}.tmp{os.getpid()}"
-    with open(tmp, "w") as fh:
-        json.dump({"pid": os.getpid(), "n": cfg.n, "flavour": cfg.flavour,
-                   "ports": [cfg.ports(i) for i in range(cfg.n)]}, fh)
-    os.replace(tmp, path)

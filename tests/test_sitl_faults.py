@@ -202,7 +202,8 @@ def test_junk_flood_does_not_stop_the_others() -> None:
     assert max(errs[:4] + errs[6:]) < 1.8, errs
     assert sent >= 90_000
     r = summary["rejected_per_vehicle"]
-    assert sum(r[0].values()) >= 0.9 * sent
+    over = summary["dropped_per_vehicle"][0]["input_datagrams"]   # past vehicle 1's budget
+    assert sum(r[0].values()) + over >= 0.9 * sent
     assert sum(r[1].values()) == 0 and sum(r[2].values()) == 0
     assert summary["overruns"] == 0
 

@@ -3,7 +3,9 @@
 truncated payloads) and every MAV_CMD in COMMAND_LONG and COMMAND_INT to both ports of
 one vehicle, in both flavours, while a client flies another vehicle.  That vehicle's
 heartbeat and position rates must not drop, no handler may fail, and the server's memory
-stays bounded."""
+stays bounded.  The bursts of tests/sitl_bursts.py (floods of empty PARAM_REQUEST_LIST and
+COMMAND_LONG frames, 0xFD bytes, relayed UTM_GLOBAL_POSITION) at one vehicle leave another
+vehicle's LOCAL_POSITION_NED gaps <= 0.5 s and HEARTBEAT gaps <= 1.5 s on a real listener."""
 from __future__ import annotations
 
 import math
@@ -21,6 +23,7 @@ from pymavlink.dialects.v20 import common as mav
 from sitl import flavours as fl
 from sitl.mavframe import FrameTx
 from sitl.server import SitlServer
+from sitl_bursts import GapWatch, bursts, measure
 from test_sitl_util import GCS_BIND_OFFSET, command, connect, latest, send_velocity, sitl
 
 M = mavutil.mavlink
@@ -247,3 +250,40 @@ def test_fuzz_every_message_and_command_both_ports(flavour: str, seed: int) -> N
     hb = [w for w in watch.hb if t0 <= w <= t1]
     assert len(hb) >= span_s - 1.5, (len(hb), span_s)           # 1 Hz heartbeat
     assert rss1 - rss0 < 3000, (rss0, rss1)                     # kB: bounded memory
+
+
+@pytest.mark.slow
+def test_bursts_at_one_vehicle_do_not_stall_another() -> None:
+    """Each burst of item 3 of "SITL round three", aimed at vehicle 0's offboard port (the
+    UTM frames reach vehicle 1 through the radio): vehicle 1's listener keeps its 5 Hz
+    position and 1 Hz heartbeat, and the drops are counted in the summary."""
+    rng = random.Random(303)
+    with sitl(2, "--speed", "1") as s:
+        m = connect(s.remote(1))
+        watch = GapWatch(m, 2)
+        watch.start()
+        time.sleep(1.0)
+        gaps = {name: measure(watch, ("127.0.0.1", s.base), dgrams)
+                for name, dgrams in bursts(rng).items()}
+        watch.stop = True
+        watch.join(2)
+        # the hit vehicle still answers in full (its link now replies to whoever sends)
+        p = mavutil.mavlink_connection(f"udpin:127.0.0.1:{s.remote(0)}", source_system=255,
+                                       source_component=190, dialect="common")
+        enc = mav.MAVLink(None, srcSystem=255, srcComponent=190)
+        p.port.sendto(bytes(mav.MAVLink_param_request_list_message(1, 1).pack(enc)),
+                      ("127.0.0.1", s.base))
+        names = set()
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 5 and len(names) < len(fl.PX4_PARAMS):
+            v = p.recv_match(type="PARAM_VALUE", blocking=True, timeout=0.5)
+            if v is not None:
+                names.add(v.param_id)
+        summary = s.stop()
+    for name, (lpn, hb) in gaps.items():
+        assert lpn <= 0.5 and hb <= 1.5, (name, lpn, hb)
+    assert len(names) >= len(fl.PX4_PARAMS), names
+    d = summary["dropped_per_vehicle"]
+    assert d[0]["input_datagrams"] > 0 and d[0]["radio"] > 0, d
+    assert sum(d[1].values()) == 0, d
+    assert summary["handler_errors"] == 0, summary["handler_error_kinds"]
