@@ -6,8 +6,8 @@ Behaviour (what the airframe does, flavour-neutral) is turned into a velocity se
 the world model each control tick (:meth:`Vehicle.velocity_setpoint`): GROUND (inactive),
 TAKEOFF (climb at MPC_TKO_SPEED / WPNAV_SPEED_UP to the takeoff altitude), HOLD (P-control
 to the hold point), CONTROL (the client's SET_POSITION_TARGET_LOCAL_NED, per axis position
-and/or velocity), LAND (descend at MPC_LAND_SPEED / LAND_SPEED), RTL (home at cruise speed,
-then land), MISSION (:mod:`sitl.mission`), FALL (disarmed in the air by force: free fall,
+and/or velocity), LAND (descend at MPC_LAND_SPEED / LAND_SPEED), RTL (climb to RTL_RETURN_ALT /
+RTL_ALT above home if lower, then home at cruise speed, then land), MISSION (:mod:`sitl.mission`), FALL (disarmed in the air by force: free fall,
 then a crash on the ground).  Timers: failsafes (COM_OF_LOSS_T, GUID_TIMEOUT) run on vehicle time; the
 "grace" clock ``tg`` (wall time in lockstep, vehicle time otherwise) times the offboard
 entry rule (a setpoint within the last 0.5 s, i.e. a stream above 2 Hz) and the
@@ -31,6 +31,7 @@ from sitl.params import ParamStore
 KP_POS_1_S = 0.5         # position-loop gain: with tau = 1 s gives damping 0.71
 V_HOLD_MAX_M_S = 3.0     # speed cap while holding / landing horizontally
 OFFBOARD_ENTRY_AGE_S = 0.5
+RTL_CLIMB_TOL_M = 1.0    # RTL leaves for home once within this of its return altitude
 SETPOINT_V_ABSURD_M_S = 100.0
 SETPOINT_P_ABSURD_M = 1.0e5
 R = mav  # MAV_RESULT_* and friends
@@ -264,6 +265,12 @@ class Vehicle(Navigation):
         self.behaviour = behaviour
         if behaviour == B_TAKEOFF:
             self._event("takeoff", f"takeoff to {self.takeoff_alt_m:.1f} m")
+        elif behaviour == B_RTL:
+            # PX4 climbs to RTL_RETURN_ALT (m) above home first, ArduPilot to RTL_ALT (cm;
+            # 0: the current altitude); higher up, both return at the current altitude
+            ret = self.p("RTL_RETURN_ALT") if self.px4 else self.p("RTL_ALT") / 100.0
+            above = float(self.home_ned_m[2] - p_est[2])
+            self.hold_ned_m[2] = self.home_ned_m[2] - max(above, ret)
 
     def _set_mode_cmd(self, mode, tg: float, p_est: np.ndarray) -> int:
         """Mode change with the firmware's acceptance rules."""
@@ -403,10 +410,13 @@ class Vehicle(Navigation):
         elif b == B_LAND:
             out[2] = self.p("MPC_LAND_SPEED") if self.px4 else self.p("LAND_SPEED") / 100.0
         elif b == B_RTL:
-            cruise = ms.cruise_m_s(self)
-            d = self.home_ned_m[:2] - p_est[:2]
-            dist = float(np.hypot(*d))
-            out[:2] = d * min(cruise, KP_POS_1_S * dist) / dist if dist > 1e-6 else 0.0
+            climb = self.p("MPC_TKO_SPEED") if self.px4 else self.p("WPNAV_SPEED_UP") / 100.0
+            out[2] = max(-climb, min(climb, out[2]))
+            if p_est[2] < hold[2] + RTL_CLIMB_TOL_M:       # at the return altitude: go home
+                cruise = ms.cruise_m_s(self)
+                d = self.home_ned_m[:2] - p_est[:2]
+                dist = float(np.hypot(*d))
+                out[:2] = d * min(cruise, KP_POS_1_S * dist) / dist if dist > 1e-6 else 0.0
         elif b == B_CONTROL:
             pos_err = np.where(np.isnan(self.sp_pos), 0.0, KP_POS_1_S * (self.sp_pos - p_est))
             ff = np.where(np.isnan(self.sp_vel), 0.0, self.sp_vel)

@@ -52,6 +52,7 @@ PX4_PARAMS: dict[str, tuple[float, int, float, float]] = {
     "MPC_XY_CRUISE": (5.0, F32, 3.0, 20.0),       # auto-mode horizontal speed (m/s)
     "NAV_ACC_RAD": (2.0, F32, 0.05, 200.0),       # waypoint acceptance radius (m)
     "MIS_DIST_1WP": (900.0, F32, 0.0, 10000.0),   # max home -> first waypoint (m; 0 = off)
+    "RTL_RETURN_ALT": (60.0, F32, 0.0, 150.0),    # RTL climbs to this above home first (m)
     "MAV_SYS_ID": (1, I32, 1, 250),
     "MAV_TYPE": (2, I32, 0, 50),
 }
@@ -63,6 +64,7 @@ AP_PARAMS: dict[str, tuple[float, int, float, float]] = {
     "WPNAV_SPEED": (500.0, F32, 20.0, 2000.0),     # horizontal speed in auto modes (cm/s)
     "WPNAV_RADIUS": (200.0, F32, 5.0, 1000.0),     # waypoint radius (cm)
     "LAND_SPEED": (50.0, F32, 30.0, 200.0),        # final descent rate (cm/s)
+    "RTL_ALT": (1500, I32, 0, 300000),             # RTL altitude above home (cm; 0 = current)
     "SYSID_THISMAV": (1, I16, 1, 255),
     "FRAME_CLASS": (1, I8, 0, 17),
 }

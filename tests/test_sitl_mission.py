@@ -11,6 +11,7 @@ import time
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
 from mavsdk.asyncio.plugins.action import ActionAsync
 from mavsdk.asyncio.plugins.mission import MissionAsync
+from mavsdk.asyncio.plugins.param import ParamAsync
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 from mavsdk.plugins.mission import MissionItem, MissionPlan
 from mavsdk.plugins.telemetry import FlightMode
@@ -19,6 +20,7 @@ from pymavlink.dialects.v20 import common as M2
 
 from autopilot_bridge.link import Link
 from logs.geo import DEFAULT_HOME, geodetic_to_ned, ned_to_geodetic
+from sitl import flavours as fl
 from test_sitl_util import ack, command, connect, latest, sitl
 
 import numpy as np
@@ -85,6 +87,7 @@ async def _mavsdk_mission_and_goto(port: int) -> dict:
         await _until(arrived, 40, "goto_location arrival")
         out["mode_after_goto"] = await tel.flight_mode()
         await act.set_current_speed(2.0)
+        await ParamAsync(system).set_param_float("RTL_RETURN_ALT", 12.0)   # no climb first
         await act.return_to_launch()
 
         async def landed():
@@ -255,7 +258,7 @@ def test_mavproxy_wp_load_and_mode_auto_on_the_gcs_port(tmp_path) -> None:
                     f"MAVProxy never printed {needle!r}:\n" + "".join(lines[-30:])
                 time.sleep(0.05)
         try:
-            wait("Received 12 parameters")
+            wait(f"Received {len(fl.AP_PARAMS) + len(fl.SIM_PARAMS)} parameters")
             for cmd, needle in ((f"wp load {f}", "TYPE_MISSION: ACCEPTED"),
                                 ("mode GUIDED", "Mode GUIDED"),
                                 ("arm throttle", "COMPONENT_ARM_DISARM: ACCEPTED"),
