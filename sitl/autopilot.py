@@ -90,7 +90,8 @@ class Vehicle(Navigation):
 
     # ------------------------------------------------------------------ helpers
     def p(self, name: str) -> float:
-        return self.params[name]
+        """A parameter as the model uses it (clamped to its meaningful range)."""
+        return self.params.effective(name)
 
     def in_mission_mode(self) -> bool:
         return self.mode == (PX4_MISSION if self.px4 else fl.AP_AUTO)

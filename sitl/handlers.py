@@ -342,9 +342,9 @@ class MessageHandlers:
 
     def _on_param_set(self, i: int, link, fr, msg) -> None:
         v = self.vehicles[i]
-        raw4, _ts, _tc, pid, _ptype = PARAM_SET_RAW.unpack(fr.payload)
+        raw4, _ts, _tc, pid, ptype = PARAM_SET_RAW.unpack(fr.payload)
         name = param_name(pid)
-        payload, text, changed = v.params.set(name, raw4)
+        payload, text, changed = v.params.set(name, raw4, ptype)
         if payload is not None:
             for lk in self.links[i]:          # the firmwares broadcast the new value
                 self._reply(i, lk, 22, payload)
@@ -379,7 +379,7 @@ class MessageHandlers:
                                     lambda frame, la, lo, al: self._item_target(i, frame, la, lo, al))
         if items is not None:
             v = self.vehicles[i]
-            why = (mp.first_wp_too_far(items, self.homes[i], v.params["MIS_DIST_1WP"])
+            why = (mp.first_wp_too_far(items, self.homes[i], v.p("MIS_DIST_1WP"))
                    if v.px4 else None)
             self._store_mission(i, items, why)
         self._send_all(i, link, replies)

@@ -7,8 +7,14 @@ round-trips.  ArduPilot (``PARAM_ENCODE_C_CAST``): the float field carries the v
 to float; integer parameters are set as ArduPilot's ``AP_Param::set_float`` does (±0.01,
 then truncate).
 
-Every parameter has the firmware's meaningful range: a PARAM_SET outside it (or NaN/Inf)
-is refused, the old value is echoed in PARAM_VALUE and a STATUSTEXT says why.  Unknown
+A PARAM_SET of a value outside the parameter's meaningful range is stored and echoed in
+PARAM_VALUE, as PX4 (``param_set`` checks no range) and ArduPilot (``set_float`` only
+constrains to the integer type) do, with a STATUSTEXT warning; the model flies with the
+value clamped to the range (:meth:`ParamStore.effective`).  So MAVSDK's ``set_param_*``
+succeeds at once, as against a real PX4 (refusing it made MAVSDK retry five times and
+report TIMEOUT).  NaN/Inf are refused (old value echoed, STATUSTEXT); on PX4 a PARAM_SET
+whose type (INT32 vs REAL32) does not match is ignored by the firmware; here the old value
+is echoed and a STATUSTEXT says so.  Unknown
 names: PX4 answers with the STATUSTEXT ``[pm] unknown param: NAME`` and no PARAM_VALUE;
 ArduPilot (4.5) stays silent.  ``SIM_*`` are read-only views of the world model.
 """
@@ -19,7 +25,7 @@ import struct
 
 from pymavlink.dialects.v20 import common as mav
 
-from sitl.flavours import F32, SIM_PARAMS, Flavour
+from sitl.flavours import F32, INT_RANGE, SIM_PARAMS, Flavour
 
 PARAM_VALUE_INT = struct.Struct("<iHH16sB")     # PARAM_VALUE with the value as int32 bytes
 PARAM_VALUE_F32 = struct.Struct("<fHH16sB")
@@ -77,26 +83,42 @@ class ParamStore:
         # never matters: a value outside the meaningful range is refused before)
         return float(math.trunc(f + (0.01 if f >= 0 else -0.01)))
 
-    def set(self, name: str, raw4: bytes) -> tuple[bytes | None, str | None, bool]:
+    def effective(self, name: str) -> float:
+        """The value the model uses: the stored one clamped to the meaningful range."""
+        if name in self.readonly:
+            return self.readonly[name]
+        _, lo, hi = self.meta[name]
+        return float(min(max(self.values[name], lo), hi))
+
+    def set(self, name: str, raw4: bytes, ptype_in: int | None = None
+            ) -> tuple[bytes | None, str | None, bool]:
         """PARAM_SET → (PARAM_VALUE payload to send, STATUSTEXT text, changed)."""
         if name in self.readonly:
             return self.value_payload(name), f"{name} is read-only", False
         if name not in self.values:
             text = f"[pm] unknown param: {name}" if self.flavour.is_px4 else None
             return None, text, False
-        value = self.decode(name, raw4)
         ptype, lo, hi = self.meta[name]
-        if not (math.isfinite(value) and lo <= value <= hi):
-            shown = f"{value:g}" if ptype == F32 or not math.isfinite(value) else f"{int(value)}"
-            return (self.value_payload(name),
-                    f"{name}: {shown} out of range [{lo:g}, {hi:g}], kept {self[name]:g}", False)
+        if self.flavour.bytewise_params and ptype_in is not None and \
+                (ptype_in == F32) != (ptype == F32):
+            # PX4 ignores a PARAM_SET whose type does not match (mavlink_parameters.cpp);
+            # here the old value is echoed too, so that a client learns it at once
+            return self.value_payload(name), f"param types mismatch param: {name}", False
+        value = self.decode(name, raw4)
+        if not math.isfinite(value):
+            return self.value_payload(name), f"{name}: {value:g} refused, kept {self[name]:g}", False
         if ptype == F32:
             value = _F32.unpack(_F32.pack(value))[0]       # stored as float32, as on board
         else:
-            value = int(value)
+            tlo, thi = INT_RANGE[ptype]                     # ArduPilot's set_float constrains
+            value = int(min(max(value, tlo), thi))          # to the type (PX4: int32 anyway)
+        text = None
+        if not lo <= value <= hi:                           # stored, as both firmwares do
+            shown = f"{value:g}" if ptype == F32 else f"{value}"
+            text = f"{name}={shown} outside {lo:g}..{hi:g}: flies {min(max(value, lo), hi):g}"
         changed = value != self.values[name]
         self.values[name] = value
-        return self.value_payload(name), None, changed
+        return self.value_payload(name), text, changed
 
 
 SEVERITY_PARAM_REFUSED = mav.MAV_SEVERITY_WARNING

@@ -1,5 +1,7 @@
-"""Parameters as the firmwares encode them (PX4 bytewise, ArduPilot float cast), refusals
-with the old value echoed, unknown names, and the guard that survives a failing handler."""
+"""Parameters as the firmwares encode them (PX4 bytewise, ArduPilot float cast), values
+outside the meaningful range stored as the firmwares store them (and clamped by the
+model), refusals with the old value echoed, unknown names, and the guard that survives a
+failing handler."""
 from __future__ import annotations
 
 import asyncio
@@ -60,14 +62,14 @@ def test_px4_bytewise_int32_negative_out_of_range_unknown() -> None:
         pv = _value(m, "COM_FLTMODE1")
         assert pv is not None and _raw_int(pv) == -1
         assert _raw_int(_value(m, "COM_FLTMODE1")) == 7
-        # out of range: old value echoed, STATUSTEXT says why
+        # out of range: stored and echoed as PX4 does, a STATUSTEXT says how it flies
         m.mav.param_set_send(1, 1, b"COM_OBL_RC_ACT", _i2f(-1), M.MAV_PARAM_TYPE_INT32)
-        assert _raw_int(_value(m, "COM_OBL_RC_ACT")) == 5
-        assert "out of range" in _text(m, "COM_OBL_RC_ACT")
+        assert _raw_int(_value(m, "COM_OBL_RC_ACT")) == -1
+        assert "flies 0" in _text(m, "COM_OBL_RC_ACT")
         m.mav.param_set_send(1, 1, b"COM_OF_LOSS_T", -94.07, M.MAV_PARAM_TYPE_REAL32)
-        assert abs(_value(m, "COM_OF_LOSS_T").param_value - 1.0) < 1e-6
+        assert abs(_value(m, "COM_OF_LOSS_T").param_value + 94.07) < 1e-4
         m.mav.param_set_send(1, 1, b"COM_OF_LOSS_T", float("nan"), M.MAV_PARAM_TYPE_REAL32)
-        assert abs(_value(m, "COM_OF_LOSS_T").param_value - 1.0) < 1e-6
+        assert abs(_value(m, "COM_OF_LOSS_T").param_value + 94.07) < 1e-4   # NaN refused
         # unknown names: PX4's STATUSTEXT, no PARAM_VALUE
         m.mav.param_set_send(1, 1, b"NO_SUCH_PARAM", 1.0, M.MAV_PARAM_TYPE_REAL32)
         assert _text(m, "[pm] unknown param: NO_SUCH_PARAM") is not None
@@ -85,11 +87,13 @@ def test_ardupilot_float_cast_range_and_silence_on_unknown() -> None:
         pv = _value(m, "DISARM_DELAY")
         assert pv.param_type == M.MAV_PARAM_TYPE_INT8 and pv.param_value == 7.0
         m.mav.param_set_send(1, 1, b"DISARM_DELAY", 300.0, M.MAV_PARAM_TYPE_INT8)
-        assert _value(m, "DISARM_DELAY").param_value == 7.0
-        assert "out of range" in _text(m, "DISARM_DELAY")
+        assert _value(m, "DISARM_DELAY").param_value == 127.0   # AP_Int8 constrains
+        m.mav.param_set_send(1, 1, b"WPNAV_SPEED", 5000.0, M.MAV_PARAM_TYPE_REAL32)
+        assert _value(m, "WPNAV_SPEED").param_value == 5000.0   # stored, as ArduPilot
+        assert "flies 2000" in _text(m, "WPNAV_SPEED")
         m.mav.param_set_send(1, 1, b"SYSID_THISMAV", 3e9, M.MAV_PARAM_TYPE_REAL32)
         pv = _value(m, "SYSID_THISMAV")
-        assert pv.param_type == M.MAV_PARAM_TYPE_INT16 and pv.param_value == 1.0
+        assert pv.param_type == M.MAV_PARAM_TYPE_INT16 and pv.param_value == 32767.0
         m.mav.param_set_send(1, 1, b"NO_SUCH_PARAM", 1.0, M.MAV_PARAM_TYPE_REAL32)
         assert _value(m, "NO_SUCH_PARAM", timeout=1.0) is None      # ArduPilot 4.5: silent
         summary = s.stop()
@@ -110,6 +114,29 @@ def test_mavsdk_set_param_int_negative_on_px4() -> None:
     with sitl(1, "--speed", "2") as s:
         got, cruise = asyncio.run(asyncio.wait_for(main(s.remote(0)), 60))
     assert got == -1 and abs(cruise - 7.5) < 1e-6
+
+
+def test_mavsdk_out_of_range_set_succeeds_at_once_and_model_clamps() -> None:
+    """As against PX4: MAVSDK's set_param_* of a value outside the range is answered by
+    its PARAM_VALUE at once (it used to retry five times and report TIMEOUT)."""
+    async def main(port: int) -> tuple:
+        cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+        async with Mavsdk(cfg) as mv:
+            await mv.add_any_connection(f"udpin://127.0.0.1:{port}")
+            system = await mv.first_autopilot(timeout_s=10.0)
+            par = ParamAsync(system)
+            t0 = time.monotonic()
+            await par.set_param_float("MPC_XY_CRUISE", 50.0)          # max 20
+            await par.set_param_int("COM_OBL_RC_ACT", 9)              # max 7
+            took = time.monotonic() - t0
+            return (took, await par.get_param_float("MPC_XY_CRUISE"),
+                    await par.get_param_int("COM_OBL_RC_ACT"))
+    with sitl(1, "--speed", "2") as s:
+        took, cruise, act = asyncio.run(asyncio.wait_for(main(s.remote(0)), 60))
+    assert took < 3.0 and cruise == 50.0 and act == 9, (took, cruise, act)
+    store = SitlServer(ServerConfig(n=1)).vehicles[0].params
+    store.set("MPC_XY_CRUISE", struct.pack("<f", 50.0), M.MAV_PARAM_TYPE_REAL32)
+    assert store["MPC_XY_CRUISE"] == 50.0 and store.effective("MPC_XY_CRUISE") == 20.0
 
 
 def test_guard_counts_reports_once_and_goes_on(monkeypatch) -> None:
