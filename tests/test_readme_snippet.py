@@ -9,7 +9,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from test_sitl_util import sitl
+from test_sitl_util import free_base, sitl
 
 README = Path(__file__).resolve().parent.parent / "README.md"
 
@@ -45,3 +45,25 @@ def test_readme_mavsdk_snippet_flies_takes_off_first_and_lands(tmp_path):
 
 def test_readme_pymavlink_snippet_flies_ardupilot_guided_and_lands(tmp_path):
     _fly(tmp_path, "pymavlink", '"udpin:127.0.0.1:14540"', "--flavour", "ardupilot")
+
+
+def _run_alone(tmp_path, name: str, port: int) -> subprocess.CompletedProcess:
+    path = tmp_path / f"readme_{name}.py"      # not mavsdk.py: it would shadow mavsdk
+    path.write_text(snippet(name).replace("14540", str(port)))
+    return subprocess.run([sys.executable, str(path)], capture_output=True, text=True,
+                          timeout=120)
+
+
+def test_readme_snippets_say_no_autopilot_found_without_a_sitl(tmp_path):
+    port = free_base(1) - 40                       # nobody sends there
+    for name in ("mavsdk", "pymavlink"):
+        r = _run_alone(tmp_path, name, port)
+        assert r.returncode != 0 and "no autopilot found" in r.stderr, (name, r.stderr[-800:])
+        assert "Traceback" not in r.stderr, r.stderr[-2000:]
+
+
+def test_readme_pymavlink_snippet_against_px4_names_the_flavour(tmp_path):
+    with sitl(1, "--speed", "2") as s:             # the PX4 flavour
+        r = _run_alone(tmp_path, "pymavlink", s.remote(0))
+    assert r.returncode != 0 and "--flavour ardupilot" in r.stderr, r.stderr[-800:]
+    assert "Traceback" not in r.stderr, r.stderr[-2000:]
