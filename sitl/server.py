@@ -173,7 +173,8 @@ class SitlServer(MessageHandlers, Isolation):
                         if exc.errno in (errno.EADDRINUSE, errno.EACCES):
                             raise PortInUseError(
                                 f"UDP port {cfg.bind}:{ports[f'{name}_bind']} (vehicle {i + 1} "
-                                f"{name} link) is already in use") from None
+                                f"{name} link) is already in use (another SITL?): give another "
+                                f"--base-port, e.g. --base-port {cfg.base_port + 100}") from None
                         raise ValueError(f"cannot bind {cfg.bind}:{ports[f'{name}_bind']}: "
                                          f"{exc.strerror}") from None
                     s.setblocking(False)

@@ -154,6 +154,7 @@ def test_port_in_use_is_one_line_exit_2() -> None:
     assert p.returncode == 2
     lines = p.stderr.strip().splitlines()
     assert len(lines) == 1 and "in use" in lines[0] and str(base + 1) in lines[0], p.stderr
+    assert f"--base-port {base + 100}" in lines[0], lines[0]         # what to do about it
 
 
 def test_bad_arguments_exit_2() -> None:
