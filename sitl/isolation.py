@@ -2,8 +2,10 @@
 vehicle's input cannot stall the others, because what it may cost is bounded per tick.
 
 - **Input budget**: the frames and rejected pieces (bad bytes, CRC errors, …) of a
-  vehicle's two links are counted; past ``INPUT_UNITS_PER_TICK`` in one tick the rest of
-  its datagrams is dropped unparsed until the next tick (``input_bytes`` counted).
+  vehicle's two links draw on a token bucket of ``INPUT_BURST`` units refilled at
+  ``INPUT_UNITS_PER_S`` per wall second (wall time: it bounds CPU time, whatever the
+  clock mode, also while lockstep holds a tick); when it is empty the rest of the
+  vehicle's datagrams is dropped unparsed (``input_datagrams``, ``input_bytes``).
 - **Radio budget**: a vehicle's UTM_GLOBAL_POSITION relayed to the others is bounded to
   ``RADIO_PER_TICK`` per tick (a companion broadcasts one); more are dropped (``radio``).
 - **Bounded reply queues**: at most ``REPLY_QUEUE_MAX`` replies wait on a link between
@@ -18,10 +20,13 @@ the line ``uavtraffic sitl`` prints when it stops.
 """
 from __future__ import annotations
 
+import time
+
 from sitl import mavwire as mw
 
-INPUT_UNITS_PER_TICK = 600
-RADIO_PER_TICK = 4
+INPUT_UNITS_PER_S = 3000.0
+INPUT_BURST = 600.0
+RADIO_PER_TICK = 100
 REPLY_QUEUE_MAX = 256
 PARAM_BURST = 20
 DROP_KINDS = ("input_datagrams", "input_bytes", "radio", "replies")
@@ -31,16 +36,15 @@ class Isolation:
     """Budgets, bounded queues and paced parameter streams (state set by ``_iso_init``)."""
 
     def _iso_init(self, n: int) -> None:
-        self._input_left = [INPUT_UNITS_PER_TICK] * n
+        self._input_left = [INPUT_BURST] * n
+        self._input_wall = [time.monotonic()] * n
         self._radio_left = [RADIO_PER_TICK] * n
         self.dropped = [dict.fromkeys(DROP_KINDS, 0) for _ in range(n)]
         self._param_streams: dict = {}          # (vehicle, link name) -> [link, next index]
 
     def _new_tick(self) -> None:
-        """Refill the budgets and send the next slice of every parameter stream."""
-        n = len(self._input_left)
-        self._input_left = [INPUT_UNITS_PER_TICK] * n
-        self._radio_left = [RADIO_PER_TICK] * n
+        """Refill the radio budgets and send the next slice of every parameter stream."""
+        self._radio_left = [RADIO_PER_TICK] * len(self._radio_left)
         for key, st in list(self._param_streams.items()):
             i, (link, k) = key[0], st
             store = self.vehicles[i].params
@@ -54,7 +58,10 @@ class Isolation:
 
     def _split_budgeted(self, i: int, data: bytes) -> list:
         """The frames of one datagram within vehicle ``i``'s input budget (see module)."""
-        left = self._input_left[i]
+        now = time.monotonic()
+        left = min(INPUT_BURST, self._input_left[i] + INPUT_UNITS_PER_S * (now - self._input_wall[i]))
+        self._input_wall[i] = now
+        self._input_left[i] = left
         drop = self.dropped[i]
         if left <= 0:
             drop["input_datagrams"] += 1
@@ -65,7 +72,7 @@ class Isolation:
         def reject(kind: str) -> None:
             pieces[0] += 1
             self._reject(i, kind)
-        frames, stop = mw.split_limited(data, self.signers[i], reject, left)
+        frames, stop = mw.split_limited(data, self.signers[i], reject, int(left) + 1)
         self._input_left[i] = left - len(frames) - pieces[0]
         if stop < len(data):
             drop["input_datagrams"] += 1
