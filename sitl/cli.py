@@ -30,7 +30,7 @@ def parse_home(text: str) -> tuple[float, float, float]:
     if not all(math.isfinite(x) for x in (lat, lon, alt)):
         raise argparse.ArgumentTypeError(f"--home must be finite, got {text!r}")
     if abs(lat) > MAX_HOME_LAT_DEG:
-        raise argparse.ArgumentTypeError(f"--home latitude {lat:g} is outside ±{MAX_HOME_LAT_DEG:g}° "
+        raise argparse.ArgumentTypeError(f"latitude {lat:g} is outside ±{MAX_HOME_LAT_DEG:g}° "
                                          "(the local frame has no east scale at a pole)")
     return (lat, (lon + 180.0) % 360.0 - 180.0, alt)
 
