@@ -16,8 +16,8 @@ from logs.live import add_live_args
 from logs.paths import output_file
 from sitl.cli import parse_home
 from traffic_algos.algo_cli import add_algo_arg
-from traffic_algos.cli import (add_scenario_args, int_at_least, nonneg_float, positive_float,
-                                positive_int, scenario_and_params)
+from traffic_algos.cli import (add_r_target_arg, add_scenario_args, int_at_least, nonneg_float,
+                                positive_float, positive_int, scenario_and_params)
 from traffic_algos.scenarios import SCENARIOS
 
 
@@ -98,6 +98,7 @@ def cmd_companions(args: argparse.Namespace) -> int:
         runner.close()
     summ = runner.summary()
     summ["start_s"] = plan.start_time_s()
+    summ["r_target_m"] = plan.scenario.r_target_m        # the capture rule these agents flew
     if args.json:
         print(json.dumps(summ), flush=True)
     else:
@@ -144,6 +145,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--params", metavar="SET", default=None,
                    help="parameter set, as for `run` (default: the scenario's shipped evolved "
                         "set, else the hand-tuned default)")
+    add_r_target_arg(p)
     p.add_argument("--agents", default=None, help="which agents to host, e.g. 0-9,12 (default all)")
     p.add_argument("--connect-base", default="udpin:127.0.0.1:14540",
                    help="connection string of agent 0; agent i uses port + i (default "

@@ -148,6 +148,7 @@ def run_job(args: argparse.Namespace) -> int:
                 continue
             cmd = py + ["companions", "--n", str(sc.n), "--algo", args.algo,
                         "--scenario", sc.name, "--dim", str(sc.dim), "--mfp", f"{sc.mfp_m:g}",
+                        "--r-target", repr(sc.r_target_m),
                         "--seed", str(args.seed), "--agents", ",".join(map(str, agents)),
                         "--connect-base", base, "--home", home, "--start-s", f"{start_s:g}",
                         "--ready-file", str(td / f"companions{j}.ready"),
@@ -318,6 +319,8 @@ def _report(args, plan: FleetPlan, log: str, start_s: float, duration: float, wa
     out = {**metrics.to_dict(), "sim_s": round(sim_s, 3), "wall_s": round(wall, 3),
            "algo": plan.params.algo, "scenario": plan.scenario.name, "dim": plan.scenario.dim,
            "seed": plan.seed, "clock": "lockstep" if args.speed is None else f"speed {args.speed:g}",
+           "r_target_m": plan.scenario.r_target_m,
+           "companions_r_target_m": sorted({s["r_target_m"] for s in summaries if "r_target_m" in s}),
            "flavour": args.flavour, "t0_s": start_s, "log": log,
            "losses": {"companions": lost_agents, "failsafe_vehicles": failsafes,
                       "details": lost},
@@ -333,7 +336,8 @@ def _report(args, plan: FleetPlan, log: str, start_s: float, duration: float, wa
     sc = plan.scenario
     rtf = (start_s + duration) / wall if wall > 0 else float("inf")
     print(f"uavtraffic run: {plan.params.algo.upper()} {sc.name.upper()} {sc.dim}D, N={sc.n}, "
-          f"MFP={sc.mfp_m:g} m, t_del={args.t_del:g} s, seed={plan.seed}, {args.flavour}, "
+          f"MFP={sc.mfp_m:g} m, t_del={args.t_del:g} s, r_target={sc.r_target_m:g} m, "
+          f"seed={plan.seed}, {args.flavour}, "
           f"{out['clock']}")
     extra = {"simulated (s)": f"{sim_s:.1f}", "wall (s)": f"{wall:.1f}",
              "real-time factor": f"{rtf:.1f}x", "companion ticks": str(ticks),

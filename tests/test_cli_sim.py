@@ -37,7 +37,7 @@ def test_table_output_and_params_file(tmp_path):
 @pytest.mark.parametrize("args, needle", [
     (["--n", "-3"], "--n"), (["--scenario", "spiral"], "--scenario"), (["--mfp", "0"], "--mfp"),
     (["--algo", "ant"], "--algo"), (["--duration", "nan"], "--duration"), (["--t-del", "-1"], "--t-del"),
-    (["--params", "/nonexistent.json"], "cannot read"), (["--n", "5000", "--mfp", "0.01"], "cannot place"),
+    (["--params", "/nonexistent.json"], "cannot read"), (["--n", "5000", "--mfp", "0.01", "--r-target", "0.5"], "cannot place"),
 ])
 def test_nonsense_gets_one_line_and_exit_2(args, needle):
     r = uav("sim", *args)

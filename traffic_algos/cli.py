@@ -16,7 +16,7 @@ from sitl.radio import RadioParams
 from traffic_algos.algo_cli import add_algo_arg
 from traffic_algos.params import resolve_params, scenario_default
 from traffic_algos.paramset import ParamSet
-from traffic_algos.scenarios import MAX_AGENTS, SCENARIOS, Scenario
+from traffic_algos.scenarios import MAX_AGENTS, R_TARGET_M, SCENARIOS, Scenario
 
 
 def int_at_least(minimum: int):
@@ -81,14 +81,23 @@ def add_scenario_args(p: argparse.ArgumentParser, default_n: int = 100,
                         "name such as cv-2d-star or an algorithm for its defaults (default: the "
                         "scenario's shipped evolved set, else the hand-tuned default)")
     p.add_argument("--t-del", type=nonneg_float, default=1.0, help="radio delay in s (default 1)")
+    add_r_target_arg(p)
     p.add_argument("--json", action="store_true", help="print one JSON object")
+
+
+def add_r_target_arg(p: argparse.ArgumentParser, default: float | None = R_TARGET_M) -> None:
+    """``--r-target M``: the capture rule, shared by every command that flies scenarios."""
+    p.add_argument("--r-target", type=positive_float, default=default, metavar="M",
+                   help="a target counts as reached within M metres of the agent's position "
+                        f"estimate (default {R_TARGET_M:g}; at most the arena side)")
 
 
 def scenario_and_params(args: argparse.Namespace) -> tuple[Scenario, ParamSet]:
     """The scenario and parameter set the shared flags name (ValueError on bad content)."""
     params = (resolve_params(args.params, args.algo) if args.params
               else scenario_default(args.algo, args.scenario, args.dim))
-    return Scenario(name=args.scenario, dim=args.dim, n=args.n, mfp_m=args.mfp), params
+    return Scenario(name=args.scenario, dim=args.dim, n=args.n, mfp_m=args.mfp,
+                    r_target_m=args.r_target), params
 
 
 def sim_config_from_args(args: argparse.Namespace):
@@ -173,7 +182,8 @@ def cmd_sim(args: argparse.Namespace) -> int:
             live.close()
     out = {**result.metrics.to_dict(), "sim_s": result.sim_s, "wall_s": round(result.wall_s, 3),
            "compile_s": round(result.compile_s, 3), "algo": cfg.params.algo,
-           "scenario": cfg.scenario.name, "dim": cfg.scenario.dim, "seed": cfg.seed}
+           "scenario": cfg.scenario.name, "dim": cfg.scenario.dim, "seed": cfg.seed,
+           "r_target_m": cfg.scenario.r_target_m}
     if args.log:
         out["log"] = args.log
     if args.json:
@@ -181,7 +191,8 @@ def cmd_sim(args: argparse.Namespace) -> int:
     else:
         sc = cfg.scenario
         print(f"uavtraffic sim: {cfg.params.algo.upper()} {sc.name.upper()} {sc.dim}D, "
-              f"N={sc.n}, MFP={sc.mfp_m:g} m, t_del={cfg.radio.t_del_s:g} s, seed={cfg.seed}")
+              f"N={sc.n}, MFP={sc.mfp_m:g} m, t_del={cfg.radio.t_del_s:g} s, "
+              f"r_target={sc.r_target_m:g} m, seed={cfg.seed}")
         print(format_table(result.metrics, {"simulated (s)": f"{result.sim_s:.1f}",
                                             "wall (s)": f"{result.wall_s:.2f}",
                                             "real-time factor": f"{result.sim_s / result.wall_s:.0f}x"}))

@@ -38,7 +38,7 @@ from traffic_algos.evaluate import Evaluator, RunOutcome, evaluate
 from traffic_algos.fastpath import SimConfig
 from traffic_algos.params import SET_FILE, AlgoParams, default_params, param_class, params_from_vector
 from traffic_algos.provenance import provenance_base, write_json_atomic
-from traffic_algos.scenarios import SCENARIOS, TRANSIENT_S, Scenario
+from traffic_algos.scenarios import LEGACY_R_TARGET_M, R_TARGET_M, SCENARIOS, TRANSIENT_S, Scenario
 
 CHECKPOINT = "checkpoint.pkl"
 CSV_FILE = "generations.csv"
@@ -73,6 +73,8 @@ class EvolveConfig:
     max_collisions: float | None = None     # mean collisions per run allowed; None: no bound
     start: str | None = None                # parameter set the search starts from (default:
                                             # the algorithm's hand-tuned default)
+    r_target_m: float = R_TARGET_M          # the capture rule (checkpoints from before it was
+                                            # a parameter load with LEGACY_R_TARGET_M)
 
     def __post_init__(self) -> None:
         param_class(self.algo)
@@ -97,7 +99,8 @@ class EvolveConfig:
         if not 0 < self.sigma0 <= 1:
             raise ValueError(f"sigma0 must be in (0, 1], got {self.sigma0}")
         for sc, mfp in zip(self.scenarios, self.mfps):
-            Scenario(sc, dim=self.dim, n=self.n, mfp_m=mfp)   # validates dim, n, mfp
+            Scenario(sc, dim=self.dim, n=self.n, mfp_m=mfp,     # validates dim, n, mfp,
+                     r_target_m=self.r_target_m)                # r_target
         if self.objective not in OBJECTIVES:
             raise ValueError(f"objective must be one of {', '.join(OBJECTIVES)}, got {self.objective!r}")
         if self.max_collisions is not None and not (math.isfinite(self.max_collisions)
@@ -168,7 +171,8 @@ def to_unit(params: AlgoParams) -> np.ndarray:
 def sim_configs(cfg: EvolveConfig, params: AlgoParams, seeds: list[int]) -> list[SimConfig]:
     """The runs that score one candidate: every scenario × every seed."""
     radio = replace(RadioParams(), t_del_s=cfg.t_del_s)
-    return [SimConfig(scenario=Scenario(sc, dim=cfg.dim, n=cfg.n, mfp_m=mfp), params=params,
+    return [SimConfig(scenario=Scenario(sc, dim=cfg.dim, n=cfg.n, mfp_m=mfp,
+                                        r_target_m=cfg.r_target_m), params=params,
                       duration_s=cfg.duration_s, seed=s, radio=radio)
             for sc, mfp in zip(cfg.scenarios, cfg.mfps) for s in seeds]
 
@@ -249,6 +253,8 @@ def load_checkpoint(out: Path) -> EvolveState:
     if not isinstance(state, EvolveState) or state.version != CHECKPOINT_VERSION:
         raise ValueError(f"checkpoint {str(path)!r} is not a uavtraffic evolution checkpoint "
                          f"of version {CHECKPOINT_VERSION}")
+    if "r_target_m" not in vars(state.config):     # flown before the capture rule was a
+        object.__setattr__(state.config, "r_target_m", LEGACY_R_TARGET_M)   # parameter
     return state
 
 
@@ -365,6 +371,7 @@ def write_outputs(out: Path, state: EvolveState, selection: dict | None) -> None
     params = to_params(cfg, np.asarray(x))
     tmp = out / (SET_FILE + ".tmp")
     params.save(tmp)
+    _stamp_set(tmp, cfg)
     os.replace(tmp, out / SET_FILE)
     prov = provenance_base()
     prov.update({"kind": "cma-es evolution", "config": asdict(cfg),
@@ -383,6 +390,22 @@ def write_outputs(out: Path, state: EvolveState, selection: dict | None) -> None
                  "best_ever": state.best, "final_selection": selection,
                  "finished": selection is not None})
     write_json_atomic(out / PROVENANCE, prov)
+
+
+def evolved_with(cfg: EvolveConfig) -> dict:
+    """What a set was evolved under, stamped into its params.json (``evolved_with``; the
+    loader ignores it): the capture rule, the objective and its bounds."""
+    return {"r_target_m": cfg.r_target_m, "scenarios": list(cfg.scenarios), "dim": cfg.dim,
+            "mfp_m": list(cfg.mfps), "t_del_s": cfg.t_del_s, "objective": cfg.objective,
+            "max_collisions": cfg.max_collisions}
+
+
+def _stamp_set(path: Path, cfg: EvolveConfig) -> None:
+    import json
+
+    data = json.loads(path.read_text())
+    data["evolved_with"] = evolved_with(cfg)
+    path.write_text(json.dumps(data, indent=2) + "\n")
 
 
 def objective_text(cfg: EvolveConfig) -> dict:

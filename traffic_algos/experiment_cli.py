@@ -10,13 +10,14 @@ from pathlib import Path
 
 from logs.paths import output_dir
 from traffic_algos.algo_cli import add_algo_arg
-from traffic_algos.cli import int_at_least, nonneg_float, positive_float, positive_int
-from traffic_algos.scenarios import SCENARIOS
+from traffic_algos.cli import add_r_target_arg, int_at_least, nonneg_float, positive_float, positive_int
+from traffic_algos.scenarios import R_TARGET_M, SCENARIOS
 
 EVOLVE_DEFAULTS = {"dim": 2, "mfp": (25.0,), "n": 100, "popsize": 100, "generations": 100,
                    "seeds_per_eval": 1, "seed": 1, "t_del": 1.0, "combine": "mean",
                    "sigma0": 0.2, "duration": None, "final_seeds": 10,
-                   "objective": "fitness", "max_collisions": None, "start": None}
+                   "objective": "fitness", "max_collisions": None, "start": None,
+                   "r_target": R_TARGET_M}
 
 
 def scenario_list(text: str) -> tuple[str, ...]:
@@ -53,7 +54,7 @@ def _evolve_config(args: argparse.Namespace, base: dict | None):
              "seeds_per_eval": "seeds_per_eval", "seed": "seed", "t_del": "t_del_s",
              "combine": "combine", "sigma0": "sigma0", "duration": "duration_s",
              "final_seeds": "final_seeds", "objective": "objective",
-             "max_collisions": "max_collisions", "start": "start"}
+             "max_collisions": "max_collisions", "start": "start", "r_target": "r_target_m"}
     values = {}
     for flag, key in names.items():
         given = getattr(args, flag)
@@ -239,6 +240,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--start", metavar="SET", default=None,
                    help="parameter set to start the search from (a shipped name, JSON file or "
                         "evolve --out directory; default: the hand-tuned default)")
+    add_r_target_arg(p, default=None)
     add_parallel_args(p)
     p.add_argument("--resume", metavar="DIR", default=None, help="continue the evolution in DIR")
     p.add_argument("--out", metavar="DIR", default=None,

@@ -140,6 +140,7 @@ def params_from_dict(data: Any, algo: str | None = None) -> ParamSet:
     if not isinstance(data, dict):
         raise ValueError("parameter file must hold a JSON object")
     data = dict(data)
+    data.pop("evolved_with", None)       # metadata of an evolved set (its capture rule, ...)
     file_algo = data.pop("algo", None)
     cls = param_class(algo if algo is not None else (file_algo or ""))
     if file_algo is not None and file_algo != cls.algo and not _names_class(file_algo, cls):

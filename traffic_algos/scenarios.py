@@ -21,6 +21,10 @@ FLOOR_3D_M = 10.0       # lowest altitude of the 3D arena
 MIN_SPACING_M = 6.0     # initial pairwise distance
 LANE_HALF_WIDTH_M = 20.0  # LINE/CROSS initial placement around the lines
 MAX_AGENTS = 100_000      # the largest fleet initial_positions places (about a second)
+# The capture rule: a target counts as reached within this distance of the agent's own
+# position estimate (the paper gives no value; see docs/new-science.md for the choice).
+R_TARGET_M = 5.0
+LEGACY_R_TARGET_M = 5.0   # what every run, set and evolution used before it was a parameter
 
 
 @dataclass(frozen=True)
@@ -31,7 +35,7 @@ class Scenario:
     dim: int = 2
     n: int = 100
     mfp_m: float = 25.0
-    r_target_m: float = 5.0
+    r_target_m: float = R_TARGET_M
 
     def __post_init__(self) -> None:
         if self.name not in SCENARIOS:
@@ -44,6 +48,10 @@ class Scenario:
             raise ValueError(f"mfp must be > 0 m, got {self.mfp_m!r}")
         if not math.isfinite(self.r_target_m) or self.r_target_m <= 0:
             raise ValueError(f"r_target must be > 0 m, got {self.r_target_m!r}")
+        if self.r_target_m > self.arena_m:
+            raise ValueError(f"--r-target {self.r_target_m:g} m is larger than the arena "
+                             f"(L = {self.arena_m:g} m at N={self.n}, MFP {self.mfp_m:g} m): "
+                             "every target would count as reached at once")
 
     @property
     def arena_m(self) -> float:

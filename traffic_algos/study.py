@@ -15,7 +15,7 @@ from sitl.radio import RadioParams
 from traffic_algos.evaluate import Evaluator, RunOutcome, evaluate
 from traffic_algos.fastpath import SimConfig
 from traffic_algos.params import AlgoParams
-from traffic_algos.scenarios import Scenario
+from traffic_algos.scenarios import R_TARGET_M, Scenario
 
 # Table II of "Self-organized UAV Traffic in Realistic Environments" (IROS 2016), 2D,
 # N = 100, as printed: (algo, scenario) -> (MFP m, v_eff at t_del 0 s, at 1 s, their ratio,
@@ -76,8 +76,9 @@ def aggregate(outcomes: Sequence[RunOutcome], mfp_m: float) -> dict:
 
 
 def _config(params: AlgoParams, scenario: str, dim: int, n: int, mfp: float, seed: int,
-            t_del_s: float, duration_s: float | None) -> SimConfig:
-    return SimConfig(scenario=Scenario(scenario, dim=dim, n=n, mfp_m=mfp), params=params,
+            t_del_s: float, duration_s: float | None, r_target_m: float = R_TARGET_M) -> SimConfig:
+    return SimConfig(scenario=Scenario(scenario, dim=dim, n=n, mfp_m=mfp, r_target_m=r_target_m),
+                     params=params,
                      duration_s=duration_s, seed=seed, radio=replace(RadioParams(), t_del_s=t_del_s))
 
 
@@ -96,17 +97,21 @@ def _run_points(evaluator: Evaluator, points: list[tuple[dict, list[SimConfig]]]
 def density_scan(evaluator: Evaluator, sets: Sequence[tuple[str, AlgoParams]], scenario: str,
                  dim: int, mfps: Sequence[float], seeds: int, n: int = 100, t_del_s: float = 1.0,
                  duration_s: float | None = None,
-                 progress: Callable[[int, int], None] | None = None) -> list[dict]:
+                 progress: Callable[[int, int], None] | None = None,
+                 r_target_m: float = R_TARGET_M) -> list[dict]:
     """v_eff, ψ, Φ (and collisions, F) of every set at every MFP, over seeds 1…K."""
-    points = [({"set": name, "algo": p.algo, "scenario": scenario, "dim": dim, "n": n, "mfp_m": m},
-               [_config(p, scenario, dim, n, m, s, t_del_s, duration_s) for s in range(1, seeds + 1)])
+    points = [({"set": name, "algo": p.algo, "scenario": scenario, "dim": dim, "n": n, "mfp_m": m,
+                "r_target_m": r_target_m},
+               [_config(p, scenario, dim, n, m, s, t_del_s, duration_s, r_target_m)
+                for s in range(1, seeds + 1)])
               for name, p in sets for m in mfps]
     return _run_points(evaluator, points, progress)
 
 
 def delay_study(evaluator: Evaluator, sets: dict[tuple[str, str], tuple[str, AlgoParams]],
                 seeds: int, n: int = 100, duration_s: float | None = None,
-                progress: Callable[[int, int], None] | None = None) -> list[dict]:
+                progress: Callable[[int, int], None] | None = None,
+                r_target_m: float = R_TARGET_M) -> list[dict]:
     """Table II: each (algo, scenario) row at the scenario's MFP with t_del = 0 s and 1 s;
     rows of an algorithm the paper did not fly carry ``paper`` None."""
     points = []
@@ -114,14 +119,15 @@ def delay_study(evaluator: Evaluator, sets: dict[tuple[str, str], tuple[str, Alg
         mfp = STUDY_SCENARIOS[scenario]
         for t_del in (0.0, 1.0):
             meta = {"algo": algo, "scenario": scenario, "set": name, "mfp_m": mfp, "t_del_s": t_del}
-            points.append((meta, [_config(params, scenario, 2, n, mfp, s, t_del, duration_s)
+            points.append((meta, [_config(params, scenario, 2, n, mfp, s, t_del, duration_s,
+                                          r_target_m)
                                   for s in range(1, seeds + 1)]))
     flat = _run_points(evaluator, points, progress)
     rows = []
     for zero, one in zip(flat[0::2], flat[1::2]):
         paper = PAPER_TABLE_II.get((zero["algo"], zero["scenario"]))
         rows.append({"algo": zero["algo"], "scenario": zero["scenario"], "set": zero["set"],
-                     "mfp_m": zero["mfp_m"], "runs": zero["runs"],
+                     "mfp_m": zero["mfp_m"], "r_target_m": r_target_m, "runs": zero["runs"],
                      "v_eff_0": zero["v_eff"], "v_eff_1": one["v_eff"],
                      "v_eff_0_sem": zero["v_eff_sem"], "v_eff_1_sem": one["v_eff_sem"],
                      "coll_0": zero["collisions"], "coll_1": one["collisions"],

@@ -10,9 +10,9 @@ import time
 from pathlib import Path
 
 from logs.paths import output_dir
-from traffic_algos.cli import int_at_least, nonneg_float, positive_float, positive_int
+from traffic_algos.cli import add_r_target_arg, int_at_least, nonneg_float, positive_float, positive_int
 from traffic_algos.experiment_cli import add_parallel_args
-from traffic_algos.scenarios import SCENARIOS
+from traffic_algos.scenarios import SCENARIOS, Scenario
 
 
 def _bar(label: str, quiet: bool):
@@ -71,22 +71,26 @@ def cmd_scan(args: argparse.Namespace) -> int:
     if not specs:
         raise ValueError("--params names no parameter set")
     sets = [(Path(s).stem if s.endswith(".json") else Path(s).name, resolve_params(s)) for s in specs]
+    for m in mfps:                                # bad --r-target: refused before any output
+        Scenario(args.scenario, dim=args.dim, n=args.n, mfp_m=m, r_target_m=args.r_target)
     out = _out_dir(args.out, f"scan-{args.scenario}")
     evaluator = make_evaluator(args.workers, args.cluster)
     try:
         rows = density_scan(evaluator, sets, args.scenario, args.dim, mfps, args.seeds, n=args.n,
                             t_del_s=args.t_del, duration_s=args.duration,
-                            progress=_bar("scan", args.json))
+                            progress=_bar("scan", args.json), r_target_m=args.r_target)
     finally:
         evaluator.close()
     _write_csv(out / "scan.csv", rows)
     (out / "scan.json").write_text(json.dumps(rows, indent=1, default=float) + "\n")
     plot_scan(out / "scan.png", rows, f"{args.scenario.upper()} {args.dim}D, N={args.n}, "
-              f"t_del={args.t_del:g} s, {args.seeds} seeds per point (mean ± s.e.m.)")
+              f"t_del={args.t_del:g} s, r_target={args.r_target:g} m, {args.seeds} seeds per "
+              "point (mean ± s.e.m.)")
     if args.json:
         print(json.dumps({"out": str(out), "rows": rows}, default=float))
         return 0
-    print(f"uavtraffic scan: {args.scenario.upper()} {args.dim}D, N={args.n}, {args.seeds} seeds per point")
+    print(f"uavtraffic scan: {args.scenario.upper()} {args.dim}D, N={args.n}, "
+          f"r_target={args.r_target:g} m, {args.seeds} seeds per point")
     w = max([22] + [len(r["set"]) for r in rows])       # long names keep the columns aligned
     print(f"  {'set':<{w}} {'MFP m':>6} {'v_eff m/s':>14} {'ψ':>18} {'Φ 1/s':>8} {'coll.':>6} "
           f"{'jammed':>7}")
@@ -96,6 +100,25 @@ def cmd_scan(args: argparse.Namespace) -> int:
               f"{r['collisions']:6.1f} {100 * r['jammed_share']:6.1f}%")
     print(f"  table and plot: {out}/scan.csv, {out}/scan.png")
     return 0
+
+
+def tableii_sets(algos: list[str]) -> dict:
+    """The delay study's rows flown with the ``<algo>-2d-<scenario>-tableii`` sets (evolved
+    for v_eff under the paper's collisions); ValueError naming every one that is missing."""
+    from traffic_algos.params import PARAMSETS_DIR, SET_FILE, param_class, resolve_params
+    from traffic_algos.study import PAPER_TABLE_II, STUDY_SCENARIOS
+
+    tags = [param_class(a).algo for a in algos]
+    bare = [t for t in tags if not any(a == t for a, _ in PAPER_TABLE_II)]
+    if bare:
+        raise ValueError(f"--sets tableii: the paper's Table II has no row for {', '.join(bare)} "
+                         f"(only {', '.join(dict.fromkeys(a for a, _ in PAPER_TABLE_II))})")
+    rows = {(t, sc): f"{t}-2d-{sc}-tableii" for t in tags for sc in STUDY_SCENARIOS}
+    missing = [n for n in rows.values() if not (PARAMSETS_DIR / n / SET_FILE).is_file()]
+    if missing:
+        raise ValueError(f"--sets tableii: no shipped set {', '.join(missing)} (evolve them with "
+                         "scripts/evolve_shipped.py --tableii, or name --algos that have them)")
+    return {k: (name, resolve_params(name)) for k, name in rows.items()}
 
 
 def study_sets(algos: list[str]) -> dict:
@@ -131,7 +154,8 @@ def delay_table(rows: list[dict], avg: dict, by_algo: dict[str, dict]) -> str:
     paper has no such row)."""
     from traffic_algos.study import PAPER_AVERAGES
 
-    head = (f"  {'situation':<16} {'MFP':>4} {'set':<15} {'v_eff 0 s':>12} {'v_eff 1 s':>12} "
+    w = max([15] + [len(r["set"]) for r in rows])
+    head = (f"  {'situation':<16} {'MFP':>4} {'set':<{w}} {'v_eff 0 s':>12} {'v_eff 1 s':>12} "
             f"{'ratio':>12} {'coll. 0 s':>13} {'coll. 1 s':>13} {'ratio':>12}  meets paper at 1 s")
     lines = [head]
     for r in rows:
@@ -139,7 +163,7 @@ def delay_table(rows: list[dict], avg: dict, by_algo: dict[str, dict]) -> str:
                                          "coll_1", "coll_ratio"))
         meets = {True: "yes", False: "NO", None: "(no paper row)"}[r["meets_paper_at_1s"]]
         lines.append(
-            f"  {r['algo'].upper() + ' 2D ' + r['scenario']:<16} {r['mfp_m']:4g} {r['set']:<15} "
+            f"  {r['algo'].upper() + ' 2D ' + r['scenario']:<16} {r['mfp_m']:4g} {r['set']:<{w}} "
             f"{_fmt(r['v_eff_0'])} {_paren(p['v_eff_0'])} {_fmt(r['v_eff_1'])} {_paren(p['v_eff_1'])} "
             f"{_fmt(r['v_eff_ratio'])} {_paren(p['v_eff_ratio'])} {_fmt(r['coll_0'], 2):>6} "
             f"{_paren(p['coll_0'], 5)} {_fmt(r['coll_1'], 2):>6} {_paren(p['coll_1'], 5)} "
@@ -163,17 +187,21 @@ def cmd_delay_study(args: argparse.Namespace) -> int:
 
     from traffic_algos.params import param_class
 
-    algos = [a for a in args.algos.split(",") if a]
+    algos = [a for a in (args.algos or ("cv,fifo" if args.sets == "tableii" else "cv,fifo,mvp")).split(",") if a]
     if not algos:
         raise ValueError("--algos names no algorithm")
     for a in algos:
         param_class(a)                            # unknown or broken plugin: refused up front
-    sets = study_sets(algos)
+    sets = tableii_sets(algos) if args.sets == "tableii" else study_sets(algos)
+    from traffic_algos.study import STUDY_SCENARIOS
+
+    for sc, mfp in STUDY_SCENARIOS.items():       # bad --r-target: refused before the study
+        Scenario(sc, dim=2, n=args.n, mfp_m=mfp, r_target_m=args.r_target)
     out = _out_dir(args.out, "delay-study") if args.out else None   # refused before the study
     evaluator = make_evaluator(args.workers, args.cluster)
     try:
         rows = delay_study(evaluator, sets, args.seeds, n=args.n, duration_s=args.duration,
-                           progress=_bar("delay study", args.json))
+                           progress=_bar("delay study", args.json), r_target_m=args.r_target)
     finally:
         evaluator.close()
     avg = averages([r for r in rows if r["paper"] is not None])
@@ -190,8 +218,8 @@ def cmd_delay_study(args: argparse.Namespace) -> int:
         print(json.dumps({"rows": rows, "averages": avg, "averages_by_algo": by_algo},
                          default=float))
         return 0
-    print(f"uavtraffic delay-study: N={args.n}, 2D, seeds 1–{args.seeds}, mean per run "
-          f"(paper's Table II in parentheses)")
+    print(f"uavtraffic delay-study: N={args.n}, 2D, r_target={args.r_target:g} m, seeds "
+          f"1–{args.seeds}, {args.sets} sets, mean per run (paper's Table II in parentheses)")
     print(text)
     return 0
 
@@ -213,6 +241,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="simulated s per run (default: each run's full length, 10·L/v0)")
     p.add_argument("--out", metavar="DIR", default=None,
                    help="scan.csv, scan.json, scan.png (default runs/scan-<scenario>-<time>/)")
+    add_r_target_arg(p)
     add_parallel_args(p)
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=cmd_scan)
@@ -220,14 +249,19 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("delay-study", help="the paper's Table II for the shipped 2D sets",
                        description="v_eff and collisions at t_del = 0 s and 1 s for every 2D "
                        "scenario and algorithm, beside the paper's figures.")
-    p.add_argument("--algos", default="cv,fifo,mvp", metavar="A[,A...]",
-                   help="algorithms: built-in names or plugins (default cv,fifo,mvp; the paper "
-                   "has figures for cv and fifo)")
+    p.add_argument("--algos", default=None, metavar="A[,A...]",
+                   help="algorithms: built-in names or plugins (default cv,fifo,mvp; with "
+                   "--sets tableii cv,fifo: the paper has figures for cv and fifo)")
     p.add_argument("--seeds", type=int_at_least(1), default=10, help="seeds per row and delay (default 10)")
     p.add_argument("--n", type=positive_int, default=100, help="agents (default 100)")
     p.add_argument("--duration", type=positive_float, default=None,
                    help="simulated s per run (default: the full length, 10·L/v0)")
     p.add_argument("--out", metavar="DIR", default=None, help="also write csv/json/txt here")
+    p.add_argument("--sets", choices=("evolved", "tableii"), default="evolved",
+                   help="evolved: the F-optimal sets (the paper's method, default); tableii: "
+                        "the <algo>-2d-<scenario>-tableii sets, evolved for v_eff under the "
+                        "paper's collisions")
+    add_r_target_arg(p)
     add_parallel_args(p)
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=cmd_delay_study)
