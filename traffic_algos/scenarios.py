@@ -22,8 +22,11 @@ MIN_SPACING_M = 6.0     # initial pairwise distance
 LANE_HALF_WIDTH_M = 20.0  # LINE/CROSS initial placement around the lines
 MAX_AGENTS = 100_000      # the largest fleet initial_positions places (about a second)
 # The capture rule: a target counts as reached within this distance of the agent's own
-# position estimate (the paper gives no value; see docs/new-science.md for the choice).
-R_TARGET_M = 5.0
+# position estimate.  The paper gives no value; 10 m is a hand-over circle, the same for
+# every scenario: the vehicle's stopping travel from v0 (v0·tau = 4 m) + r_coll (3 m, an
+# agent at the edge clears the one at the point) + 3 sigma of the GPS position error (2 m),
+# rounded up (docs/new-science.md).
+R_TARGET_M = 10.0
 LEGACY_R_TARGET_M = 5.0   # what every run, set and evolution used before it was a parameter
 
 

@@ -2,7 +2,9 @@
 
 Run once on the reference code (``python tests/data/make_cv_fifo_golden.py``); the test
 ``tests/test_cv_fifo_golden.py`` recomputes the same figures and demands bit equality:
-long evolutions ship results computed with that code.
+long evolutions ship results computed with that code.  The figures pin the 5 m capture
+rule they were made with (LEGACY_R_TARGET_M), so a change of the default capture rule
+leaves them valid: they test the kernel, not the default.
 """
 from __future__ import annotations
 
@@ -19,7 +21,7 @@ from sitl.radio import RadioParams  # noqa: E402
 from traffic_algos.controllers import desired_velocity  # noqa: E402
 from traffic_algos.fastpath import FleetSim, SimConfig, run_sim  # noqa: E402
 from traffic_algos.params import default_params  # noqa: E402
-from traffic_algos.scenarios import Scenario  # noqa: E402
+from traffic_algos.scenarios import LEGACY_R_TARGET_M, Scenario  # noqa: E402
 
 OUT = Path(__file__).with_name("cv_fifo_golden.json")
 
@@ -42,7 +44,7 @@ def state_digest(sim: FleetSim) -> str:
 
 
 def sim_config(algo, name, dim, n, mfp, duration, seed, t_del, loss) -> SimConfig:
-    return SimConfig(scenario=Scenario(name, dim=dim, n=n, mfp_m=mfp),
+    return SimConfig(scenario=Scenario(name, dim=dim, n=n, mfp_m=mfp, r_target_m=LEGACY_R_TARGET_M),
                      params=default_params(algo), duration_s=duration, seed=seed,
                      radio=RadioParams(t_del_s=t_del, loss_ratio=loss))
 
@@ -72,7 +74,7 @@ def evolve_row() -> dict:
     from traffic_algos.evaluate import LocalEvaluator
 
     cfg = ev.EvolveConfig(algo="fifo", scenarios=("random",), n=8, popsize=4, generations=1,
-                          duration_s=40.0, seed=5)
+                          duration_s=40.0, seed=5, r_target_m=LEGACY_R_TARGET_M)
     state = ev.new_state(cfg)
     row = ev.run_generation(state, LocalEvaluator(1))
     return {k: v for k, v in row.items() if k != "wall_s"}
