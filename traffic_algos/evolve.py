@@ -389,6 +389,9 @@ def write_outputs(out: Path, state: EvolveState, selection: dict | None) -> None
                  "wall_s": round(state.wall_s, 1), "sessions": state.sessions,
                  "best_ever": state.best, "final_selection": selection,
                  "finished": selection is not None})
+    from traffic_algos.labels import label_fields
+
+    prov.update(label_fields(prov))      # "unimproved" when the start point won the selection
     write_json_atomic(out / PROVENANCE, prov)
 
 

@@ -13,7 +13,8 @@ from typing import Sequence
 
 COMMAND_MODULES = ("traffic_algos.cli", "traffic_algos.experiment_cli", "traffic_algos.study_cli", "sitl.cli",
                    "autopilot_bridge.cli", "autopilot_bridge.validate_cli", "logs.cli",
-                   "traffic_algos.algo_cli")
+                   "traffic_algos.algo_cli", "traffic_algos.paramsets_cli",
+                   "traffic_algos.front_cli")
 
 
 class UsageError(Exception):
