@@ -18,10 +18,11 @@ def test_every_table_ii_set_ships():
 
 @pytest.mark.parametrize("name", shipped_sets())
 def test_shipped_set_is_complete(name):
-    algo, dim, scenario = name.split("-")
+    algo, dim, scenario, *kind = name.split("-")       # <algo>-<dim>d-<scenario>[-tableii]
     params = resolve_params(name)
-    assert params.algo == algo
-    assert scenario_default(algo, scenario, int(dim[0])) == params
+    assert params.algo == algo and kind in ([], ["tableii"])
+    if not kind:                                       # the F-optimal set is the default
+        assert scenario_default(algo, scenario, int(dim[0])) == params
     folder = PARAMSETS_DIR / name
     prov = json.loads((folder / "provenance.json").read_text())
     cfg = prov["config"]
