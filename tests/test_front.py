@@ -55,7 +55,8 @@ def test_front_of_every_candidate_flown(evolutions, tmp_path):
     assert res["sources"] == [str(evolutions / "a")]        # the STAR evolution is not mixed in
     assert res["marks"]["paper"] == {"v_eff": 1.92, "collisions": 4.3, "source": "paper, Table II",
                                      "kind": "paper"}
-    assert res["marks"]["F-optimal set"]["source"] == "cv-2d-random"
+    # the shipped set was evolved at 5 m, these at the default: the mark says so
+    assert res["marks"]["F-optimal set (at r_target 5 m)"]["source"] == "cv-2d-random"
     assert (out / "front.png").stat().st_size > 5000
     with open(out / "front.csv") as fh:
         roles = [row["role"] for row in csv.DictReader(fh)]
@@ -63,6 +64,7 @@ def test_front_of_every_candidate_flown(evolutions, tmp_path):
     r = _ut("front", "--algo", "cv", "--scenario", "random", "--dir", str(evolutions),
             "--r-target", "20", "--out", str(tmp_path / "g"), check=False)
     assert r.returncode == 2 and "no evolution of cv RANDOM 2D at r_target 20 m" in r.stderr
+    assert "there are some at r_target 10 m" in r.stderr and len(r.stderr.splitlines()) == 1
 
 
 def test_one_constrained_evolution_per_cap(tmp_path):

@@ -80,7 +80,9 @@ def test_example_evolves_one_generation(site, tmp_path):
                "--duration", "40", "--popsize", "4", "--generations", "1", "--workers", "1",
                "--final-seeds", "2", "--out", str(out), "--json", timeout=300)
     params = json.loads((out / "params.json").read_text())
-    assert params["algo"] == "repel" and set(params) == {"algo", "v0_m_s", "r_repel_m", "k_repel"}
+    assert params["algo"] == "repel" and set(params) == {"algo", "v0_m_s", "r_repel_m", "k_repel",
+                                                         "evolved_with"}
+    assert params["evolved_with"]["scenarios"] == ["random"]      # metadata, ignored on load
     assert 3.0 <= params["r_repel_m"] <= 80.0 and 0.0 <= params["k_repel"] <= 3.0
     rows = (out / "generations.csv").read_text().splitlines()
     assert len(rows) == 2 and "p_r_repel_m" in rows[0]

@@ -167,7 +167,17 @@ def _generations(state, evaluator, out: Path, quiet: bool) -> None:
         row = ev.run_generation(state, evaluator, progress=bar)
         ev.save_checkpoint(out, state)
         ev.write_csv(out / ev.CSV_FILE, state.rows)
-        if not quiet:
+        if not quiet and cfg.constrained:
+            per = state.wall_s / max(1, len(state.rows))
+            eta = per * (cfg.generations - state.generation) / 60.0
+            sys.stderr.write(f"\r  gen {g:>3}/{cfg.generations}  best v_eff {row['best_v_eff']:.3f} "
+                             f"({row['best_collisions']:.2f} coll., "
+                             f"{'feasible' if row['best_feasible'] else 'INFEASIBLE'})  feasible "
+                             f"{row['feasible_candidates']}/{cfg.popsize}  best so far v_eff "
+                             f"{row['best_so_far_v_eff']:.3f} ({row['best_so_far_collisions']:.2f} "
+                             f"coll.)  {row['wall_s']:.1f} s/gen  ETA {eta:.0f} min\n")
+            sys.stderr.flush()
+        elif not quiet:
             per = state.wall_s / max(1, len(state.rows))
             eta = per * (cfg.generations - state.generation) / 60.0
             sys.stderr.write(f"\r  gen {g:>3}/{cfg.generations}  best F {row['best_fitness']:.4f}  "

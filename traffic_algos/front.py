@@ -52,6 +52,20 @@ def _matches(prov: dict, algo: str, scenario: str, dim: int, r_target_m: float) 
             and float(cfg.get("r_target_m", LEGACY_R_TARGET_M)) == r_target_m)
 
 
+def r_targets_available(roots: Iterable[Path], algo: str, scenario: str, dim: int) -> list[float]:
+    """The capture rules the evolutions of this algo/scenario/dim under ``roots`` flew."""
+    found = set()
+    for root in roots:
+        for prov_file in sorted(Path(root).glob("*/provenance.json")) if Path(root).is_dir() else ():
+            try:
+                cfg = json.loads(prov_file.read_text()).get("config") or {}
+            except (OSError, ValueError):
+                continue
+            if (cfg.get("algo"), list(cfg.get("scenarios", ())), cfg.get("dim")) == (algo, [scenario], dim):
+                found.add(float(cfg.get("r_target_m", LEGACY_R_TARGET_M)))
+    return sorted(found)
+
+
 def _rows(path: Path) -> list[dict]:
     with open(path, newline="") as fh:
         return list(csv.DictReader(fh))
@@ -103,7 +117,8 @@ def chosen_point(folder: Path, name: str) -> dict | None:
         return None
     return {"v_eff": float(s["v_eff"]), "collisions": float(s["collisions"]),
             "fitness": float(s["fitness"]), "source": name, "kind": "final choice",
-            "seeds": len(sel.get("seeds") or ()), "cap": (prov.get("config") or {}).get("max_collisions")}
+            "seeds": len(sel.get("seeds") or ()), "cap": (prov.get("config") or {}).get("max_collisions"),
+            "r_target_m": float((prov.get("config") or {}).get("r_target_m", LEGACY_R_TARGET_M))}
 
 
 def paper_point(algo: str, scenario: str) -> dict | None:
@@ -135,7 +150,7 @@ def plot_front(path: Path, points: Sequence[dict], front: Sequence[dict],
     for name, p in marks.items():
         if p is None:
             continue
-        m, c, s = styles.get(name, ("^", "C4", 8))
+        m, c, s = styles.get(name.split(" (")[0], ("^", "C4", 8))
         ax.plot([p["collisions"]], [p["v_eff"]], m, color=c, ms=s, mec="k", label=name)
     ax.set_xlabel("collisions per run")
     ax.set_ylabel("v_eff (m/s)")

@@ -60,6 +60,10 @@ def cmd_front(args: argparse.Namespace) -> int:
     marks = {"paper": fr.paper_point(algo, args.scenario) if args.dim == 2 else None,
              "F-optimal set": fr.chosen_point(shipped, name),
              "tableii set": fr.chosen_point(PARAMSETS_DIR / f"{name}-tableii", f"{name}-tableii")}
+    for k in list(marks):          # a set flown under another capture rule says so
+        p = marks[k]
+        if p is not None and p.get("r_target_m", args.r_target) != args.r_target:
+            marks[f"{k} (at r_target {p['r_target_m']:g} m)"] = marks.pop(k)
     from logs.paths import output_dir
 
     out = Path(output_dir(Path(args.out) if args.out else
@@ -80,10 +84,13 @@ def cmd_front(args: argparse.Namespace) -> int:
         roots = [Path(d) for d in (args.dir or DEFAULT_DIRS)]
         points, used = fr.evolution_points(roots, algo, args.scenario, args.dim, args.r_target)
         if not points:
+            other = fr.r_targets_available(roots, algo, args.scenario, args.dim)
+            hint = (f" (there are some at r_target {', '.join(f'{r:g}' for r in other)} m: give "
+                    "--r-target)" if other else "")
             raise ValueError(f"no evolution of {algo} {args.scenario.upper()} {args.dim}D at "
                              f"r_target {args.r_target:g} m with a candidates.csv or "
-                             f"generations.csv under {', '.join(map(str, roots))}; give --dir or "
-                             "--caps C1,C2,...")
+                             f"generations.csv under {', '.join(map(str, roots))}{hint}; give "
+                             "--dir or --caps C1,C2,...")
         front = fr.pareto(points)
     title = (f"{algo.upper()} {args.scenario.upper()} {args.dim}D, r_target {args.r_target:g} m: "
              + ("one constrained evolution per cap" if caps is not None else
