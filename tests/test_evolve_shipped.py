@@ -1,0 +1,34 @@
+"""scripts/evolve_shipped.py --tableii: the ten constrained evolutions and their shipping rule."""
+import importlib.util
+import json
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+spec = importlib.util.spec_from_file_location("evolve_shipped", ROOT / "scripts" / "evolve_shipped.py")
+es = importlib.util.module_from_spec(spec)
+spec.loader.exec_module(es)
+
+
+def test_tableii_sets_are_the_papers_ten_rows_with_its_collisions():
+    caps = es.tableii_caps()
+    assert len(caps) == 10 and caps["cv-2d-star-tableii"] == 2.0 and caps["fifo-2d-line-tableii"] == 13.7
+    rows = {name: (algo, sc, dim, mfp) for name, algo, sc, dim, mfp in es.names(None, tableii=True)}
+    assert rows["fifo-2d-cross-tableii"] == ("fifo", "cross", 2, 55)
+    assert rows["cv-2d-line-tableii"] == ("cv", "line", 2, 110)
+
+
+def _prov(folder: Path, v_eff: float, coll: float, cap: float) -> None:
+    folder.mkdir(parents=True)
+    (folder / "provenance.json").write_text(json.dumps({
+        "config": {"objective": "v_eff", "max_collisions": cap},
+        "final_selection": {"chosen": "mean", "scores": {"mean": {"v_eff": v_eff, "collisions": coll}}}}))
+
+
+def test_shipping_compares_by_the_constrained_rule(tmp_path):
+    _prov(tmp_path / "fast_infeasible", 3.0, 5.0, 2.0)
+    _prov(tmp_path / "slow_feasible", 1.0, 1.0, 2.0)
+    _prov(tmp_path / "faster_feasible", 1.5, 2.0, 2.0)
+    key = {d: es.chosen_key(tmp_path / d) for d in ("fast_infeasible", "slow_feasible", "faster_feasible")}
+    assert key["slow_feasible"] > key["fast_infeasible"]
+    assert key["faster_feasible"] > key["slow_feasible"]
+    assert es.chosen_key(tmp_path / "missing") is None
