@@ -16,6 +16,9 @@ import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+from traffic_algos.labels import UNIMPROVED, label, r_target_of  # noqa: E402
+
 PARAMSETS = ROOT / "traffic_algos" / "paramsets"
 DOCS = ROOT / "docs"
 SECTION = re.compile(r"(<!-- shipped-table (\S+) -->\n)(.*?)(<!-- /shipped-table -->)", re.S)
@@ -23,8 +26,8 @@ SECTION = re.compile(r"(<!-- shipped-table (\S+) -->\n)(.*?)(<!-- /shipped-table
 
 def table(root: Path) -> str:
     """The table of every finished evolution (one with a final choice) under ``root``."""
-    lines = ["| set | MFP (m) | budget: generations × popsize (runs) | wall | chosen | F | v_eff (m/s) | collisions per run | best-ever / mean / start F |",
-             "|---|---|---|---|---|---|---|---|---|"]
+    lines = ["| set | what it is | MFP (m) | r_target (m) | budget: generations × popsize (runs) | wall | chosen | F | v_eff (m/s) | collisions per run | best-ever / mean / start F |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
     for d in sorted(root.iterdir()):
         f = d / "provenance.json"
         if not f.is_file():
@@ -36,7 +39,10 @@ def table(root: Path) -> str:
         c = sel["scores"][sel["chosen"]]
         alt = " / ".join(f"{sel['scores'][k]['fitness']:.3f}" for k in ("best_ever", "mean", "start")
                          if k in sel["scores"])
-        lines.append(f"| `{d.name}` | {cfg['mfp_m'][0]:g} | {b['generations']} × {cfg['popsize']} ({b['runs']}) | "
+        what = ("**not improved: the hand-tuned default**" if label(p) == UNIMPROVED
+                else "constrained evolution" if cfg.get("max_collisions") is not None else "evolved")
+        lines.append(f"| `{d.name}` | {what} | {cfg['mfp_m'][0]:g} | {r_target_of(p):g} | "
+                     f"{b['generations']} × {cfg['popsize']} ({b['runs']}) | "
                      f"{p['wall_s'] / 60:.1f} min | {sel['chosen']} | {c['fitness']:.3f} | {c['v_eff']:.2f} | "
                      f"{c['collisions']:.1f} | {alt} |")
     return "\n".join(lines) + "\n"
