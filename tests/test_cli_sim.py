@@ -56,7 +56,7 @@ def test_log_records_collision_events(tmp_path):
     import traffic_algos
 
     hand_tuned = str(Path(traffic_algos.__file__).parent / "paramsets" / "cv_default.json")
-    r = uav("sim", "--n", "30", "--mfp", "10", "--duration", "100", "--seed", "0", "--json",
+    r = uav("sim", "--n", "30", "--mfp", "10", "--duration", "100", "--seed", "0", "--json", "--r-target", "5",
             "--params", hand_tuned, "--log", str(f))
     assert r.returncode == 0, r.stderr
     printed = json.loads(r.stdout)

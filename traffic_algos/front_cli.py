@@ -9,6 +9,7 @@ import sys
 import time
 from pathlib import Path
 
+from logs.argtypes import UsageError, usage_errors
 from traffic_algos.algo_cli import add_algo_arg
 from traffic_algos.cli import add_r_target_arg, int_at_least, positive_float, positive_int
 from traffic_algos.experiment_cli import add_parallel_args
@@ -50,11 +51,12 @@ def cmd_front(args: argparse.Namespace) -> int:
     from traffic_algos.study import STUDY_SCENARIOS
 
     if args.algo is None:
-        raise ValueError("--algo is required")
-    caps = fr.parse_caps(args.caps) if args.caps is not None else None
-    algo = param_class(args.algo).algo
-    mfp = args.mfp or (STUDY_SCENARIOS[args.scenario] if args.dim == 2 else 25.0)
-    Scenario(args.scenario, dim=args.dim, n=args.n, mfp_m=mfp, r_target_m=args.r_target)
+        raise UsageError("--algo is required")
+    with usage_errors():                          # the settings the user typed
+        caps = fr.parse_caps(args.caps) if args.caps is not None else None
+        algo = param_class(args.algo).algo
+        mfp = args.mfp or (STUDY_SCENARIOS[args.scenario] if args.dim == 2 else 25.0)
+        Scenario(args.scenario, dim=args.dim, n=args.n, mfp_m=mfp, r_target_m=args.r_target)
     name = set_name(algo, args.scenario, args.dim)
     shipped = PARAMSETS_DIR / name
     marks = {"paper": fr.paper_point(algo, args.scenario) if args.dim == 2 else None,
@@ -87,7 +89,7 @@ def cmd_front(args: argparse.Namespace) -> int:
             other = fr.r_targets_available(roots, algo, args.scenario, args.dim)
             hint = (f" (there are some at r_target {', '.join(f'{r:g}' for r in other)} m: give "
                     "--r-target)" if other else "")
-            raise ValueError(f"no evolution of {algo} {args.scenario.upper()} {args.dim}D at "
+            raise UsageError(f"no evolution of {algo} {args.scenario.upper()} {args.dim}D at "
                              f"r_target {args.r_target:g} m with a candidates.csv or "
                              f"generations.csv under {', '.join(map(str, roots))}{hint}; give "
                              "--dir or --caps C1,C2,...")
