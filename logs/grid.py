@@ -5,7 +5,7 @@ import numba
 import numpy as np
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def grid_layout(pos, cell):
     """(x0, y0, cell, nx, ny) of an xy grid over ``pos`` with cells of side ≥ ``cell``.
 

@@ -55,13 +55,13 @@ class RadioParams:
         return self.delay_periods() + self.timeout_periods
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True, error_model="numpy", inline="always")
 def loss_probability(d2, loss_ratio: float, loss_distance: float):
     """p = loss_ratio·d²/loss_distance², for squared distance d2 (a float or an array)."""
     return loss_ratio * d2 / (loss_distance * loss_distance)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def _cell_sort(pos, cell):
     """Counting-sort vehicles into an xy grid of side ≥ ``cell`` (see grid_layout)."""
     n = pos.shape[0]
@@ -82,7 +82,7 @@ def _cell_sort(pos, cell):
     return order, start, cid, nx, ny, cell
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def _rx_scan(pos, r_c, loss_ratio, loss_distance, rng, ptr, idx, fill) -> int:
     """Pairs within r_c on an xy grid of side r_c (O(N·neighbours)).  With ``fill``, draw
     the losses and write the CSR lists; without, only count the in-range pairs."""
@@ -125,7 +125,7 @@ def _rx_scan(pos, r_c, loss_ratio, loss_distance, rng, ptr, idx, fill) -> int:
     return m
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def build_rx_lists(pos, r_c, loss_ratio, loss_distance, rng, ptr, idx) -> int:
     """Fill CSR lists: ``idx[ptr[i]:ptr[i+1]]`` are the senders whose packet i receives.
 
@@ -188,7 +188,7 @@ class RadioRing:
         self.valid[s] = True
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True, error_model="numpy", inline="always")
 def gather_neighbours(i, tick, delay, timeout, snap, ptr, idx, valid, stamp, stamp_val,
                       nb_pos, nb_vel) -> int:
     """Receiver i's neighbour table at ``tick``: newest delivered packet per sender.

@@ -100,7 +100,7 @@ class FleetState:
         return self.vel_ned_m_s + self.gps_err_vel_m_s
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True, error_model="numpy", inline="always")
 def draw_outer_kicks(kick, active, outer_std, rng) -> None:
     """One step's outer-noise velocity kicks, kick[i, c] = outer_std[c]·ξ, drawn for the
     active vehicles and noisy axes in the order (vehicle, axis) :func:`vehicle_step_inplace`
@@ -119,7 +119,7 @@ def draw_outer_kicks(kick, active, outer_std, rng) -> None:
             kick[i, 2] = o2 * rng.standard_normal()
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True, error_model="numpy", inline="always")
 def vehicle_kinematics(pos, vel, gps_err_vel, vel_sp, active, v_max, a_max, tau, dt,
                        outer_std, kick) -> None:
     """One Euler step of every active vehicle (robotsim order), in place, with the outer
@@ -166,7 +166,7 @@ def vehicle_kinematics(pos, vel, gps_err_vel, vel_sp, active, v_max, a_max, tau,
         vel[i, 2] = v2
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def vehicle_step_inplace(pos, vel, gps_err_vel, vel_sp, active, v_max, a_max, tau, dt,
                          outer_std, rng) -> None:
     """One Euler step of every active vehicle with fresh outer noise (``outer_std`` is
@@ -178,7 +178,7 @@ def vehicle_step_inplace(pos, vel, gps_err_vel, vel_sp, active, v_max, a_max, ta
                        outer_std, kick)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def gps_step_inplace(gps_err_pos, gps_err_vel, sigma, period, rng) -> None:
     """Advance the GPS noise oscillator of every vehicle by one sensor period, in place.
 

@@ -40,7 +40,7 @@ PARALLEL_SIN = math.sin(math.radians(PARALLEL_DEG))
 V_MIN_M_S = 1.0
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True, error_model="numpy", inline="always")
 def _interaction(prm, pos, vel, nb_pos, nb_vel, n_nb) -> tuple:
     """v_rep + v_frict (each capped), as (x, y, z)."""
     return repulsion_friction(pos, vel, nb_pos, nb_vel, n_nb, prm[IDX_V_REP], prm[IDX_R0],
@@ -49,7 +49,7 @@ def _interaction(prm, pos, vel, nb_pos, nb_vel, n_nb) -> tuple:
                               prm[IDX_ALPHA_FRICT], prm[IDX_V_REF], prm[IDX_V_FRICT_MAX])
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True, error_model="numpy", inline="always")
 def cv_control(prm, pos, vel, target, nb_pos, nb_vel, n_nb, out) -> None:
     """CV (eq. 7): v0 · unit(v_rep + v_frict + v0·unit(x_t − x)); zero if they cancel."""
     v0 = prm[IDX_V0]
@@ -65,7 +65,7 @@ def cv_control(prm, pos, vel, target, nb_pos, nb_vel, n_nb, out) -> None:
     out[2] = z * s
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def _encounter(x0, x1, x2, v0, v1, v2, y0, y1, y2, u0, u1, u2, r_fifo, tau_fifo):
     """FIFO geometry of agent i (x, v) against j (y, u); see :func:`fifo_encounter`.
 
@@ -125,7 +125,7 @@ def fifo_encounter(xi, vi, xj, vj, r_fifo: float, tau_fifo: float) -> tuple:
     return _encounter(*args, float(r_fifo), float(tau_fifo))
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True, error_model="numpy", inline="always")
 def fifo_yields(prm, pos, vel, nb_pos, nb_vel, n_nb) -> bool:
     """True if some neighbour j is in the impact zone first: τ_in_i ∈ [τ_in_j, τ_out_j]."""
     r_fifo = prm[IDX_R_FIFO]
@@ -139,7 +139,7 @@ def fifo_yields(prm, pos, vel, nb_pos, nb_vel, n_nb) -> bool:
     return False
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True, error_model="numpy", inline="always")
 def fifo_control(prm, pos, vel, target, nb_pos, nb_vel, n_nb, out) -> None:
     """FIFO (eq. 10): v_rep + v_frict + v̂_target, the braked target term scaled by α_fifo
     when yielding.  The braked term is D(|x_t − x|, a, p, v0)·unit(x_t − x) (eq. 6 as printed
@@ -157,7 +157,7 @@ def fifo_control(prm, pos, vel, target, nb_pos, nb_vel, n_nb, out) -> None:
 FLOOR_GAIN_1_S = 0.5   # descent limit per metre above the 3D arena's floor
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True, error_model="numpy", inline="always")
 def floor_guard(out, pos, floor_z_ned_m) -> None:
     """3D arenas have a floor: descend no faster than FLOOR_GAIN·(height above it), climb
     back when below.  Applied to every 3D setpoint, in the fast path and the companions."""

@@ -138,7 +138,7 @@ class StraightLineSchedule:
         return self.ends[agent][self._k[agent] % 2].copy()
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def filter_receptions(k, silent_tick, extra_loss, rng, ptr, idx) -> None:
     """Drop, in place, the receptions of tick k's broadcast from silent vehicles
     (k ≥ their silent tick) and, with probability ``extra_loss``, any other."""
@@ -158,7 +158,7 @@ def filter_receptions(k, silent_tick, extra_loss, rng, ptr, idx) -> None:
     ptr[n] = m
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def fault_setpoint(i, k, fail_tick, hold_tick, straight, hold_pt, est_p, est_v, target,
                    v0, tau, out) -> int:
     """The setpoint of an agent with a fault role at tick k: returns 0 (no role now: run

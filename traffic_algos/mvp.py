@@ -56,7 +56,7 @@ HEAD_ON_FRAC = 0.05      # |d_cpa| below this fraction of r_pz counts as head-on
 V_REL_MIN2 = 1e-6        # (m/s)²: BlueSky's floor on the squared relative speed
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True, error_model="numpy", inline="always")
 def mvp_resolution(px, py, pz, ux, uy, uz, nb_pos, nb_vel, n_nb, r_pz, t_look, reso, t_extrap):
     """Summed MVP velocity change (x, y, z) and the number of conflicts of an agent at p
     with velocity u; scalars in, scalars out (this runs for every neighbour of every agent)."""
@@ -104,7 +104,7 @@ def mvp_resolution(px, py, pz, ux, uy, uz, nb_pos, nb_vel, n_nb, r_pz, t_look, r
     return ax, ay, az, nc
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True, error_model="numpy", inline="always")
 def mvp_control(prm, pos, vel, target, nb_pos, nb_vel, n_nb, out) -> None:
     """In conflict: own velocity + the summed MVP resolution.  Clear: v0 towards the target
     if that course is conflict-free too, else keep the current velocity (the resolution

@@ -10,7 +10,7 @@ import numba
 import numpy as np
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True, error_model="numpy", inline="always")
 def sigmoid(dx: float, r: float, gamma: float) -> float:
     """S(Δx, r, γ) (eq. 2): 1 below r−γ, a half-cosine decay to 0 at r, 0 beyond."""
     if dx >= r:
@@ -20,7 +20,7 @@ def sigmoid(dx: float, r: float, gamma: float) -> float:
     return 0.5 * (1.0 - math.cos(math.pi / gamma * (dx - r)))
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True, error_model="numpy", inline="always")
 def braking(x: float, a: float, p: float, v0: float) -> float:
     """D(x, a, p, v0): linear (x·p) near the target, constant deceleration a further out."""
     if x * p < a / p:
@@ -28,7 +28,7 @@ def braking(x: float, a: float, p: float, v0: float) -> float:
     return min(math.sqrt(2.0 * a * x - a * a / (p * p)), v0)
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True, error_model="numpy", inline="always")
 def cap_norm(v: np.ndarray, limit: float) -> None:
     """Eq. 4: scale v in place to magnitude ``limit`` if it is longer."""
     x, y, z = cap3(v[0], v[1], v[2], limit)
@@ -37,7 +37,7 @@ def cap_norm(v: np.ndarray, limit: float) -> None:
     v[2] = z
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True, error_model="numpy", inline="always")
 def cap3(x: float, y: float, z: float, limit: float) -> tuple:
     """Eq. 4 on a vector given as scalars."""
     n2 = x * x + y * y + z * z
@@ -47,7 +47,7 @@ def cap3(x: float, y: float, z: float, limit: float) -> tuple:
     return x, y, z
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True, error_model="numpy", inline="always")
 def repulsion_weight(q, v_rep, r0, gamma_rep):
     """Eq. 1 for one neighbour at squared distance q: the factor w of w·(x_i − x_j)."""
     if q <= 0.0 or q >= r0 * r0:
@@ -56,7 +56,7 @@ def repulsion_weight(q, v_rep, r0, gamma_rep):
     return v_rep * sigmoid(dist, r0, gamma_rep) / dist
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True, error_model="numpy", inline="always")
 def friction_weight(q, u0, u1, u2, c_frict, r_frict, gamma_frict, alpha_frict, v_ref):
     """Eq. 3 for one neighbour at squared distance q with velocity difference u: the factor
     w of w·u."""
@@ -68,7 +68,7 @@ def friction_weight(q, u0, u1, u2, c_frict, r_frict, gamma_frict, alpha_frict, v
     return w
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def repulsion(pos, nb_pos, n_nb, v_rep, r0, gamma_rep, v_rep_max) -> tuple:
     """Eq. 1 + cap: v_rep·Σ S(|x_j − x_i|, r0, γ_rep)·unit(x_i − x_j), as (x, y, z)."""
     o0 = o1 = o2 = 0.0
@@ -84,7 +84,7 @@ def repulsion(pos, nb_pos, n_nb, v_rep, r0, gamma_rep, v_rep_max) -> tuple:
     return cap3(o0, o1, o2, v_rep_max)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def friction(pos, vel, nb_pos, nb_vel, n_nb, c_frict, r_frict, gamma_frict, alpha_frict,
              v_ref, v_frict_max) -> tuple:
     """Eq. 3 + cap: C·Σ S(|x_j − x_i|, r0+d, γ_f)·(|v_j − v_i|/v_ref)^α·(v_j − v_i)."""
@@ -107,7 +107,7 @@ def friction(pos, vel, nb_pos, nb_vel, n_nb, c_frict, r_frict, gamma_frict, alph
     return cap3(o0, o1, o2, v_frict_max)
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True, error_model="numpy", inline="always")
 def repulsion_friction(pos, vel, nb_pos, nb_vel, n_nb, v_rep, r0, gamma_rep, v_rep_max,
                        c_frict, r_frict, gamma_frict, alpha_frict, v_ref, v_frict_max) -> tuple:
     """:func:`repulsion` + :func:`friction` (each capped) in one pass over the neighbours,
@@ -145,7 +145,7 @@ def repulsion_friction(pos, vel, nb_pos, nb_vel, n_nb, v_rep, r0, gamma_rep, v_r
     return r0_ + f0, r1_ + f1, r2_ + f2
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True, error_model="numpy", inline="always")
 def target_direction(pos, target) -> tuple:
     """(distance, unit vector x, y, z) from pos to target; a zero vector at the target."""
     t0 = target[0] - pos[0]

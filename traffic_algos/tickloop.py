@@ -144,7 +144,7 @@ def loop_for(ctrl: Callable) -> Callable:
         else:
             name = _importable_name(ctrl)
             loop = (_generated(ctrl, *name) if name
-                    else functools.partial(numba.njit(tick_loop), ctrl))
+                    else functools.partial(numba.njit(error_model="numpy")(tick_loop), ctrl))
         _LOOPS[id(ctrl)] = loop
     return loop
 
@@ -186,7 +186,7 @@ def _source(mod: str, name: str) -> str:
             "import numba\n\n"
             "from traffic_algos.tickloop import *  # noqa: F401,F403  (the loop's kernels)\n"
             f"from {mod} import {name} as ctrl\n\n\n"
-            "@numba.njit(cache=True)\n" + body)
+            "@numba.njit(cache=True, error_model=\"numpy\")\n" + body)
 
 
 def _fingerprint(src: str, mod: str) -> str:
