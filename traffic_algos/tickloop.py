@@ -24,6 +24,7 @@ import os
 import re
 import sys
 import tempfile
+import time
 from pathlib import Path
 from typing import Callable
 
@@ -216,6 +217,7 @@ def _generated(ctrl, mod: str, name: str) -> Callable:
         tmp.write_text(src)
         os.replace(tmp, path)
         _remove_stale(d, stem, path)
+    _mark_used(path)
     modname = f"_uavtraffic_{path.stem}"
     module = sys.modules.get(modname)
     if module is None:
@@ -226,12 +228,43 @@ def _generated(ctrl, mod: str, name: str) -> Callable:
     return module.run_ticks
 
 
-def _remove_stale(d: Path, stem: str, keep: Path) -> None:
-    """Drop older generations of one controller's loop and their numba cache files."""
+STALE_AFTER_S = 30 * 86400   # a generation no process has loaded for this long is removed
+
+
+def _marker(path: Path) -> Path:
+    return path.with_name(f".{path.stem}.used")
+
+
+def _mark_used(path: Path) -> None:
+    """Record that a process loads this generation now (the loop's own file keeps its
+    mtime: numba's cache is keyed on it)."""
+    try:
+        _marker(path).touch()
+    except OSError:
+        pass
+
+
+def _last_use(path: Path) -> float:
+    for f in (_marker(path), path):
+        try:
+            return f.stat().st_mtime
+        except OSError:
+            continue
+    return 0.0
+
+
+def _remove_stale(d: Path, stem: str, keep: Path, now: float | None = None) -> None:
+    """Drop generations of one controller's loop (and their numba cache files) that no
+    process has loaded for STALE_AFTER_S.  Other versions or checkouts sharing the kernel
+    directory keep theirs: their generations are in use, so they are not removed."""
+    now = time.time() if now is None else now
     for old in d.glob(f"{stem}_*.py"):
-        if old != keep and re.fullmatch(rf"{re.escape(stem)}_[0-9a-f]{{16}}\.py", old.name):
-            for f in [old, *(d / "__pycache__").glob(f"{old.stem}.*")]:
-                try:
-                    f.unlink()
-                except OSError:
-                    pass
+        if old == keep or not re.fullmatch(rf"{re.escape(stem)}_[0-9a-f]{{16}}\.py", old.name):
+            continue
+        if now - _last_use(old) < STALE_AFTER_S:
+            continue
+        for f in [old, _marker(old), *(d / "__pycache__").glob(f"{old.stem}.*")]:
+            try:
+                f.unlink()
+            except OSError:
+                pass
