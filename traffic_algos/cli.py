@@ -14,6 +14,7 @@ from logs.metrics import format_table
 from logs.paths import output_file
 from sitl.radio import RadioParams
 from traffic_algos.algo_cli import add_algo_arg
+from traffic_algos.memory import memory_problem
 from traffic_algos.params import resolve_params, scenario_default
 from traffic_algos.paramset import ParamSet
 from traffic_algos.scenarios import MAX_AGENTS, SCENARIOS, Scenario
@@ -36,10 +37,17 @@ positive_int = int_at_least(2)   # fleet sizes: metrics need two agents
 
 
 def fleet_size(text: str) -> int:
-    """An argparse type: a fleet size, 2 … MAX_AGENTS (placement's stated limit)."""
+    """An argparse type: a fleet size, 2 … MAX_AGENTS (placement's stated limit) that fits
+    in the memory available (:mod:`traffic_algos.memory`)."""
     n = positive_int(text)
     if n > MAX_AGENTS:
         raise argparse.ArgumentTypeError(f"at most {MAX_AGENTS} agents, got {n}")
+    try:
+        problem = memory_problem(n)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    if problem:
+        raise argparse.ArgumentTypeError(problem)
     return n
 
 
