@@ -65,7 +65,7 @@ def cv_control(prm, pos, vel, target, nb_pos, nb_vel, n_nb, out) -> None:
     out[2] = z * s
 
 
-@numba.njit(cache=True, error_model="numpy")
+@numba.njit(cache=True, error_model="numpy", inline="always")
 def _encounter(x0, x1, x2, v0, v1, v2, y0, y1, y2, u0, u1, u2, r_fifo, tau_fifo):
     """FIFO geometry of agent i (x, v) against j (y, u); see :func:`fifo_encounter`.
 
