@@ -28,7 +28,8 @@ from traffic_algos.registry import BUILTINS, Algorithm, algorithm_of, get_algori
 from traffic_algos.scenarios import TRANSIENT_S, Scenario, TargetSchedule, initial_positions
 from traffic_algos.tickloop import CTRL_RAISED, NEED_RADIO, NEED_TARGETS, loop_for
 
-TARGET_BLOCK = 16
+TARGET_BLOCK = 16     # targets drawn at once for an agent about to run out
+FIRST_TARGETS = 3     # table entries per agent at the start: last, first, next
 
 
 @dataclass(frozen=True)
@@ -134,7 +135,6 @@ class FleetSim:
         if faults is not None and faults.non_cooperative:
             self.schedule = StraightLineSchedule(self.schedule, sc, cfg.seed,
                                                  faults.non_cooperative, self.pos)
-        self.tgt_table = np.zeros((n, 0, 3))
         self.tgt_idx = np.ones(n, dtype=np.int64)
         self._extend_targets(first=True)
         self.steps_per_tick = veh.gps_period_steps()
@@ -153,19 +153,32 @@ class FleetSim:
         self.failure: ControllerError | None = None
 
     def _extend_targets(self, first: bool = False) -> None:
+        """Draw targets ahead, per agent: at the start the last/first/next of each, later
+        TARGET_BLOCK more for just the agents about to run out (drawing targets is Python,
+        ≈ 15 µs each: 16 for every agent up front took seconds for large fleets).  Each
+        agent's targets come from its own generator, so when they are drawn changes
+        nothing."""
         n = self.cfg.scenario.n
-        old = self.tgt_table.shape[1]
-        grown = np.zeros((n, old + TARGET_BLOCK, 3))
-        grown[:, :old] = self.tgt_table
-        for i in range(n):
-            k0 = old
-            if first:
-                grown[i, 0] = self.pos[i]          # "last target" before the first
-                grown[i, 1] = self.schedule.first(i)
-                k0 = 2
-            for k in range(k0, old + TARGET_BLOCK):
-                grown[i, k] = self.schedule.after(i)
-        self.tgt_table = grown
+        if first:
+            self.tgt_table = np.zeros((n, FIRST_TARGETS, 3))
+            for i in range(n):
+                self.tgt_table[i, 0] = self.pos[i]          # "last target" before the first
+                self.tgt_table[i, 1] = self.schedule.first(i)
+                for k in range(2, FIRST_TARGETS):
+                    self.tgt_table[i, k] = self.schedule.after(i)
+            self.tgt_fill = np.full(n, FIRST_TARGETS, dtype=np.int64)
+            return
+        need = np.flatnonzero(self.tgt_idx + 1 >= self.tgt_fill)
+        width = int(self.tgt_fill[need].max()) + TARGET_BLOCK
+        if width > self.tgt_table.shape[1]:
+            grown = np.zeros((n, max(width, self.tgt_table.shape[1] + TARGET_BLOCK), 3))
+            grown[:, : self.tgt_table.shape[1]] = self.tgt_table
+            self.tgt_table = grown
+        for i in need.tolist():
+            f = int(self.tgt_fill[i])
+            for k in range(f, f + TARGET_BLOCK):
+                self.tgt_table[i, k] = self.schedule.after(i)
+            self.tgt_fill[i] = f + TARGET_BLOCK
 
     def advance(self, n_ticks: int) -> Samples:
         """Run up to ``n_ticks`` more ticks; returns the samples taken."""
@@ -182,7 +195,8 @@ class FleetSim:
                 self.cfg.scenario.floor_z_ned_m, self.pos,
                 self.vel, self.gerr_p, self.gerr_v, self.vsp, self.active, self.veh,
                 self.outer_std, self.cfg.vehicle.sigma_gps(), self.steps_per_tick,
-                self.cfg.scenario.r_target_m, self.tgt_table, self.tgt_idx, self.ring.snap,
+                self.cfg.scenario.r_target_m, self.tgt_table, self.tgt_idx, self.tgt_fill,
+                self.ring.snap,
                 self.ring.ptr, self.ring.idx, self.ring.valid, rad.delay_periods(),
                 rad.timeout_periods,
                 self.radio, self.stamp, *self.nb, self.sample_every, buf.times_s[o:],

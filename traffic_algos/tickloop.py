@@ -44,7 +44,7 @@ __all__ = ["np", "math", "build_rx_lists", "gather_neighbours", "gps_step_inplac
 
 def tick_loop(ctrl, k0, k1, prm, hold_alt, floor_z, pos, vel, gerr_p, gerr_v, vsp, active,
               veh, outer_std, sigma_gps, steps_per_tick, r_target, tgt_table, tgt_idx,
-              snap, ptr, idx, valid, delay, timeout, radio, stamp, nb_pos, nb_vel,
+              tgt_fill, snap, ptr, idx, valid, delay, timeout, radio, stamp, nb_pos, nb_vel,
               sample_every, s_t, s_pos, s_vel, s_last, s_next, rng,
               roles, fail_tick, hold_tick, silent_tick, straight, hold_pt, extra_loss):
     """Advance ticks k0..k1−1 in place; returns (next tick, samples written, status, aux,
@@ -65,7 +65,7 @@ def tick_loop(ctrl, k0, k1, prm, hold_alt, floor_z, pos, vel, gerr_p, gerr_v, vs
     slots = snap.shape[0]
     for k in range(k0, k1):
         for i in range(n):                      # targets: never run out mid-tick
-            if tgt_idx[i] + 1 >= tgt_table.shape[1]:
+            if tgt_idx[i] + 1 >= tgt_fill[i]:
                 return k, ns, NEED_TARGETS, 0, 0
         s = k % slots
         m = build_rx_lists(pos, radio[0], radio[1], radio[2], rng, ptr[s], idx[s])
