@@ -3,8 +3,8 @@
     python bench/fast_path_profile.py [--algo cv] [--n 100] [--mfp 25] [--reps 200]
 
 A fleet (2D RANDOM) is flown for 60 s, then each stage of the tick loop is timed alone on
-that state, in compiled loops (no Python per call): the vehicle step with its outer-noise
-draws (every dt), the noise draws alone, the sample copy (every sample period), the radio
+that state, in compiled loops (no Python per call), best of three by CPU time: the outer-noise
+draws and the vehicle kinematics (every dt), the sample copy (every sample period), the radio
 reception lists, the neighbour tables and the controllers (every 1/f_s), the GPS noise
 (every 1/f_s) and the metrics of the samples.  Each stage is reported in ns per
 agent-step (dt = 0.01 s) beside the whole run's figure; the rest is Python's share
@@ -25,29 +25,38 @@ import numpy as np  # noqa: E402
 from logs.metrics import MetricsAccumulator  # noqa: E402
 from sitl.radio import build_rx_lists, gather_neighbours  # noqa: E402
 from sitl.world import gps_step_inplace, vehicle_step_inplace  # noqa: E402
+
+try:                                   # since the fast-path work; absent in older checkouts
+    from sitl.world import draw_outer_kicks, vehicle_kinematics  # noqa: E402
+except ImportError:                    # (run this script with PYTHONPATH=<old checkout>)
+    draw_outer_kicks = vehicle_kinematics = None
 from traffic_algos.fastpath import FleetSim, SimConfig, run_sim, warm_up  # noqa: E402
 from traffic_algos.params import default_params  # noqa: E402
 from traffic_algos.registry import algorithm_of  # noqa: E402
 from traffic_algos.scenarios import Scenario  # noqa: E402
 
 
-@numba.njit
-def _vehicle(reps, pos, vel, gerr_v, vsp, active, veh, outer_std, rng):
+@numba.njit(error_model="numpy")
+def _step(reps, pos, vel, gerr_v, vsp, active, veh, outer_std, rng):
     for _ in range(reps):
         vehicle_step_inplace(pos, vel, gerr_v, vsp, active, veh[0], veh[1], veh[2], veh[3],
                              outer_std, rng)
 
 
-@numba.njit
-def _normals(reps, n, rng):
-    s = 0.0
+@numba.njit(error_model="numpy")
+def _vehicle(reps, pos, vel, gerr_v, vsp, active, veh, outer_std, kick):
     for _ in range(reps):
-        for _i in range(2 * n):
-            s += rng.standard_normal()
-    return s
+        vehicle_kinematics(pos, vel, gerr_v, vsp, active, veh[0], veh[1], veh[2], veh[3],
+                           outer_std, kick)
 
 
-@numba.njit
+@numba.njit(error_model="numpy")
+def _kicks(reps, kick, active, outer_std, rng):
+    for _ in range(reps):
+        draw_outer_kicks(kick, active, outer_std, rng)
+
+
+@numba.njit(error_model="numpy")
 def _sample_copy(reps, pos, vel, tgt_table, tgt_idx, s_pos, s_vel, s_last, s_next):
     n = pos.shape[0]
     for r in range(reps):
@@ -60,7 +69,7 @@ def _sample_copy(reps, pos, vel, tgt_table, tgt_idx, s_pos, s_vel, s_last, s_nex
                 s_next[ns, i, c] = tgt_table[i, tgt_idx[i], c]
 
 
-@numba.njit
+@numba.njit(error_model="numpy")
 def _radio(reps, pos, radio, rng, ptr, idx):
     m = 0
     for _ in range(reps):
@@ -68,7 +77,7 @@ def _radio(reps, pos, radio, rng, ptr, idx):
     return m
 
 
-@numba.njit
+@numba.njit(error_model="numpy")
 def _gather(reps, k, delay, timeout, snap, ptr, idx, valid, stamp, nb_pos, nb_vel):
     n = snap.shape[1]
     tot = 0
@@ -79,7 +88,7 @@ def _gather(reps, k, delay, timeout, snap, ptr, idx, valid, stamp, nb_pos, nb_ve
     return tot
 
 
-@numba.njit
+@numba.njit(error_model="numpy")
 def _tables(k, delay, timeout, snap, ptr, idx, valid, stamp, width):
     """Every agent's neighbour table at tick k, stacked (so the controllers alone can be timed)."""
     n = snap.shape[1]
@@ -92,7 +101,7 @@ def _tables(k, delay, timeout, snap, ptr, idx, valid, stamp, width):
     return nbp, nbv, cnt
 
 
-@numba.njit
+@numba.njit(error_model="numpy")
 def _control(ctrl, reps, prm, snap_s, tgt, nbp, nbv, cnt):
     n = nbp.shape[0]
     out = np.empty(3)
@@ -104,26 +113,32 @@ def _control(ctrl, reps, prm, snap_s, tgt, nbp, nbv, cnt):
     return acc
 
 
-@numba.njit
+@numba.njit(error_model="numpy")
 def _gps(reps, gerr_p, gerr_v, sigma, period, rng):
     for _ in range(reps):
         gps_step_inplace(gerr_p, gerr_v, sigma, period, rng)
 
 
 def _timed(fn, *args) -> float:
-    fn(*args)                        # compile / warm
-    t = time.perf_counter()
+    """CPU seconds of the best of three calls (after one to compile): fair on a busy machine."""
     fn(*args)
-    return time.perf_counter() - t
+    best = float("inf")
+    for _ in range(3):
+        t = time.process_time()
+        fn(*args)
+        best = min(best, time.process_time() - t)
+    return best
 
 
 def profile(algo: str, n: int, mfp: float, reps: int) -> None:
     cfg = SimConfig(scenario=Scenario(n=n, mfp_m=mfp), params=default_params(algo),
                     duration_s=None if n <= 100 else 60.0, seed=1)
     warm_up(algorithm_of(cfg.params))
+    cpu = time.process_time()
     whole = run_sim(cfg)
+    cpu = time.process_time() - cpu
     steps_total = whole.sim_s / cfg.vehicle.dt_s * n
-    whole_ns = whole.wall_s / steps_total * 1e9
+    whole_ns = cpu / steps_total * 1e9
 
     sim = FleetSim(cfg)
     sim.advance(300)
@@ -132,10 +147,16 @@ def profile(algo: str, n: int, mfp: float, reps: int) -> None:
     rng = np.random.default_rng(7)
     rows = []
     p, v = sim.pos.copy(), sim.vel.copy()
-    t = _timed(_vehicle, reps, p, v, sim.gerr_v, sim.vsp, sim.active, sim.veh, sim.outer_std, rng)
-    t_noise = _timed(_normals, reps, n, rng)
-    rows.append(("vehicle step (incl. outer noise)", t * per_step))
-    rows.append(("  of which 2 normal draws", t_noise * per_step))
+    if draw_outer_kicks is None:
+        t = _timed(_step, reps, p, v, sim.gerr_v, sim.vsp, sim.active, sim.veh, sim.outer_std, rng)
+        rows.append(("vehicle step with its outer noise (every dt)", t * per_step))
+    else:
+        kick = np.zeros((n, 3))
+        t_noise = _timed(_kicks, reps, kick, sim.active, sim.outer_std, rng)
+        t = _timed(_vehicle, reps, p, v, sim.gerr_v, sim.vsp, sim.active, sim.veh, sim.outer_std,
+                   kick)
+        rows.append(("outer noise (2 normal draws, every dt)", t_noise * per_step))
+        rows.append(("vehicle kinematics (every dt)", t * per_step))
     buf = [np.empty((16, n, 3)) for _ in range(4)]
     t = _timed(_sample_copy, reps, sim.pos, sim.vel, sim.tgt_table, sim.tgt_idx, *buf)
     rows.append(("sample copy (every 10 steps)", t * per_step / every))
@@ -164,9 +185,9 @@ def profile(algo: str, n: int, mfp: float, reps: int) -> None:
     t = _timed(lambda: acc.add(smp.times_s, smp.pos_ned_m, smp.vel_ned_m_s, smp.tgt_last_ned_m,
                                smp.tgt_next_ned_m))
     rows.append(("metrics of the samples (ψ, v_eff)", t / (smp.times_s.shape[0] * every * n)))
-    staged = sum(r[1] for r in rows if not r[0].startswith("  "))
+    staged = sum(r[1] for r in rows)
     print(f"{algo.upper()} N={n} 2D RANDOM MFP={mfp:g}: whole run {whole_ns:.1f} ns per agent-step "
-          f"(RTF {whole.sim_s / whole.wall_s:.0f}x)")
+          f"CPU (RTF {whole.sim_s / cpu:.0f}x of CPU time, {whole.sim_s / whole.wall_s:.0f}x of wall time)")
     for name, sec in rows:
         print(f"  {name:<44} {sec * 1e9:7.1f} ns")
     print(f"  {'rest (Python, targets, loop glue)':<44} {whole_ns - staged * 1e9:7.1f} ns")
