@@ -24,6 +24,7 @@ import os
 import re
 import sys
 import tempfile
+import time
 from pathlib import Path
 from typing import Callable
 
@@ -43,7 +44,7 @@ __all__ = ["np", "math", "build_rx_lists", "gather_neighbours", "gps_step_inplac
 
 def tick_loop(ctrl, k0, k1, prm, hold_alt, floor_z, pos, vel, gerr_p, gerr_v, vsp, active,
               veh, outer_std, sigma_gps, steps_per_tick, r_target, tgt_table, tgt_idx,
-              snap, ptr, idx, valid, delay, timeout, radio, stamp, nb_pos, nb_vel,
+              tgt_fill, snap, ptr, idx, valid, delay, timeout, radio, stamp, nb_pos, nb_vel,
               sample_every, s_t, s_pos, s_vel, s_last, s_next, rng,
               roles, fail_tick, hold_tick, silent_tick, straight, hold_pt, extra_loss):
     """Advance ticks k0..k1−1 in place; returns (next tick, samples written, status, aux,
@@ -64,7 +65,7 @@ def tick_loop(ctrl, k0, k1, prm, hold_alt, floor_z, pos, vel, gerr_p, gerr_v, vs
     slots = snap.shape[0]
     for k in range(k0, k1):
         for i in range(n):                      # targets: never run out mid-tick
-            if tgt_idx[i] + 1 >= tgt_table.shape[1]:
+            if tgt_idx[i] + 1 >= tgt_fill[i]:
                 return k, ns, NEED_TARGETS, 0, 0
         s = k % slots
         m = build_rx_lists(pos, radio[0], radio[1], radio[2], rng, ptr[s], idx[s])
@@ -144,7 +145,7 @@ def loop_for(ctrl: Callable) -> Callable:
         else:
             name = _importable_name(ctrl)
             loop = (_generated(ctrl, *name) if name
-                    else functools.partial(numba.njit(tick_loop), ctrl))
+                    else functools.partial(numba.njit(error_model="numpy")(tick_loop), ctrl))
         _LOOPS[id(ctrl)] = loop
     return loop
 
@@ -186,7 +187,7 @@ def _source(mod: str, name: str) -> str:
             "import numba\n\n"
             "from traffic_algos.tickloop import *  # noqa: F401,F403  (the loop's kernels)\n"
             f"from {mod} import {name} as ctrl\n\n\n"
-            "@numba.njit(cache=True)\n" + body)
+            "@numba.njit(cache=True, error_model=\"numpy\")\n" + body)
 
 
 def _fingerprint(src: str, mod: str) -> str:
@@ -216,6 +217,7 @@ def _generated(ctrl, mod: str, name: str) -> Callable:
         tmp.write_text(src)
         os.replace(tmp, path)
         _remove_stale(d, stem, path)
+    _mark_used(path)
     modname = f"_uavtraffic_{path.stem}"
     module = sys.modules.get(modname)
     if module is None:
@@ -226,12 +228,43 @@ def _generated(ctrl, mod: str, name: str) -> Callable:
     return module.run_ticks
 
 
-def _remove_stale(d: Path, stem: str, keep: Path) -> None:
-    """Drop older generations of one controller's loop and their numba cache files."""
+STALE_AFTER_S = 30 * 86400   # a generation no process has loaded for this long is removed
+
+
+def _marker(path: Path) -> Path:
+    return path.with_name(f".{path.stem}.used")
+
+
+def _mark_used(path: Path) -> None:
+    """Record that a process loads this generation now (the loop's own file keeps its
+    mtime: numba's cache is keyed on it)."""
+    try:
+        _marker(path).touch()
+    except OSError:
+        pass
+
+
+def _last_use(path: Path) -> float:
+    for f in (_marker(path), path):
+        try:
+            return f.stat().st_mtime
+        except OSError:
+            continue
+    return 0.0
+
+
+def _remove_stale(d: Path, stem: str, keep: Path, now: float | None = None) -> None:
+    """Drop generations of one controller's loop (and their numba cache files) that no
+    process has loaded for STALE_AFTER_S.  Other versions or checkouts sharing the kernel
+    directory keep theirs: their generations are in use, so they are not removed."""
+    now = time.time() if now is None else now
     for old in d.glob(f"{stem}_*.py"):
-        if old != keep and re.fullmatch(rf"{re.escape(stem)}_[0-9a-f]{{16}}\.py", old.name):
-            for f in [old, *(d / "__pycache__").glob(f"{old.stem}.*")]:
-                try:
-                    f.unlink()
-                except OSError:
-                    pass
+        if old == keep or not re.fullmatch(rf"{re.escape(stem)}_[0-9a-f]{{16}}\.py", old.name):
+            continue
+        if now - _last_use(old) < STALE_AFTER_S:
+            continue
+        for f in [old, _marker(old), *(d / "__pycache__").glob(f"{old.stem}.*")]:
+            try:
+                f.unlink()
+            except OSError:
+                pass
