@@ -53,7 +53,82 @@ def free_tcp_port() -> int:
 ALL = "*"
 # marker -> file -> the test names (without parameters) it marks; ALL marks the whole file
 MARKS: dict[str, dict[str, set[str]]] = {
-    "slow": {},
+    "slow": {     # measured ≥ 10 s (call) in a whole-suite run on the shared 2-core machine
+        "test_evolve.py": {
+            "test_a_dying_worker_is_replaced_and_the_result_is_unchanged",
+            "test_bad_input_is_one_line_exit_2[args3-cannot reach the Dask scheduler]",
+            "test_dask_local_cluster_gives_the_same_evolution",
+            "test_interrupted_before_the_first_checkpoint_does_not_promise_a_resume",
+            "test_killed_run_resumes_to_the_uninterrupted_result",
+            "test_resume_continues_bit_for_bit",
+            "test_resume_refuses_other_configurations_and_corrupt_checkpoints",
+            "test_workers_2_gives_the_same_evolution",
+            "test_workers_exit_when_the_evolution_is_killed",
+        },
+        "test_fastpath.py": {"test_removing_delay_lowers_collisions_and_raises_v_eff"},
+        "test_live.py": {
+            "test_a_stalled_viewer_does_not_stall_the_sim",
+            "test_replay_foxglove_serves_a_recorded_log",
+            "test_run_live_streams_while_it_flies_and_results_do_not_change",
+            "test_sim_live_advertises_the_log_channels_and_streams_decodable_messages",
+        },
+        "test_logs_plot.py": {"test_plot_cli_png_and_gif"},
+        "test_plugin_example.py": {
+            "test_example_evolves_one_generation",
+            "test_example_flies_over_mavlink_in_lockstep",
+            "test_module_name_plugin_evolves_scans_and_validates",
+            "test_sim_by_entry_point_equals_sim_by_module_name",
+        },
+        "test_plugins.py": {
+            "test_fast_path_failure_ends_the_run_names_the_agent_and_keeps_the_log",
+            "test_listing_reports_a_broken_plugin_and_the_rest_still_work",
+            "test_mavlink_run_ends_when_a_companion_controller_fails",
+        },
+        "test_readme_snippet.py": {
+            "test_readme_mavsdk_snippet_flies_takes_off_first_and_lands",
+            "test_readme_pymavlink_snippet_flies_ardupilot_guided_and_lands",
+        },
+        "test_run_agreement.py": {"test_lockstep_mavlink_agrees_with_fast_path"},
+        "test_run_job.py": {
+            "test_companion_failing_setup_ends_run_instead_of_hanging",
+            "test_ctrl_c_stops_everything",
+            "test_injected_companion_fault_continues",
+            "test_killed_companion_fails_safe_and_is_reported",
+            "test_killed_sitl_ends_run_with_clear_message_and_keeps_log",
+            "test_lockstep_run_is_deterministic",
+            "test_run_ardupilot_flavour",
+            "test_run_small_fleet_reports_metrics_and_log",
+            "test_run_with_signing",
+        },
+        "test_run_trajectory.py": {"test_noise_free_lockstep_run_tracks_fast_path"},
+        "test_sitl_ardupilot.py": {"test_pymavlink_flies_ardupilot_guided_and_timeout_stops_one"},
+        "test_sitl_clock.py": {"test_lockstep_deterministic_radio_relayed_unchanged_after_t_del"},
+        "test_sitl_faults.py": {
+            "test_junk_flood_does_not_stop_the_others",
+            "test_nan_and_absurd_setpoints_hold_with_statustext",
+        },
+        "test_sitl_fuzz.py": {"test_fuzz_every_message_and_command_both_ports"},
+        "test_sitl_mavsdk.py": {"test_mavsdk_flies_three_px4_vehicles"},
+        "test_sitl_mission.py": {
+            "test_mavproxy_wp_load_and_mode_auto_on_the_gcs_port",
+            "test_mavsdk_flies_4_waypoint_mission_and_goto_location",
+            "test_mavwp_wpl_file_flies_in_ardupilot_auto",
+        },
+        "test_sitl_setpoints.py": {
+            "test_body_ned_velocity_follows_commanded_yaw_and_position_setpoints",
+        },
+        "test_study.py": {
+            "test_delay_study_rows_beside_the_paper",
+            "test_scan_bad_input[args2-cannot reach the Dask scheduler]",
+            "test_scan_two_sets_over_densities",
+        },
+        "test_validate.py": {
+            "test_bad_input_is_one_line_and_exit_2[args3-cannot reach the Dask scheduler]",
+            "test_good_set_passes_the_default_profile_on_the_fast_path",
+            "test_validate_end_to_end_with_a_companion_really_lost",
+            "test_verdict_identical_with_one_and_two_workers_and_dask",
+        },
+    },
     "loop": {
         **dict.fromkeys(["test_run_job.py", "test_run_agreement.py", "test_run_errors.py",
                          "test_run_trajectory.py", "test_readme_snippet.py", "test_logs_run.py",
@@ -73,6 +148,18 @@ MARKS: dict[str, dict[str, set[str]]] = {
 }
 
 
+# the per-test timeout is 300 s (pyproject); these measured 90-150 s on a loaded machine or
+# wait on subprocesses with 600 s limits of their own
+TIMEOUTS_S: dict[str, dict[str, float]] = {
+    "test_evolve.py": {ALL: 900},
+    "test_fastpath.py": {"test_removing_delay_lowers_collisions_and_raises_v_eff": 900},
+    "test_plugin_example.py": {"test_module_name_plugin_evolves_scans_and_validates": 900},
+    "test_run_agreement.py": {"test_lockstep_mavlink_agrees_with_fast_path": 900},
+    "test_validate.py": {"test_validate_end_to_end_with_a_companion_really_lost": 900},
+    "test_study.py": {ALL: 900},
+}
+
+
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
     files = {}
     for item in items:
@@ -80,10 +167,13 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
         name = getattr(item, "originalname", item.name)
         for marker, table in MARKS.items():
             wanted = table.get(item.path.name, set())
-            if ALL in wanted or name in wanted:
+            if ALL in wanted or name in wanted or item.name in wanted:   # item.name: one case
                 item.add_marker(getattr(pytest.mark, marker))
-    stale = [f"{marker}: {file}::{name}" for marker, table in MARKS.items()
-             for file, path in files.items() for name in table.get(file, set()) - {ALL}
-             if f"def {name}(" not in path.read_text()]
+        timeout = TIMEOUTS_S.get(item.path.name, {})
+        if name in timeout or ALL in timeout:
+            item.add_marker(pytest.mark.timeout(timeout.get(name, timeout.get(ALL))))
+    stale = [f"{marker}: {file}::{name}" for marker, table in [*MARKS.items(), ("timeout", TIMEOUTS_S)]
+             for file, path in files.items() for name in set(table.get(file, ())) - {ALL}
+             if f"def {name.split('[')[0]}(" not in path.read_text()]
     if stale:
         raise pytest.UsageError(f"conftest.MARKS names tests that do not exist: {', '.join(stale)}")
