@@ -1,12 +1,14 @@
-"""The evolved sets as a Markdown table, from their provenance — the tables of
-docs/experiments.md are this script's output, never copied by hand.
+"""The evolved sets as a Markdown table, from their provenance — this script writes every
+table in docs/ that comes from data (the sets of docs/experiments.md, the flight-profile
+fields of docs/validation.md from traffic_algos.profile), never copied by hand.
 
     python scripts/shipped_table.py [DIR]     # print; DIR: another folder of sets (evolutions-spe3)
     python scripts/shipped_table.py --write   # regenerate every marked table in docs/
     python scripts/shipped_table.py --check   # exit 1 if a committed table is stale
 
-A generated table sits between ``<!-- shipped-table DIR -->`` and ``<!-- /shipped-table -->``,
-DIR relative to the repository (tests/test_docs_tables.py runs the check).
+A generated table sits between ``<!-- shipped-table DIR -->`` and ``<!-- /shipped-table -->``
+(DIR relative to the repository), or ``<!-- profile-table -->`` and ``<!-- /profile-table -->``;
+tests/test_docs_tables.py runs the check.
 """
 from __future__ import annotations
 
@@ -19,6 +21,7 @@ ROOT = Path(__file__).resolve().parent.parent
 PARAMSETS = ROOT / "traffic_algos" / "paramsets"
 DOCS = ROOT / "docs"
 SECTION = re.compile(r"(<!-- shipped-table (\S+) -->\n)(.*?)(<!-- /shipped-table -->)", re.S)
+PROFILES = re.compile(r"(<!-- profile-table -->\n)(.*?)(<!-- /profile-table -->)", re.S)
 
 
 def table(root: Path) -> str:
@@ -42,9 +45,37 @@ def table(root: Path) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _cell(value) -> str:
+    if value is None:
+        return "—"
+    if isinstance(value, bool):
+        return str(value).lower()
+    if isinstance(value, (list, tuple)):
+        return f"`{', '.join(map(str, value))}`"
+    return f"{value:g}" if isinstance(value, (int, float)) else str(value)
+
+
+def profile_table() -> str:
+    """Every flight-profile field with its unit, the two built-in profiles' values and its
+    meaning, from traffic_algos.profile (the fields' declarations and profiles/*.toml)."""
+    sys.path.insert(0, str(ROOT))
+    from traffic_algos.profile import field_table, load_profile
+
+    default, strict = load_profile("default"), load_profile("strict")
+    lines = ["| field | unit | default | strict | meaning |", "|---|---|---|---|---|"]
+    for key, unit, text in field_table():
+        name = key.split(".", 1)[1]
+        lines.append(f"| `{key}` | {unit} | {_cell(getattr(default, name))} | "
+                     f"{_cell(getattr(strict, name))} | {text} |")
+    return "\n".join(lines) + "\n"
+
+
 def regenerate(text: str) -> str:
     """``text`` with every marked table replaced by the script's output."""
-    return SECTION.sub(lambda m: m.group(1) + table(ROOT / m.group(2)) + m.group(4), text)
+    text = SECTION.sub(lambda m: m.group(1) + table(ROOT / m.group(2)) + m.group(4), text)
+    if PROFILES.search(text):
+        text = PROFILES.sub(lambda m: m.group(1) + profile_table() + m.group(3), text)
+    return text
 
 
 def stale_docs() -> list[Path]:

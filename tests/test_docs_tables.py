@@ -1,5 +1,6 @@
 """The tables in docs/ that come from data are the generating script's output as committed:
-a shipped set that changes without `python scripts/shipped_table.py --write` fails here."""
+a shipped set or a profile field that changes without `python scripts/shipped_table.py
+--write` fails here."""
 import subprocess
 import sys
 from pathlib import Path
@@ -14,6 +15,8 @@ def test_generated_tables_match_their_script():
     text = (ROOT / "docs" / "experiments.md").read_text()
     assert text.count("<!-- shipped-table ") == 2      # the shipped sets and the second lineage
     assert "| `cv-2d-star` |" in text
+    profiles = (ROOT / "docs" / "validation.md").read_text()
+    assert "<!-- profile-table -->" in profiles and "| `runs.seeds` |  | 32 | 64 |" in profiles
 
 
 def test_a_stale_table_is_found(tmp_path, monkeypatch):
