@@ -200,7 +200,7 @@ def run_job(args: argparse.Namespace) -> int:
                            f"log kept: {log}{_tail(sitl_err, 'SITL stderr')}")
     except KeyboardInterrupt:
         _shutdown(procs, sitl)
-        sys.stderr.write(f"uavtraffic run: interrupted; log kept: {log}\n")
+        sys.stderr.write(f"uavtraffic run: {_interrupted_line(log, start_s + duration)}\n")
         return 130
     except JobError as exc:
         _shutdown(procs, sitl)
@@ -217,6 +217,17 @@ def run_job(args: argparse.Namespace) -> int:
         sitl_summary = {}
     tmp.cleanup()
     return _report(args, plan, log, start_s, duration, wall, summaries, lost, sitl_summary)
+
+
+def _interrupted_line(log: str, end_s: float) -> str:
+    """What an interrupted run leaves: how far it flew and that its log is kept."""
+    from logs.reader import logged_until_s
+
+    t = logged_until_s(log)
+    if t is None:
+        return f"interrupted before the first recorded second; log kept: {log}"
+    return (f"interrupted at t = {max(t, 0.0):.1f} s of {end_s:.1f} s; log kept: {log} "
+            "(`uavtraffic log info`/`metrics` report it as interrupted)")
 
 
 def _controller_failure(p: subprocess.Popen) -> str:

@@ -25,12 +25,14 @@ def cmd_metrics(args: argparse.Namespace) -> int:
     overrides = {"v0_m_s": args.v0, "mfp_m": args.mfp, "t0_s": args.t0}
     log, m = metrics_report(args.file, overrides)
     if args.json:
-        out = {**m.to_dict(), "sim_s": float(log.times_s[-1]), "complete": not log.truncated}
+        out = {**m.to_dict(), "sim_s": float(log.times_s[-1]), "complete": log.complete}
         for key in ("algo", "scenario", "dim", "seed"):
             if key in log.config:
                 out[key] = log.config[key]
         if log.truncated:
             out["missing"] = log.missing
+        if log.interrupted_at_s is not None:
+            out["interrupted_at_s"] = log.interrupted_at_s
         print(json.dumps(out))
     else:
         print(f"uavtraffic metrics: {args.file}: {_heading(log, overrides)}")
@@ -54,6 +56,9 @@ def _heading(log, overrides: dict) -> str:
         parts.append(f"v0={float(cfg['v0_m_s']):g} m/s")
     if cfg.get("seed") is not None:
         parts.append(f"seed={cfg['seed']}")
+    if log.interrupted_at_s is not None:
+        from logs.reader import interrupted_text
+        parts.append(interrupted_text(log.interrupted_at_s, log.config))
     return ", ".join(p.strip() for p in parts if p.strip())
 
 

@@ -8,7 +8,8 @@ from typing import Any
 
 from logs.mcap_log import MAVLINK_ENCODING, SUMMARY_METADATA
 from logs.reader import (OP_CHANNEL, RunLog, Scan, chunk_records, describe_missing,
-                         iter_chunk_records, _channel, read_run, run_metadata, scan)
+                         interrupted_at, interrupted_text, iter_chunk_records, _channel,
+                         read_run, run_metadata, scan)
 
 
 def channels_and_counts(sc: Scan, mm: Any) -> tuple[dict[int, dict], Counter]:
@@ -60,9 +61,13 @@ def log_info(path: str) -> dict:
     other = [t for t in topics if t[1] != MAVLINK_ENCODING]
     summ = sc.metadata.get(SUMMARY_METADATA)
     end_s = (t1 - start) / 1e9 if sc.chunks else 0.0
+    summary = json.loads(summ["summary"]) if summ and "summary" in summ else None
+    stop = interrupted_at(end_s, config, summary) if sc.complete else None
     return {
-        "file": path, "size_bytes": sc.size, "complete": sc.complete,
-        "missing": describe_missing(sc, end_s, config),
+        "file": path, "size_bytes": sc.size, "complete": sc.complete and stop is None,
+        "interrupted_at_s": stop,
+        "missing": describe_missing(sc, end_s, config) if stop is None
+        else interrupted_text(stop, config) + "; the file is whole up to there",
         "source": run.get("source"), "n_vehicles": int(run["n_vehicles"]),
         "start_s": (t0 - start) / 1e9 if sc.chunks else 0.0, "end_s": end_s,
         "chunks": len(sc.chunks), "messages": int(sum(counts.values())),
@@ -71,7 +76,7 @@ def log_info(path: str) -> dict:
                     "by_link": _by_link(mav)},
         "seed": run.get("seed"), "versions": json.loads(run.get("versions", "{}")),
         "config": config,
-        "summary": json.loads(summ["summary"]) if summ and "summary" in summ else None,
+        "summary": summary,
         "metadata": sorted(sc.metadata),
     }
 
@@ -133,11 +138,17 @@ def metrics_from_log(log: RunLog, overrides: dict | None = None) -> Any:
         raise ValueError("log configuration has a malformed v0_m_s / mfp_m") from None
     if log.n_vehicles < 2:
         raise ValueError("metrics need at least two vehicles")
-    return compute_metrics(log.times_s, log.pos_ned_m, log.vel_ned_m_s, log.tgt_last_ned_m,
-                           log.tgt_next_ned_m, v0_m_s=v0, mfp_m=mfp,
-                           r_coll_m=float(cfg.get("r_coll_m", 3.0)),
-                           transient_s=float(cfg.get("transient_s", 30.0)),
-                           t0_s=float(cfg.get("t0_s", 0.0)))
+    try:
+        return compute_metrics(log.times_s, log.pos_ned_m, log.vel_ned_m_s, log.tgt_last_ned_m,
+                               log.tgt_next_ned_m, v0_m_s=v0, mfp_m=mfp,
+                               r_coll_m=float(cfg.get("r_coll_m", 3.0)),
+                               transient_s=float(cfg.get("transient_s", 30.0)),
+                               t0_s=float(cfg.get("t0_s", 0.0)))
+    except ValueError as exc:
+        if log.interrupted_at_s is None:
+            raise
+        raise ValueError(f"the run was {interrupted_text(log.interrupted_at_s, log.config)}: "
+                         f"{exc}") from None
 
 
 def metrics_report(path: str | os.PathLike, overrides: dict | None = None) -> tuple[RunLog, Any]:

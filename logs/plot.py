@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from logs.metrics import R_COLL_M, TRANSIENT_S, effective_velocity, separation_series
-from logs.reader import RunLog
+from logs.reader import RunLog, interrupted_text
 
 
 def time_series(log: RunLog) -> dict[str, np.ndarray]:
@@ -43,6 +43,21 @@ def plot_title(cfg: dict, dim: int, n: int, source: str) -> str:
     return ", ".join(parts)
 
 
+def run_dim(log: RunLog) -> int:
+    return int(log.config["dim"]) if "dim" in log.config else infer_dim(log.pos_ned_m)
+
+
+def run_title(log: RunLog) -> str:
+    """The plots' heading: what the log flew, and whether it stopped early."""
+    title = plot_title(log.config, run_dim(log), log.n_vehicles,
+                       str(log.metadata.get("source", "")))
+    if log.interrupted_at_s is not None:
+        title += f" — {interrupted_text(log.interrupted_at_s, log.config)}"
+    elif log.truncated:
+        title += f" — truncated at t = {float(log.times_s[-1]):.1f} s"
+    return title
+
+
 def plot_run(log: RunLog, out_dir: str | os.PathLike, *, animate: bool = False,
              max_frames: int = 100) -> list[Path]:
     """Write trajectories.png, timeseries.png (and run.gif); return the paths."""
@@ -53,8 +68,8 @@ def plot_run(log: RunLog, out_dir: str | os.PathLike, *, animate: bool = False,
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     cfg = log.config
-    dim = int(cfg["dim"]) if "dim" in cfg else infer_dim(log.pos_ned_m)
-    title = plot_title(cfg, dim, log.n_vehicles, str(log.metadata.get("source", "")))
+    dim = run_dim(log)
+    title = run_title(log)
     n = log.n_vehicles
     colors = plt.cm.hsv(np.linspace(0, 1, n, endpoint=False))
     paths = []

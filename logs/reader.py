@@ -73,6 +73,12 @@ class RunLog:
     truncated: bool
     missing: str | None          # human-readable description of what is missing
     file_size: int = 0
+    interrupted_at_s: float | None = None   # a well-closed log that stopped before its end
+
+    @property
+    def complete(self) -> bool:
+        """The file is whole and the run flew the time its configuration asked for."""
+        return not self.truncated and self.interrupted_at_s is None
 
     @property
     def n_vehicles(self) -> int:
@@ -264,8 +270,37 @@ def expected_duration_s(config: dict) -> float | None:
         return None
 
 
+END_TOLERANCE_S = 1.0     # a run that ends within this of its configured end flew it all
+
+
+def configured_end_s(config: dict) -> float | None:
+    """The vehicle time the configuration said the run ends at (explicit keys only)."""
+    for key in ("t_end_s", "duration_s"):
+        try:
+            if config.get(key):
+                return float(config[key])
+        except (TypeError, ValueError):
+            return None
+    return None
+
+
+def interrupted_at(t_last: float, config: dict, summary: dict | None) -> float | None:
+    """``t_last`` if a closed log stopped before its configured end (Ctrl-C, SIGTERM) or its
+    summary says it was interrupted; None for a run that flew its whole length."""
+    end = configured_end_s(config)
+    if (summary or {}).get("interrupted") or (end is not None and t_last < end - END_TOLERANCE_S):
+        return float(t_last)
+    return None
+
+
+def interrupted_text(t_s: float, config: dict) -> str:
+    """``interrupted at t = 84.0 s of 506.0 s``."""
+    end = configured_end_s(config)
+    return f"interrupted at t = {t_s:.1f} s" + (f" of {end:.1f} s" if end else "")
+
+
 def describe_missing(sc: Scan, t_last: float, config: dict) -> str | None:
-    """One sentence on what a truncated file lacks."""
+    """One sentence on what a truncated file lacks (None for a whole file)."""
     if sc.complete:
         return None
     msg = (f"file truncated (no summary; run killed?): recovered {len(sc.chunks)} chunks up "
@@ -310,6 +345,7 @@ def read_run(path: str | os.PathLike, *, validate_crc: bool = True) -> RunLog:
     events = [json.loads(p) for p in by_topic[EVENTS_TOPIC]]
     summ = sc.metadata.get(SUMMARY_METADATA)
     summary = json.loads(summ.get("summary", "{}")) if summ else None
+    stop = interrupted_at(float(times[-1]), config, summary) if sc.complete else None
     return RunLog(times, st["pos"], st["vel"], st["mode"], t_tg, last, nxt, events, config,
                   dict(run), summary, not sc.complete,
-                  describe_missing(sc, float(times[-1]), config), sc.size)
+                  describe_missing(sc, float(times[-1]), config), sc.size, stop)

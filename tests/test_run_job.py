@@ -14,7 +14,7 @@ import time
 from pathlib import Path
 
 
-from logs.reader import read_run
+from logs.reader import logged_until_s, read_run
 
 PY = [sys.executable, "-m", "uavtraffic"]
 _next = [0]
@@ -149,17 +149,44 @@ def test_ctrl_c_stops_everything(tmp_path):
     job = subprocess.Popen(run_cmd("--duration", "600", port=base_port(), log=log),
                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        wait_for(lambda: log.exists() and log.stat().st_size > 100_000, 60)
+        # past take-off (t0 = 22 s) and the 30 s transient, so there are metrics to report
+        wait_for(lambda: (logged_until_s(log) or 0.0) > 60.0, 150)
         kids = children_of(job.pid, "uavtraffic")
         job.send_signal(signal.SIGINT)
         out, err = job.communicate(timeout=60)
     finally:
         if job.poll() is None:
             job.kill()
-    assert job.returncode == 130 and "interrupted; log kept" in err
+    assert job.returncode == 130
+    line = err.strip().splitlines()[-1]
+    assert "interrupted at t = " in line and "of 6" in line and f"log kept: {log}" in line, err
     assert all(not Path(f"/proc/{k}").exists() or "zombie" in Path(f"/proc/{k}/status").read_text()
                for k in kids)
-    assert not read_run(log).truncated         # the SITL closed its log cleanly
+    run = read_run(log)
+    assert not run.truncated                   # the SITL closed its log cleanly ...
+    stop = run.interrupted_at_s                # ... and it says the run stopped early
+    assert stop is not None and not run.complete and 0 < stop < 600
+    assert f"t = {stop:.1f} s" in line or abs(float(line.split("t = ")[1].split()[0]) - stop) < 2
+    _reports_interrupted(log, stop)
+
+
+def _reports_interrupted(log: Path, stop: float) -> None:
+    """`log info`, `metrics` and `plot` of a closed but interrupted log say so."""
+    from logs.plot import run_title
+
+    info = json.loads(subprocess.run(PY + ["log", "info", str(log), "--json"], capture_output=True,
+                                     text=True, timeout=60, check=True).stdout)
+    assert info["complete"] is False and abs(info["interrupted_at_s"] - stop) < 1.0
+    text = subprocess.run(PY + ["log", "info", str(log)], capture_output=True, text=True,
+                          timeout=60, check=True).stdout
+    assert "status: interrupted at t = " in text and "status: complete" not in text
+    m = subprocess.run(PY + ["metrics", str(log)], capture_output=True, text=True, timeout=60)
+    assert m.returncode == 0, m.stderr
+    assert f"interrupted at t = {stop:.1f} s of 6" in m.stdout.splitlines()[0]
+    mj = subprocess.run(PY + ["metrics", str(log), "--json"], capture_output=True, text=True,
+                        timeout=60, check=True).stdout
+    assert json.loads(mj)["complete"] is False
+    assert f"interrupted at t = {stop:.1f} s" in run_title(read_run(log))
 
 
 def test_companion_on_silent_port_gives_up_with_one_line():
