@@ -91,9 +91,20 @@ def cmd_replay(args: argparse.Namespace) -> int:
         return _replay_foxglove(args, gcs)
     sent = replay(args.file, gcs=gcs, speed=args.speed,
                   vehicles=parse_vehicles(args.vehicles), base_port=args.base_port,
-                  links=(args.link,) if args.link else None)
+                  links=(args.link,) if args.link else None, augment=_gcs_augment(args))
     print(f"replayed {sum(sent.values())} frames from {len(sent)} vehicles to {gcs}")
     return 0
+
+
+def _gcs_augment(args: argparse.Namespace):
+    """The SITL's GCS stream rebuilt around the recorded frames (None with --recorded-only).
+    The CLI joins the two packages here: logs replays, sitl packs the telemetry."""
+    if args.recorded_only:
+        return None
+    from logs.replay import parse_vehicles
+    from sitl.gcs_replay import gcs_augment
+
+    return gcs_augment(parse_vehicles(args.vehicles))
 
 
 def _replay_foxglove(args: argparse.Namespace, gcs: str | None) -> int:
@@ -120,7 +131,8 @@ def _replay_foxglove(args: argparse.Namespace, gcs: str | None) -> int:
                 try:
                     replay(args.file, gcs=gcs, speed=args.speed, base_port=args.base_port,
                            vehicles=parse_vehicles(args.vehicles),
-                           links=(args.link,) if args.link else None)
+                           links=(args.link,) if args.link else None,
+                           augment=_gcs_augment(args))
                 except (ValueError, OSError) as exc:
                     errors.append(exc)
             thread = threading.Thread(target=mavlink, daemon=True)
@@ -148,6 +160,14 @@ def cmd_plot(args: argparse.Namespace) -> int:
     return 0
 
 
+def _gcs_stream_text() -> str:
+    try:
+        from sitl.gcs_replay import stream_help
+    except ImportError:           # logs installed without the SITL: recorded frames only
+        return "when the SITL is installed"
+    return stream_help()
+
+
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("metrics", help="the paper's metrics from an MCAP run log",
                        description="Compute the paper's metrics from a run log alone. Logs of "
@@ -166,7 +186,14 @@ def register(sub: argparse._SubParsersAction) -> None:
 
     p = sub.add_parser("replay", help="re-emit a log's MAVLink to a ground station",
                        description="Re-send each vehicle's recorded outgoing MAVLink at the "
-                                   "recorded timing from per-vehicle UDP endpoints.")
+                                   "recorded timing from per-vehicle UDP endpoints, with what "
+                                   "the SITL's GCS link gives a ground station ("
+                                   + _gcs_stream_text() + "): each message comes from the "
+                                   "recorded frames where the link carries it at that rate "
+                                   "(a `sitl --log` GCS link), else it is rebuilt from the "
+                                   "recorded fleet state (a `run` log's offboard link lacks "
+                                   "GLOBAL_POSITION_INT, GPS_RAW_INT, ATTITUDE and VFR_HUD; "
+                                   "a `sim` log has no MAVLink at all).")
     p.add_argument("file", metavar="FILE")
     p.add_argument("--speed", type=positive_float, default=1.0, help="time scale (default 1)")
     p.add_argument("--gcs", default=None,
@@ -178,6 +205,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="vehicle i (sysid) sends from base+i-1 (default 14580)")
     p.add_argument("--link", choices=("offboard", "gcs", "radio"), default=None,
                    help="recorded link to replay (default gcs if recorded, else offboard)")
+    p.add_argument("--recorded-only", action="store_true",
+                   help="send the recorded frames only (nothing rebuilt)")
     p.set_defaults(func=cmd_replay)
 
     p = sub.add_parser("plot", help="PNG plots (and a GIF) of a run log")

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import socket
 import time
-from typing import Callable
+from typing import Callable, Iterator
 
 from logs.tlog import iter_frames, pick_link, select_channels
 
@@ -48,18 +48,19 @@ def parse_vehicles(text: str | None) -> list[int] | None:
     return out
 
 
-def replay(path: str, *, gcs: str = "udp:127.0.0.1:14550", speed: float = 1.0,
-           vehicles: list[int] | None = None, base_port: int = 14580,
-           bind_host: str = "127.0.0.1", links: tuple[str, ...] | None = None,
-           on_frame: Callable[[int, float, bytes], None] | None = None) -> dict[int, int]:
-    """Send the recorded outgoing frames; returns frames sent per sysid.
+Frames = Iterator[tuple[int, int, bytes]]          # (log_time_ns, sysid, frame), in time order
+# (path, recorded frames, their channel → sysid) → (sysids to send for, frames to send)
+Augment = Callable[[str, Frames, dict[int, int]], tuple[set[int], Frames]]
 
-    ``links`` default: the gcs link if it was recorded, else offboard (per vehicle)."""
-    if not speed > 0:
-        raise ValueError("speed must be > 0")
-    dest = parse_udp(gcs)
+
+def recorded_channels(path: str, vehicles: list[int] | None = None,
+                      links: tuple[str, ...] | None = None, *,
+                      allow_none: bool = False) -> dict[int, int]:
+    """Outgoing MAVLink channels to replay: channel id → sysid.  ``links`` default: per
+    vehicle, the gcs link if it was recorded, else offboard.  ``allow_none``: a log without
+    MAVLink (``sim``) gives {} instead of an error."""
     chans = select_channels(path, vehicles, ("offboard", "gcs", "radio"), ("out",))
-    if vehicles is not None:                  # a sysid the log never had is a typo, not silence
+    if vehicles is not None and chans:       # a sysid the log never had is a typo, not silence
         absent = sorted(set(vehicles) - {int(c["metadata"]["sysid"]) for c in chans.values()})
         if absent:
             raise ValueError(f"{path}: no recorded outgoing MAVLink for vehicle "
@@ -73,13 +74,22 @@ def replay(path: str, *, gcs: str = "udp:127.0.0.1:14550", speed: float = 1.0,
                  if c["metadata"]["link"] == pick[int(c["metadata"]["sysid"])]}
     else:
         chans = {k: c for k, c in chans.items() if c["metadata"]["link"] in links}
-    if not chans:
+    if not chans and not allow_none:
         raise ValueError(f"{path}: no recorded outgoing MAVLink for the selected vehicles")
-    sysid_of = {k: int(c["metadata"]["sysid"]) for k, c in chans.items()}
+    return {k: int(c["metadata"]["sysid"]) for k, c in chans.items()}
+
+
+def recorded_frames(path: str, sysid_of: dict[int, int]) -> Frames:
+    """(log_time_ns, sysid, frame) of the given channels in recorded order."""
+    if not sysid_of:
+        return iter(())
+    return ((t, sysid_of[ch], f) for t, ch, f in iter_frames(path, set(sysid_of)))
+
+
+def _open_sockets(sysids: set[int], base_port: int, bind_host: str) -> dict[int, socket.socket]:
     socks: dict[int, socket.socket] = {}
-    sent: dict[int, int] = {}
     try:
-        for sysid in sorted(set(sysid_of.values())):
+        for sysid in sorted(sysids):
             if base_port + sysid - 1 > 65535:
                 raise ValueError(f"--base-port {base_port}: vehicle {sysid} would need port "
                                  f"{base_port + sysid - 1} (> 65535)")
@@ -91,17 +101,45 @@ def replay(path: str, *, gcs: str = "udp:127.0.0.1:14550", speed: float = 1.0,
                 raise ValueError(f"cannot bind {bind_host}:{base_port + sysid - 1} "
                                  f"for vehicle {sysid}: {exc.strerror}") from None
             socks[sysid] = s
-            sent[sysid] = 0
+    except BaseException:
+        for s in socks.values():
+            s.close()
+        raise
+    return socks
+
+
+def replay(path: str, *, gcs: str = "udp:127.0.0.1:14550", speed: float = 1.0,
+           vehicles: list[int] | None = None, base_port: int = 14580,
+           bind_host: str = "127.0.0.1", links: tuple[str, ...] | None = None,
+           on_frame: Callable[[int, float, bytes], None] | None = None,
+           augment: Augment | None = None) -> dict[int, int]:
+    """Send the recorded outgoing frames; returns frames sent per sysid.
+
+    ``links`` default: the gcs link if it was recorded, else offboard (per vehicle).
+    ``augment`` rewrites the stream before it is sent (the CLI passes the SITL's GCS-stream
+    builder, which adds what a ground station needs and the recorded link lacks)."""
+    if not speed > 0:
+        raise ValueError("speed must be > 0")
+    dest = parse_udp(gcs)
+    sysid_of = recorded_channels(path, vehicles, links, allow_none=augment is not None)
+    frames = recorded_frames(path, sysid_of)
+    sysids = set(sysid_of.values())
+    if augment is not None:
+        sysids, frames = augment(path, frames, sysid_of)
+    if not sysids:
+        raise ValueError(f"{path}: nothing to replay for the selected vehicles")
+    socks = _open_sockets(sysids, base_port, bind_host)
+    sent = {sysid: 0 for sysid in socks}
+    try:
         t_first: int | None = None
         wall0 = time.monotonic()
-        for log_time, ch, frame in iter_frames(path, set(chans)):
+        for log_time, sysid, frame in frames:
             if t_first is None:
                 t_first = log_time
             due = wall0 + (log_time - t_first) / 1e9 / speed
             delay = due - time.monotonic()
             if delay > 0:
                 time.sleep(delay)
-            sysid = sysid_of[ch]
             socks[sysid].sendto(frame, dest)
             sent[sysid] += 1
             if on_frame is not None:

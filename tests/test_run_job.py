@@ -14,6 +14,8 @@ import time
 from pathlib import Path
 
 
+import pytest
+
 from logs.reader import logged_until_s, read_run
 
 PY = [sys.executable, "-m", "uavtraffic"]
@@ -144,6 +146,7 @@ def test_killed_sitl_ends_run_with_clear_message_and_keeps_log(tmp_path):
     assert not children_of(job.pid, "companions")
 
 
+@pytest.mark.slow
 def test_ctrl_c_stops_everything(tmp_path):
     log = tmp_path / "c.mcap"
     job = subprocess.Popen(run_cmd("--duration", "600", port=base_port(), log=log),

@@ -1,0 +1,126 @@
+"""`uavtraffic replay` gives a ground station what the SITL's GCS link gives: a real `run`
+log (offboard link, whose companions switch GLOBAL_POSITION_INT off) replayed to a real
+pymavlink listener on loopback carries moving positions for every vehicle."""
+from __future__ import annotations
+
+import random
+import socket
+import subprocess
+import sys
+import time
+from collections import defaultdict
+
+import numpy as np
+import pytest
+from pymavlink import mavutil
+
+from logs.geo import geodetic_to_ned
+from logs.reader import read_run
+from logs.synth import synth_config, synth_fleet, write_synth_log
+
+PY = [sys.executable, "-m", "uavtraffic"]
+GCS_TYPES = {"HEARTBEAT", "SYS_STATUS", "GLOBAL_POSITION_INT", "GPS_RAW_INT", "ATTITUDE",
+             "VFR_HUD"}
+
+
+def _free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture(scope="module")
+def run_log(tmp_path_factory):
+    """A short real `uavtraffic run` (SITL + companions over UDP), 3 vehicles."""
+    path = str(tmp_path_factory.mktemp("replay") / "run.mcap")
+    for _ in range(4):                      # retry on a port clash with other tests
+        base = random.randrange(21000, 60000, 100)
+        p = subprocess.run(PY + ["run", "--n", "3", "--mfp", "30", "--duration", "32", "--seed",
+                                 "1", "--json", "--log", path, "--base-port", str(base)],
+                           capture_output=True, text=True, timeout=240)
+        if p.returncode == 0:
+            return path
+        if "in use" not in p.stderr:
+            break
+    pytest.fail(f"uavtraffic run failed: {p.stderr.strip()[-300:]}")
+
+
+def _listen(argv: list[str], port: int, timeout_s: float = 60.0) -> tuple[list, str]:
+    """Run `uavtraffic replay …` and collect what a pymavlink GCS on ``port`` receives."""
+    listener = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255)
+    got = []
+    proc = subprocess.Popen(PY + argv + ["--gcs", f"udp:127.0.0.1:{port}"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + timeout_s
+        idle = 0
+        while time.monotonic() < deadline and idle < 3:
+            m = listener.recv_match(blocking=True, timeout=0.5)
+            if m is not None:
+                if m.get_type() != "BAD_DATA":
+                    got.append(m)
+                idle = 0
+            elif proc.poll() is not None:
+                idle += 1
+        out, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        listener.close()
+    assert proc.returncode == 0, err
+    return got, out
+
+
+def _by_vehicle(msgs, kind: str) -> dict[int, list]:
+    out = defaultdict(list)
+    for m in msgs:
+        if m.get_type() == kind:
+            out[m.get_srcSystem()].append(m)
+    return out
+
+
+@pytest.mark.slow
+def test_run_log_replay_gives_every_vehicle_moving_positions(run_log):
+    log = read_run(run_log)
+    home = tuple(log.config.get("home") or (47.397742, 8.545594, 488.0))
+    msgs, out = _listen(["replay", run_log, "--speed", "8", "--base-port", str(_free_port())],
+                        _free_port())
+    assert "replayed" in out
+    types = {m.get_type() for m in msgs}
+    assert GCS_TYPES <= types and "LOCAL_POSITION_NED" in types    # recorded frames still go
+    gpi = _by_vehicle(msgs, "GLOBAL_POSITION_INT")
+    assert sorted(gpi) == [1, 2, 3]
+    span_s = float(log.times_s[-1] - log.times_s[0])
+    for sysid, ms in gpi.items():
+        t = np.array([m.time_boot_ms for m in ms]) / 1000.0
+        assert np.all(np.diff(t) > 0), f"vehicle {sysid}: time_boot_ms not increasing"
+        assert len(ms) / (t[-1] - t[0]) >= 2.0 and t[-1] - t[0] > 0.9 * span_s
+        lla = np.array([[m.lat / 1e7, m.lon / 1e7, m.alt / 1e3] for m in ms])
+        ned = geodetic_to_ned(lla, home)
+        assert np.ptp(ned[:, 0]) + np.ptp(ned[:, 1]) > 20.0, f"vehicle {sysid} does not move"
+        for axis in range(3):                  # where the log says the vehicle was
+            truth = np.interp(t, log.times_s, log.pos_ned_m[:, sysid - 1, axis])
+            assert np.max(np.abs(ned[:, axis] - truth)) < 0.05
+    for kind, hz in (("HEARTBEAT", 1.0), ("SYS_STATUS", 1.0), ("GPS_RAW_INT", 1.0),
+                     ("ATTITUDE", 5.0), ("VFR_HUD", 4.0)):
+        per = _by_vehicle(msgs, kind)
+        assert sorted(per) == [1, 2, 3], kind
+        assert all(len(v) >= 0.7 * hz * span_s for v in per.values()), kind
+    for sysid in (1, 2, 3):                    # one sequence per vehicle: no false "loss"
+        seq = [m.get_seq() for m in msgs if m.get_srcSystem() == sysid]
+        steps = np.diff(seq) % 256
+        assert np.mean(steps == 1) > 0.99
+
+
+def test_sim_log_without_mavlink_replays_positions_too(tmp_path):
+    """A `sim` log has no MAVLink at all: everything a GCS needs is rebuilt from the state."""
+    path = str(tmp_path / "sim.mcap")
+    write_synth_log(path, synth_fleet(synth_config(2, 4.0, seed=3)), source="sim")
+    msgs, _ = _listen(["replay", path, "--speed", "4", "--base-port", str(_free_port())],
+                      _free_port())
+    gpi = _by_vehicle(msgs, "GLOBAL_POSITION_INT")
+    assert sorted(gpi) == [1, 2] and all(len(v) >= 15 for v in gpi.values())
+    hb = _by_vehicle(msgs, "HEARTBEAT")
+    assert all(m.base_mode & mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED for v in hb.values()
+               for m in v)
+    assert {m.get_type() for m in msgs} == GCS_TYPES
