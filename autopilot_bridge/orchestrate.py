@@ -316,7 +316,7 @@ def _collect(procs: list) -> tuple[list[dict], list[dict]]:
 def _report(args, plan: FleetPlan, log: str, start_s: float, duration: float, wall: float,
             summaries: list[dict], lost: list[dict], sitl: dict) -> int:
     from logs.info import metrics_from_log
-    from logs.metrics import format_table
+    from logs.metrics import factor_text, format_table
     from logs.reader import read_run
 
     run = read_run(log)
@@ -347,7 +347,7 @@ def _report(args, plan: FleetPlan, log: str, start_s: float, duration: float, wa
           f"MFP={sc.mfp_m:g} m, t_del={args.t_del:g} s, seed={plan.seed}, {args.flavour}, "
           f"{out['clock']}")
     extra = {"simulated (s)": f"{sim_s:.1f}", "wall (s)": f"{wall:.1f}",
-             "real-time factor": f"{rtf:.1f}x", "companion ticks": str(ticks),
+             "real-time factor": factor_text(rtf), "companion ticks": str(ticks),
              "late ticks": (f"{100 * out['late_fraction']:.2f} %" if args.speed is not None
                             else "n/a (lockstep)"),
              "lost companions": ",".join(map(str, lost_agents)) or "none",

@@ -153,8 +153,8 @@ def cmd_plot(args: argparse.Namespace) -> int:
     from logs.plot import plot_run
     from logs.reader import read_run
 
+    log = read_run(args.file)             # a missing or bad log: one line, nothing created
     out = output_dir(args.out or default_output(args.file, "-plots"), "--out")
-    log = read_run(args.file)
     for p in plot_run(log, out, animate=args.animate):
         print(p)
     return 0

@@ -266,6 +266,13 @@ _ROWS = (("v_eff", "effective velocity", "m/s", "{:.3f}"),
          ("mfp", "mean free path", "m", "{:.1f}"))
 
 
+def factor_text(x: float) -> str:
+    """A speed-up such as a real-time factor: ``1234×``, ``3.2×``, ``0.43×`` (never ``0×``)."""
+    if not math.isfinite(x):
+        return "∞×" if x > 0 else "n/a"
+    return f"{x:.0f}×" if x >= 10 else f"{x:.1f}×" if x >= 1 else f"{x:.2g}×"
+
+
 def format_table(metrics: Metrics | dict, extra: dict | None = None) -> str:
     """The readable metrics table every command prints."""
     d = metrics.to_dict() if isinstance(metrics, Metrics) else dict(metrics)

@@ -74,25 +74,7 @@ def plot_run(log: RunLog, out_dir: str | os.PathLike, *, animate: bool = False,
     colors = plt.cm.hsv(np.linspace(0, 1, n, endpoint=False))
     paths = []
 
-    views = _axes_pairs(dim)
-    fig, axes = plt.subplots(1, len(views), figsize=(6.5 * len(views), 6.2), squeeze=False)
-    step = max(1, len(log.times_s) // 2000)
-    for ax, (a, b, xl, yl) in zip(axes[0], views):
-        for i in range(n):
-            ax.plot(log.pos_ned_m[::step, i, a], log.pos_ned_m[::step, i, b], lw=0.5,
-                    color=colors[i], alpha=0.6)
-        tg = log.tgt_next_ned_m.reshape(-1, 3)
-        tg = np.unique(tg[np.isfinite(tg).all(axis=1)], axis=0)
-        ax.scatter(tg[:, a], tg[:, b], marker="x", s=14, c="k", lw=0.8, label="targets")
-        ax.scatter(log.pos_ned_m[-1, :, a], log.pos_ned_m[-1, :, b], s=10, c=colors,
-                   edgecolors="k", linewidths=0.3, zorder=3, label="final positions")
-        ax.set_xlabel(xl)
-        ax.set_ylabel(yl)
-        ax.set_aspect("equal", adjustable="datalim")
-        ax.grid(alpha=0.3)
-    axes[0][0].legend(loc="upper right", fontsize=8)
-    fig.suptitle(f"Trajectories — {title}")
-    fig.tight_layout()
+    fig = trajectory_figure(log, dim, title, colors)
     paths.append(out / "trajectories.png")
     fig.savefig(paths[-1], dpi=110)
     plt.close(fig)
@@ -131,6 +113,47 @@ def plot_run(log: RunLog, out_dir: str | os.PathLike, *, animate: bool = False,
     if animate:
         paths.append(_animate(log, out / "run.gif", colors, title, max_frames))
     return paths
+
+
+START_MARKER, END_MARKER = "^", "o"
+
+
+def trajectory_figure(log: RunLog, dim: int, title: str, colors: np.ndarray):
+    """Tracks (one colour per vehicle) from a start triangle to an end dot, with the targets;
+    the legend shows exactly these four kinds of mark, in neutral colours."""
+    import matplotlib.pyplot as plt
+    from matplotlib.lines import Line2D
+
+    n = log.n_vehicles
+    views = _axes_pairs(dim)
+    fig, axes = plt.subplots(1, len(views), figsize=(6.5 * len(views), 6.2), squeeze=False)
+    step = max(1, len(log.times_s) // 2000)
+    p = log.pos_ned_m
+    for ax, (a, b, xl, yl) in zip(axes[0], views):
+        for i in range(n):
+            ax.plot(p[::step, i, a], p[::step, i, b], lw=0.5, color=colors[i], alpha=0.6)
+        tg = log.tgt_next_ned_m.reshape(-1, 3)
+        tg = np.unique(tg[np.isfinite(tg).all(axis=1)], axis=0)
+        ax.scatter(tg[:, a], tg[:, b], marker="x", s=14, c="k", lw=0.8, gid="targets")
+        ax.scatter(p[0, :, a], p[0, :, b], marker=START_MARKER, s=22, facecolors="none",
+                   edgecolors=colors, linewidths=0.9, zorder=3, gid="start")
+        ax.scatter(p[-1, :, a], p[-1, :, b], marker=END_MARKER, s=10, c=colors,
+                   edgecolors="k", linewidths=0.3, zorder=3, gid="end")
+        ax.set_xlabel(xl)
+        ax.set_ylabel(yl)
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.grid(alpha=0.3)
+    t0, t1 = float(log.times_s[0]), float(log.times_s[-1])
+    handles = [Line2D([], [], color="gray", lw=1.0, label="track (one colour per vehicle)"),
+               Line2D([], [], ls="none", marker=START_MARKER, mfc="none", mec="gray",
+                      label=f"start (t = {t0:.0f} s)"),
+               Line2D([], [], ls="none", marker=END_MARKER, mfc="gray", mec="k", ms=5,
+                      label=f"end (t = {t1:.0f} s)"),
+               Line2D([], [], ls="none", marker="x", color="k", label="targets")]
+    axes[0][0].legend(handles=handles, loc="upper right", fontsize=8)
+    fig.suptitle(f"Trajectories — {title}")
+    fig.tight_layout()
+    return fig
 
 
 def _animate(log: RunLog, path: Path, colors: np.ndarray, title: str, max_frames: int) -> Path:

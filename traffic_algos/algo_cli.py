@@ -38,12 +38,14 @@ def note_python_controller(alg: Algorithm, stream=sys.stderr) -> None:
 
 
 def add_algo_arg(p: argparse.ArgumentParser, default: str | None = "cv",
-                 fast_path: bool = True) -> None:
-    """``--algo NAME|module:name`` with the registry's check."""
+                 fast_path: bool = True, default_text: str | None = None) -> None:
+    """``--algo NAME|module:name`` with the registry's check (``default_text``: what the
+    help says the default is, when it is not a fixed name)."""
+    shown = default_text or default
     p.add_argument("--algo", type=algo_type(fast_path), default=default, metavar="ALGO",
                    help="traffic algorithm: cv, fifo, mvp, an installed plugin's name or "
                         "package.module:name (list them: uavtraffic algorithms)"
-                        + (f"; default {default}" if default else ""))
+                        + (f"; default {shown}" if shown else ""))
 
 
 def describe(alg: Algorithm) -> dict:

@@ -10,7 +10,7 @@ from dataclasses import replace
 from typing import Callable
 
 from logs.live import add_live_args
-from logs.metrics import format_table
+from logs.metrics import factor_text, format_table
 from logs.paths import output_file
 from sitl.radio import RadioParams
 from traffic_algos.algo_cli import add_algo_arg
@@ -64,7 +64,7 @@ def add_scenario_args(p: argparse.ArgumentParser, default_n: int = 100,
                       fast_path: bool = True) -> None:
     """The flags `sim` and `run` share (``default_n``: the command's default fleet size;
     ``fast_path``: whether plain-Python plugins are accepted)."""
-    add_algo_arg(p, "cv", fast_path)
+    add_algo_arg(p, None, fast_path, "the --params set's algorithm, else cv")
     p.add_argument("--scenario", choices=SCENARIOS, default="random", help="default random")
     p.add_argument("--dim", type=int, choices=(2, 3), default=2, help="2 or 3 (default 2)")
     from sitl.config import MAX_VEHICLES   # one SITL: 8-bit system ids
@@ -87,7 +87,9 @@ def add_scenario_args(p: argparse.ArgumentParser, default_n: int = 100,
 def scenario_and_params(args: argparse.Namespace) -> tuple[Scenario, ParamSet]:
     """The scenario and parameter set the shared flags name (ValueError on bad content)."""
     params = (resolve_params(args.params, args.algo) if args.params
-              else scenario_default(args.algo, args.scenario, args.dim))
+              else scenario_default(args.algo or "cv", args.scenario, args.dim))
+    if args.algo is None:                  # what flies: the --params set's algorithm
+        args.algo = params.algo
     return Scenario(name=args.scenario, dim=args.dim, n=args.n, mfp_m=args.mfp), params
 
 
@@ -155,11 +157,14 @@ def cmd_sim(args: argparse.Namespace) -> int:
         live = open_live(args.live, args.live_host, "sim")
         writer = RunLogWriter(args.log, cfg.to_dict(), cfg.scenario.n, "sim", live=live)
     result = None
+    interrupted = False
     try:
         pace = None if live is None else (args.speed or 1.0)
         on_samples = _log_samples(writer, pace) if writer else None
         result = run_sim(cfg, on_samples=on_samples,
                          progress=None if args.json else progress_bar())
+    except KeyboardInterrupt:        # Ctrl-C: the log is closed with what was flown, and kept
+        interrupted = True
     except ControllerError as exc:   # the run ends; what it recorded stays
         if writer is not None:
             writer.event(exc.t_s, exc.agent, "controller-failure", str(exc))
@@ -168,9 +173,13 @@ def cmd_sim(args: argparse.Namespace) -> int:
         return 1
     finally:   # an interrupted run keeps what it recorded
         if writer is not None:
-            writer.close({"metrics": result.metrics.to_dict()} if result else None)
+            writer.close({"metrics": result.metrics.to_dict()} if result
+                         else {"interrupted": True} if interrupted else None)
         if live is not None:
             live.close()
+    if interrupted:
+        sys.stderr.write(f"uavtraffic sim: {_interrupted_text(args.log)}\n")
+        return 130
     out = {**result.metrics.to_dict(), "sim_s": result.sim_s, "wall_s": round(result.wall_s, 3),
            "compile_s": round(result.compile_s, 3), "algo": cfg.params.algo,
            "scenario": cfg.scenario.name, "dim": cfg.scenario.dim, "seed": cfg.seed}
@@ -184,10 +193,21 @@ def cmd_sim(args: argparse.Namespace) -> int:
               f"N={sc.n}, MFP={sc.mfp_m:g} m, t_del={cfg.radio.t_del_s:g} s, seed={cfg.seed}")
         print(format_table(result.metrics, {"simulated (s)": f"{result.sim_s:.1f}",
                                             "wall (s)": f"{result.wall_s:.2f}",
-                                            "real-time factor": f"{result.sim_s / result.wall_s:.0f}x"}))
+                                            "real-time factor": factor_text(result.sim_s / result.wall_s)}))
         if args.log:
             print(f"log: {args.log}")
     return 0
+
+
+def _interrupted_text(log: str | None) -> str:
+    """The line a Ctrl-C'd `sim` ends with: how far it flew, and where its log is kept."""
+    if not log:
+        return "interrupted (no --log: nothing recorded)"
+    from logs.reader import logged_until_s
+
+    t = logged_until_s(log)
+    at = f" at t = {t:.1f} s" if t is not None else ""
+    return f"interrupted{at}; log kept: {log} (closed; `uavtraffic log info` reads it)"
 
 
 def _log_samples(writer, pace: float | None = None):

@@ -159,6 +159,7 @@ def _generations(state, evaluator, out: Path, quiet: bool) -> None:
         row = ev.run_generation(state, evaluator, progress=bar)
         ev.save_checkpoint(out, state)
         ev.write_csv(out / ev.CSV_FILE, state.rows)
+        _warn_no_signal(g, row)
         if not quiet:
             per = state.wall_s / max(1, len(state.rows))
             eta = per * (cfg.generations - state.generation) / 60.0
@@ -168,6 +169,21 @@ def _generations(state, evaluator, out: Path, quiet: bool) -> None:
                              f"{row['best_collisions']:.1f} coll.)  {row['wall_s']:.1f} s/gen  "
                              f"ETA {eta:.0f} min\n")
             sys.stderr.flush()
+
+
+NO_SIGNAL_F = 5e-5          # below this every F prints as 0.0000: nothing to select on
+
+
+def _warn_no_signal(generation: int, row: dict) -> None:
+    """Say when every candidate of a generation scored F ≈ 0: CMA-ES then ranks noise."""
+    best = float(row["best_fitness"])
+    if best >= NO_SIGNAL_F:
+        return
+    sys.stderr.write(f"\nuavtraffic evolve: warning: every candidate of generation {generation} "
+                     f"scored F {'= 0' if best <= 0 else f'≈ 0 (best {best:.1e})'}: no signal to "
+                     "select on (collision risk too high or v_eff <= 0); try a larger --mfp, "
+                     "fewer agents (--n) or a longer --duration\n")
+    sys.stderr.flush()
 
 
 def _report(out: Path, state, as_json: bool) -> None:

@@ -21,8 +21,8 @@ class UsageError(Exception):
 
 
 class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:  # one line, exit 2, no usage dump
-        sys.stderr.write(f"uavtraffic: error: {message}\n")
+    def error(self, message: str) -> None:  # one line naming the subcommand, exit 2
+        sys.stderr.write(f"{self.prog}: error: {message}\n")
         raise SystemExit(2)
 
 
