@@ -167,3 +167,23 @@ def test_trajectories_mark_each_start_and_the_legend_matches(tmp_path):
     out = tmp_path / "plots"
     p = uav("plot", path, "--out", str(out), timeout=120)
     assert p.returncode == 0 and (out / "trajectories.png").stat().st_size > 10_000
+
+
+def test_metrics_of_a_log_interrupted_in_the_transient_say_so(tmp_path):
+    """Closed logs that stop before their configured end: `metrics` names the interruption
+    (also when nothing is left after the transient); a whole run stays complete."""
+    cfg = synth_config(3, 20.0, seed=4)
+    run = synth_fleet(cfg)
+    run.config = {**cfg, "duration_s": 100.0}     # configured for 100 s, stopped at 20 s
+    path = str(tmp_path / "short.mcap")
+    write_synth_log(path, run)
+    p = uav("metrics", path, timeout=60)
+    assert p.returncode == 2
+    assert "interrupted at t = 20.0 s of 100.0 s" in one_line(p)
+    p = uav("log", "info", path, "--json", timeout=60)
+    info = json.loads(p.stdout)
+    assert info["complete"] is False and info["interrupted_at_s"] == pytest.approx(20.0, abs=0.2)
+    whole = str(tmp_path / "whole.mcap")
+    write_synth_log(whole, synth_fleet(synth_config(3, 40.0, seed=4)))
+    info = json.loads(uav("log", "info", whole, "--json", timeout=60).stdout)
+    assert info["complete"] is True and info["interrupted_at_s"] is None
