@@ -45,14 +45,14 @@ def test_sim_flies_a_shipped_set_by_name():
 
 
 def test_an_algorithm_named_as_the_set_of_another_algorithm_says_so():
-    """`sim --params mvp` flies cv by default: the error names both algorithms instead of
-    claiming there is no algorithm called mvp."""
-    r = subprocess.run([sys.executable, "-m", "uavtraffic", "sim", "--params", "mvp", "--n", "10",
-                        "--duration", "40"], capture_output=True, text=True, timeout=120)
+    """`sim --algo cv --params mvp`: the error names both algorithms instead of claiming
+    there is no algorithm called mvp; without --algo, the set's algorithm flies."""
+    r = subprocess.run([sys.executable, "-m", "uavtraffic", "sim", "--algo", "cv", "--params", "mvp",
+                        "--n", "10", "--duration", "40"], capture_output=True, text=True, timeout=120)
     assert r.returncode == 2, r.stderr
     assert r.stderr.strip().splitlines() == [
         "uavtraffic sim: error: parameter set 'mvp' is the defaults of algorithm 'mvp', not 'cv'"]
-    r = subprocess.run([sys.executable, "-m", "uavtraffic", "sim", "--algo", "mvp", "--params", "mvp",
+    r = subprocess.run([sys.executable, "-m", "uavtraffic", "sim", "--params", "mvp",
                         "--n", "10", "--duration", "40", "--json"],
                        capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
