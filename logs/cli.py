@@ -89,14 +89,18 @@ def cmd_replay(args: argparse.Namespace) -> int:
         parse_udp(gcs)                    # a bad address fails before the log is read
     if args.foxglove is not None:
         return _replay_foxglove(args, gcs)
+    rebuilt: dict[str, int] = {}
     sent = replay(args.file, gcs=gcs, speed=args.speed,
                   vehicles=parse_vehicles(args.vehicles), base_port=args.base_port,
-                  links=(args.link,) if args.link else None, augment=_gcs_augment(args))
-    print(f"replayed {sum(sent.values())} frames from {len(sent)} vehicles to {gcs}")
+                  links=(args.link,) if args.link else None,
+                  augment=_gcs_augment(args, rebuilt))
+    print(f"replayed {sum(sent.values())} frames from {len(sent)} vehicles to {gcs}"
+          + (f" ({sum(rebuilt.values())} rebuilt from the fleet state: "
+             + ", ".join(f"{k} {v}" for k, v in sorted(rebuilt.items())) + ")" if rebuilt else ""))
     return 0
 
 
-def _gcs_augment(args: argparse.Namespace):
+def _gcs_augment(args: argparse.Namespace, rebuilt: dict[str, int] | None = None):
     """The SITL's GCS stream rebuilt around the recorded frames (None with --recorded-only).
     The CLI joins the two packages here: logs replays, sitl packs the telemetry."""
     if args.recorded_only:
@@ -104,7 +108,7 @@ def _gcs_augment(args: argparse.Namespace):
     from logs.replay import parse_vehicles
     from sitl.gcs_replay import gcs_augment
 
-    return gcs_augment(parse_vehicles(args.vehicles))
+    return gcs_augment(parse_vehicles(args.vehicles), rebuilt)
 
 
 def _replay_foxglove(args: argparse.Namespace, gcs: str | None) -> int:

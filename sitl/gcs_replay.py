@@ -36,11 +36,11 @@ if TYPE_CHECKING:                   # the log reader loads only when a replay ru
 
 TICK_S = 0.2                       # the SITL's telemetry tick (1/T at the default T)
 VFR_HUD_HZ = 4.0                   # PX4's rate on a normal (GCS) link; the SITL streams no VFR_HUD
-GCS_RATES_HZ: dict[int, float] = {
-    **{m: DEFAULT_RATES_HZ[m] for m in (mav.MAVLINK_MSG_ID_HEARTBEAT, mav.MAVLINK_MSG_ID_SYS_STATUS,
-                                        mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
-                                        mav.MAVLINK_MSG_ID_GPS_RAW_INT, mav.MAVLINK_MSG_ID_ATTITUDE)},
-    mav.MAVLINK_MSG_ID_VFR_HUD: VFR_HUD_HZ}
+NAMES = {mav.MAVLINK_MSG_ID_HEARTBEAT: "HEARTBEAT", mav.MAVLINK_MSG_ID_SYS_STATUS: "SYS_STATUS",
+         mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: "GLOBAL_POSITION_INT",
+         mav.MAVLINK_MSG_ID_GPS_RAW_INT: "GPS_RAW_INT", mav.MAVLINK_MSG_ID_ATTITUDE: "ATTITUDE",
+         mav.MAVLINK_MSG_ID_VFR_HUD: "VFR_HUD"}
+GCS_RATES_HZ: dict[int, float] = {m: DEFAULT_RATES_HZ.get(m, VFR_HUD_HZ) for m in NAMES}
 _PX4_MODE = {fl.B_GROUND: (fl.PX4_MAIN_AUTO, fl.PX4_SUB_LOITER),
              fl.B_TAKEOFF: (fl.PX4_MAIN_AUTO, fl.PX4_SUB_TAKEOFF),
              fl.B_HOLD: (fl.PX4_MAIN_AUTO, fl.PX4_SUB_LOITER),
@@ -55,9 +55,7 @@ _AP_MODE = {fl.B_GROUND: fl.AP_LOITER, fl.B_TAKEOFF: fl.AP_GUIDED, fl.B_HOLD: fl
 
 def stream_help() -> str:
     """The GCS stream as sent (rates on the SITL's telemetry tick), for ``replay --help``."""
-    names = {0: "HEARTBEAT", 1: "SYS_STATUS", 33: "GLOBAL_POSITION_INT", 24: "GPS_RAW_INT",
-             30: "ATTITUDE", 74: "VFR_HUD"}
-    return ", ".join(f"{names[m]} {1.0 / (period_ticks(r, TICK_S) * TICK_S):g} Hz"
+    return ", ".join(f"{NAMES[m]} {1.0 / (period_ticks(r, TICK_S) * TICK_S):g} Hz"
                      for m, r in GCS_RATES_HZ.items())
 
 
@@ -178,9 +176,17 @@ def resequenced(frames: Iterator[tuple[int, int, bytes]]) -> Iterator[tuple[int,
         yield t, s, f
 
 
-def gcs_augment(vehicles: list[int] | None = None):
+def gcs_augment(vehicles: list[int] | None = None, rebuilt_count: dict[str, int] | None = None):
     """An ``augment`` for :func:`logs.replay.replay`: the recorded frames plus what the
-    GCS link would carry and they lack (see the module docstring)."""
+    GCS link would carry and they lack (see the module docstring).  ``rebuilt_count``, if
+    given, is filled with the number of rebuilt frames per message name as they are sent."""
+
+    def counted(frames):
+        for item in frames:
+            if rebuilt_count is not None:
+                name = NAMES[_msgid(item[2])]
+                rebuilt_count[name] = rebuilt_count.get(name, 0) + 1
+            yield item
 
     def augment(path: str, recorded, sysid_of: dict[int, int]):
         from logs.reader import read_run
@@ -197,7 +203,7 @@ def gcs_augment(vehicles: list[int] | None = None):
                    for s in sysids}
         kept = ((t, s, f) for t, s, f in recorded
                 if s in rebuilt and _msgid(f) not in rebuilt[s])
-        merged = heapq.merge(kept, synthesised(log, sysids, rebuilt, start_ns),
+        merged = heapq.merge(kept, counted(synthesised(log, sysids, rebuilt, start_ns)),
                              key=lambda x: x[0])
         return set(sysids), resequenced(merged)
 

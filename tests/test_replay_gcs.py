@@ -85,7 +85,7 @@ def test_run_log_replay_gives_every_vehicle_moving_positions(run_log):
     home = tuple(log.config.get("home") or (47.397742, 8.545594, 488.0))
     msgs, out = _listen(["replay", run_log, "--speed", "8", "--base-port", str(_free_port())],
                         _free_port())
-    assert "replayed" in out
+    assert "rebuilt from the fleet state: ATTITUDE" in out and "GLOBAL_POSITION_INT" in out
     types = {m.get_type() for m in msgs}
     assert GCS_TYPES <= types and "LOCAL_POSITION_NED" in types    # recorded frames still go
     gpi = _by_vehicle(msgs, "GLOBAL_POSITION_INT")
@@ -124,3 +124,29 @@ def test_sim_log_without_mavlink_replays_positions_too(tmp_path):
     assert all(m.base_mode & mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED for v in hb.values()
                for m in v)
     assert {m.get_type() for m in msgs} == GCS_TYPES
+
+
+def test_a_recorded_gcs_stream_is_replayed_as_recorded(tmp_path):
+    """A log whose GCS link carries HEARTBEAT and GLOBAL_POSITION_INT (as `sitl --log` does):
+    those go as recorded (same payloads), only the rest of the GCS stream is rebuilt."""
+    from logs.replay import replay
+    from logs.tlog import iter_frames, select_channels
+    from sitl.gcs_replay import gcs_augment
+
+    path = str(tmp_path / "gcs.mcap")
+    write_synth_log(path, synth_fleet(synth_config(2, 6.0, seed=7)),
+                    mavlink_rates={("gcs", "out"): {"HEARTBEAT": 1, "GLOBAL_POSITION_INT": 5}})
+    chans = select_channels(path, None, ("gcs",), ("out",))
+    recorded = [f for _, _, f in iter_frames(path, set(chans))]
+    payload = {bytes(f[10:-2]) for f in recorded if f[7] == 33}
+    rebuilt: dict[str, int] = {}
+    sent = []
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as rx:
+        rx.bind(("127.0.0.1", 0))
+        replay(path, gcs=f"udp:127.0.0.1:{rx.getsockname()[1]}", speed=100.0,
+               base_port=_free_port(), augment=gcs_augment(None, rebuilt),
+               on_frame=lambda s, t, f: sent.append(f))
+    gpi = [f for f in sent if f[7] == 33]
+    assert len(gpi) == sum(1 for f in recorded if f[7] == 33) == 2 * 31
+    assert {bytes(f[10:-2]) for f in gpi} == payload            # as recorded, re-sequenced only
+    assert sorted(rebuilt) == ["ATTITUDE", "GPS_RAW_INT", "SYS_STATUS", "VFR_HUD"]
