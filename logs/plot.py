@@ -52,9 +52,9 @@ def run_title(log: RunLog) -> str:
     title = plot_title(log.config, run_dim(log), log.n_vehicles,
                        str(log.metadata.get("source", "")))
     if log.interrupted_at_s is not None:
-        title += f" — {interrupted_text(log.interrupted_at_s, log.config)}"
+        title += f"\n{interrupted_text(log.interrupted_at_s, log.config)}"
     elif log.truncated:
-        title += f" — truncated at t = {float(log.times_s[-1]):.1f} s"
+        title += f"\ntruncated at t = {float(log.times_s[-1]):.1f} s (log cut short)"
     return title
 
 
@@ -149,9 +149,9 @@ def trajectory_figure(log: RunLog, dim: int, title: str, colors: np.ndarray):
                       label=f"start (t = {t0:.0f} s)"),
                Line2D([], [], ls="none", marker=END_MARKER, mfc="gray", mec="k", ms=5,
                       label=f"end (t = {t1:.0f} s)"),
-               Line2D([], [], ls="none", marker="x", color="k", label="targets")]
-    axes[0][0].legend(handles=handles, loc="upper right", fontsize=8)
-    fig.suptitle(f"Trajectories — {title}")
+               Line2D([], [], ls="none", marker="x", color="k", ms=4, label="targets")]
+    axes[0][0].legend(handles=handles, loc="upper right", fontsize=8, framealpha=0.95)
+    fig.suptitle(f"Trajectories — {title}", fontsize=11)
     fig.tight_layout()
     return fig
 
