@@ -201,6 +201,7 @@ def run_job(args: argparse.Namespace) -> int:
     except KeyboardInterrupt:
         _shutdown(procs, sitl)
         sys.stderr.write(f"uavtraffic run: {_interrupted_line(log, start_s + duration)}\n")
+        _interrupted_summary(args, plan, log)
         return 130
     except JobError as exc:
         _shutdown(procs, sitl)
@@ -228,6 +229,31 @@ def _interrupted_line(log: str, end_s: float) -> str:
         return f"interrupted before the first recorded second; log kept: {log}"
     return (f"interrupted at t = {max(t, 0.0):.1f} s of {end_s:.1f} s; log kept: {log} "
             "(`uavtraffic log info`/`metrics` report it as interrupted)")
+
+
+def _interrupted_summary(args, plan: FleetPlan, log: str) -> None:
+    """The metrics of what an interrupted run flew, headed as interrupted (nothing if the
+    log is unreadable or ends inside the transient: the stderr line has said why)."""
+    from logs.info import metrics_from_log
+    from logs.metrics import format_table
+    from logs.reader import interrupted_text, read_run
+
+    try:
+        run = read_run(log)
+        metrics = metrics_from_log(run)
+    except (ValueError, OSError):
+        return
+    stop = float(run.times_s[-1])
+    if args.json:
+        print(json.dumps({**metrics.to_dict(), "complete": False, "interrupted_at_s": stop,
+                          "algo": plan.params.algo, "scenario": plan.scenario.name,
+                          "dim": plan.scenario.dim, "seed": plan.seed, "log": log}))
+        return
+    sc = plan.scenario
+    print(f"uavtraffic run: {plan.params.algo.upper()} {sc.name.upper()} {sc.dim}D, N={sc.n}, "
+          f"MFP={sc.mfp_m:g} m, seed={plan.seed}, {interrupted_text(stop, run.config)}")
+    print(format_table(metrics, {"logged (s)": f"{stop:.1f}"}))
+    print(f"log: {log}")
 
 
 def _controller_failure(p: subprocess.Popen) -> str:

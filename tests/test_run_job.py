@@ -170,6 +170,9 @@ def test_ctrl_c_stops_everything(tmp_path):
     stop = run.interrupted_at_s                # ... and it says the run stopped early
     assert stop is not None and not run.complete and 0 < stop < 600
     assert f"t = {stop:.1f} s" in line or abs(float(line.split("t = ")[1].split()[0]) - stop) < 2
+    summary = json.loads(out.strip().splitlines()[-1])    # run's own summary, as interrupted
+    assert summary["complete"] is False and summary["interrupted_at_s"] == pytest.approx(stop)
+    assert summary["samples"] > 0 and summary["log"] == str(log)
     _reports_interrupted(log, stop)
 
 
