@@ -2,7 +2,9 @@
 
 Each vehicle's frames leave from its own UDP socket bound to ``host:base_port + sysid - 1``
 (like the live SITL's per-vehicle endpoints) and go to the GCS address, so a ground station
-sees the fleet fly again.
+sees the fleet fly again.  An ``augment`` may rewrite the stream first: `uavtraffic replay`
+passes the SITL's (``sitl.gcs_replay``), which adds the GCS telemetry a recorded offboard
+link lacks; this package stays free of the SITL.
 """
 from __future__ import annotations
 
