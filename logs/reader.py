@@ -215,13 +215,16 @@ def messages_of(mm: Any, c: Chunk, data: bytes, channel_ids: set[int]) -> Iterat
                 idx = np.frombuffer(mm, dtype="<u8", count=2 * cnt, offset=off).reshape(cnt, 2)
                 hits.extend((int(o), ch) for o in idx[:, 1])
         hits.sort()
-        for o, ch in hits:
-            (length,) = _U64.unpack_from(data, o + 1)
-            _, _, log_time, _ = _MSG.unpack_from(data, o + 9)
-            yield ch, log_time, data[o + 9 + _MSG.size:o + 9 + length]
-        return
+        if not hits or hits[-1][0] + 9 + _MSG.size <= len(data):
+            for o, ch in hits:
+                (length,) = _U64.unpack_from(data, o + 1)
+                _, _, log_time, _ = _MSG.unpack_from(data, o + 9)
+                yield ch, log_time, data[o + 9 + _MSG.size:o + 9 + length]
+            return
+        # an index pointing past the chunk's records (a writer interrupted mid-chunk):
+        # trust the records themselves
     for op, body, length in iter_chunk_records(data):
-        if op == OP_MESSAGE:
+        if op == OP_MESSAGE and length >= _MSG.size:
             ch, _, log_time, _ = _MSG.unpack_from(data, body)
             if ch in channel_ids:
                 yield ch, log_time, data[body + _MSG.size:body + length]

@@ -4,6 +4,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import signal
 import sys
 import time
 from dataclasses import replace
@@ -158,9 +159,10 @@ def cmd_sim(args: argparse.Namespace) -> int:
         writer = RunLogWriter(args.log, cfg.to_dict(), cfg.scenario.n, "sim", live=live)
     result = None
     interrupted = False
+    guard = _WriteGuard()
     try:
         pace = None if live is None else (args.speed or 1.0)
-        on_samples = _log_samples(writer, pace) if writer else None
+        on_samples = guard.wrap(_log_samples(writer, pace)) if writer else None
         result = run_sim(cfg, on_samples=on_samples,
                          progress=None if args.json else progress_bar())
     except KeyboardInterrupt:        # Ctrl-C: the log is closed with what was flown, and kept
@@ -172,11 +174,13 @@ def cmd_sim(args: argparse.Namespace) -> int:
         sys.stderr.write(f"uavtraffic sim: error: {exc}{kept}\n")
         return 1
     finally:   # an interrupted run keeps what it recorded
+        guard.busy = True                  # a second Ctrl-C waits for the log to close
         if writer is not None:
             writer.close({"metrics": result.metrics.to_dict()} if result
                          else {"interrupted": True} if interrupted else None)
         if live is not None:
             live.close()
+        guard.restore()
     if interrupted:
         sys.stderr.write(f"uavtraffic sim: {_interrupted_text(args.log)}\n")
         return 130
@@ -197,6 +201,44 @@ def cmd_sim(args: argparse.Namespace) -> int:
         if args.log:
             print(f"log: {args.log}")
     return 0
+
+
+class _WriteGuard:
+    """Ctrl-C stops the run at once, except in the middle of writing a sample to the log:
+    then it takes effect right after it, so the log is never closed around a half-written
+    record."""
+
+    def __init__(self) -> None:
+        self.busy = self.pending = False
+        self._old = None
+        if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+            return                         # started with SIGINT ignored: keep it so
+        try:
+            self._old = signal.signal(signal.SIGINT, self._on_int)
+        except ValueError:                 # not the main thread: leave SIGINT alone
+            pass
+
+    def _on_int(self, signum, frame) -> None:
+        if self.busy:
+            self.pending = True
+            return
+        raise KeyboardInterrupt
+
+    def wrap(self, fn):
+        def guarded(*args) -> None:
+            self.busy = True
+            try:
+                fn(*args)
+            finally:
+                self.busy = False
+            if self.pending:
+                raise KeyboardInterrupt
+        return guarded
+
+    def restore(self) -> None:
+        if self._old is not None:
+            signal.signal(signal.SIGINT, self._old)
+            self._old = None
 
 
 def _interrupted_text(log: str | None) -> str:
