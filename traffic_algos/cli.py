@@ -162,9 +162,9 @@ def cmd_sim(args: argparse.Namespace) -> int:
     guard = _WriteGuard()
     try:
         pace = None if live is None else (args.speed or 1.0)
-        on_samples = guard.wrap(_log_samples(writer, pace)) if writer else None
+        on_samples = guard.wrap(_log_samples(writer, pace, guard.check)) if writer else None
         result = run_sim(cfg, on_samples=on_samples,
-                         progress=None if args.json else progress_bar())
+                         progress=guard.wrap(None if args.json else progress_bar()))
     except KeyboardInterrupt:        # Ctrl-C: the log is closed with what was flown, and kept
         interrupted = True
     except ControllerError as exc:   # the run ends; what it recorded stays
@@ -204,9 +204,10 @@ def cmd_sim(args: argparse.Namespace) -> int:
 
 
 class _WriteGuard:
-    """Ctrl-C stops the run at once, except in the middle of writing a sample to the log:
-    then it takes effect right after it, so the log is never closed around a half-written
-    record."""
+    """Ctrl-C stops the run between two sample blocks (the callbacks are the safe points),
+    never inside a log write (the log would be closed around a half-written record) nor
+    inside a numba kernel (which turns KeyboardInterrupt into SystemError); a second
+    Ctrl-C outside a log write stops it at once."""
 
     def __init__(self) -> None:
         self.busy = self.pending = False
@@ -219,21 +220,30 @@ class _WriteGuard:
             pass
 
     def _on_int(self, signum, frame) -> None:
-        if self.busy:
+        if self.busy or not self.pending:
             self.pending = True
             return
         raise KeyboardInterrupt
 
     def wrap(self, fn):
+        """``fn`` (None: nothing) as a safe point: a pending Ctrl-C is raised after it."""
         def guarded(*args) -> None:
+            if self.pending:
+                raise KeyboardInterrupt
             self.busy = True
             try:
-                fn(*args)
+                if fn is not None:
+                    fn(*args)
             finally:
                 self.busy = False
             if self.pending:
                 raise KeyboardInterrupt
         return guarded
+
+    def check(self) -> None:
+        """Between two whole samples: a pending Ctrl-C stops here (a paced live view)."""
+        if self.pending:
+            raise KeyboardInterrupt
 
     def restore(self) -> None:
         if self._old is not None:
@@ -252,7 +262,7 @@ def _interrupted_text(log: str | None) -> str:
     return f"interrupted{at}; log kept: {log} (closed; `uavtraffic log info` reads it)"
 
 
-def _log_samples(writer, pace: float | None = None):
+def _log_samples(writer, pace: float | None = None, between: Callable[[], None] | None = None):
     """Feed fast-path samples to a run log: state and targets at the sample rate; with
     ``pace`` (a live view), each sample waits until wall time reaches its time / pace."""
     import numpy as np
@@ -264,6 +274,8 @@ def _log_samples(writer, pace: float | None = None):
         pending = iter(collisions)
         event = next(pending, None)
         for k, t in enumerate(samples.times_s):
+            if between is not None:
+                between()
             if pace is not None:
                 if not clock:
                     clock.append(time.monotonic() - float(t) / pace)
