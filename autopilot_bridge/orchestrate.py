@@ -204,7 +204,8 @@ def run_job(args: argparse.Namespace) -> int:
                            f"log kept: {log}{_tail(sitl_err, 'SITL stderr')}")
     except KeyboardInterrupt:
         _shutdown(procs, sitl)
-        sys.stderr.write(f"uavtraffic run: interrupted; log kept: {log}\n")
+        sys.stderr.write(f"uavtraffic run: {_interrupted_line(log, start_s + duration)}\n")
+        _interrupted_summary(args, plan, log)
         return 130
     except JobError as exc:
         _shutdown(procs, sitl)
@@ -221,6 +222,42 @@ def run_job(args: argparse.Namespace) -> int:
         sitl_summary = {}
     tmp.cleanup()
     return _report(args, plan, log, start_s, duration, wall, summaries, lost, sitl_summary)
+
+
+def _interrupted_line(log: str, end_s: float) -> str:
+    """What an interrupted run leaves: how far it flew and that its log is kept."""
+    from logs.reader import logged_until_s
+
+    t = logged_until_s(log)
+    if t is None:
+        return f"interrupted before the first recorded second; log kept: {log}"
+    return (f"interrupted at t = {max(t, 0.0):.1f} s of {end_s:.1f} s; log kept: {log} "
+            "(`uavtraffic log info`/`metrics` report it as interrupted)")
+
+
+def _interrupted_summary(args, plan: FleetPlan, log: str) -> None:
+    """The metrics of what an interrupted run flew, headed as interrupted (nothing if the
+    log is unreadable or ends inside the transient: the stderr line has said why)."""
+    from logs.info import metrics_from_log
+    from logs.metrics import format_table
+    from logs.reader import interrupted_text, read_run
+
+    try:
+        run = read_run(log)
+        metrics = metrics_from_log(run)
+    except (ValueError, OSError):
+        return
+    stop = float(run.times_s[-1])
+    if args.json:
+        print(json.dumps({**metrics.to_dict(), "complete": False, "interrupted_at_s": stop,
+                          "algo": plan.params.algo, "scenario": plan.scenario.name,
+                          "dim": plan.scenario.dim, "seed": plan.seed, "log": log}))
+        return
+    sc = plan.scenario
+    print(f"uavtraffic run: {plan.params.algo.upper()} {sc.name.upper()} {sc.dim}D, N={sc.n}, "
+          f"MFP={sc.mfp_m:g} m, seed={plan.seed}, {interrupted_text(stop, run.config)}")
+    print(format_table(metrics, {"logged (s)": f"{stop:.1f}"}))
+    print(f"log: {log}")
 
 
 def _controller_failure(p: subprocess.Popen) -> str:
@@ -309,7 +346,7 @@ def _collect(procs: list) -> tuple[list[dict], list[dict]]:
 def _report(args, plan: FleetPlan, log: str, start_s: float, duration: float, wall: float,
             summaries: list[dict], lost: list[dict], sitl: dict) -> int:
     from logs.info import metrics_from_log
-    from logs.metrics import format_table
+    from logs.metrics import factor_text, format_table
     from logs.reader import read_run
 
     run = read_run(log)
@@ -343,7 +380,7 @@ def _report(args, plan: FleetPlan, log: str, start_s: float, duration: float, wa
           f"seed={plan.seed}, {args.flavour}, "
           f"{out['clock']}")
     extra = {"simulated (s)": f"{sim_s:.1f}", "wall (s)": f"{wall:.1f}",
-             "real-time factor": f"{rtf:.1f}x", "companion ticks": str(ticks),
+             "real-time factor": factor_text(rtf), "companion ticks": str(ticks),
              "late ticks": (f"{100 * out['late_fraction']:.2f} %" if args.speed is not None
                             else "n/a (lockstep)"),
              "lost companions": ",".join(map(str, lost_agents)) or "none",

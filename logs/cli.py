@@ -27,12 +27,14 @@ def cmd_metrics(args: argparse.Namespace) -> int:
     with usage_errors():              # the log the user named is unreadable or incomplete
         log, m = metrics_report(args.file, overrides)
     if args.json:
-        out = {**m.to_dict(), "sim_s": float(log.times_s[-1]), "complete": not log.truncated}
+        out = {**m.to_dict(), "sim_s": float(log.times_s[-1]), "complete": log.complete}
         for key in ("algo", "scenario", "dim", "seed"):
             if key in log.config:
                 out[key] = log.config[key]
         if log.truncated:
             out["missing"] = log.missing
+        if log.interrupted_at_s is not None:
+            out["interrupted_at_s"] = log.interrupted_at_s
         print(json.dumps(out))
     else:
         print(f"uavtraffic metrics: {args.file}: {_heading(log, overrides)}")
@@ -56,6 +58,9 @@ def _heading(log, overrides: dict) -> str:
         parts.append(f"v0={float(cfg['v0_m_s']):g} m/s")
     if cfg.get("seed") is not None:
         parts.append(f"seed={cfg['seed']}")
+    if log.interrupted_at_s is not None:
+        from logs.reader import interrupted_text
+        parts.append(interrupted_text(log.interrupted_at_s, log.config))
     return ", ".join(p.strip() for p in parts if p.strip())
 
 
@@ -86,14 +91,29 @@ def cmd_replay(args: argparse.Namespace) -> int:
     gcs = args.gcs or (None if args.foxglove is not None else "udp:127.0.0.1:14550")
     with usage_errors():
         if gcs is not None:
-            parse_udp(gcs)                # a bad address fails before the log is read
+            parse_udp(gcs)                    # a bad address fails before the log is read
         if args.foxglove is not None:
             return _replay_foxglove(args, gcs)
+        rebuilt: dict[str, int] = {}
         sent = replay(args.file, gcs=gcs, speed=args.speed,
                       vehicles=parse_vehicles(args.vehicles), base_port=args.base_port,
-                      links=(args.link,) if args.link else None)
-    print(f"replayed {sum(sent.values())} frames from {len(sent)} vehicles to {gcs}")
+                      links=(args.link,) if args.link else None,
+                      augment=_gcs_augment(args, rebuilt))
+        print(f"replayed {sum(sent.values())} frames from {len(sent)} vehicles to {gcs}"
+              + (f" ({sum(rebuilt.values())} rebuilt from the fleet state: "
+                 + ", ".join(f"{k} {v}" for k, v in sorted(rebuilt.items())) + ")" if rebuilt else ""))
     return 0
+
+
+def _gcs_augment(args: argparse.Namespace, rebuilt: dict[str, int] | None = None):
+    """The SITL's GCS stream rebuilt around the recorded frames (None with --recorded-only).
+    The CLI joins the two packages here: logs replays, sitl packs the telemetry."""
+    if args.recorded_only:
+        return None
+    from logs.replay import parse_vehicles
+    from sitl.gcs_replay import gcs_augment
+
+    return gcs_augment(parse_vehicles(args.vehicles), rebuilt)
 
 
 def _replay_foxglove(args: argparse.Namespace, gcs: str | None) -> int:
@@ -121,7 +141,8 @@ def _replay_foxglove(args: argparse.Namespace, gcs: str | None) -> int:
                 try:
                     replay(args.file, gcs=gcs, speed=args.speed, base_port=args.base_port,
                            vehicles=parse_vehicles(args.vehicles),
-                           links=(args.link,) if args.link else None)
+                           links=(args.link,) if args.link else None,
+                           augment=_gcs_augment(args))
                 except (ValueError, OSError) as exc:
                     errors.append(exc)
             thread = threading.Thread(target=mavlink, daemon=True)
@@ -143,12 +164,20 @@ def cmd_plot(args: argparse.Namespace) -> int:
     from logs.plot import plot_run
     from logs.reader import read_run
 
-    out = output_dir(args.out or default_output(args.file, "-plots"), "--out")
-    with usage_errors():
+    with usage_errors():                  # a missing or bad log: one line, nothing created
         log = read_run(args.file)
+    out = output_dir(args.out or default_output(args.file, "-plots"), "--out")
     for p in plot_run(log, out, animate=args.animate):
         print(p)
     return 0
+
+
+def _gcs_stream_text() -> str:
+    try:
+        from sitl.gcs_replay import stream_help
+    except ImportError:           # logs installed without the SITL: recorded frames only
+        return "when the SITL is installed"
+    return stream_help()
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -169,7 +198,14 @@ def register(sub: argparse._SubParsersAction) -> None:
 
     p = sub.add_parser("replay", help="re-emit a log's MAVLink to a ground station",
                        description="Re-send each vehicle's recorded outgoing MAVLink at the "
-                                   "recorded timing from per-vehicle UDP endpoints.")
+                                   "recorded timing from per-vehicle UDP endpoints, with what "
+                                   "the SITL's GCS link gives a ground station ("
+                                   + _gcs_stream_text() + "): each message comes from the "
+                                   "recorded frames where the link carries it at that rate "
+                                   "(a `sitl --log` GCS link), else it is rebuilt from the "
+                                   "recorded fleet state (a `run` log's offboard link lacks "
+                                   "GLOBAL_POSITION_INT, GPS_RAW_INT, ATTITUDE and VFR_HUD; "
+                                   "a `sim` log has no MAVLink at all).")
     p.add_argument("file", metavar="FILE")
     p.add_argument("--speed", type=positive_float, default=1.0, help="time scale (default 1)")
     p.add_argument("--gcs", default=None,
@@ -181,6 +217,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="vehicle i (sysid) sends from base+i-1 (default 14580)")
     p.add_argument("--link", choices=("offboard", "gcs", "radio"), default=None,
                    help="recorded link to replay (default gcs if recorded, else offboard)")
+    p.add_argument("--recorded-only", action="store_true",
+                   help="send the recorded frames only (nothing rebuilt)")
     p.set_defaults(func=cmd_replay)
 
     p = sub.add_parser("plot", help="PNG plots (and a GIF) of a run log")

@@ -4,6 +4,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import signal
 import sys
 import time
 from dataclasses import replace
@@ -11,7 +12,7 @@ from typing import Callable
 
 from logs.argtypes import UsageError, usage_errors
 from logs.live import add_live_args
-from logs.metrics import format_table
+from logs.metrics import factor_text, format_table
 from logs.paths import output_file
 from sitl.radio import RadioParams
 from traffic_algos.algo_cli import add_algo_arg
@@ -73,7 +74,7 @@ def add_scenario_args(p: argparse.ArgumentParser, default_n: int = 100,
                       fast_path: bool = True) -> None:
     """The flags `sim` and `run` share (``default_n``: the command's default fleet size;
     ``fast_path``: whether plain-Python plugins are accepted)."""
-    add_algo_arg(p, "cv", fast_path)
+    add_algo_arg(p, None, fast_path, "the --params set's algorithm, else cv")
     p.add_argument("--scenario", choices=SCENARIOS, default="random", help="default random")
     p.add_argument("--dim", type=int, choices=(2, 3), default=2, help="2 or 3 (default 2)")
     from sitl.config import MAX_VEHICLES   # one SITL: 8-bit system ids
@@ -105,7 +106,9 @@ def add_r_target_arg(p: argparse.ArgumentParser, default: float | None = R_TARGE
 def scenario_and_params(args: argparse.Namespace) -> tuple[Scenario, ParamSet]:
     """The scenario and parameter set the shared flags name (UsageError on bad content)."""
     params = (resolve_params(args.params, args.algo) if args.params
-              else scenario_default(args.algo, args.scenario, args.dim))
+              else scenario_default(args.algo or "cv", args.scenario, args.dim))
+    if args.algo is None:                  # what flies: the --params set's algorithm
+        args.algo = params.algo
     return Scenario(name=args.scenario, dim=args.dim, n=args.n, mfp_m=args.mfp,
                     r_target_m=args.r_target), params
 
@@ -175,11 +178,15 @@ def cmd_sim(args: argparse.Namespace) -> int:
         live = open_live(args.live, args.live_host, "sim")
         writer = RunLogWriter(args.log, cfg.to_dict(), cfg.scenario.n, "sim", live=live)
     result = None
+    interrupted = False
+    guard = _WriteGuard()
     try:
         pace = None if live is None else (args.speed or 1.0)
-        on_samples = _log_samples(writer, pace) if writer else None
+        on_samples = guard.wrap(_log_samples(writer, pace, guard.check)) if writer else None
         result = run_sim(cfg, on_samples=on_samples,
-                         progress=None if args.json else progress_bar())
+                         progress=guard.wrap(None if args.json else progress_bar()))
+    except KeyboardInterrupt:        # Ctrl-C: the log is closed with what was flown, and kept
+        interrupted = True
     except ControllerError as exc:   # the run ends; what it recorded stays
         if writer is not None:
             writer.event(exc.t_s, exc.agent, "controller-failure", str(exc))
@@ -187,10 +194,16 @@ def cmd_sim(args: argparse.Namespace) -> int:
         sys.stderr.write(f"uavtraffic sim: error: {exc}{kept}\n")
         return 1
     finally:   # an interrupted run keeps what it recorded
+        guard.busy = True                  # a second Ctrl-C waits for the log to close
         if writer is not None:
-            writer.close({"metrics": result.metrics.to_dict()} if result else None)
+            writer.close({"metrics": result.metrics.to_dict()} if result
+                         else {"interrupted": True} if interrupted else None)
         if live is not None:
             live.close()
+        guard.restore()
+    if interrupted:
+        sys.stderr.write(f"uavtraffic sim: {_interrupted_text(args.log)}\n")
+        return 130
     out = {**result.metrics.to_dict(), "sim_s": result.sim_s, "wall_s": round(result.wall_s, 3),
            "compile_s": round(result.compile_s, 3), "algo": cfg.params.algo,
            "scenario": cfg.scenario.name, "dim": cfg.scenario.dim, "seed": cfg.seed,
@@ -206,13 +219,72 @@ def cmd_sim(args: argparse.Namespace) -> int:
               f"r_target={sc.r_target_m:g} m, seed={cfg.seed}")
         print(format_table(result.metrics, {"simulated (s)": f"{result.sim_s:.1f}",
                                             "wall (s)": f"{result.wall_s:.2f}",
-                                            "real-time factor": f"{result.sim_s / result.wall_s:.0f}x"}))
+                                            "real-time factor": factor_text(result.sim_s / result.wall_s)}))
         if args.log:
             print(f"log: {args.log}")
     return 0
 
 
-def _log_samples(writer, pace: float | None = None):
+class _WriteGuard:
+    """Ctrl-C stops the run between two sample blocks (the callbacks are the safe points),
+    never inside a log write (the log would be closed around a half-written record) nor
+    inside a numba kernel (which turns KeyboardInterrupt into SystemError); a second
+    Ctrl-C outside a log write stops it at once."""
+
+    def __init__(self) -> None:
+        self.busy = self.pending = False
+        self._old = None
+        if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+            return                         # started with SIGINT ignored: keep it so
+        try:
+            self._old = signal.signal(signal.SIGINT, self._on_int)
+        except ValueError:                 # not the main thread: leave SIGINT alone
+            pass
+
+    def _on_int(self, signum, frame) -> None:
+        if self.busy or not self.pending:
+            self.pending = True
+            return
+        raise KeyboardInterrupt
+
+    def wrap(self, fn):
+        """``fn`` (None: nothing) as a safe point: a pending Ctrl-C is raised after it."""
+        def guarded(*args) -> None:
+            if self.pending:
+                raise KeyboardInterrupt
+            self.busy = True
+            try:
+                if fn is not None:
+                    fn(*args)
+            finally:
+                self.busy = False
+            if self.pending:
+                raise KeyboardInterrupt
+        return guarded
+
+    def check(self) -> None:
+        """Between two whole samples: a pending Ctrl-C stops here (a paced live view)."""
+        if self.pending:
+            raise KeyboardInterrupt
+
+    def restore(self) -> None:
+        if self._old is not None:
+            signal.signal(signal.SIGINT, self._old)
+            self._old = None
+
+
+def _interrupted_text(log: str | None) -> str:
+    """The line a Ctrl-C'd `sim` ends with: how far it flew, and where its log is kept."""
+    if not log:
+        return "interrupted (no --log: nothing recorded)"
+    from logs.reader import logged_until_s
+
+    t = logged_until_s(log)
+    at = f" at t = {t:.1f} s" if t is not None else ""
+    return f"interrupted{at}; log kept: {log} (closed; `uavtraffic log info` reads it)"
+
+
+def _log_samples(writer, pace: float | None = None, between: Callable[[], None] | None = None):
     """Feed fast-path samples to a run log: state and targets at the sample rate; with
     ``pace`` (a live view), each sample waits until wall time reaches its time / pace."""
     import numpy as np
@@ -224,6 +296,8 @@ def _log_samples(writer, pace: float | None = None):
         pending = iter(collisions)
         event = next(pending, None)
         for k, t in enumerate(samples.times_s):
+            if between is not None:
+                between()
             if pace is not None:
                 if not clock:
                     clock.append(time.monotonic() - float(t) / pace)
