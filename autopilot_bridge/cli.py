@@ -16,7 +16,7 @@ from logs.live import add_live_args
 from logs.paths import output_file
 from sitl.cli import parse_home
 from traffic_algos.algo_cli import add_algo_arg
-from traffic_algos.cli import (add_scenario_args, int_at_least, nonneg_float, positive_float,
+from traffic_algos.cli import (add_r_target_arg, add_scenario_args, int_at_least, nonneg_float, positive_float,
                                 positive_int, scenario_and_params)
 from traffic_algos.scenarios import SCENARIOS
 
@@ -140,6 +140,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--dim", type=int, choices=(2, 3), default=2, help="2 or 3 (default 2)")
     p.add_argument("--mfp", type=positive_float, default=25.0,
                    help="mean free path in m (default 25)")
+    add_r_target_arg(p)
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     p.add_argument("--params", metavar="SET", default=None,
                    help="parameter set, as for `run` (default: the scenario's shipped evolved "

@@ -85,7 +85,17 @@ def run_config(plan: FleetPlan, args: argparse.Namespace, duration_s: float, sta
             "v0_m_s": plan.params.v0_m_s, "r_coll_m": R_COLL_M, "transient_s": TRANSIENT_S,
             "t0_s": start_s, "scenario_duration_s": duration_s, "t_end_s": start_s + duration_s,
             "params": plan.params.to_dict(), "r_target_m": sc.r_target_m,
-            "t_del_s": args.t_del, "flavour": args.flavour, "source": "run"}
+            "t_del_s": args.t_del, "flavour": args.flavour, "source": "run",
+            "conditions": run_conditions(args)}
+
+
+def run_conditions(args: argparse.Namespace) -> dict:
+    """The flight's conditions as flown (what `validate --logs` matches to a profile's cases)."""
+    keys = {"r_c_m": "r_c", "loss_ratio": "loss_ratio", "loss_distance_m": "loss_distance",
+            "gps_xy_m2_s2": "gps_noise", "wind_xy_m2_s3": "wind_noise"}
+    out = {k: getattr(args, a) for k, a in keys.items() if getattr(args, a, None) is not None}
+    out["faults"] = {str(a): t for a, t in parse_faults(getattr(args, "fault", None)).items()}
+    return out
 
 
 def run_job(args: argparse.Namespace) -> int:
@@ -147,7 +157,8 @@ def run_job(args: argparse.Namespace) -> int:
             if not agents:
                 continue
             cmd = py + ["companions", "--n", str(sc.n), "--algo", args.algo,
-                        "--scenario", sc.name, "--dim", str(sc.dim), "--mfp", f"{sc.mfp_m:g}",
+                        "--scenario", sc.name, "--dim", str(sc.dim), "--mfp", f"{sc.mfp_m!r}",
+                        "--r-target", f"{sc.r_target_m!r}",
                         "--seed", str(args.seed), "--agents", ",".join(map(str, agents)),
                         "--connect-base", base, "--home", home, "--start-s", f"{start_s:g}",
                         "--ready-file", str(td / f"companions{j}.ready"),

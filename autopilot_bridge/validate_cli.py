@@ -19,8 +19,6 @@ from logs.paths import output_dir, output_file
 from traffic_algos.cli import int_at_least
 from traffic_algos.experiment_cli import add_parallel_args
 
-LOOP_F_S_HZ = 5.0
-
 
 def _bar(total_cases: int, quiet: bool):
     """A one-line progress bar over cases on a terminal (silent in a pipe)."""
@@ -56,10 +54,10 @@ def _inputs(args: argparse.Namespace):
         from dataclasses import replace
 
         profile = replace(profile, seeds=args.seeds, loop_seeds=min(profile.loop_seeds, args.seeds))
-    if profile.f_s_hz != LOOP_F_S_HZ:
-        raise ValueError(f"profile {profile.name!r}: radio.f_s_hz = {profile.f_s_hz:g}: the in-the-loop "
-                         f"flights run the companions at {LOOP_F_S_HZ:g} Hz; only {LOOP_F_S_HZ:g} is supported")
     params = resolve_params(args.params, None if profile.algo == "any" else profile.algo)
+    from traffic_algos.validate import check_profile
+
+    check_profile(profile, params)            # before anything flies: one line, exit 2
     return profile, params
 
 
@@ -108,13 +106,13 @@ def cmd_validate(args: argparse.Namespace) -> int:
                 "evaluator": (f"Dask {args.cluster}" if args.cluster else f"{evaluator.workers} local workers"),
                 "wall_s": time.perf_counter() - t0, "loop_wall_s": loop_s,
                 "case_wall_s": {k: round(v, 3) for k, v in times.items()},
-                "provenance": provenance_base()}
+                "provenance": provenance_base(), "notes": va.attainable(profile)}
         summ = vr.summary(results, profile.to_toml_dict(), flown.to_dict(), meta)
         (tmp / "summary.json").write_text(json.dumps(_finite(summ), indent=2, allow_nan=False) + "\n")
         vr.write_plots(results, tmp / "plots", {"min_separation_m": profile.min_separation_m,
                                                 "min_v_eff_m_s": profile.min_v_eff_m_s})
         (tmp / "report.md").write_text(vr.report_md(summ, results))
-        junit = vr.junit_xml(results, f"validate.{profile.name}", times)
+        junit = vr.junit_xml(results, f"validate.{profile.name}", times, profile.confidence)
         (tmp / "junit.xml").write_bytes(junit)
         vr.commit_report_dir(tmp, target)
     except BaseException:
@@ -150,7 +148,7 @@ def _print(summ: dict, results, target: Path, as_json: bool) -> None:
     prof = summ["profile"]["profile"]["name"]
     print(f"uavtraffic validate: {summ['params_source']} against profile {prof}: {summ['verdict']}")
     for r in results:
-        note = "; ".join(r.failures) or ", ".join(f"{c.name} {c.verdict}" for c in r.criteria if c.verdict != "PASS")
+        note = "; ".join(r.failures) or ", ".join(f"{c.name} {c.verdict}" for c in r.all_criteria if c.verdict != "PASS")
         if r.verdict == "INCONCLUSIVE":
             note += f" (needs ≈ {r.seeds_needed} seeds)" if r.seeds_needed else " (not decidable)"
         print(f"  {r.spec.label + (' [' + r.spec.scenario + ']' if r.spec.scenario else ''):<32} "

@@ -2,10 +2,12 @@
 (lockstep, PX4 flavour, real UDP on loopback), their MCAP logs kept as evidence.
 
 * the nominal case once more over the first ``loop_seeds`` seeds; the MAVLink path must
-  agree with the fast path within the agreement tests' tolerances (tests/test_run_agreement.py,
-  docs/PATHS.md): the mean per-seed v_eff difference below 0.3 m/s, and the collision
-  totals passing a Poisson test with overdispersion 2, |a − b|/√(2(a + b)) < 3 — else the
-  case fails as "paths disagree";
+  agree with the fast path, judged like every other criterion from confidence bounds: an
+  equivalence test (two one-sided tests at the profile's confidence) on the per-seed
+  v_eff differences with the agreement tests' margin ±0.3 m/s (tests/test_run_agreement.py,
+  docs/PATHS.md), and one on the difference of the collision rates (overdispersed Poisson,
+  φ = 2) with the profile's collision threshold as margin.  PASS, FAIL or INCONCLUSIVE,
+  with the seeds that would decide;
 * the companion-lost case once (first seed): the companion of agent 0 is killed at the
   profile's time (``run --fault``); the case fails unless the run reports it lost and the
   log holds the PX4 offboard-loss failsafe of its vehicle.  In the loop the lost vehicle
@@ -30,11 +32,11 @@ from logs.reader import read_run
 from traffic_algos.params import AlgoParams
 from traffic_algos.registry import loading_spec
 from traffic_algos.profile import Profile
+from traffic_algos import verdict as vd
 from traffic_algos.validate import LOST_AGENT, CaseResult, nominal_parts
 
 V_EFF_TOL_M_S = 0.3       # tests/test_run_agreement.py
 PHI = 2.0
-Z_MAX = 3.0
 LOST_LOCKSTEP_TIMEOUT_S = 0.5   # a dead companion holds each lockstep tick this long (wall)
 
 
@@ -71,7 +73,7 @@ def run_command(profile: Profile, params: AlgoParams, params_file: Path, scenari
            "--r-c", f"{radio.r_c_m!r}", "--loss-ratio", f"{radio.loss_ratio!r}",
            "--loss-distance", f"{radio.loss_distance_m!r}",
            "--gps-noise", f"{veh.sigma_gps_xy_m2_s2!r}", "--wind-noise", f"{veh.sigma_outer_xy_m2_s3!r}",
-           "--start-s", f"{start_s!r}", "--base-port", str(base_port), "--log", str(log), "--json"]
+           "--r-target", f"{sc.r_target_m!r}", "--start-s", f"{start_s!r}", "--base-port", str(base_port), "--log", str(log), "--json"]
     if lost_at_s is not None:
         cmd += ["--fault", f"{LOST_AGENT}@{start_s + lost_at_s!r}",
                 "--lockstep-timeout", f"{LOST_LOCKSTEP_TIMEOUT_S:g}"]
@@ -91,15 +93,18 @@ def fly_in_loop(cmd: list[str], timeout_s: float) -> dict:
     return json.loads(lines[-1])
 
 
-def agreement(fast_v: list[float], loop_v: list[float], fast_c: int, loop_c: int) -> dict:
-    """The agreement tests' criteria on paired per-seed v_eff and the collision totals."""
+def agreement(fast_v: list[float], loop_v: list[float], fast_c: int, loop_c: int,
+              exposure_h: float, profile: Profile, fast_sd_m_s: float) -> list[vd.Criterion]:
+    """The agreement criteria on paired per-seed v_eff and the collision totals over the
+    same seeds (``exposure_h`` vehicle flight-hours per path); ``fast_sd_m_s`` is the fast
+    path's per-flight v_eff spread, what one seed's difference is judged by."""
     d = [b - a for a, b in zip(fast_v, loop_v)]
-    mean = float(np.mean(d))
-    z = 0.0 if fast_c + loop_c == 0 else (loop_c - fast_c) / math.sqrt(PHI * (fast_c + loop_c))
-    ok = abs(mean) < V_EFF_TOL_M_S and abs(z) < Z_MAX
-    return {"agree": ok, "v_eff_diff_mean_m_s": mean, "v_eff_diff_per_seed_m_s": d,
-            "v_eff_tol_m_s": V_EFF_TOL_M_S, "collisions_fast": fast_c, "collisions_loop": loop_c,
-            "collision_z": z, "z_max": Z_MAX}
+    conf = profile.confidence
+    sd_one = math.sqrt(2.0) * fast_sd_m_s if math.isfinite(fast_sd_m_s) else None
+    v = vd.equivalence(np.array(d), V_EFF_TOL_M_S, conf, "paths agree: v_eff", "m/s", sd_one=sd_one)
+    c = vd.rate_equivalence(fast_c, loop_c, exposure_h, len(d), profile.max_collisions_per_flight_hour,
+                            conf, PHI)
+    return [v, c]
 
 
 def lost_evidence(log: Path, agent: int, fault_at_s: float) -> dict:
@@ -156,13 +161,14 @@ def run_loop_cases(profile: Profile, params: AlgoParams, params_file: Path, resu
                 res.failures.append("companion not lost in the loop (no loss or no PX4 failsafe in the log)")
         else:
             fast = {f.seed: f for f in res.flights}
-            agr = agreement([fast[r["seed"]].v_eff_m_s for r in runs], [r["v_eff"] for r in runs],
-                            sum(fast[r["seed"]].collisions for r in runs), sum(r["collisions"] for r in runs))
-            loop["agreement"] = agr
-            if not agr["agree"]:
-                res.failures.append(f"paths disagree: v_eff loop − fast {agr['v_eff_diff_mean_m_s']:+.3f} m/s "
-                                    f"(tolerance {V_EFF_TOL_M_S}), collisions {agr['collisions_fast']} fast / "
-                                    f"{agr['collisions_loop']} loop (z = {agr['collision_z']:+.2f})")
+            sd = float(np.std([f.v_eff_m_s for f in res.flights], ddof=1)) if len(res.flights) > 1 else math.nan
+            res.agreement = agreement([fast[r["seed"]].v_eff_m_s for r in runs], [r["v_eff"] for r in runs],
+                                      sum(fast[r["seed"]].collisions for r in runs),
+                                      sum(r["collisions"] for r in runs),
+                                      sum(fast[r["seed"]].vehicle_hours for r in runs), profile, sd)
+            loop["agreement"] = {"criteria": [c.to_dict() for c in res.agreement],
+                                 "v_eff_diff_per_seed_m_s": [r["v_eff"] - fast[r["seed"]].v_eff_m_s
+                                                             for r in runs]}
         res.loop = loop
         res.rejudge()
 

@@ -148,6 +148,7 @@ name = "tiny"
 n = 6
 mfp_m = 30.0
 flight_s = 50.0
+r_target_m = 4.0
 [runs]
 seeds = 3
 loop_seeds = 1
@@ -176,9 +177,13 @@ def test_validate_end_to_end_with_a_companion_really_lost(tmp_path):
     assert not (report / "old.txt").exists()
     assert [d.name for d in tmp_path.iterdir() if d.name.startswith(".")] == []
     md = (report / "report.md").read_text()
-    assert md.startswith("# Pre-flight validation")
+    lines = md.splitlines()
+    assert lines[0].startswith("# Pre-flight validation") and lines[2].startswith("| case | verdict")
+    # the verdict table comes first; then one plain sentence per criterion
+    set_line = next(ln for ln in lines if ln.startswith("Parameter set"))
     # TINY has no description: the set's line ends with the profile's name, no dangling dash
-    assert md.splitlines()[2].endswith("against profile **tiny**"), md.splitlines()[2]
+    assert set_line.endswith("against profile **tiny**"), set_line
+    assert "bound of the collision rate:" in md and "flights would decide" in md
     assert (report / "plots" / "margins.png").stat().st_size > 1000
     assert len(list((report / "plots").glob("*.png"))) == len(CASES) + 1
     # JUnit: one testcase per case, failures = the cases that did not pass
@@ -190,6 +195,15 @@ def test_validate_end_to_end_with_a_companion_really_lost(tmp_path):
     # the nominal case flew in the loop and was compared with the fast path
     nominal = next(c for c in summ["cases"] if c["case"] == "nominal")
     assert "agreement" in nominal["loop"] and nominal["loop"]["flights"][0]["seed"] == summ["seeds"][0]
+    # one loop seed: the agreement is a bound too, and one seed cannot PASS it
+    agr = {c["name"]: c for c in nominal["agreement"]}
+    assert agr["paths agree: v_eff"]["verdict"] in ("INCONCLUSIVE", "FAIL")
+    if agr["paths agree: v_eff"]["verdict"] == "FAIL":      # only when far outside one flight's spread
+        assert abs(agr["paths agree: v_eff"]["observed"]) > 0.6
+    assert not any("paths disagree" in f for f in nominal["failures"])
+    # the profile's capture radius reached both paths: the loop's log records what it flew
+    nom_log = read_run(report / "evidence" / nominal["loop"]["flights"][0]["log_file"])
+    assert nom_log.config["r_target_m"] == 4.0
     # the companion-lost case really lost a companion in the loop: the log shows the failsafe
     lost = next(c for c in summ["cases"] if c["case"] == "companion_lost")
     flight = lost["loop"]["flights"][0]

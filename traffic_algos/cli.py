@@ -60,6 +60,11 @@ positive_float = _float_type(lambda v: v > 0, "a positive number")
 nonneg_float = _float_type(lambda v: v >= 0, ">= 0")
 
 
+def add_r_target_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--r-target", type=positive_float, default=Scenario.r_target_m, metavar="M",
+                   help=f"capture radius of targets in m (default {Scenario.r_target_m:g})")
+
+
 def add_scenario_args(p: argparse.ArgumentParser, default_n: int = 100,
                       fast_path: bool = True) -> None:
     """The flags `sim` and `run` share (``default_n``: the command's default fleet size;
@@ -73,6 +78,7 @@ def add_scenario_args(p: argparse.ArgumentParser, default_n: int = 100,
     p.add_argument("--n", type=fleet_size, default=default_n,
                    help=f"number of agents, 2 … {most} (default {default_n})")
     p.add_argument("--mfp", type=positive_float, default=25.0, help="mean free path in m (default 25)")
+    add_r_target_arg(p)
     p.add_argument("--duration", type=positive_float, default=None,
                    help="simulated seconds (default: the time to travel 10·L at v0)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
@@ -88,7 +94,8 @@ def scenario_and_params(args: argparse.Namespace) -> tuple[Scenario, ParamSet]:
     """The scenario and parameter set the shared flags name (ValueError on bad content)."""
     params = (resolve_params(args.params, args.algo) if args.params
               else scenario_default(args.algo, args.scenario, args.dim))
-    return Scenario(name=args.scenario, dim=args.dim, n=args.n, mfp_m=args.mfp), params
+    return Scenario(name=args.scenario, dim=args.dim, n=args.n, mfp_m=args.mfp,
+                    r_target_m=getattr(args, "r_target", Scenario.r_target_m)), params
 
 
 def sim_config_from_args(args: argparse.Namespace):

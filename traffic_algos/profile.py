@@ -44,6 +44,7 @@ class Profile:
     arena_m: float = _f("fleet", 0, 100000, "m", "density as arena side L (instead of mfp_m)", low_open=True, optional=True)
     v0_m_s: float = _f("fleet", 0.1, 20, "m/s", "cruise speed (default: the parameter set's v0)", optional=True)
     flight_s: float = _f("fleet", 0, 7200, "s", "length of one flight (statistics skip its first 30 s)", low_open=True)
+    r_target_m: float = _f("fleet", 0, 1000, "m", "capture radius of targets (a target within it is reached)", low_open=True)
     # [radio]
     t_del_s: float = _f("radio", 0, 10, "s", "communication delay (a multiple of 1/f_s)")
     f_s_hz: float = _f("radio", 0, 100, "Hz", "broadcast and control rate", low_open=True)
@@ -55,7 +56,8 @@ class Profile:
     wind_xy_m2_s3: float = _f("noise", 0, 10, "m²/s³", "outer (wind) noise strength on velocity")
     # [acceptance]
     max_collisions_per_flight_hour: float = _f("acceptance", 0, 1e6, "1/h", "upper confidence bound of the collision rate (pairs entering r_coll = 3 m per vehicle flight-hour) must not exceed this", low_open=True)
-    min_separation_m: float = _f("acceptance", 0, 1000, "m", "lower confidence bound of the mean per-flight minimum separation must reach this")
+    min_separation_m: float = _f("acceptance", 0, 1000, "m", "a flight whose minimum separation falls below this is a close pass")
+    max_share_below_min_separation: float = _f("acceptance", 0, 1, "", "upper confidence bound of the share of flights with a close pass must not exceed this")
     min_v_eff_m_s: float = _f("acceptance", 0, 20, "m/s", "lower confidence bound of the mean v_eff must reach this")
     max_jammed_share: float = _f("acceptance", 0, 1, "", "upper confidence bound of the share of vehicles that reach no target")
     confidence: float = _f("acceptance", 0.5, 0.9999, "", "one-sided confidence level of every bound")

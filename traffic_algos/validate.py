@@ -17,7 +17,7 @@ from typing import Callable
 
 import numpy as np
 
-from logs.metrics import R_COLL_M, effective_velocity
+from logs.metrics import R_COLL_M, TRANSIENT_S, effective_velocity
 from sitl.radio import RadioParams
 from sitl.world import VehicleParams
 from traffic_algos import verdict as vd
@@ -36,6 +36,8 @@ LOST_AGENT = 0                   # the agent whose companion dies (placement is 
 SEP_BINS_M = np.arange(0.0, 40.5, 0.5)   # nearest-neighbour distance histogram (last bin: ≥ 40 m)
 SEP_CAP_M = 4.0 * R_COLL_M     # minimum separations are exact below this (logs.metrics)
 SERIES_DT_S = 1.0                # v_eff time series resolution
+LOOP_F_S_HZ = 5.0                # the companions' control rate in the loop
+MIN_WINDOW_S = 10.0              # shortest statistics window a profile may ask for
 
 
 @dataclass(frozen=True)
@@ -77,9 +79,14 @@ class CaseResult:
     seeds_needed: int | None
     failures: list[str] = field(default_factory=list)    # from outside the criteria
     loop: dict | None = None                              # the in-the-loop evidence
+    agreement: list[vd.Criterion] = field(default_factory=list)   # fast path vs loop
+
+    @property
+    def all_criteria(self) -> list[vd.Criterion]:
+        return self.criteria + self.agreement
 
     def rejudge(self) -> None:
-        self.verdict, self.seeds_needed = vd.combine(self.criteria, self.failures)
+        self.verdict, self.seeds_needed = vd.combine(self.all_criteria, self.failures)
 
 
 def case_specs(profile: Profile) -> list[CaseSpec]:
@@ -104,7 +111,7 @@ def effective_params(profile: Profile, params: AlgoParams) -> AlgoParams:
 
 def nominal_parts(profile: Profile, scenario: str) -> tuple[Scenario, RadioParams, VehicleParams]:
     sc = Scenario(name=scenario or profile.scenarios[0], dim=profile.dim, n=profile.n,
-                  mfp_m=profile.mfp_for())
+                  mfp_m=profile.mfp_for(), r_target_m=profile.r_target_m)
     radio = RadioParams(t_del_s=profile.t_del_s, r_c_m=profile.r_c_m, loss_ratio=profile.loss_ratio,
                         loss_distance_m=profile.loss_distance_m, f_s_hz=profile.f_s_hz)
     veh = VehicleParams(f_s_hz=profile.f_s_hz, sigma_gps_xy_m2_s2=profile.gps_xy_m2_s2,
@@ -200,8 +207,8 @@ def judge(spec: CaseSpec, flights: list[Flight], profile: Profile) -> CaseResult
     crit = [
         vd.collision_rate(sum(f.collisions for f in flights), sum(f.vehicle_hours for f in flights),
                           k, profile.max_collisions_per_flight_hour, conf),
-        vd.separation(np.array([f.min_separation_m for f in flights]), profile.min_separation_m,
-                      conf, SEP_CAP_M),
+        vd.separation_tail(np.array([f.min_separation_m for f in flights]), profile.min_separation_m,
+                           profile.max_share_below_min_separation, conf),
         vd.mean_at_least(np.array([f.v_eff_m_s for f in flights]), profile.min_v_eff_m_s, conf,
                          "v_eff", "m/s"),
         vd.share_at_most(sum(f.jammed for f in flights), sum(f.cooperative for f in flights), k,
@@ -209,6 +216,68 @@ def judge(spec: CaseSpec, flights: list[Flight], profile: Profile) -> CaseResult
     ]
     verdict, need = vd.combine(crit, [])
     return CaseResult(spec, flights, crit, verdict, need)
+
+
+def check_profile(profile: Profile, params: AlgoParams) -> None:
+    """Refuse (ValueError, one line) a profile the fast path or the loop cannot fly, before
+    anything flies: the loop's fleet limit and control rate, every case's configuration
+    and initial placement, and thresholds no flight could be judged against."""
+    from sitl.config import MAX_VEHICLES
+    from traffic_algos.scenarios import initial_positions
+
+    where = f"profile {profile.name!r}"
+    if profile.n > MAX_VEHICLES:
+        raise ValueError(f"{where}: fleet.n = {profile.n}: the in-the-loop flights host at most "
+                         f"{MAX_VEHICLES} vehicles in one SITL (8-bit MAVLink system ids)")
+    if profile.f_s_hz != LOOP_F_S_HZ:
+        raise ValueError(f"{where}: radio.f_s_hz = {profile.f_s_hz:g}: the in-the-loop flights run "
+                         f"the companions at {LOOP_F_S_HZ:g} Hz; only {LOOP_F_S_HZ:g} is supported")
+    if profile.flight_s - TRANSIENT_S < MIN_WINDOW_S:
+        raise ValueError(f"{where}: fleet.flight_s = {profile.flight_s:g} leaves "
+                         f"{profile.flight_s - TRANSIENT_S:g} s after the {TRANSIENT_S:g} s transient; "
+                         f"statistics need at least {MIN_WINDOW_S:g} s")
+    if profile.min_separation_m >= SEP_CAP_M:
+        raise ValueError(f"{where}: acceptance.min_separation_m = {profile.min_separation_m:g}: minimum "
+                         f"separations are measured only below {SEP_CAP_M:g} m")
+    if profile.min_separation_m <= 0:
+        raise ValueError(f"{where}: acceptance.min_separation_m = 0: no flight can fall below it; "
+                         "give a distance > 0")
+    for key in ("max_share_below_min_separation", "max_jammed_share"):
+        if getattr(profile, key) == 0:
+            raise ValueError(f"{where}: acceptance.{key} = 0 can never PASS (the upper bound of a "
+                             "share from finitely many flights is above 0)")
+    v0 = effective_params(profile, params).v0_m_s
+    if profile.min_v_eff_m_s > v0:
+        raise ValueError(f"{where}: acceptance.min_v_eff_m_s = {profile.min_v_eff_m_s:g} exceeds the "
+                         f"cruise speed v0 = {v0:g} m/s; v_eff cannot")
+    if profile.first_seed + profile.seeds > 2**31:
+        raise ValueError(f"{where}: runs.first_seed + runs.seeds exceeds 2^31")
+    flown = effective_params(profile, params)
+    for spec in case_specs(profile):
+        try:
+            cfg = case_config(profile, flown, spec, profile.first_seed)
+            initial_positions(cfg.scenario, np.random.default_rng(profile.first_seed))
+        except ValueError as exc:
+            raise ValueError(f"{where}: case {spec.key} cannot fly on the fast path: {exc}") from None
+
+
+def attainable(profile: Profile) -> list[str]:
+    """Notes on criteria no case can PASS at the profile's seed count even with a perfect
+    record (flying is still allowed: INCONCLUSIVE says how many seeds would decide)."""
+    k, conf = profile.seeds, profile.confidence
+    notes = []
+    best = vd._cp(0, k, conf)[1]
+    if best > profile.max_share_below_min_separation:
+        need = vd._search(lambda n: vd._cp(0, n, conf)[1] <= profile.max_share_below_min_separation)
+        notes.append(f"with {k} seeds the minimum separation cannot PASS (0 of {k} flights below "
+                     f"gives a bound of {100 * best:.3g} %, allowed "
+                     f"{100 * profile.max_share_below_min_separation:g} %); {need} seeds could")
+    hours = k * profile.n * (profile.flight_s - TRANSIENT_S) / 3600.0
+    best = vd.poisson_bounds(0, conf)[1] / hours
+    if best > profile.max_collisions_per_flight_hour:
+        notes.append(f"with {k} seeds the collision rate cannot PASS (0 collisions gives a bound of "
+                     f"{best:.3g} per flight-hour, allowed {profile.max_collisions_per_flight_hour:g})")
+    return notes
 
 
 def seeds_of(profile: Profile, k: int | None = None) -> list[int]:

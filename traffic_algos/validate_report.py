@@ -32,11 +32,89 @@ def overall(results: list[CaseResult]) -> str:
 
 
 def relative_margin(c) -> float:
-    """Margin in units of the threshold (positive: on the safe side), clipped to ±1."""
+    """Margin in units of the threshold (positive: on the safe side), unclipped; −inf
+    when there is no bound (one flight: no spread)."""
     if not math.isfinite(c.margin):
-        return -1.0
+        return -math.inf
     scale = abs(c.threshold) if c.threshold else 1.0
-    return float(np.clip(c.margin / scale, -1.0, 1.0))
+    return float(c.margin / scale)
+
+
+UPPER = ("collision rate", "jammed share", "minimum separation")       # "≤ threshold" criteria
+SHARES = ("jammed share", "minimum separation")
+
+
+def _q(x: float, unit: str) -> str:
+    """A value in the criterion's own unit (shares in %)."""
+    if x is None or not math.isfinite(x):
+        return "n/a"
+    if unit == "%":
+        return f"{100 * x:.3g} %"
+    if unit == "1/h":
+        return f"{x:.3g} per flight-hour"
+    return f"{x:.3g} {unit}".strip()
+
+
+def _unit(c) -> str:
+    return "%" if c.name in SHARES else c.unit
+
+
+def margin_text(c) -> str:
+    """The margin in the criterion's own unit, signed (positive: safe side)."""
+    if not math.isfinite(c.margin):
+        return "no bound"
+    if c.name in SHARES:
+        return f"{100 * c.margin:+.3g} pts"
+    return f"{c.margin:+.3g} {'/h' if c.unit == '1/h' else c.unit}"
+
+
+def _decide(c, k_word: str = "flights") -> str:
+    if c.verdict == PASS:
+        return "PASS"
+    if c.verdict == FAIL:
+        return "FAIL"
+    return (f"INCONCLUSIVE: about {c.seeds_needed} {k_word} would decide" if c.seeds_needed
+            else "INCONCLUSIVE: more flights at this record cannot decide")
+
+
+def sentence(c, conf: float, flights: int) -> str:
+    """One plain sentence per criterion: the bound, what is allowed, what was seen, and
+    what would decide."""
+    pc = f"{100 * conf:g} %"
+    u = _unit(c)
+    if c.name.startswith("paths agree"):
+        side = "smallest" if c.verdict == FAIL else "largest"
+        what = "v_eff" if "v_eff" in c.name else "collision rate"
+        return (f"{side} loop − fast difference of the {what} within the {pc} bounds: "
+                f"±{_q(c.bound, u)}; allowed ±{_q(c.threshold, u)}; {c.detail.split(';')[0]} — "
+                f"{_decide(c, 'loop seeds')}.")
+    upper = c.name in UPPER
+    side = ("lower" if c.verdict == FAIL else "upper") if upper else ("upper" if c.verdict == FAIL else "lower")
+    allowed = "allowed" if upper else "required"
+    what = {"collision rate": "the collision rate",
+            "minimum separation": "the share of flights passing closer than the minimum separation",
+            "jammed share": "the share of vehicles that reached no target",
+            "v_eff": "the mean v_eff"}.get(c.name, c.name)
+    if c.name == "collision rate":
+        seen = c.detail.split(" events in ")[0]
+        seen = f"{seen} seen in {flights} flights ({c.detail.split(' in ', 1)[1]})"
+    else:
+        seen = c.detail
+    if not math.isfinite(c.bound):
+        return f"{what}: no {pc} bound from {flights} flight(s) ({seen}) — {_decide(c)}."
+    return (f"{side} {pc} bound of {what}: {_q(c.bound, u)}; {allowed} {_q(c.threshold, u)}; "
+            f"{seen} — {_decide(c)}.")
+
+
+def deciding(r: CaseResult):
+    """The criterion that decides the case's verdict: a FAIL one, else the INCONCLUSIVE
+    one needing the most seeds, else the PASS with the smallest relative margin."""
+    crit = r.all_criteria
+    for v in (FAIL, INCONCLUSIVE):
+        bad = [c for c in crit if c.verdict == v]
+        if bad:
+            return max(bad, key=lambda c: (c.seeds_needed is None, c.seeds_needed or 0, -relative_margin(c)))
+    return min(crit, key=relative_margin)
 
 
 def case_dict(r: CaseResult) -> dict[str, Any]:
@@ -44,6 +122,7 @@ def case_dict(r: CaseResult) -> dict[str, Any]:
             "scenario": r.spec.scenario or None, "verdict": r.verdict,
             "seeds_needed": r.seeds_needed, "failures": r.failures,
             "criteria": [c.to_dict() for c in r.criteria],
+            "agreement": [c.to_dict() for c in r.agreement],
             "flights": [{"seed": f.seed, "collisions": f.collisions,
                          "min_separation_m": f.min_separation_m if math.isfinite(f.min_separation_m) else None,
                          "v_eff_m_s": f.v_eff_m_s, "jammed": f.jammed, "vehicle_hours": f.vehicle_hours}
@@ -62,8 +141,13 @@ def _fmt(x: float, spec: str = ".3g") -> str:
 
 
 def _cell(c) -> str:
-    rel = {"collision rate": "≤", "jammed share": "≤"}.get(c.name, "≥")
-    return f"{_fmt(c.observed)} (bound {_fmt(c.bound)} {rel} {c.threshold:g}) {c.verdict}"
+    rel = "≤" if c.name in UPPER else "≥"
+    if c.name.startswith("paths agree"):
+        rel = "within ±"
+        return f"{c.verdict} {_fmt(c.bound)} {rel}{c.threshold:g}"
+    if c.name in SHARES:
+        return f"{c.verdict} {_fmt(100 * c.bound)} % {rel} {100 * c.threshold:g} %"
+    return f"{c.verdict} {_fmt(c.bound)} {rel} {c.threshold:g}"
 
 
 def _toml(profile_dict: dict) -> str:
@@ -76,36 +160,62 @@ def _toml(profile_dict: dict) -> str:
     return "\n".join(lines).rstrip() + "\n"
 
 
-def report_md(s: dict, results: list[CaseResult]) -> str:
-    prof = s["profile"]
-    out = [f"# Pre-flight validation: {s['verdict']}", "",
-           f"Parameter set `{s['params_source']}` ({s['params']['algo']}, sha256 "
-           f"`{s['params_sha256'][:16]}…`) against profile **{prof['profile']['name']}**"
-           + (f" — {prof['profile']['description']}" if prof['profile'].get('description') else ""),
-           "",
-           f"{len(s['seeds'])} fast-path flights per case (seeds {s['seeds'][0]}–{s['seeds'][-1]}), "
-           f"one-sided bounds at {100 * prof['acceptance']['confidence']:g} % confidence; "
-           f"the nominal case once more in the loop (`uavtraffic run`, lockstep) over seeds "
-           f"{', '.join(map(str, s['loop_seeds']))}.", "",
-           "| case | verdict | collisions /flight-h | min separation m | v_eff m/s | jammed share | worst margin | notes |",
-           "|---|---|---|---|---|---|---|---|"]
+def _title(r: CaseResult) -> str:
+    return f"{r.spec.label}{' [' + r.spec.scenario + ']' if r.spec.scenario else ''}"
+
+
+def verdict_table(results: list[CaseResult]) -> list[str]:
+    """The verdict table: one row per case, the bound of each criterion against its
+    threshold, the deciding criterion with its margin in its own unit."""
+    out = ["| case | verdict | collisions per flight-h (upper bound) | flights with a close pass "
+           "(upper bound) | v_eff m/s (lower bound) | jammed share (upper bound) | paths agree | "
+           "deciding criterion: margin | to decide |",
+           "|---|---|---|---|---|---|---|---|---|"]
     for r in results:
-        worst = min(r.criteria, key=relative_margin)
+        by = {c.name: c for c in r.criteria}
+        cells = [_cell(by[n]) if n in by else "—" for n in
+                 ("collision rate", "minimum separation", "v_eff", "jammed share")]
+        agree = " / ".join(_cell(c) for c in r.agreement) if r.agreement else "—"
+        d = deciding(r)
         notes = list(r.failures)
         if r.verdict == INCONCLUSIVE:
-            notes.append(f"needs ≈ {r.seeds_needed} seeds" if r.seeds_needed else "cannot be decided by more seeds")
-        out.append(f"| {r.spec.label}{' [' + r.spec.scenario + ']' if r.spec.scenario else ''} | **{r.verdict}** | "
-                   + " | ".join(_cell(c) for c in r.criteria)
-                   + f" | {worst.name} {100 * relative_margin(worst):+.0f} % | {'; '.join(notes)} |")
-    out += ["", "Margins: the bound's distance from the threshold in units of the threshold "
-            "(positive = safe side). ![margins](plots/margins.png)", "", "## Cases", ""]
+            notes.append(f"≈ {r.seeds_needed} seeds" if r.seeds_needed else "not by more seeds")
+        out.append(f"| {_title(r)} | **{r.verdict}** | " + " | ".join(cells)
+                   + f" | {agree} | {d.name}: {margin_text(d)} | {'; '.join(notes)} |")
+    return out
+
+
+def report_md(s: dict, results: list[CaseResult]) -> str:
+    prof = s["profile"]
+    conf = prof["acceptance"]["confidence"]
+    from_logs = s.get("logs") is not None
+    out = [f"# Pre-flight validation: {s['verdict']}", ""]
+    out += verdict_table(results)
+    out += ["", f"Parameter set `{s['params_source']}` ({s['params']['algo']}, sha256 "
+            f"`{s['params_sha256'][:16]}…`) against profile **{prof['profile']['name']}**"
+            + (f" — {prof['profile']['description']}" if prof['profile'].get('description') else ""),
+            ""]
+    if from_logs:
+        out += [f"Judged from {len(s['logs'])} flown log(s), not flown here; one-sided bounds at "
+                f"{100 * conf:g} % confidence. The logs stand for: "
+                + "; ".join(f"{k} ({len(v)} logs)" for k, v in s["stands_for"].items())
+                + ". " + s.get("not_judged", ""), ""]
+    else:
+        out += [f"{len(s['seeds'])} fast-path flights per case (seeds {s['seeds'][0]}–{s['seeds'][-1]}), "
+                f"one-sided bounds at {100 * conf:g} % confidence; the nominal case once more in "
+                f"the loop (`uavtraffic run`, lockstep) over seeds "
+                f"{', '.join(map(str, s['loop_seeds']))}, its agreement with the fast path an "
+                "equivalence test at the same confidence.", ""]
+    for note in s.get("notes", []):
+        out.append(f"> note: {note}")
+    out += ["", "Margins: the judged bound's distance from the threshold in the criterion's own unit "
+            "(positive = safe side; pts = percentage points). ![margins](plots/margins.png)", "",
+            "## Cases", ""]
     for r in results:
-        out.append(f"### {r.spec.label}{' [' + r.spec.scenario + ']' if r.spec.scenario else ''}: {r.verdict}")
+        out.append(f"### {_title(r)}: {r.verdict}")
         out.append("")
-        for c in r.criteria:
-            need = f" — needs ≈ {c.seeds_needed} seeds" if c.verdict == INCONCLUSIVE and c.seeds_needed else ""
-            out.append(f"- {c.name}: {c.verdict}; {c.detail}; bound {_fmt(c.bound)} {c.unit} vs "
-                       f"{c.threshold:g}{need}")
+        for c in r.all_criteria:
+            out.append(f"- {c.name}: {sentence(c, conf, len(r.flights))}")
         for f in r.failures:
             out.append(f"- **{f}**")
         if r.loop:
@@ -113,10 +223,13 @@ def report_md(s: dict, results: list[CaseResult]) -> str:
         out += ["", f"![{r.spec.key}](plots/{_plot_name(r)})", ""]
     out += ["## Profile", "", "```toml", _toml(prof).rstrip(), "```", "", "## Provenance", "",
             f"- parameter set: `{s['params_source']}`, sha256 `{s['params_sha256']}`",
-            f"- commit: `{s['provenance'].get('commit')}`",
-            f"- seeds: {s['seeds'][0]}–{s['seeds'][-1]} (fast path), {s['loop_seeds']} (loop)",
-            f"- evaluator: {s['evaluator']}; wall {s['wall_s']:.1f} s",
-            f"- created {s['provenance']['created_utc']} on {s['provenance']['machine']['platform']}",
+            f"- commit: `{s['provenance'].get('commit')}`"]
+    if from_logs:
+        out += [f"- logs: {', '.join('`' + x + '`' for x in s['logs'])}"]
+    else:
+        out += [f"- seeds: {s['seeds'][0]}–{s['seeds'][-1]} (fast path), {s['loop_seeds']} (loop)",
+                f"- evaluator: {s['evaluator']}; wall {s['wall_s']:.1f} s"]
+    out += [f"- created {s['provenance']['created_utc']} on {s['provenance']['machine']['platform']}",
             "", "```json", json.dumps(s["params"], indent=2), "```", ""]
     return "\n".join(out)
 
@@ -131,11 +244,8 @@ def _loop_lines(loop: dict) -> list[str]:
                        f"collisions, lost companions {f['losses']['companions'] or 'none'}, "
                        f"log `evidence/{f['log_file']}`")
     if "agreement" in loop:
-        a = loop["agreement"]
-        out.append(f"- agreement with the fast path: {'yes' if a['agree'] else 'NO'} — v_eff loop − fast "
-                   f"{a['v_eff_diff_mean_m_s']:+.3f} m/s (|·| < {a['v_eff_tol_m_s']}), collisions "
-                   f"{a['collisions_fast']} fast / {a['collisions_loop']} loop (z = {a['collision_z']:+.2f}, "
-                   f"|z| < {a['z_max']:g})")
+        d = loop["agreement"]["v_eff_diff_per_seed_m_s"]
+        out.append("- v_eff loop − fast per seed: " + ", ".join(f"{x:+.3f}" for x in d) + " m/s")
     if "lost" in loop:
         ev = loop["lost"]
         fs = ev["failsafe_events"]
@@ -192,12 +302,14 @@ def write_plots(results: list[CaseResult], plots: Path, thresholds: dict) -> Non
     for j, name in enumerate(names):
         for i, r in enumerate(results):
             c = r.criteria[j]
-            ax.barh(i + (j - (len(names) - 1) / 2) * h, relative_margin(c), height=h,
+            rm = relative_margin(c)
+            ax.barh(i + (j - (len(names) - 1) / 2) * h, rm if math.isfinite(rm) else -1e3, height=h,
                     color=colours[c.verdict], edgecolor="k", lw=0.3, hatch=hatches[j % 4],
                     label=name if i == 0 else None)
     ax.set_yticks(range(len(results)), [f"{r.spec.key} ({r.verdict})" for r in results], fontsize=8)
     ax.axvline(0, color="k", lw=1)
-    ax.set(xlim=(-1, 1), xlabel="(bound − threshold) / threshold, safe side positive, clipped to ±1",
+    ax.set_xscale("symlog", linthresh=0.1)
+    ax.set(xlabel="(bound − threshold) / threshold, safe side positive (symmetric log scale)",
            title="margins at a glance (green PASS, red FAIL, orange INCONCLUSIVE)")
     leg = ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     for patch in leg.get_patches():
@@ -208,7 +320,7 @@ def write_plots(results: list[CaseResult], plots: Path, thresholds: dict) -> Non
     plt.close(fig)
 
 
-def junit_xml(results: list[CaseResult], suite: str, times_s: dict[str, float]) -> bytes:
+def junit_xml(results: list[CaseResult], suite: str, times_s: dict[str, float], conf: float) -> bytes:
     """One testcase per case; FAIL and INCONCLUSIVE are failures (with their type)."""
     bad = sum(r.verdict != PASS for r in results)
     root = ET.Element("testsuites", name="uavtraffic validate", tests=str(len(results)),
@@ -218,10 +330,9 @@ def junit_xml(results: list[CaseResult], suite: str, times_s: dict[str, float]) 
     for r in results:
         tc = ET.SubElement(ts, "testcase", classname=suite, name=r.spec.key,
                            time=f"{times_s.get(r.spec.key, 0.0):.3f}")
-        lines = [f"{c.name}: {c.verdict}; {c.detail}; bound {_fmt(c.bound)} vs {c.threshold:g} {c.unit}"
-                 for c in r.criteria] + r.failures
+        lines = [f"{c.name}: {sentence(c, conf, len(r.flights))}" for c in r.all_criteria] + r.failures
         if r.verdict != PASS:
-            why = r.failures or [f"{c.name}: {c.verdict}" for c in r.criteria if c.verdict != PASS]
+            why = r.failures or [f"{c.name}: {c.verdict}" for c in r.all_criteria if c.verdict != PASS]
             msg = "; ".join(why)
             if r.verdict == INCONCLUSIVE:
                 msg += f" (needs ≈ {r.seeds_needed} seeds)" if r.seeds_needed else " (not decidable)"

@@ -9,8 +9,11 @@ decide it if the observed rate or mean held.
   (Garwood): upper = χ²(c; 2k+2)/2, lower = χ²(1−c; 2k)/2, per vehicle flight-hour;
 * mean v_eff over flights: Student's t bound on the mean of the per-flight values;
 * share of jammed vehicles: Clopper–Pearson bounds on a binomial proportion;
-* minimum separation: Student's t bound on the mean of the per-flight minimum separations
-  (the worst flight is reported beside it).
+* minimum separation, judged on its tail: the share of flights whose minimum separation
+  falls below the threshold, Clopper–Pearson bounds (the worst flight beside it);
+* the paths' agreement (fast path vs MAVLink loop, same seeds): an equivalence test — two
+  one-sided tests at the profile's confidence — on the per-seed v_eff differences, and on
+  the difference of the collision rates (overdispersed Poisson).
 """
 from __future__ import annotations
 
@@ -39,11 +42,12 @@ class Criterion:
     unit: str
     detail: str
     seeds_needed: int | None = None
+    worst: float | None = None          # minimum separation: the worst flight's (m)
 
     def to_dict(self) -> dict:
         d = dict(self.__dict__)
-        for k in ("observed", "bound", "margin"):
-            if not math.isfinite(d[k]):
+        for k in ("observed", "bound", "margin", "worst"):
+            if d[k] is not None and not math.isfinite(d[k]):
                 d[k] = None
         return d
 
@@ -148,16 +152,95 @@ def share_at_most(j: int, m: int, seeds: int, threshold: float, conf: float, nam
     return Criterion(name, verdict, p, bound, threshold, threshold - bound, "", detail, needed)
 
 
-def separation(values: np.ndarray, threshold: float, conf: float, cap_m: float) -> Criterion:
-    """The per-flight minimum separations against a lower threshold on their mean (a
-    flight whose pairs never came within ``cap_m``, the metrics' search radius, counts as
-    ``cap_m``); the worst flight and how many fell below are in the detail."""
-    x = np.minimum(np.asarray(values, dtype=float), cap_m)
-    c = mean_at_least(x, threshold, conf, "minimum separation", "m")
-    below = int(np.sum(x < threshold))
-    detail = (f"per-flight minimum: {c.detail.replace('flights', 'flights,')} worst {x.min():.2f} m"
-              f"; {below} of {x.size} flights below {threshold:g} m")
-    return replace(c, detail=detail)
+def separation_tail(values: np.ndarray, threshold_m: float, max_share: float, conf: float) -> Criterion:
+    """The share of flights whose minimum separation falls below ``threshold_m`` against an
+    upper threshold (Clopper–Pearson): rare close passes cannot hide behind a comfortable
+    mean.  A flight whose pairs never came near (inf) is not below."""
+    x = np.asarray(values, dtype=float)
+    below = int(np.sum(x < threshold_m))
+    c = share_at_most(below, x.size, x.size, max_share, conf, "minimum separation")
+    worst = float(x.min()) if x.size else math.nan
+    worst_txt = f"{worst:.2f} m" if math.isfinite(worst) else "no pair ever within 12 m"
+    detail = f"{below} of {x.size} flights below {threshold_m:g} m; worst flight {worst_txt}"
+    return replace(c, detail=detail, unit="", worst=worst)
+
+
+def equivalence(diffs: np.ndarray, margin: float, conf: float, name: str, unit: str,
+                sd_one: float | None = None) -> Criterion:
+    """Two one-sided tests on per-seed differences: PASS when the ``conf`` bounds of the
+    mean difference lie within ±``margin`` (equivalent), FAIL when one of them is already
+    outside (the paths differ by more than the margin), INCONCLUSIVE otherwise.
+
+    From one seed the differences have no spread of their own: ``sd_one`` (the spread of
+    one difference, e.g. √2 × the fast path's per-flight sd) stands in, and one seed can
+    FAIL only when the difference is that far outside the margin; it never PASSES."""
+    d = np.asarray(diffs, dtype=float)
+    k = d.size
+    m = float(d.mean())
+    if k >= 2:
+        sd = float(d.std(ddof=1))
+        quant = lambda n: float(stats.t.ppf(conf, n - 1)) if n >= 2 else math.inf   # noqa: E731
+        detail = f"mean difference {m:+.3f} ± sd {sd:.3f} {unit} over {k} seeds"
+    else:
+        sd = math.nan if sd_one is None else float(sd_one)
+        quant = lambda n: float(stats.t.ppf(conf, n - 1)) if n >= 2 else float(stats.norm.ppf(conf))  # noqa: E731
+        detail = (f"difference {m:+.3f} {unit} from 1 seed (one flight's spread "
+                  f"{sd:.3f} {unit}, from the fast path)")
+    if not math.isfinite(sd):
+        return Criterion(name, INCONCLUSIVE, m, math.nan, margin, math.nan, unit,
+                         detail + "; no spread to judge by", 2)
+    half = quant(k) * sd / math.sqrt(k)
+    lo, up = m - half, m + half
+    # worst case bound on |difference| (PASS side) and best case (FAIL side)
+    far = max(abs(lo), abs(up))
+    near = 0.0 if lo <= 0.0 <= up else min(abs(lo), abs(up))
+    if k >= 2 and far < margin:
+        verdict, bound, needed = PASS, far, None
+    elif near > margin:
+        verdict, bound, needed = FAIL, near, None
+    else:
+        verdict, bound = INCONCLUSIVE, far
+        gap = abs(abs(m) - margin)
+        needed = None if gap == 0 or sd == 0 else _search(
+            lambda n: n >= 2 and float(stats.t.ppf(conf, n - 1)) * sd / math.sqrt(n) < gap)
+    return Criterion(name, verdict, m, bound, margin, margin - bound, unit,
+                     detail + f"; equivalence margin ±{margin:g} {unit}", needed)
+
+
+def rate_equivalence(a: int, b: int, exposure_h: float, seeds: int, margin_per_h: float,
+                     conf: float, phi: float = 2.0) -> Criterion:
+    """The collision rates of two paths over the same seeds (``a``, ``b`` events in
+    ``exposure_h`` vehicle flight-hours each) equivalent within ±``margin_per_h``: the
+    difference's bounds from an overdispersed Poisson (variance φ·(a + b), with the exact
+    upper bound of a + b standing in when it is small)."""
+    total = a + b
+    diff = (b - a) / exposure_h
+    var_events = phi * poisson_bounds(total, conf)[1] if total < 20 else phi * total
+    z = float(stats.norm.ppf(conf))
+    half = z * math.sqrt(var_events) / exposure_h
+    lo, up = diff - half, diff + half
+    far = max(abs(lo), abs(up))
+    near = 0.0 if lo <= 0.0 <= up else min(abs(lo), abs(up))
+    detail = (f"{a} collisions on the fast path, {b} in the loop, {exposure_h:.2f} vehicle "
+              f"flight-hours each; equivalence margin ±{margin_per_h:g} /h")
+    if far < margin_per_h:
+        verdict, bound, needed = PASS, far, None
+    elif near > margin_per_h:
+        verdict, bound, needed = FAIL, near, None
+    else:
+        verdict, bound = INCONCLUSIVE, far
+        per = exposure_h / seeds
+        r_a, r_b = a / exposure_h, b / exposure_h
+
+        def decides(k: int) -> bool:
+            e = per * k
+            tot = round((r_a + r_b) * e)
+            v = phi * (poisson_bounds(tot, conf)[1] if tot < 20 else tot)
+            h = z * math.sqrt(v) / e
+            return abs(r_b - r_a) + h < margin_per_h or abs(r_b - r_a) - h > margin_per_h
+        needed = None if abs(abs(diff) - margin_per_h) < 1e-12 else _search(decides)
+    return Criterion("paths agree: collisions", verdict, diff, bound, margin_per_h,
+                     margin_per_h - bound, "1/h", detail, needed)
 
 
 def combine(criteria: list[Criterion], extra_failures: list[str]) -> tuple[str, int | None]:
