@@ -61,27 +61,47 @@ def _inputs(args: argparse.Namespace):
     return profile, params
 
 
-def cmd_validate(args: argparse.Namespace) -> int:
+def _target(path: str | None, profile) -> Path:
+    """The report directory, checked before anything flies (the one output-path rule)."""
+    target = Path(path or f"validation/{time.strftime('%Y%m%d-%H%M%S')}-{profile.name}")
+    if target.exists() and not target.is_dir():
+        raise ValueError(f"--report {str(target)!r} exists and is not a directory")
+    output_dir(target.parent, "--report")
+    return target
+
+
+def _write(tmp: Path, target: Path, summ: dict, results, profile, times: dict) -> bytes:
+    """summary.json, plots, report.md and junit.xml into ``tmp``, then ``tmp`` into place."""
+    from traffic_algos import validate_report as vr
+
+    (tmp / "summary.json").write_text(json.dumps(_finite(summ), indent=2, allow_nan=False) + "\n")
+    vr.write_plots(results, tmp / "plots", {"min_separation_m": profile.min_separation_m,
+                                            "min_v_eff_m_s": profile.min_v_eff_m_s})
+    (tmp / "report.md").write_text(vr.report_md(summ, results))
+    junit = vr.junit_xml(results, f"validate.{profile.name}", times, profile.confidence)
+    (tmp / "junit.xml").write_bytes(junit)
+    vr.commit_report_dir(tmp, target)
+    return junit
+
+
+def validate_set(profile, params, source: str, target: Path, workers=None, cluster=None,
+                 quiet: bool = False) -> tuple[dict, list, bytes]:
+    """Validate one parameter set against a checked profile: every case on the fast path,
+    the loop cases, the report directory ``target`` (replaced whole).  Returns the
+    summary, the judged cases and the JUnit XML."""
     from autopilot_bridge.validate_loop import run_loop_cases
     from traffic_algos import validate as va
     from traffic_algos import validate_report as vr
     from traffic_algos.evaluate import make_evaluator
     from traffic_algos.provenance import provenance_base
 
-    profile, params = _inputs(args)
     flown = va.effective_params(profile, params)
-    target = Path(args.report or f"validation/{time.strftime('%Y%m%d-%H%M%S')}-{profile.name}")
-    if args.junit:                        # the one output-path rule (logs.paths)
-        output_file(args.junit, "--junit")
-    if target.exists() and not target.is_dir():
-        raise ValueError(f"--report {str(target)!r} exists and is not a directory")
-    output_dir(target.parent, "--report")
     seeds = va.seeds_of(profile)
     specs = va.case_specs(profile)
     n_loop = sum(s.case in ("nominal", "companion_lost") for s in specs)
-    evaluator = make_evaluator(args.workers, args.cluster)       # unreachable cluster: ValueError
+    evaluator = make_evaluator(workers, cluster)       # unreachable cluster: ValueError
     tmp = vr.new_report_dir(target)
-    bar, end_bar = _bar(len(specs) + n_loop, args.json)
+    bar, end_bar = _bar(len(specs) + n_loop, quiet)
     t0 = time.perf_counter()
     times: dict[str, float] = {}
     try:
@@ -102,24 +122,83 @@ def cmd_validate(args: argparse.Namespace) -> int:
                 times[f"{r.spec.key} (loop)"] = time.perf_counter() - t
         end_bar()
         loop_s = time.perf_counter() - loop_t
-        meta = {"params_source": str(args.params), "seeds": seeds, "loop_seeds": seeds[:profile.loop_seeds],
-                "evaluator": (f"Dask {args.cluster}" if args.cluster else f"{evaluator.workers} local workers"),
+        meta = {"params_source": source, "seeds": seeds, "loop_seeds": seeds[:profile.loop_seeds],
+                "evaluator": (f"Dask {cluster}" if cluster else f"{evaluator.workers} local workers"),
                 "wall_s": time.perf_counter() - t0, "loop_wall_s": loop_s,
                 "case_wall_s": {k: round(v, 3) for k, v in times.items()},
                 "provenance": provenance_base(), "notes": va.attainable(profile)}
         summ = vr.summary(results, profile.to_toml_dict(), flown.to_dict(), meta)
-        (tmp / "summary.json").write_text(json.dumps(_finite(summ), indent=2, allow_nan=False) + "\n")
-        vr.write_plots(results, tmp / "plots", {"min_separation_m": profile.min_separation_m,
-                                                "min_v_eff_m_s": profile.min_v_eff_m_s})
-        (tmp / "report.md").write_text(vr.report_md(summ, results))
-        junit = vr.junit_xml(results, f"validate.{profile.name}", times, profile.confidence)
-        (tmp / "junit.xml").write_bytes(junit)
-        vr.commit_report_dir(tmp, target)
+        junit = _write(tmp, target, summ, results, profile, times)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     finally:
         evaluator.close()
+    return summ, results, junit
+
+
+def cmd_validate(args: argparse.Namespace) -> int:
+    from traffic_algos import validate_report as vr
+
+    if args.logs:
+        return _cmd_logs(args)
+    if args.params is None:
+        raise ValueError("give a parameter set (PARAMS) to fly, or --logs FILE… of flights already flown")
+    profile, params = _inputs(args)
+    target = _target(args.report, profile)
+    if args.junit:                        # the one output-path rule (logs.paths)
+        output_file(args.junit, "--junit")
+    summ, results, junit = validate_set(profile, params, str(args.params), target, args.workers,
+                                        args.cluster, args.json)
+    if args.junit:
+        vr.write_text_atomic(Path(args.junit), junit)
+    _print(summ, results, target, args.json)
+    return 0 if summ["verdict"] == "PASS" else 1
+
+
+def _cmd_logs(args: argparse.Namespace) -> int:
+    """Judge flights already flown: every log read and matched to a case first (bad input:
+    one line, exit 2, nothing written), then the report."""
+    from traffic_algos import validate_report as vr
+    from traffic_algos import validate_logs as vl
+    from traffic_algos.profile import load_profile
+    from traffic_algos.provenance import provenance_base
+    from traffic_algos.validate import case_specs
+
+    if args.params is not None:
+        raise ValueError("--logs judges the parameter set the logs flew; give no PARAMS with it")
+    for opt in ("seeds", "cluster"):
+        if getattr(args, opt, None) is not None:
+            raise ValueError(f"--{opt} has no meaning with --logs (nothing is flown)")
+    profile = load_profile(args.profile)
+    target = _target(args.report, profile)
+    if args.junit:
+        output_file(args.junit, "--junit")
+    matched, params, assumed = vl.load_logs(profile, args.logs)
+    results = vl.judge_logs(profile, matched)
+    t0 = time.perf_counter()
+    stands: dict[str, list[str]] = {}
+    for (spec, _), path in zip(matched, args.logs):
+        stands.setdefault(spec.key, []).append(str(path))
+    judged = {r.spec.key for r in results}
+    missing = [s.key for s in case_specs(profile) if s.key not in judged]
+    not_judged = (f"Cases not judged (no log stands for them): {', '.join(missing)}." if missing else "")
+    if assumed:
+        not_judged += (f" The logs do not record {', '.join(sorted(assumed))}: taken as the "
+                       "profile's nominal values.")
+    meta = {"params_source": "the logs", "logs": [str(p) for p in args.logs], "stands_for": stands,
+            "not_judged": not_judged.strip(), "cases_not_judged": missing,
+            "assumed_nominal": sorted(assumed), "seeds": [f.seed for _, f in matched],
+            "loop_seeds": [], "wall_s": 0.0, "provenance": provenance_base(),
+            "notes": []}
+    summ = vr.summary(results, profile.to_toml_dict(), params, meta)
+    tmp = vr.new_report_dir(target)
+    try:
+        summ["wall_s"] = time.perf_counter() - t0
+        junit = _write(tmp, target, summ, results, profile, {})
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
     if args.junit:
         vr.write_text_atomic(Path(args.junit), junit)
     _print(summ, results, target, args.json)
@@ -162,9 +241,12 @@ def register(sub: argparse._SubParsersAction) -> None:
                        "adverse cases on the fast path over K seeds, the nominal case once more in "
                        "the MAVLink loop, a confidence-bound verdict per case and a report. Exit 0: "
                        "all PASS, 1: any FAIL or INCONCLUSIVE, 2: bad input.")
-    p.add_argument("params", metavar="PARAMS",
+    p.add_argument("params", metavar="PARAMS", nargs="?", default=None,
                    help="parameter set: a JSON file, an `evolve --out` directory, a shipped "
-                        "name or an algorithm for its defaults")
+                        "name or an algorithm for its defaults (not with --logs)")
+    p.add_argument("--logs", nargs="+", metavar="FILE", default=None,
+                   help="judge flights already flown instead: MCAP logs of `run` (or `sim --log`); "
+                        "each stands for the profile's case whose conditions it flew")
     p.add_argument("--profile", default="default", metavar="default|strict|FILE",
                    help="flight profile: a built-in name or a TOML file (default: default)")
     p.add_argument("--seeds", type=int_at_least(1), default=None,

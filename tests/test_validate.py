@@ -215,6 +215,14 @@ def test_validate_end_to_end_with_a_companion_really_lost(tmp_path):
     held = run.times_s > fs[0]["t_s"] + 5.0
     assert np.linalg.norm(run.vel_ned_m_s[held, 0, :2], axis=1).mean() < 1.0     # PX4 Hold
     assert not any("companion not lost" in f for f in lost["failures"])
+    # the loop's own logs, judged again as flights already flown: each stands for its case
+    logs = sorted(str(x) for x in (report / "evidence").glob("*.mcap"))
+    again = tmp_path / "again"
+    p2 = _validate("--logs", *logs, "--profile", str(prof), "--report", str(again), "--json")
+    assert p2.returncode in (0, 1), p2.stderr
+    s2 = json.loads((again / "summary.json").read_text())
+    assert sorted(s2["stands_for"]) == ["companion_lost", "nominal"] and s2["assumed_nominal"] == []
+    assert s2["cases"][0]["flights"][0]["collisions"] == nominal["loop"]["flights"][0]["collisions"]
     # the command with --workers 2 judged the fast path exactly as one in-process worker does
     mine = run_fast_cases(load_profile(prof), default_params("cv"), LocalEvaluator(1),
                           seeds_of(load_profile(prof)))
@@ -256,3 +264,104 @@ def test_threshold_out_of_range_is_refused_by_the_command(tmp_path):
     p = _validate(CV, "--profile", str(f), "--report", str(tmp_path / "r"))
     assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1
     assert "acceptance.max_jammed_share = 1.5 is out of range [0, 1]" in p.stderr
+
+
+# ------------------------------------------------------------------ profiles checked before flying
+@pytest.mark.parametrize("body, says", [
+    ("[fleet]\nn = 300\n", "fleet.n = 300: the in-the-loop flights host at most 250 vehicles"),
+    ("[radio]\nf_s_hz = 10.0\nt_del_s = 1.0\n", "radio.f_s_hz = 10: the in-the-loop flights run the companions at 5 Hz"),
+    ("[fleet]\nflight_s = 35.0\n[runs]\ncompanion_lost_at_s = 20.0\n", "statistics need at least 10 s"),
+    ("[acceptance]\nmin_separation_m = 15.0\n", "measured only below 12 m"),
+    ("[acceptance]\nmax_share_below_min_separation = 0.0\n", "can never PASS"),
+    ("[fleet]\nmfp_m = 4.0\n", "cannot fly on the fast path: cannot place 20 agents"),
+    ("[acceptance]\nmin_v_eff_m_s = 15.0\n", "exceeds the cruise speed"),
+    ("[fleet]\nr_target_m = 0.0\n", "fleet.r_target_m = 0.0 is out of range"),
+])
+def test_infeasible_profile_is_refused_before_anything_flies(tmp_path, body, says):
+    f = tmp_path / "p.toml"
+    f.write_text(body)
+    p = _validate(CV, "--profile", str(f), "--report", str(tmp_path / "r"), timeout=120)
+    assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1, p.stderr
+    assert says in p.stderr and "Traceback" not in p.stderr
+    assert not (tmp_path / "r").exists() and sorted(x.name for x in tmp_path.iterdir()) == ["p.toml"]
+
+
+def test_r_target_reaches_the_fast_path_and_the_loop(tmp_path):
+    from autopilot_bridge.validate_loop import run_command
+    from traffic_algos.validate import case_config
+
+    f = tmp_path / "p.toml"
+    f.write_text("[fleet]\nr_target_m = 3.5\n")
+    prof = load_profile(f)
+    assert prof.r_target_m == 3.5 and load_profile("default").r_target_m == 5.0
+    for spec in case_specs(prof):
+        assert case_config(prof, default_params("cv"), spec, 1).scenario.r_target_m == 3.5
+    cmd = run_command(prof, default_params("cv"), tmp_path / "p.json", "", 1, tmp_path / "x.mcap", 21000)
+    assert cmd[cmd.index("--r-target") + 1] == "3.5"
+
+
+def test_attainability_is_noted_not_refused():
+    from traffic_algos.validate import attainable
+
+    assert attainable(load_profile("default")) == []
+    few = replace(load_profile("default"), seeds=3)
+    notes = attainable(few)
+    assert any("minimum separation cannot PASS" in n and "29 seeds could" in n for n in notes)
+
+
+# ------------------------------------------------------------------ flights already flown
+def _sim_log(path: Path, *flags: str) -> Path:
+    p = subprocess.run(PY + ["sim", "--n", "6", "--duration", "50", "--params", CV, "--r-target", "4",
+                             "--log", str(path), "--json", *flags], capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr
+    return path
+
+
+def test_validate_logs_judges_flown_flights_and_names_their_cases(tmp_path):
+    prof = tmp_path / "tiny.toml"
+    prof.write_text(TINY)
+    logs = [_sim_log(tmp_path / f"n{s}.mcap", "--mfp", "30", "--seed", str(s)) for s in (1, 2)]
+    logs.append(_sim_log(tmp_path / "dense.mcap", "--mfp", repr(30.0 / 1.5 ** 0.5), "--seed", "3"))
+    logs.append(_sim_log(tmp_path / "slow.mcap", "--mfp", "30", "--t-del", "2", "--seed", "4"))
+    report = tmp_path / "rep"
+    p = _validate("--logs", *map(str, logs), "--profile", str(prof), "--report", str(report), "--json")
+    assert p.returncode in (0, 1), p.stderr
+    summ = json.loads((report / "summary.json").read_text())
+    assert summ["stands_for"] == {"nominal": [str(logs[0]), str(logs[1])], "density_plus_50": [str(logs[2])],
+                                  "delay_x2": [str(logs[3])]}
+    assert [c["key"] for c in summ["cases"]] == ["nominal", "density_plus_50", "delay_x2"]
+    nominal = summ["cases"][0]
+    # the same statistics as the fast path: the flights' figures are the logs' metrics
+    run = read_run(logs[0])
+    from logs.info import metrics_from_log
+    m = metrics_from_log(run)
+    f0 = nominal["flights"][0]
+    assert f0["seed"] == 1 and f0["collisions"] == m.collisions
+    assert f0["vehicle_hours"] == pytest.approx(6 * m.window_s / 3600)
+    coll = next(c for c in nominal["criteria"] if c["name"] == "collision rate")
+    assert coll["bound"] == pytest.approx(vd.poisson_bounds(m.collisions + nominal["flights"][1]["collisions"],
+                                                            0.95)[1] / sum(f["vehicle_hours"] for f in nominal["flights"]))
+    md = (report / "report.md").read_text()
+    assert "The logs stand for: nominal (2 logs); density_plus_50 (1 logs); delay_x2 (1 logs)" in md
+    assert "Cases not judged (no log stands for them): density_minus_50" in md
+
+
+@pytest.mark.parametrize("make, says", [
+    (lambda d: (d / "x.mcap").write_text("not a log") and d / "x.mcap", "not an MCAP file"),
+    (lambda d: d / "missing.mcap", "no such file"),
+    (lambda d: _sim_log(d / "big.mcap", "--mfp", "30", "--n", "8"), "cannot stand for a case of profile 'tiny': it flew 8"),
+    (lambda d: _sim_log(d / "far.mcap", "--mfp", "50"), "MFP 50 m is neither"),
+])
+def test_validate_logs_bad_input_is_one_line_and_exit_2(tmp_path, make, says):
+    prof = tmp_path / "tiny.toml"
+    prof.write_text(TINY)
+    good = _sim_log(tmp_path / "good.mcap", "--mfp", "30")
+    bad = make(tmp_path)
+    report = tmp_path / "rep"
+    report.mkdir()
+    (report / "keep.txt").write_text("x")
+    p = _validate("--logs", str(good), str(bad), "--profile", str(prof), "--report", str(report), timeout=120)
+    assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1, p.stderr
+    assert says in p.stderr and "Traceback" not in p.stderr
+    assert sorted(x.name for x in report.iterdir()) == ["keep.txt"]
+    assert not [x for x in tmp_path.iterdir() if x.name.startswith(".")]

@@ -80,6 +80,11 @@ def _decide(c, k_word: str = "flights") -> str:
 def sentence(c, conf: float, flights: int) -> str:
     """One plain sentence per criterion: the bound, what is allowed, what was seen, and
     what would decide."""
+    text = _sentence(c, conf, flights)
+    return text[0].upper() + text[1:]
+
+
+def _sentence(c, conf: float, flights: int) -> str:
     pc = f"{100 * conf:g} %"
     u = _unit(c)
     if c.name.startswith("paths agree"):
@@ -140,14 +145,17 @@ def _fmt(x: float, spec: str = ".3g") -> str:
     return "n/a" if x is None or not math.isfinite(x) else format(x, spec)
 
 
+MARK = {PASS: "✓", FAIL: "✗", INCONCLUSIVE: "?"}
+
+
 def _cell(c) -> str:
-    rel = "≤" if c.name in UPPER else "≥"
+    """The judged bound and the limit, behind the verdict's mark: ``✓ 0.14 (max 5)``."""
     if c.name.startswith("paths agree"):
-        rel = "within ±"
-        return f"{c.verdict} {_fmt(c.bound)} {rel}{c.threshold:g}"
+        return f"{MARK[c.verdict]} ±{_fmt(c.bound)} (max ±{c.threshold:g})"
+    lim = "max" if c.name in UPPER else "min"
     if c.name in SHARES:
-        return f"{c.verdict} {_fmt(100 * c.bound)} % {rel} {100 * c.threshold:g} %"
-    return f"{c.verdict} {_fmt(c.bound)} {rel} {c.threshold:g}"
+        return f"{MARK[c.verdict]} {_fmt(100 * c.bound)} % ({lim} {100 * c.threshold:g} %)"
+    return f"{MARK[c.verdict]} {_fmt(c.bound)} ({lim} {c.threshold:g})"
 
 
 def _toml(profile_dict: dict) -> str:
@@ -179,7 +187,9 @@ def verdict_table(results: list[CaseResult]) -> list[str]:
         d = deciding(r)
         notes = list(r.failures)
         if r.verdict == INCONCLUSIVE:
-            notes.append(f"≈ {r.seeds_needed} seeds" if r.seeds_needed else "not by more seeds")
+            loop = d.name.startswith("paths agree")
+            notes.append((f"≈ {r.seeds_needed} {'loop ' if loop else ''}seeds") if r.seeds_needed
+                         else "not by more seeds")
         out.append(f"| {_title(r)} | **{r.verdict}** | " + " | ".join(cells)
                    + f" | {agree} | {d.name}: {margin_text(d)} | {'; '.join(notes)} |")
     return out
@@ -191,7 +201,9 @@ def report_md(s: dict, results: list[CaseResult]) -> str:
     from_logs = s.get("logs") is not None
     out = [f"# Pre-flight validation: {s['verdict']}", ""]
     out += verdict_table(results)
-    out += ["", f"Parameter set `{s['params_source']}` ({s['params']['algo']}, sha256 "
+    out += ["", "✓ PASS, ✗ FAIL, ? INCONCLUSIVE; each cell is the judged one-sided bound and, in "
+            "brackets, the profile's limit; the margin is in the criterion's own unit (positive = "
+            "safe side, pts = percentage points).", "", f"Parameter set `{s['params_source']}` ({s['params']['algo']}, sha256 "
             f"`{s['params_sha256'][:16]}…`) against profile **{prof['profile']['name']}**"
             + (f" — {prof['profile']['description']}" if prof['profile'].get('description') else ""),
             ""]
@@ -208,14 +220,12 @@ def report_md(s: dict, results: list[CaseResult]) -> str:
                 "equivalence test at the same confidence.", ""]
     for note in s.get("notes", []):
         out.append(f"> note: {note}")
-    out += ["", "Margins: the judged bound's distance from the threshold in the criterion's own unit "
-            "(positive = safe side; pts = percentage points). ![margins](plots/margins.png)", "",
-            "## Cases", ""]
+    out += ["", "![margins](plots/margins.png)", "", "## Cases", ""]
     for r in results:
         out.append(f"### {_title(r)}: {r.verdict}")
         out.append("")
         for c in r.all_criteria:
-            out.append(f"- {c.name}: {sentence(c, conf, len(r.flights))}")
+            out.append(f"- {sentence(c, conf, len(r.flights))}")
         for f in r.failures:
             out.append(f"- **{f}**")
         if r.loop:
