@@ -100,15 +100,25 @@ def test_bad_set_without_repulsion_fails_on_collisions():
     assert coll.bound > prof.max_collisions_per_flight_hour
 
 
-def test_good_set_passes_the_default_profile_on_the_fast_path():
+def test_default_set_on_the_default_profile_fails_only_on_close_passes():
     """Every case of the default profile, its seeds and thresholds (the in-the-loop part
-    is the CLI test's and bench/validate.py's)."""
+    is the CLI test's and bench/validate.py's).  The hand-tuned CV set passes all but the
+    doubled delay and the non-cooperative traffic, and those only on their tail: about one
+    flight in four has a pair pass closer than 1 m although the collision rate passes and
+    the mean per-flight minimum (the old criterion) would have cleared 1 m comfortably."""
     prof = load_profile("default")
     results = run_fast_cases(prof, default_params("cv"), LocalEvaluator(1), seeds_of(prof))
     assert len(results) == len(CASES)
     bad = {r.spec.key: [(c.name, c.verdict) for c in r.criteria if c.verdict != vd.PASS]
            for r in results if r.verdict != vd.PASS}
-    assert not bad
+    assert bad == {"delay_x2": [("minimum separation", vd.FAIL)],
+                   "non_cooperative": [("minimum separation", vd.FAIL)]}
+    for r in results:
+        if r.spec.key in bad:
+            sep = r.criteria[1]
+            mins = np.array([min(f.min_separation_m, 12.0) for f in r.flights])
+            assert sep.worst < 0.5 and sep.observed > prof.max_share_below_min_separation
+            assert vd.mean_at_least(mins, prof.min_separation_m, prof.confidence, "m", "m").verdict == vd.PASS
 
 
 def test_two_seeds_of_a_borderline_set_are_inconclusive():
@@ -365,3 +375,94 @@ def test_validate_logs_bad_input_is_one_line_and_exit_2(tmp_path, make, says):
     assert says in p.stderr and "Traceback" not in p.stderr
     assert sorted(x.name for x in report.iterdir()) == ["keep.txt"]
     assert not [x for x in tmp_path.iterdir() if x.name.startswith(".")]
+
+
+# ------------------------------------------------------------------ evolve --profile
+EASY = """
+[profile]
+name = "easy"
+[fleet]
+n = 6
+mfp_m = 30.0
+flight_s = 50.0
+[acceptance]
+max_collisions_per_flight_hour = 50.0
+max_share_below_min_separation = 0.5
+max_jammed_share = 0.3
+min_v_eff_m_s = 0.5
+[runs]
+seeds = 5
+loop_seeds = 1
+companion_lost_at_s = 36.0
+"""
+
+
+def test_profile_feasibility_is_exactly_validates_pass():
+    """A candidate is feasible in the profile evolution iff validate would PASS every case
+    of it on the same flights (the bounds, not the means, decide)."""
+    from traffic_algos import constrained as con
+    from traffic_algos.evolve_profile import bounds_of, score_of
+    from traffic_algos.validate import Flight, judge
+
+    prof = replace(load_profile("default"), seeds=40)
+    bounds = bounds_of(prof)
+    rng = np.random.default_rng(7)
+    agree = 0
+    for trial in range(60):
+        by_case = {}
+        good = trial % 2 == 0                    # near the thresholds, from both sides
+        for spec in case_specs(prof):
+            p_close, rate = (0.0, 0.0) if good and rng.random() < 0.9 else (rng.uniform(0, 0.1), rng.uniform(0, 0.3))
+            by_case[spec] = [Flight(seed=i, collisions=int(rng.poisson(rate)),
+                                    min_separation_m=float(0.5 if rng.random() < p_close else 6.0),
+                                    v_eff_m_s=float(rng.normal(1.3, 0.2)), jammed=int(rng.random() < 0.02),
+                                    cooperative=20, vehicle_hours=20 * 120 / 3600, v_eff_series=(),
+                                    sep_hist=(), wall_s=0.0) for i in range(prof.seeds)]
+        score = score_of(prof, by_case)
+        passed = all(judge(s, f, prof).verdict == vd.PASS for s, f in by_case.items())
+        assert con.feasible(score, bounds) == passed
+        agree += passed
+    assert 0 < agree < 60                        # both outcomes were exercised
+
+
+def _evolve(*args: str, timeout: float = 600) -> subprocess.CompletedProcess:
+    return subprocess.run(PY + ["evolve", *args], capture_output=True, text=True, timeout=timeout)
+
+
+@pytest.mark.parametrize("profile_body, args, says", [
+    ('[fleet]\nalgo = "fifo"\n', ["--algo", "cv"], "is for fleet.algo = fifo, not --algo cv"),
+    ("", ["--algo", "cv", "--scenario", "cross"], "--scenario: the profile decides"),
+    ("[fleet]\nn = 300\n", ["--algo", "cv"], "at most 250 vehicles"),
+    ("", ["--algo", "nonesuch"], "nonesuch"),
+])
+def test_evolve_profile_bad_input_is_one_line_and_exit_2(tmp_path, profile_body, args, says):
+    f = tmp_path / "p.toml"
+    f.write_text(profile_body)
+    p = _evolve("--profile", str(f), "--out", str(tmp_path / "out"), *args, timeout=120)
+    assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1, p.stderr
+    assert says in p.stderr and "Traceback" not in p.stderr
+    assert sorted(x.name for x in tmp_path.iterdir()) == ["p.toml"]
+
+
+@pytest.mark.slow
+def test_evolve_profile_finds_a_set_and_validates_it(tmp_path):
+    prof = tmp_path / "easy.toml"
+    prof.write_text(EASY)
+    out = tmp_path / "set"
+    p = _evolve("--profile", str(prof), "--algo", "cv", "--out", str(out), "--popsize", "2",
+                "--generations", "1", "--workers", "2", "--json")
+    assert p.returncode in (0, 1), p.stderr
+    res = json.loads(p.stdout.strip().splitlines()[-1])
+    prov = json.loads((out / "provenance.json").read_text())
+    summ = json.loads((out / "validation" / "summary.json").read_text())
+    assert res["verdict"] == summ["verdict"] == prov["validation"]
+    assert (out / "validation" / "report.md").read_text().startswith("# Pre-flight validation")
+    assert summ["params_sha256"] == __import__("traffic_algos.validate_report", fromlist=["x"]).params_hash(
+        json.loads((out / "params.json").read_text()))
+    assert len((out / "candidates.csv").read_text().splitlines()) == 1 + 2
+    # the feasibility it reports is validate's verdict of the chosen set on the final seeds
+    from traffic_algos.params import resolve_params
+    chosen = resolve_params(str(out / "params.json"))
+    again = run_fast_cases(load_profile(prof), chosen, LocalEvaluator(1), prov["final_seeds"])
+    assert prov["feasible_on_the_fast_path"] == all(r.verdict == vd.PASS for r in again)
+    assert prov["feasible_on_the_fast_path"]         # the easy profile is within reach
