@@ -1,7 +1,8 @@
 """``uavtraffic validate PARAMS``: pre-flight validation of a parameter set against a flight
 profile — the profile's cases on the fast path over K seeds (local processes or Dask), the
 nominal and companion-lost cases once more in the loop, a statistical verdict per case and
-a report directory.  Exit 0: every case PASS; 1: any FAIL or INCONCLUSIVE; 2: bad input.
+a report directory.  ``validate --logs FILE…`` judges flights already flown instead.
+Exit 0: every case PASS; 1: any FAIL or INCONCLUSIVE; 2: bad input.
 
 It lives here, not in traffic_algos, because the in-the-loop flights need the MAVLink side.
 """
@@ -239,8 +240,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("validate", help="pre-flight validation of a parameter set against a flight profile",
                        description="Judge a parameter set against a flight profile: nominal and "
                        "adverse cases on the fast path over K seeds, the nominal case once more in "
-                       "the MAVLink loop, a confidence-bound verdict per case and a report. Exit 0: "
-                       "all PASS, 1: any FAIL or INCONCLUSIVE, 2: bad input.")
+                       "the MAVLink loop, a confidence-bound verdict per case and a report; or, with "
+                       "--logs, judge flights already flown. Exit 0: all PASS, 1: any FAIL or "
+                       "INCONCLUSIVE, 2: bad input.")
     p.add_argument("params", metavar="PARAMS", nargs="?", default=None,
                    help="parameter set: a JSON file, an `evolve --out` directory, a shipped "
                         "name or an algorithm for its defaults (not with --logs)")

@@ -330,7 +330,8 @@ def _sim_log(path: Path, *flags: str) -> Path:
 def test_validate_logs_judges_flown_flights_and_names_their_cases(tmp_path):
     prof = tmp_path / "tiny.toml"
     prof.write_text(TINY)
-    logs = [_sim_log(tmp_path / f"n{s}.mcap", "--mfp", "30", "--seed", str(s)) for s in (1, 2)]
+    logs = [_sim_log(tmp_path / f"n{s}.mcap", "--mfp", "30", "--seed", str(s), "--duration", str(48 + 2 * s))
+            for s in (1, 2)]                       # lengths within 10 % of the profile's 50 s
     logs.append(_sim_log(tmp_path / "dense.mcap", "--mfp", repr(30.0 / 1.5 ** 0.5), "--seed", "3"))
     logs.append(_sim_log(tmp_path / "slow.mcap", "--mfp", "30", "--t-del", "2", "--seed", "4"))
     report = tmp_path / "rep"

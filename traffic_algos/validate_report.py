@@ -290,7 +290,9 @@ def write_plots(results: list[CaseResult], plots: Path, thresholds: dict) -> Non
         a.set(xlabel="distance to nearest vehicle (m)", ylabel="density (1/m)",
               title="separation", xlim=(0, SEP_BINS_M[-1]))
         a.legend(fontsize=7)
-        series = np.array([f.v_eff_series for f in r.flights])
+        width = max(len(f.v_eff_series) for f in r.flights)      # logs may differ in length
+        series = np.array([tuple(f.v_eff_series) + (math.nan,) * (width - len(f.v_eff_series))
+                           for f in r.flights])
         t = (np.arange(series.shape[1]) + 0.5) * SERIES_DT_S
         with warnings.catch_warnings():          # columns before the window are all NaN
             warnings.simplefilter("ignore", RuntimeWarning)
