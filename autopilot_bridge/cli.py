@@ -8,53 +8,18 @@ import json
 import os
 import sys
 
-from autopilot_bridge.runner import (FleetPlan, Runner, build_companions, install_signal_handlers,
-                                     report_failure)
-from logs.argtypes import port_number
+from autopilot_bridge.fleet_args import (EXIT_CONTROLLER_FAILED, add_world_args, parse_agents,
+                                         parse_faults, plan_from_args)
+from autopilot_bridge.runner import Runner, build_companions, install_signal_handlers, report_failure
+from logs.argtypes import port_number, usage_errors
 from logs.geo import DEFAULT_HOME
 from logs.live import add_live_args
 from logs.paths import output_file
-from sitl.cli import parse_home
+from sitl.cli import allow_negative_values, parse_home
 from traffic_algos.algo_cli import add_algo_arg
-from traffic_algos.cli import (add_r_target_arg, add_scenario_args, int_at_least, nonneg_float, positive_float,
-                                positive_int, scenario_and_params)
+from traffic_algos.cli import (add_r_target_arg, add_scenario_args, int_at_least, nonneg_float,
+                                positive_float, positive_int, scenario_and_params)
 from traffic_algos.scenarios import SCENARIOS
-
-
-EXIT_CONTROLLER_FAILED = 4   # `companions`: an agent's controller raised or returned NaN
-
-
-def parse_agents(text: str | None, n: int) -> list[int]:
-    """'0-9,12' → [0..9, 12]; None → all n agents."""
-    if text is None:
-        return list(range(n))
-    out: list[int] = []
-    try:
-        for part in text.split(","):
-            a, _, b = part.partition("-")
-            out.extend(range(int(a), int(b or a) + 1))
-    except ValueError:
-        raise ValueError(f"bad --agents {text!r}: expected e.g. 0-9,12") from None
-    if not out or len(set(out)) != len(out):
-        raise ValueError(f"bad --agents {text!r}: empty or repeated")
-    return out
-
-
-def parse_faults(items: list[str] | None) -> dict[int, float]:
-    """--fault AGENT@T_S (repeatable) → {agent: vehicle time}."""
-    out = {}
-    for it in items or []:
-        a, _, t = it.partition("@")
-        try:
-            out[int(a)] = float(t)
-        except ValueError:
-            raise ValueError(f"bad --fault {it!r}: expected AGENT@SECONDS") from None
-    return out
-
-
-def plan_from_args(args: argparse.Namespace) -> FleetPlan:
-    sc, params = scenario_and_params(args)
-    return FleetPlan(sc, params, seed=args.seed, start_s=args.start_s, home=args.home)
 
 
 def cmd_companions(args: argparse.Namespace) -> int:
@@ -63,12 +28,13 @@ def cmd_companions(args: argparse.Namespace) -> int:
     plan = plan_from_args(args)
     agents = parse_agents(args.agents, plan.scenario.n)
     end_s = None if args.duration is None else plan.start_time_s() + args.duration
-    comps = build_companions(plan, agents, args.connect_base, end_s=end_s,
-                             speed=None if args.lockstep else args.speed,
-                             connect_timeout_s=args.connect_timeout,
-                             signing_key=parse_signing_key(args.signing_key),
-                             land_at_end=end_s is not None, faults=parse_faults(args.fault),
-                             give_up_s=args.link_timeout)
+    with usage_errors():                      # a bad key or connection string
+        comps = build_companions(plan, agents, args.connect_base, end_s=end_s,
+                                 speed=None if args.lockstep else args.speed,
+                                 connect_timeout_s=args.connect_timeout,
+                                 signing_key=parse_signing_key(args.signing_key),
+                                 land_at_end=end_s is not None, faults=parse_faults(args.fault),
+                                 give_up_s=args.link_timeout)
     gc.freeze()                               # long-lived setup objects: out of the collector's way
     runner = Runner(comps)
 
@@ -98,6 +64,7 @@ def cmd_companions(args: argparse.Namespace) -> int:
         runner.close()
     summ = runner.summary()
     summ["start_s"] = plan.start_time_s()
+    summ["r_target_m"] = plan.scenario.r_target_m        # the capture rule these agents flew
     if args.json:
         print(json.dumps(summ), flush=True)
     else:
@@ -119,6 +86,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 def _common(p: argparse.ArgumentParser) -> None:
+    allow_negative_values(p)                 # --home -33.9,151.2,0 (as the SITL's)
     p.add_argument("--home", type=parse_home, default=DEFAULT_HOME,
                    help="LAT,LON,ALT of the shared NED origin (the SITL's --home)")
     p.add_argument("--start-s", type=nonneg_float, default=None,
@@ -140,11 +108,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--dim", type=int, choices=(2, 3), default=2, help="2 or 3 (default 2)")
     p.add_argument("--mfp", type=positive_float, default=25.0,
                    help="mean free path in m (default 25)")
-    add_r_target_arg(p)
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     p.add_argument("--params", metavar="SET", default=None,
                    help="parameter set, as for `run` (default: the scenario's shipped evolved "
                         "set, else the hand-tuned default)")
+    add_r_target_arg(p)
     p.add_argument("--agents", default=None, help="which agents to host, e.g. 0-9,12 (default all)")
     p.add_argument("--connect-base", default="udpin:127.0.0.1:14540",
                    help="connection string of agent 0; agent i uses port + i (default "
@@ -189,26 +157,3 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_world_args(p)
     _common(p)
     p.set_defaults(func=cmd_run)
-
-
-def add_world_args(p: argparse.ArgumentParser) -> None:
-    """Radio and noise conditions `run` hands to its SITL (defaults: the paper's)."""
-    from sitl.radio import RadioParams
-    from sitl.world import VehicleParams
-
-    p.add_argument("--r-c", type=positive_float, default=RadioParams.r_c_m, help="radio range in m (default 80)")
-    p.add_argument("--loss-ratio", type=nonneg_float, default=RadioParams.loss_ratio,
-                   help="radio loss p = ratio·d²/d_loss² (default 0)")
-    p.add_argument("--loss-distance", type=positive_float, default=RadioParams.loss_distance_m,
-                   help="d_loss of the loss model in m (default 80)")
-    p.add_argument("--gps-noise", type=nonneg_float, default=VehicleParams.sigma_gps_xy_m2_s2,
-                   help="GPS noise strength in m²/s² (default 0.005)")
-    p.add_argument("--wind-noise", type=nonneg_float, default=VehicleParams.sigma_outer_xy_m2_s3,
-                   help="outer (wind) noise strength in m²/s³ (default 0.2)")
-
-
-def world_flags(args: argparse.Namespace) -> list[str]:
-    """The SITL flags of :func:`add_world_args`."""
-    return ["--r-c", f"{args.r_c!r}", "--loss-ratio", f"{args.loss_ratio!r}",
-            "--loss-distance", f"{args.loss_distance!r}", "--gps-noise", f"{args.gps_noise!r}",
-            "--wind-noise", f"{args.wind_noise!r}"]

@@ -18,6 +18,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from logs.argtypes import usage_errors
 from logs.paths import output_dir
 
 # evolve flags the profile decides (given with --profile they are refused)
@@ -25,6 +26,7 @@ PROFILE_DECIDES = ("scenario", "dim", "mfp", "n", "t_del", "duration", "objectiv
                    "combine", "resume", "final_seeds")
 
 
+@usage_errors()
 def _checked(args: argparse.Namespace):
     """Profile, search and start set, every check before anything flies (ValueError)."""
     from traffic_algos.evolve_profile import ProfileSearch
@@ -69,7 +71,8 @@ def cmd_evolve_profile(args: argparse.Namespace) -> int:
         if not quiet:
             sys.stderr.write(f"uavtraffic evolve: {text}\n")
 
-    evaluator = make_evaluator(args.workers, args.cluster)
+    with usage_errors():
+        evaluator = make_evaluator(args.workers, args.cluster)
     t0 = time.perf_counter()
     try:
         found = evolve_for_profile(

@@ -16,6 +16,7 @@ import sys
 import time
 from pathlib import Path
 
+from logs.argtypes import UsageError, usage_errors
 from logs.paths import output_dir, output_file
 from traffic_algos.cli import int_at_least
 from traffic_algos.experiment_cli import add_parallel_args
@@ -45,8 +46,9 @@ def _bar(total_cases: int, quiet: bool):
     return show, end
 
 
+@usage_errors()
 def _inputs(args: argparse.Namespace):
-    """Profile, parameter set and its source text (ValueError on bad input)."""
+    """Profile, parameter set and its source text (UsageError on bad input)."""
     from traffic_algos.params import resolve_params
     from traffic_algos.profile import load_profile
 
@@ -62,6 +64,7 @@ def _inputs(args: argparse.Namespace):
     return profile, params
 
 
+@usage_errors()
 def _target(path: str | None, profile) -> Path:
     """The report directory, checked before anything flies (the one output-path rule)."""
     target = Path(path or f"validation/{time.strftime('%Y%m%d-%H%M%S')}-{profile.name}")
@@ -100,7 +103,8 @@ def validate_set(profile, params, source: str, target: Path, workers=None, clust
     seeds = va.seeds_of(profile)
     specs = va.case_specs(profile)
     n_loop = sum(s.case in ("nominal", "companion_lost") for s in specs)
-    evaluator = make_evaluator(workers, cluster)       # unreachable cluster: ValueError
+    with usage_errors():
+        evaluator = make_evaluator(workers, cluster)   # unreachable cluster: ValueError
     tmp = vr.new_report_dir(target)
     bar, end_bar = _bar(len(specs) + n_loop, quiet)
     t0 = time.perf_counter()
@@ -144,7 +148,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
     if args.logs:
         return _cmd_logs(args)
     if args.params is None:
-        raise ValueError("give a parameter set (PARAMS) to fly, or --logs FILE… of flights already flown")
+        raise UsageError("give a parameter set (PARAMS) to fly, or --logs FILE… of flights already flown")
     profile, params = _inputs(args)
     target = _target(args.report, profile)
     if args.junit:                        # the one output-path rule (logs.paths)
@@ -157,14 +161,11 @@ def cmd_validate(args: argparse.Namespace) -> int:
     return 0 if summ["verdict"] == "PASS" else 1
 
 
-def _cmd_logs(args: argparse.Namespace) -> int:
-    """Judge flights already flown: every log read and matched to a case first (bad input:
-    one line, exit 2, nothing written), then the report."""
-    from traffic_algos import validate_report as vr
+@usage_errors()
+def _logs_inputs(args: argparse.Namespace):
+    """Profile, report directory and every log read and matched (UsageError on bad input)."""
     from traffic_algos import validate_logs as vl
     from traffic_algos.profile import load_profile
-    from traffic_algos.provenance import provenance_base
-    from traffic_algos.validate import case_specs
 
     if args.params is not None:
         raise ValueError("--logs judges the parameter set the logs flew; give no PARAMS with it")
@@ -176,6 +177,18 @@ def _cmd_logs(args: argparse.Namespace) -> int:
     if args.junit:
         output_file(args.junit, "--junit")
     matched, params, assumed = vl.load_logs(profile, args.logs)
+    return profile, target, matched, params, assumed
+
+
+def _cmd_logs(args: argparse.Namespace) -> int:
+    """Judge flights already flown: every log read and matched to a case first (bad input:
+    one line, exit 2, nothing written), then the report."""
+    from traffic_algos import validate_report as vr
+    from traffic_algos import validate_logs as vl
+    from traffic_algos.provenance import provenance_base
+    from traffic_algos.validate import case_specs
+
+    profile, target, matched, params, assumed = _logs_inputs(args)
     results = vl.judge_logs(profile, matched)
     t0 = time.perf_counter()
     stands: dict[str, list[str]] = {}

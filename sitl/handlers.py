@@ -4,7 +4,8 @@ Every incoming frame goes through :meth:`MessageHandlers._datagram`, which runs 
 handler behind one guard: an exception there is counted (``handler_errors`` in the run
 summary, per kind ``MSGNAME: ExceptionType``), reported once per kind (STATUSTEXT on the
 link, an ``error`` log event, the traceback on stderr) and the frame is dropped — no input
-can end the process or stall the other vehicles.
+can end the process; what one vehicle's input may cost per tick is bounded by
+:mod:`sitl.isolation`, so it cannot stall the other vehicles.
 
 Replies go to the address a valid frame last came from.  Only the offboard link feeds the
 radio: UTM_GLOBAL_POSITION arriving on the GCS link is not relayed.
@@ -42,7 +43,7 @@ class MessageHandlers:
     # ------------------------------------------------------------------ guard
     def _datagram(self, i: int, link, data: bytes, addr) -> None:
         try:
-            frames = mw.split_frames(data, self.signers[i], lambda kind: self._reject(i, kind))
+            frames = self._split_budgeted(i, data)       # sitl.isolation: bounded per tick
         except Exception as exc:                     # the splitter itself: count, go on
             self._fault(i, link, "datagram", exc)
             return
@@ -63,7 +64,10 @@ class MessageHandlers:
         kinds[kind] = kinds.get(kind, 0) + 1
         if kinds[kind] > 1:
             return
-        self._reply(i, link, 253, statustext(mav.MAV_SEVERITY_ERROR, f"SITL error: {kind}"))
+        try:                             # the report itself must not raise out of run()
+            self._reply(i, link, 253, statustext(mav.MAV_SEVERITY_ERROR, f"SITL error: {kind}"))
+        except Exception:
+            pass
         if self.log is not None:
             self.log.event(self.t, i, "error", f"handler error {kind}: {exc}")
         sys.stderr.write(f"uavtraffic sitl: vehicle {i + 1}: handler error {kind} (reported "
@@ -94,7 +98,7 @@ class MessageHandlers:
             return
         if fr.msgid == mw.MSG_UTM:
             link.remote = addr
-            if link.name == "offboard":              # only the offboard link feeds the radio
+            if link.name == "offboard" and self._radio_room(i):   # only offboard feeds the radio
                 self._radio_pending.append((i, fr.raw))
                 self._utm_heard_t[i] = self.t
                 self._note_target(i, mw.UTM.unpack(fr.payload))
@@ -139,6 +143,8 @@ class MessageHandlers:
         d = self._deferred
         if d is not None and d[0] is link:
             d[1].append((msgid, payload))
+            return
+        if not self._reply_room(i, link):
             return
         if not link.out:
             self._pending_links.append((i, link))
@@ -321,9 +327,7 @@ class MessageHandlers:
 
     # ------------------------------------------------------------------ params
     def _on_param_list(self, i: int, link, fr, msg) -> None:
-        store = self.vehicles[i].params
-        for name in store.names:
-            self._reply(i, link, 22, store.value_payload(name))
+        self._start_param_stream(i, link)        # paced, one per link (sitl.isolation)
 
     def _on_param_read(self, i: int, link, fr, msg) -> None:
         store = self.vehicles[i].params
@@ -338,9 +342,9 @@ class MessageHandlers:
 
     def _on_param_set(self, i: int, link, fr, msg) -> None:
         v = self.vehicles[i]
-        raw4, _ts, _tc, pid, _ptype = PARAM_SET_RAW.unpack(fr.payload)
+        raw4, _ts, _tc, pid, ptype = PARAM_SET_RAW.unpack(fr.payload)
         name = param_name(pid)
-        payload, text, changed = v.params.set(name, raw4)
+        payload, text, changed = v.params.set(name, raw4, ptype)
         if payload is not None:
             for lk in self.links[i]:          # the firmwares broadcast the new value
                 self._reply(i, lk, 22, payload)
@@ -363,25 +367,32 @@ class MessageHandlers:
                                        msg.mission_type)
         if cleared:
             self._store_mission(i, [])
-        self.transfer_links[i] = link
+        if self.transfers[i].partner == self._partner(fr):    # not when refused as busy
+            self.transfer_links[i] = link
         self._send_all(i, link, replies)
 
     def _on_mission_item(self, i: int, link, fr, msg) -> None:
         is_int = fr.msgid == mav.MAVLINK_MSG_ID_MISSION_ITEM_INT
         f = (mp.ITEM_INT if is_int else mp.ITEM_F).unpack(fr.payload)
+        why = None
         replies, items = mp.on_item(self.transfers[i], self._partner(fr), f, is_int,
                                     lambda frame, la, lo, al: self._item_target(i, frame, la, lo, al))
         if items is not None:
-            self._store_mission(i, items)
+            v = self.vehicles[i]
+            why = (mp.first_wp_too_far(items, self.homes[i], v.p("MIS_DIST_1WP"))
+                   if v.px4 else None)
+            self._store_mission(i, items, why)
         self._send_all(i, link, replies)
+        if items is not None and why is not None:       # after the ACK, as PX4's navigator
+            self._notice(i, mav.MAV_SEVERITY_CRITICAL, why)
 
     def _item_target(self, i: int, frame: int, lat: float, lon: float, alt: float) -> np.ndarray:
         got = self._global_to_ned(i, frame, lat, lon, alt)
         return np.full(3, np.nan) if got is None else got
 
-    def _store_mission(self, i: int, items: list) -> None:
+    def _store_mission(self, i: int, items: list, invalid: str | None = None) -> None:
         v = self.vehicles[i]
-        v.mission.replace(items, v.px4)
+        v.mission.replace(items, v.px4, invalid)
         v.mission_replaced(self._pe[i])
         if self.log is not None:
             self.log.event(self.t, i, "mission", f"mission of {len(items)} items stored")
@@ -396,6 +407,9 @@ class MessageHandlers:
                                             msg.seq, as_int, msg.mission_type))
 
     def _on_mission_clear(self, i: int, link, fr, msg) -> None:
+        if mp.busy(self.transfers[i]):          # PX4: STATUSTEXT only, nothing cleared
+            self._notice(i, mav.MAV_SEVERITY_CRITICAL, "WPM: IGN CLEAR CMD: Busy")
+            return
         if msg.mission_type == mav.MAV_MISSION_TYPE_MISSION:
             self._store_mission(i, [])
         self._reply(i, link, *mp.ack(self._partner(fr), mav.MAV_MISSION_ACCEPTED,

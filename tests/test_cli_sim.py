@@ -1,20 +1,14 @@
 """`uavtraffic sim` as a user runs it: JSON keys, table, and bad input → one line, exit 2."""
 import json
 from pathlib import Path
-import subprocess
-import sys
 
 import pytest
 
+from conftest import uav
 from traffic_algos.params import default_params
 
 KEYS = {"v_eff", "collision_risk", "collisions", "flux", "fitness", "min_separation", "mfp",
         "sim_s", "wall_s"}
-
-
-def uav(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "uavtraffic", *args], capture_output=True,
-                          text=True, timeout=300)
 
 
 def test_json_output_has_the_contract_keys():
@@ -37,7 +31,7 @@ def test_table_output_and_params_file(tmp_path):
 @pytest.mark.parametrize("args, needle", [
     (["--n", "-3"], "--n"), (["--scenario", "spiral"], "--scenario"), (["--mfp", "0"], "--mfp"),
     (["--algo", "ant"], "--algo"), (["--duration", "nan"], "--duration"), (["--t-del", "-1"], "--t-del"),
-    (["--params", "/nonexistent.json"], "cannot read"), (["--n", "5000", "--mfp", "0.01"], "cannot place"),
+    (["--params", "/nonexistent.json"], "cannot read"), (["--n", "5000", "--mfp", "0.01", "--r-target", "0.5"], "cannot place"),
 ])
 def test_nonsense_gets_one_line_and_exit_2(args, needle):
     r = uav("sim", *args)

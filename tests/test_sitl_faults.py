@@ -154,6 +154,7 @@ def test_port_in_use_is_one_line_exit_2() -> None:
     assert p.returncode == 2
     lines = p.stderr.strip().splitlines()
     assert len(lines) == 1 and "in use" in lines[0] and str(base + 1) in lines[0], p.stderr
+    assert f"--base-port {base + 100}" in lines[0], lines[0]         # what to do about it
 
 
 def test_bad_arguments_exit_2() -> None:
@@ -202,7 +203,8 @@ def test_junk_flood_does_not_stop_the_others() -> None:
     assert max(errs[:4] + errs[6:]) < 1.8, errs
     assert sent >= 90_000
     r = summary["rejected_per_vehicle"]
-    assert sum(r[0].values()) >= 0.9 * sent
+    over = summary["dropped_per_vehicle"][0]["input_datagrams"]   # past vehicle 1's budget
+    assert sum(r[0].values()) + over >= 0.9 * sent
     assert sum(r[1].values()) == 0 and sum(r[2].values()) == 0
     assert summary["overruns"] == 0
 
@@ -214,8 +216,9 @@ def test_signing_accepts_signed_rejects_unsigned_and_wrong_key() -> None:
     with sitl(1, "--signing-key", KEY.hex(), "--speed", str(SPEED)) as s:
         m = mavutil.mavlink_connection(f"udpin:127.0.0.1:{s.remote(0)}", source_system=255,
                                        source_component=190, dialect="common")
+        m.wait_heartbeat(timeout=10)   # pymavlink switches to MAVLink 2 here (a new parser)
         m.setup_signing(KEY, sign_outgoing=True)   # also rejects unsigned/forged telemetry
-        m.wait_heartbeat(timeout=10)
+        latest(m, "HEARTBEAT")
         assert m.mav.signing.goodsig_count > 0 and m.mav.signing.badsig_count == 0
         assert command(m, M.MAV_CMD_REQUEST_MESSAGE, 148) == M.MAV_RESULT_ACCEPTED
         # unsigned command: no ACK, counted

@@ -9,6 +9,7 @@ import time
 from dataclasses import replace
 from typing import Callable
 
+from logs.argtypes import UsageError, usage_errors
 from logs.live import add_live_args
 from logs.metrics import format_table
 from logs.paths import output_file
@@ -16,7 +17,7 @@ from sitl.radio import RadioParams
 from traffic_algos.algo_cli import add_algo_arg
 from traffic_algos.params import resolve_params, scenario_default
 from traffic_algos.paramset import ParamSet
-from traffic_algos.scenarios import MAX_AGENTS, SCENARIOS, Scenario
+from traffic_algos.scenarios import MAX_AGENTS, R_TARGET_M, SCENARIOS, Scenario
 
 
 def int_at_least(minimum: int):
@@ -60,11 +61,6 @@ positive_float = _float_type(lambda v: v > 0, "a positive number")
 nonneg_float = _float_type(lambda v: v >= 0, ">= 0")
 
 
-def add_r_target_arg(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--r-target", type=positive_float, default=Scenario.r_target_m, metavar="M",
-                   help=f"capture radius of targets in m (default {Scenario.r_target_m:g})")
-
-
 def add_scenario_args(p: argparse.ArgumentParser, default_n: int = 100,
                       fast_path: bool = True) -> None:
     """The flags `sim` and `run` share (``default_n``: the command's default fleet size;
@@ -78,7 +74,6 @@ def add_scenario_args(p: argparse.ArgumentParser, default_n: int = 100,
     p.add_argument("--n", type=fleet_size, default=default_n,
                    help=f"number of agents, 2 … {most} (default {default_n})")
     p.add_argument("--mfp", type=positive_float, default=25.0, help="mean free path in m (default 25)")
-    add_r_target_arg(p)
     p.add_argument("--duration", type=positive_float, default=None,
                    help="simulated seconds (default: the time to travel 10·L at v0)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
@@ -87,19 +82,29 @@ def add_scenario_args(p: argparse.ArgumentParser, default_n: int = 100,
                         "name such as cv-2d-star or an algorithm for its defaults (default: the "
                         "scenario's shipped evolved set, else the hand-tuned default)")
     p.add_argument("--t-del", type=nonneg_float, default=1.0, help="radio delay in s (default 1)")
+    add_r_target_arg(p)
     p.add_argument("--json", action="store_true", help="print one JSON object")
 
 
+def add_r_target_arg(p: argparse.ArgumentParser, default: float | None = R_TARGET_M) -> None:
+    """``--r-target M``: the capture rule, shared by every command that flies scenarios."""
+    p.add_argument("--r-target", type=positive_float, default=default, metavar="M",
+                   help="a target counts as reached within M metres of the agent's position "
+                        f"estimate (default {R_TARGET_M:g}; at most the arena side)")
+
+
+@usage_errors()
 def scenario_and_params(args: argparse.Namespace) -> tuple[Scenario, ParamSet]:
-    """The scenario and parameter set the shared flags name (ValueError on bad content)."""
+    """The scenario and parameter set the shared flags name (UsageError on bad content)."""
     params = (resolve_params(args.params, args.algo) if args.params
               else scenario_default(args.algo, args.scenario, args.dim))
     return Scenario(name=args.scenario, dim=args.dim, n=args.n, mfp_m=args.mfp,
-                    r_target_m=getattr(args, "r_target", Scenario.r_target_m)), params
+                    r_target_m=args.r_target), params
 
 
+@usage_errors()
 def sim_config_from_args(args: argparse.Namespace):
-    """SimConfig from the shared flags (ValueError on bad content)."""
+    """SimConfig from the shared flags (UsageError on bad content)."""
     from traffic_algos.fastpath import SimConfig
 
     sc, params = scenario_and_params(args)
@@ -138,7 +143,7 @@ def check_duration(args: argparse.Namespace) -> None:
     from logs.metrics import TRANSIENT_S
 
     if args.duration is not None and args.duration <= TRANSIENT_S:
-        raise ValueError(f"--duration {args.duration:g}: statistics skip the first "
+        raise UsageError(f"--duration {args.duration:g}: statistics skip the first "
                          f"{TRANSIENT_S:g} s, so give more than {TRANSIENT_S:g} s")
 
 
@@ -147,7 +152,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
 
     check_duration(args)
     if args.speed is not None and args.live is None:
-        raise ValueError("--speed paces the live view; use it with --live")
+        raise UsageError("--speed paces the live view; use it with --live")
     cfg = sim_config_from_args(args)
     if cfg.scenario.n > 5000 and not args.json:
         print(f"uavtraffic sim: setting up {cfg.scenario.n} agents (seconds per 10 000; a "
@@ -180,7 +185,8 @@ def cmd_sim(args: argparse.Namespace) -> int:
             live.close()
     out = {**result.metrics.to_dict(), "sim_s": result.sim_s, "wall_s": round(result.wall_s, 3),
            "compile_s": round(result.compile_s, 3), "algo": cfg.params.algo,
-           "scenario": cfg.scenario.name, "dim": cfg.scenario.dim, "seed": cfg.seed}
+           "scenario": cfg.scenario.name, "dim": cfg.scenario.dim, "seed": cfg.seed,
+           "r_target_m": cfg.scenario.r_target_m}
     if args.log:
         out["log"] = args.log
     if args.json:
@@ -188,7 +194,8 @@ def cmd_sim(args: argparse.Namespace) -> int:
     else:
         sc = cfg.scenario
         print(f"uavtraffic sim: {cfg.params.algo.upper()} {sc.name.upper()} {sc.dim}D, "
-              f"N={sc.n}, MFP={sc.mfp_m:g} m, t_del={cfg.radio.t_del_s:g} s, seed={cfg.seed}")
+              f"N={sc.n}, MFP={sc.mfp_m:g} m, t_del={cfg.radio.t_del_s:g} s, "
+              f"r_target={sc.r_target_m:g} m, seed={cfg.seed}")
         print(format_table(result.metrics, {"simulated (s)": f"{result.sim_s:.1f}",
                                             "wall (s)": f"{result.wall_s:.2f}",
                                             "real-time factor": f"{result.sim_s / result.wall_s:.0f}x"}))

@@ -8,15 +8,17 @@ import time
 from dataclasses import asdict
 from pathlib import Path
 
+from logs.argtypes import UsageError, usage_errors
 from logs.paths import output_dir
 from traffic_algos.algo_cli import add_algo_arg
-from traffic_algos.cli import int_at_least, nonneg_float, positive_float, positive_int
-from traffic_algos.scenarios import SCENARIOS
+from traffic_algos.cli import add_r_target_arg, int_at_least, nonneg_float, positive_float, positive_int
+from traffic_algos.scenarios import R_TARGET_M, SCENARIOS
 
 EVOLVE_DEFAULTS = {"dim": 2, "mfp": (25.0,), "n": 100, "popsize": 100, "generations": 100,
                    "seeds_per_eval": 1, "seed": 1, "t_del": 1.0, "combine": "mean",
                    "sigma0": 0.2, "duration": None, "final_seeds": 10,
-                   "objective": "fitness", "max_collisions": None, "start": None}
+                   "objective": "fitness", "max_collisions": None, "start": None,
+                   "r_target": R_TARGET_M}
 
 
 def scenario_list(text: str) -> tuple[str, ...]:
@@ -43,6 +45,7 @@ def add_parallel_args(p: argparse.ArgumentParser) -> None:
                    help="run on a Dask distributed scheduler instead (pip install 'uavtraffic[dask]')")
 
 
+@usage_errors()
 def _evolve_config(args: argparse.Namespace, base: dict | None):
     """The EvolveConfig the flags ask for; with ``base`` (a checkpoint's), unset flags take
     its values and set ones must agree with it."""
@@ -53,7 +56,7 @@ def _evolve_config(args: argparse.Namespace, base: dict | None):
              "seeds_per_eval": "seeds_per_eval", "seed": "seed", "t_del": "t_del_s",
              "combine": "combine", "sigma0": "sigma0", "duration": "duration_s",
              "final_seeds": "final_seeds", "objective": "objective",
-             "max_collisions": "max_collisions", "start": "start"}
+             "max_collisions": "max_collisions", "start": "start", "r_target": "r_target_m"}
     values = {}
     for flag, key in names.items():
         given = getattr(args, flag)
@@ -64,7 +67,7 @@ def _evolve_config(args: argparse.Namespace, base: dict | None):
         elif flag in EVOLVE_DEFAULTS:
             values[key] = EVOLVE_DEFAULTS[flag]
         else:
-            raise ValueError(f"--{flag.replace('_', '-')} is required (or --resume DIR)")
+            raise UsageError(f"--{flag.replace('_', '-')} is required (or --resume DIR)")
     if (base is None and args.seeds_per_eval is None
             and (values["objective"] != "fitness" or values["max_collisions"] is not None)):
         from traffic_algos.evolve import MIN_CONSTRAINED_SEEDS
@@ -81,12 +84,12 @@ def _differences(a: dict, b: dict) -> list[str]:
 
 def _out_dir(args: argparse.Namespace) -> Path:
     if args.resume and args.out and Path(args.out).resolve() != Path(args.resume).resolve():
-        raise ValueError("--out must be the --resume directory (an evolution continues in place)")
+        raise UsageError("--out must be the --resume directory (an evolution continues in place)")
     out = Path(args.resume or args.out or "")
     if not (args.resume or args.out):
-        raise ValueError("--out DIR is required")
+        raise UsageError("--out DIR is required")
     if out.exists() and not out.is_dir():
-        raise ValueError(f"--out {str(out)!r} exists and is not a directory")
+        raise UsageError(f"--out {str(out)!r} exists and is not a directory")
     return out
 
 
@@ -97,20 +100,23 @@ def cmd_evolve(args: argparse.Namespace) -> int:
 
     out = _out_dir(args)
     if args.resume:
-        state = ev.load_checkpoint(out)
+        with usage_errors():                      # not an evolution directory
+            state = ev.load_checkpoint(out)
         cfg = _evolve_config(args, asdict(state.config))
         diff = _differences(cfg.identity(), state.config.identity())
         if diff:
-            raise ValueError(f"--resume {str(out)!r} is an evolution of another configuration "
+            raise UsageError(f"--resume {str(out)!r} is an evolution of another configuration "
                              f"(differs in: {', '.join(diff)})")
         state.config = cfg
     else:
         cfg = _evolve_config(args, None)
         if (out / ev.CHECKPOINT).exists():
-            raise ValueError(f"{str(out)!r} already holds an evolution; continue it with --resume {out}")
+            raise UsageError(f"{str(out)!r} already holds an evolution; continue it with --resume {out}")
         output_dir(out, "--out")                  # the one output-path rule (logs.paths)
-        state = ev.new_state(cfg)
-    evaluator = make_evaluator(args.workers, args.cluster)
+        with usage_errors():                      # --start: a set of another algorithm
+            state = ev.new_state(cfg)
+    with usage_errors():                          # an unreachable cluster
+        evaluator = make_evaluator(args.workers, args.cluster)
     session = {"started_utc": _utc(), "from_generation": state.generation,
                "workers": evaluator.workers, "cluster": bool(args.cluster)}
     state.sessions.append(session)
@@ -166,7 +172,17 @@ def _generations(state, evaluator, out: Path, quiet: bool) -> None:
         row = ev.run_generation(state, evaluator, progress=bar)
         ev.save_checkpoint(out, state)
         ev.write_csv(out / ev.CSV_FILE, state.rows)
-        if not quiet:
+        if not quiet and cfg.constrained:
+            per = state.wall_s / max(1, len(state.rows))
+            eta = per * (cfg.generations - state.generation) / 60.0
+            sys.stderr.write(f"\r  gen {g:>3}/{cfg.generations}  best v_eff {row['best_v_eff']:.3f} "
+                             f"({row['best_collisions']:.2f} coll., "
+                             f"{'feasible' if row['best_feasible'] else 'INFEASIBLE'})  feasible "
+                             f"{row['feasible_candidates']}/{cfg.popsize}  best so far v_eff "
+                             f"{row['best_so_far_v_eff']:.3f} ({row['best_so_far_collisions']:.2f} "
+                             f"coll.)  {row['wall_s']:.1f} s/gen  ETA {eta:.0f} min\n")
+            sys.stderr.flush()
+        elif not quiet:
             per = state.wall_s / max(1, len(state.rows))
             eta = per * (cfg.generations - state.generation) / 60.0
             sys.stderr.write(f"\r  gen {g:>3}/{cfg.generations}  best F {row['best_fitness']:.4f}  "
@@ -239,6 +255,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--start", metavar="SET", default=None,
                    help="parameter set to start the search from (a shipped name, JSON file or "
                         "evolve --out directory; default: the hand-tuned default)")
+    add_r_target_arg(p, default=None)
     add_parallel_args(p)
     p.add_argument("--resume", metavar="DIR", default=None, help="continue the evolution in DIR")
     p.add_argument("--out", metavar="DIR", default=None,

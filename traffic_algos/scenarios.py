@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from logs.argtypes import UsageError
 from logs.metrics import TRANSIENT_S  # noqa: F401  (re-exported: the scenario clock skips it)
 
 SCENARIOS = ("random", "line", "cross", "star", "edge")
@@ -21,6 +22,13 @@ FLOOR_3D_M = 10.0       # lowest altitude of the 3D arena
 MIN_SPACING_M = 6.0     # initial pairwise distance
 LANE_HALF_WIDTH_M = 20.0  # LINE/CROSS initial placement around the lines
 MAX_AGENTS = 100_000      # the largest fleet initial_positions places (about a second)
+# The capture rule: a target counts as reached within this distance of the agent's own
+# position estimate.  The paper gives no value; 10 m is a hand-over circle, the same for
+# every scenario: the vehicle's stopping travel from v0 (v0·tau = 4 m) + r_coll (3 m, an
+# agent at the edge clears the one at the point) + 3 sigma of the GPS position error (2 m),
+# rounded up (docs/new-science.md).
+R_TARGET_M = 10.0
+LEGACY_R_TARGET_M = 5.0   # what every run, set and evolution used before it was a parameter
 
 
 @dataclass(frozen=True)
@@ -31,7 +39,7 @@ class Scenario:
     dim: int = 2
     n: int = 100
     mfp_m: float = 25.0
-    r_target_m: float = 5.0
+    r_target_m: float = R_TARGET_M
 
     def __post_init__(self) -> None:
         if self.name not in SCENARIOS:
@@ -44,6 +52,10 @@ class Scenario:
             raise ValueError(f"mfp must be > 0 m, got {self.mfp_m!r}")
         if not math.isfinite(self.r_target_m) or self.r_target_m <= 0:
             raise ValueError(f"r_target must be > 0 m, got {self.r_target_m!r}")
+        if self.r_target_m > self.arena_m:
+            raise ValueError(f"--r-target {self.r_target_m:g} m is larger than the arena "
+                             f"(L = {self.arena_m:g} m at N={self.n}, MFP {self.mfp_m:g} m): "
+                             "every target would count as reached at once")
 
     @property
     def arena_m(self) -> float:
@@ -154,9 +166,10 @@ def initial_positions(sc: Scenario, rng: np.random.Generator, max_tries: int = 2
 
     Candidates are drawn and accepted in order (the result depends only on ``rng``); the
     spacing test looks only at the neighbouring cells of a 6 m grid, so 100 000 agents
-    take about a second.  More than MAX_AGENTS agents are refused."""
+    take about a second.  More than MAX_AGENTS agents, or more than the arena holds, are
+    refused as the user's mistake (UsageError: the CLI says so in one line, exit 2)."""
     if sc.n > MAX_AGENTS:
-        raise ValueError(f"at most {MAX_AGENTS} agents can be placed, got {sc.n}")
+        raise UsageError(f"at most {MAX_AGENTS} agents can be placed, got {sc.n}")
     pos = np.empty((sc.n, 3))
     axes = 3 if sc.dim == 3 else 2          # 2D placements share one altitude
     grid: dict[tuple[int, ...], list[int]] = {}
@@ -167,7 +180,7 @@ def initial_positions(sc: Scenario, rng: np.random.Generator, max_tries: int = 2
         while True:
             tries += 1
             if tries > max_tries:
-                raise ValueError(f"cannot place {sc.n} agents {MIN_SPACING_M} m apart in this arena; raise mfp")
+                raise UsageError(f"cannot place {sc.n} agents {MIN_SPACING_M} m apart in this arena; raise mfp")
             p = _candidate(sc, sched.line_of(i), rng)
             cell = tuple(int(c) for c in np.floor(p[:axes] / MIN_SPACING_M))
             if _clear(pos, grid, cell, offsets, p):
