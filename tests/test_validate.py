@@ -100,6 +100,7 @@ def test_bad_set_without_repulsion_fails_on_collisions():
     assert coll.bound > prof.max_collisions_per_flight_hour
 
 
+@pytest.mark.slow
 def test_default_set_on_the_default_profile_fails_only_on_close_passes():
     """Every case of the default profile, its seeds and thresholds (the in-the-loop part
     is the CLI test's and bench/validate.py's).  The hand-tuned CV set passes all but the
@@ -170,6 +171,7 @@ def _validate(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
     return subprocess.run(PY + ["validate", *args], capture_output=True, text=True, timeout=timeout)
 
 
+@pytest.mark.slow
 def test_validate_end_to_end_with_a_companion_really_lost(tmp_path):
     prof = tmp_path / "tiny.toml"
     prof.write_text(TINY)
@@ -327,6 +329,7 @@ def _sim_log(path: Path, *flags: str) -> Path:
     return path
 
 
+@pytest.mark.slow
 def test_validate_logs_judges_flown_flights_and_names_their_cases(tmp_path):
     prof = tmp_path / "tiny.toml"
     prof.write_text(TINY)
@@ -357,6 +360,7 @@ def test_validate_logs_judges_flown_flights_and_names_their_cases(tmp_path):
     assert "Cases not judged (no log stands for them): density_minus_50" in md
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("make, says", [
     (lambda d: (d / "x.mcap").write_text("not a log") and d / "x.mcap", "not an MCAP file"),
     (lambda d: d / "missing.mcap", "no such file"),
