@@ -144,3 +144,8 @@ def extend_evolve(sub: argparse._SubParsersAction) -> None:
     def dispatch(args: argparse.Namespace) -> int:
         return cmd_evolve_profile(args) if args.profile is not None else plain(args)
     p.set_defaults(func=dispatch)
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """``evolve --profile``: added to the evolve command (registered before this module)."""
+    extend_evolve(sub)

@@ -272,6 +272,3 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--junit", metavar="FILE", default=None, help="also write JUnit XML here")
     p.add_argument("--json", action="store_true", help="print one JSON summary, no progress bar")
     p.set_defaults(func=cmd_validate)
-    from autopilot_bridge.evolve_profile_cli import extend_evolve
-
-    extend_evolve(sub)                    # `evolve --profile`: search, then validate

@@ -124,7 +124,7 @@ MARKS: dict[str, dict[str, set[str]]] = {
         },
         "test_validate.py": {
             "test_bad_input_is_one_line_and_exit_2[args3-cannot reach the Dask scheduler]",
-            "test_good_set_passes_the_default_profile_on_the_fast_path",
+            "test_default_set_on_the_default_profile_fails_only_on_close_passes",
             "test_validate_end_to_end_with_a_companion_really_lost",
             "test_verdict_identical_with_one_and_two_workers_and_dask",
         },

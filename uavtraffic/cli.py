@@ -16,7 +16,8 @@ from typing import Sequence
 from logs.argtypes import UsageError, usage_errors  # noqa: F401  (re-exported for handlers)
 
 COMMAND_MODULES = ("traffic_algos.cli", "traffic_algos.experiment_cli", "traffic_algos.study_cli", "sitl.cli",
-                   "autopilot_bridge.cli", "autopilot_bridge.validate_cli", "logs.cli",
+                   "autopilot_bridge.cli", "autopilot_bridge.validate_cli",
+                   "autopilot_bridge.evolve_profile_cli", "logs.cli",
                    "traffic_algos.algo_cli", "traffic_algos.paramsets_cli",
                    "traffic_algos.front_cli")
 
