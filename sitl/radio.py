@@ -129,12 +129,17 @@ def _rx_scan(pos, r_c, loss_ratio, loss_distance, rng, ptr, idx, fill) -> int:
 def build_rx_lists(pos, r_c, loss_ratio, loss_distance, rng, ptr, idx) -> int:
     """Fill CSR lists: ``idx[ptr[i]:ptr[i+1]]`` are the senders whose packet i receives.
 
-    Returns the number of entries, or −needed if ``idx`` might be too small; then nothing
-    was written and no random number drawn, so the caller grows ``idx`` and calls again
-    with the same result as if it had been big enough.
+    Returns the number of entries, or −needed if ``idx`` was too small; then no random
+    number was drawn (the lists may be partly written), so the caller grows ``idx`` and
+    calls again with the same result as if it had been big enough.  Without loss there are
+    no draws, so one pass fills and counts at once (a large fleet's lists used to be
+    scanned twice every tick: once to count, once to fill).
     """
     n = pos.shape[0]
     if n * (n - 1) > idx.shape[0]:
+        if not loss_ratio > 0.0:
+            m = _rx_scan(pos, r_c, loss_ratio, loss_distance, rng, ptr, idx, True)
+            return m if m <= idx.shape[0] else -m
         need = _rx_scan(pos, r_c, loss_ratio, loss_distance, rng, ptr, idx, False)
         if need > idx.shape[0]:
             return -need

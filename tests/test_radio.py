@@ -88,3 +88,25 @@ def test_grid_matches_all_pairs_for_a_big_fleet():
 def test_bad_radio_params(bad):
     with pytest.raises(ValueError):
         RadioParams(**bad)
+
+
+@pytest.mark.parametrize("loss", [0.0, 0.3])
+def test_lists_too_small_are_grown_with_the_same_result(loss):
+    """A dense fleet overflows the reception lists: build_rx_lists asks for room without
+    drawing a random number, and after growing gives what a big enough array gives."""
+    from sitl.radio import build_rx_lists
+
+    rng = np.random.default_rng(9)
+    pos = np.zeros((500, 3))
+    pos[:, :2] = rng.uniform(0, 150, (500, 2))       # ~ 400 neighbours each
+    ptr = np.zeros(501, dtype=np.int64)
+    big = np.zeros(500 * 499, dtype=np.int64)
+    m_big = build_rx_lists(pos, 80.0, loss, 80.0, np.random.default_rng(1), ptr, big)
+    want = [big[ptr[i]:ptr[i + 1]].tolist() for i in range(500)]
+    small = np.zeros(64 * 500, dtype=np.int64)
+    draws = np.random.default_rng(1)
+    need = build_rx_lists(pos, 80.0, loss, 80.0, draws, ptr, small)
+    assert need < 0 and -need >= m_big
+    small = np.zeros(-need, dtype=np.int64)
+    assert build_rx_lists(pos, 80.0, loss, 80.0, draws, ptr, small) == m_big   # no draw lost
+    assert [small[ptr[i]:ptr[i + 1]].tolist() for i in range(500)] == want
