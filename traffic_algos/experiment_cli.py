@@ -173,26 +173,26 @@ def _generations(state, evaluator, out: Path, quiet: bool) -> None:
         ev.save_checkpoint(out, state)
         ev.write_csv(out / ev.CSV_FILE, state.rows)
         _warn_no_signal(g, row)
-        if not quiet and cfg.constrained:
-            per = state.wall_s / max(1, len(state.rows))
-            eta = per * (cfg.generations - state.generation) / 60.0
-            sys.stderr.write(f"\r  gen {g:>3}/{cfg.generations}  best v_eff {row['best_v_eff']:.3f} "
-                             f"({row['best_collisions']:.2f} coll., "
-                             f"{'feasible' if row['best_feasible'] else 'INFEASIBLE'})  feasible "
-                             f"{row['feasible_candidates']}/{cfg.popsize}  best so far v_eff "
-                             f"{row['best_so_far_v_eff']:.3f} ({row['best_so_far_collisions']:.2f} "
-                             f"coll.)  {row['wall_s']:.1f} s/gen  ETA {eta:.0f} min\n")
-            sys.stderr.flush()
-        elif not quiet:
-            per = state.wall_s / max(1, len(state.rows))
-            eta = per * (cfg.generations - state.generation) / 60.0
-            sys.stderr.write(f"\r  gen {g:>3}/{cfg.generations}  best F {row['best_fitness']:.4f}  "
-                             f"median {row['median_fitness']:.4f}  best so far "
-                             f"{row['best_so_far']:.4f}  (v_eff {row['best_v_eff']:.2f} m/s, "
-                             f"{row['best_collisions']:.1f} coll.)  {row['wall_s']:.1f} s/gen  "
-                             f"ETA {eta:.0f} min\n")
+        if not quiet:
+            sys.stderr.write(_progress_line(cfg, state, g, row))
             sys.stderr.flush()
 
+
+def _progress_line(cfg, state, g: int, row: dict) -> str:
+    """One generation's line: the objective's best, the best so far, the time left."""
+    per = state.wall_s / max(1, len(state.rows))
+    eta = per * (cfg.generations - state.generation) / 60.0
+    if cfg.constrained:
+        best = (f"best v_eff {row['best_v_eff']:.3f} ({row['best_collisions']:.2f} coll., "
+                f"{'feasible' if row['best_feasible'] else 'INFEASIBLE'})  feasible "
+                f"{row['feasible_candidates']}/{cfg.popsize}  best so far v_eff "
+                f"{row['best_so_far_v_eff']:.3f} ({row['best_so_far_collisions']:.2f} coll.)")
+    else:
+        best = (f"best F {row['best_fitness']:.4f}  median {row['median_fitness']:.4f}  best so far "
+                f"{row['best_so_far']:.4f}  (v_eff {row['best_v_eff']:.2f} m/s, "
+                f"{row['best_collisions']:.1f} coll.)")
+    return (f"\r  gen {g:>3}/{cfg.generations}  {best}  {row['wall_s']:.1f} s/gen  "
+            f"ETA {eta:.0f} min\n")
 
 NO_SIGNAL_F = 5e-5          # below this every F prints as 0.0000: nothing to select on
 
