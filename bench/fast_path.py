@@ -21,11 +21,12 @@ from traffic_algos.params import default_params  # noqa: E402
 from traffic_algos.scenarios import Scenario  # noqa: E402
 
 
-def measure(algo: str, n: int, duration: float | None, repeat: int) -> tuple[float, float, float]:
+def measure(algo: str, n: int, duration: float | None, repeat: int,
+            r_target_m: float) -> tuple[float, float, float]:
     """(simulated s, best wall s, best CPU s of this process) over ``repeat`` seeds."""
     best, best_cpu, res = float("inf"), float("inf"), None
     for seed in range(repeat):
-        cfg = SimConfig(scenario=Scenario(n=n, mfp_m=25.0), params=default_params(algo),
+        cfg = SimConfig(scenario=Scenario(n=n, mfp_m=25.0, r_target_m=r_target_m), params=default_params(algo),
                         duration_s=duration, seed=seed)
         cpu = time.process_time()
         res = run_sim(cfg)
@@ -38,6 +39,9 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=3, help="runs per case; the best is reported")
     ap.add_argument("--big-duration", type=float, default=120.0, help="simulated s at N = 5000")
+    ap.add_argument("--r-target", type=float, default=5.0,
+                    help="capture radius, m (default 5: the rule of the figures measured before "
+                         "the 10 m default, so old and new code fly the same workload)")
     args = ap.parse_args()
     t = time.perf_counter()
     compile_s = warm_up()
@@ -47,7 +51,7 @@ def main() -> None:
     print(f"{'case':<34} {'sim s':>8} {'wall s':>8} {'RTF':>9} {'CPU s':>8} {'RTF(CPU)':>9}")
     for algo, n, dur in (("cv", 100, None), ("fifo", 100, None), ("mvp", 100, None),
                          ("cv", 5000, args.big_duration), ("fifo", 5000, args.big_duration)):
-        sim_s, wall, cpu = measure(algo, n, dur, args.repeat if n <= 100 else 1)
+        sim_s, wall, cpu = measure(algo, n, dur, args.repeat if n <= 100 else 1, args.r_target)
         case = f"{algo.upper()} N={n} 2D RANDOM MFP=25"
         print(f"{case:<34} {sim_s:8.0f} {wall:8.3f} {sim_s / wall:8.0f}x {cpu:8.3f} "
               f"{sim_s / cpu:8.0f}x", flush=True)
