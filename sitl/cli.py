@@ -111,6 +111,10 @@ def register(subparsers) -> None:
                    help="stop after S vehicle-seconds (default: until Ctrl-C)")
     p.add_argument("--ready-file", default=None, help="write endpoints JSON here once bound")
     p.add_argument("--no-gcs", action="store_true", help="do not open the GCS links")
+    p.add_argument("--radio-batch", action=argparse.BooleanOptionalAction, default=True,
+                   help="pack relayed radio frames with the tick's other frames into datagrams "
+                        "of <= 1400 bytes (default on); --no-radio-batch sends one radio frame "
+                        "per datagram")
     p.add_argument("--t-del", type=nonneg_float, default=RadioParams.t_del_s,
                    help=f"radio delay in s (default {RadioParams.t_del_s:g})")
     p.add_argument("--r-c", type=positive_float, default=RadioParams.r_c_m,
@@ -156,7 +160,8 @@ def build_config(args) -> ServerConfig:
                         gcs_remote=args.gcs_remote, bind=args.bind, remote_host=args.remote,
                         home=args.home, signing_key=args.signing_key, log=args.log,
                         seed=args.seed, spawn_ned_m=spawn, spawn_spacing_m=args.spawn_grid, duration_s=args.duration,
-                        gcs=not args.no_gcs, insecure=args.insecure, vehicle=vp, radio=radio)
+                        gcs=not args.no_gcs, insecure=args.insecure, vehicle=vp, radio=radio,
+                        radio_batch=args.radio_batch)
 
 
 def open_log(cfg: ServerConfig, run_config: dict | None = None, live=None):

@@ -69,6 +69,7 @@ class ServerConfig:
     duration_s: float | None = None
     gcs: bool = True
     insecure: bool = False             # allow a non-loopback bind without signing
+    radio_batch: bool = True           # radio frames share datagrams with other frames
     vehicle: VehicleParams = field(default_factory=VehicleParams)
     radio: RadioParams = field(default_factory=RadioParams)
 

@@ -19,7 +19,10 @@ f_s, state logged at 10 Hz), then the server FIRST delivers the radio frames due
 LOCAL_POSITION_NED stamped t_{k+1} to every vehicle under control; a companion answers it
 with a setpoint stamped with that time_boot_ms.  Companions should send their
 UTM_GLOBAL_POSITION before that setpoint so a lockstep run stays deterministic.
-Frames due on one link at one tick are concatenated into datagrams of <= 1400 bytes.
+Frames due on one link at one tick are concatenated into datagrams of <= 1400 bytes, the
+radio deliveries first (MAVLink over UDP allows several frames per datagram; pymavlink and
+MAVSDK parse them all); ``radio_batch=False`` (`--no-radio-batch`) sends each radio frame in
+a datagram of its own instead.
 Vehicles flying a mission (PX4 AUTO.MISSION, ArduPilot AUTO) are ordinary radio
 participants: unless a companion on their offboard link broadcast for them within the
 last second, the server sends their UTM_GLOBAL_POSITION (next = the current item) each tick.
@@ -142,6 +145,8 @@ class SitlServer(MessageHandlers, Isolation):
         self.frames_in = 0
         self.frames_out = 0
         self.radio_relayed = 0
+        self.radio_datagrams = 0        # datagrams that carried at least one radio frame
+        self.datagrams_out = 0
         self.crashes = 0
         self.stop = False
         self.links: list[list[_Link]] = []
@@ -254,23 +259,34 @@ class SitlServer(MessageHandlers, Isolation):
 
     def _send(self, i: int, link: _Link, frames: list[bytes]) -> None:
         """Send pending radio deliveries, then ``frames`` (logged as {link}/out), packed
-        into datagrams of at most MAX_DATAGRAM bytes."""
+        into datagrams of at most MAX_DATAGRAM bytes; with ``radio_batch`` off every radio
+        frame goes alone in its own datagram first (for peers that parse one frame per
+        datagram)."""
         relay, link.relay = link.relay, []
         if self.log is not None:
             for f in frames:
                 self.log.mavlink(self.t, i, link.name, "out", f)
-        buf = b""
+        self.frames_out += len(frames) + len(relay)
+        if relay and not self.cfg.radio_batch:
+            for f in relay:
+                self._sendto(link, f)
+            self.radio_datagrams += len(relay)
+            relay = []
+        buf, in_buf, radio_left = b"", 0, len(relay)   # relay frames lead the chain
         for f in itertools.chain(relay, frames):
             if len(buf) + len(f) > MAX_DATAGRAM and buf:
                 self._sendto(link, buf)
-                buf = b""
+                self.radio_datagrams += radio_left > 0
+                radio_left = max(0, radio_left - in_buf)
+                buf, in_buf = b"", 0
             buf += f
+            in_buf += 1
         if buf:
             self._sendto(link, buf)
-        self.frames_out += len(frames) + len(relay)
+            self.radio_datagrams += radio_left > 0
 
-    @staticmethod
-    def _sendto(link: _Link, buf: bytes) -> None:
+    def _sendto(self, link: _Link, buf: bytes) -> None:
+        self.datagrams_out += 1
         try:
             link.sock.sendto(buf, link.remote)
         except OSError:
@@ -478,6 +494,8 @@ class SitlServer(MessageHandlers, Isolation):
         tot = {k: sum(r[k] for r in self.rejected) for k in mw.REJECT_KINDS}
         return {"t_end_s": self.t, "ticks": self.k, "frames_in": self.frames_in,
                 "frames_out": self.frames_out, "radio_relayed": self.radio_relayed,
+                "radio_datagrams": self.radio_datagrams, "datagrams_out": self.datagrams_out,
+                "radio_batch": self.cfg.radio_batch,
                 "lockstep_timeouts": self.lockstep_timeouts, "overruns": self.overruns,
                 "rejected_total": tot, "rejected_per_vehicle": self.rejected,
                 "handler_errors": self.handler_errors,
