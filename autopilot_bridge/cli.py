@@ -152,6 +152,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_live_args(p)
     p.add_argument("--companion-procs", type=int_at_least(1), default=1,
                    help="split the companions over this many processes (default 1)")
+    p.add_argument("--radio-batch", action=argparse.BooleanOptionalAction, default=True,
+                   help="the SITL packs radio relays with telemetry into shared datagrams "
+                        "(default on; our companions parse several frames per datagram)")
     p.add_argument("--ready-timeout", type=positive_float, default=60.0,
                    help="seconds to wait for the SITL to bind its ports")
     add_world_args(p)

@@ -126,7 +126,8 @@ def run_job(args: argparse.Namespace) -> int:
                      "--spawn", str(td / "spawn.json"), "--duration", f"{start_s + duration:.6g}",
                      "--log", log, "--ready-file", str(ready), "--no-gcs", "--quiet",
                      "--t-del", f"{args.t_del:g}", "--run-config", str(td / "config.json"),
-                     "--summary", str(td / "sitl.json"), *world_flags(args), *signing]
+                     "--summary", str(td / "sitl.json"), *world_flags(args), *signing,
+                     "--radio-batch" if getattr(args, "radio_batch", True) else "--no-radio-batch"]
     if args.live is not None:             # the SITL writes the log, so it serves it live
         sitl_cmd += ["--live", str(args.live), "--live-host", args.live_host]
     sitl_err = open(td / "sitl.stderr", "w+")
@@ -343,6 +344,16 @@ def _collect(procs: list) -> tuple[list[dict], list[dict]]:
     return summaries, lost
 
 
+def _cpu(sitl: dict, summaries: list[dict], n: int, vehicle_s: float) -> dict:
+    """CPU seconds of each process (SITL, companion processes; start-up included) and the
+    total per vehicle-second flown, which says how many cores a fleet needs in real time."""
+    comp = [s.get("cpu_s") for s in summaries]
+    parts = [sitl.get("cpu_s"), *comp]
+    total = sum(c for c in parts if c is not None)
+    return {"sitl": sitl.get("cpu_s"), "companions": comp, "total": round(total, 3),
+            "per_vehicle_s": round(total / (n * vehicle_s), 6) if n * vehicle_s > 0 else None}
+
+
 def _report(args, plan: FleetPlan, log: str, start_s: float, duration: float, wall: float,
             summaries: list[dict], lost: list[dict], sitl: dict) -> int:
     from logs.info import metrics_from_log
@@ -364,10 +375,14 @@ def _report(args, plan: FleetPlan, log: str, start_s: float, duration: float, wa
            "flavour": args.flavour, "t0_s": start_s, "log": log,
            "losses": {"companions": lost_agents, "failsafe_vehicles": failsafes,
                       "details": lost},
-           "ticks": ticks, "late_fraction": tot["late_fraction"], "max_late_s": tot["max_late_s"],
+           "ticks": ticks, "late_fraction": tot["late_fraction"],
+           "late_tick_share": tot["late_fraction"] if args.speed is not None else None,
+           "cpu_s": _cpu(sitl, summaries, plan.scenario.n, start_s + sim_s),
+           "max_late_s": tot["max_late_s"],
            "late_ticks_s": [t / 1000 for t in tot["late_ticks_ms"]],
            **{k: tot[k] for k in ("missed", "late", "late_scenario", "frames_in", "frames_out", "utm_in")},
            "sitl": {k: sitl.get(k) for k in ("ticks", "frames_in", "frames_out", "radio_relayed",
+                                              "radio_datagrams", "datagrams_out", "radio_batch",
                                               "lockstep_timeouts", "overruns", "handler_errors",
                                               "crashes")}}
     if args.json:
@@ -386,7 +401,9 @@ def _report(args, plan: FleetPlan, log: str, start_s: float, duration: float, wa
              "lost companions": ",".join(map(str, lost_agents)) or "none",
              "failsafe vehicles": ",".join(map(str, failsafes)) or "none",
              "SITL overruns/timeouts": f"{sitl.get('overruns')}/{sitl.get('lockstep_timeouts')}",
-             "SITL handler errors": str(sitl.get("handler_errors"))}
+             "SITL handler errors": str(sitl.get("handler_errors")),
+             "CPU s (SITL / companions)": f"{sitl.get('cpu_s')} / "
+                                          + "+".join(str(c) for c in out["cpu_s"]["companions"])}
     print(format_table(metrics, extra))
     for x in lost:
         print(f"  lost: agents {x['agents']}: {x['why']}")

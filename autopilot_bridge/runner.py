@@ -168,6 +168,7 @@ class Runner:
         per = [c.summary() for c in self.companions]
         return {"companions": len(per), **merge_summaries(per),
                 "wall_s": round(self.wall_s, 3),
+                "cpu_s": round(time.process_time(), 3),     # this process, start-up included
                 "phases": {ph: sum(p["phase"] == ph for p in per) for ph in {p["phase"] for p in per}},
                 "failed": [{"agent": p["agent"], "error": p["error"]} for p in per
                            if p["phase"] == FAILED]}

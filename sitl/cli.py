@@ -8,6 +8,7 @@ import re
 import signal
 import socket
 import sys
+import time
 
 from logs.argtypes import (UsageError, int_at_least, nonneg_float, port_number, positive_float,
                            usage_errors)
@@ -225,6 +226,7 @@ def main(args) -> int:
         summary = server.close()
         if live is not None:
             live.close()
+    summary["cpu_s"] = round(time.process_time(), 3)    # this process, start-up included
     if args.summary:
         with open(args.summary, "w") as fh:
             json.dump(summary, fh)

@@ -100,6 +100,8 @@ MARKS: dict[str, dict[str, set[str]]] = {
             "test_run_small_fleet_reports_metrics_and_log",
             "test_run_with_signing",
         },
+        "test_radio_batch.py": {"test_batched_radio_parsed_by_pymavlink_and_flight_unchanged"},
+        "test_run_loop_report.py": {"test_run_json_reports_late_share_cpu_and_radio_packing"},
         "test_run_trajectory.py": {"test_noise_free_lockstep_run_tracks_fast_path"},
         "test_sitl_ardupilot.py": {"test_pymavlink_flies_ardupilot_guided_and_timeout_stops_one"},
         "test_sitl_clock.py": {"test_lockstep_deterministic_radio_relayed_unchanged_after_t_del"},
@@ -132,6 +134,7 @@ MARKS: dict[str, dict[str, set[str]]] = {
     "loop": {
         **dict.fromkeys(["test_run_job.py", "test_run_agreement.py", "test_run_errors.py",
                          "test_run_trajectory.py", "test_readme_snippet.py", "test_logs_run.py",
+                         "test_radio_batch.py", "test_run_loop_report.py",
                          "test_sitl_ardupilot.py", "test_sitl_clock.py", "test_sitl_faults.py",
                          "test_sitl_fuzz.py", "test_sitl_log.py", "test_sitl_mavsdk.py",
                          "test_sitl_mission.py", "test_sitl_params.py", "test_sitl_safety.py",
