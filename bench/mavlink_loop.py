@@ -8,6 +8,12 @@ Lockstep (`uavtraffic run`): the real-time factor, vehicle seconds (takeoff incl
 wall second of the whole job including process start-up (target >= 2x at 100).  Also the
 frames per vehicle per tick each side handles.  --profile writes cProfile output of the
 companions process (UAVTRAFFIC_PROFILE) and prints its top entries.
+
+    python bench/mavlink_loop.py --radio-batch-compare [--n 100] [--ls-duration 31]
+
+Lockstep runs with the radio relays batched (the default) and with --no-radio-batch: the
+SITL's datagrams per tick (all, and those carrying radio frames), radio frames per tick,
+the real-time factor and the CPU seconds of each process.
 """
 from __future__ import annotations
 
@@ -38,7 +44,11 @@ def main() -> None:
     ap.add_argument("--ls-duration", type=float, default=60.0, help="scenario seconds, lockstep")
     ap.add_argument("--base-port", type=int, default=52000)
     ap.add_argument("--profile", action="store_true")
+    ap.add_argument("--radio-batch-compare", action="store_true",
+                    help="lockstep runs with and without --radio-batch (see above)")
     args = ap.parse_args()
+    if args.radio_batch_compare:
+        return batch_compare(args)
     with tempfile.TemporaryDirectory() as tmp:
         for n in args.n:
             env = None
@@ -60,6 +70,23 @@ def main() -> None:
                   f"SITL overruns {rt['sitl']['overruns']}", flush=True)
             if args.profile and os.path.exists(prof):
                 pstats.Stats(prof).sort_stats("tottime").print_stats(12)
+
+
+def batch_compare(args) -> None:
+    """Datagrams and CPU with the radio batched vs. one radio frame per datagram."""
+    with tempfile.TemporaryDirectory() as tmp:
+        for n in args.n:
+            for flag in ("--radio-batch", "--no-radio-batch"):
+                r = job(n, ["--duration", f"{args.ls_duration:g}", flag], args.base_port, tmp)
+                s, cpu = r["sitl"], r["cpu_s"]
+                k = max(1, s["ticks"])
+                vt = r["t0_s"] + args.ls_duration
+                print(f"N={n:4d} {flag:<17} SITL datagrams/tick {s['datagrams_out'] / k:7.1f} "
+                      f"(with radio {s['radio_datagrams'] / k:7.1f}), radio frames/tick "
+                      f"{s['radio_relayed'] / k:7.1f}; lockstep {vt / r['wall_s']:.2f}x real "
+                      f"time; CPU s SITL {cpu['sitl']:.1f}, companions "
+                      f"{'+'.join(f'{c:.1f}' for c in cpu['companions'])}, "
+                      f"{1000 * cpu['per_vehicle_s']:.2f} ms per vehicle-second", flush=True)
 
 
 if __name__ == "__main__":
