@@ -6,8 +6,8 @@ from __future__ import annotations
 import argparse
 
 from autopilot_bridge.runner import FleetPlan
-from logs.argtypes import UsageError, usage_errors
-from traffic_algos.cli import nonneg_float, positive_float, scenario_and_params
+from logs.argtypes import UsageError, nonneg_float, positive_float, usage_errors
+from traffic_algos.cli import scenario_and_params
 
 EXIT_CONTROLLER_FAILED = 4   # `companions`: an agent's controller raised or returned NaN
 

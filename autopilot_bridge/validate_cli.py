@@ -16,9 +16,8 @@ import sys
 import time
 from pathlib import Path
 
-from logs.argtypes import UsageError, usage_errors
+from logs.argtypes import UsageError, int_at_least, usage_errors
 from logs.paths import output_dir, output_file
-from traffic_algos.cli import int_at_least
 from traffic_algos.experiment_cli import add_parallel_args
 
 

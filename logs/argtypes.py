@@ -26,31 +26,45 @@ def usage_errors() -> Iterator[None]:
         raise UsageError(str(exc)) from exc
 
 
-def _number(text: str, cast: Callable, ok: Callable, what: str):
+def _integer(text: str) -> int:
     try:
-        value = cast(text)
+        return int(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}") from None
-    if not ok(value):
-        raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}")
-    return value
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
 
 
 def int_at_least(minimum: int) -> Callable[[str], int]:
     """An integer ≥ ``minimum``."""
-    return lambda text: _number(text, int, lambda v: v >= minimum, f"an integer >= {minimum}")
+    def parse(text: str) -> int:
+        value = _integer(text)
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f"must be at least {minimum}, got {value}")
+        return value
+    return parse
 
 
 def port_number(text: str) -> int:
     """A TCP/UDP port 1 … 65535."""
-    return _number(text, int, lambda v: 0 < v < 65536, "a port 1 … 65535")
+    value = _integer(text)
+    if not 0 < value < 65536:
+        raise argparse.ArgumentTypeError(f"must be a port 1 … 65535, got {value}")
+    return value
 
 
-def positive_float(text: str) -> float:
-    """A finite number > 0."""
-    return _number(text, float, lambda v: math.isfinite(v) and v > 0, "a positive number")
+def _float_type(ok: Callable[[float], bool], what: str) -> Callable[[str], float]:
+    """A finite float satisfying ``ok``."""
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+        if not math.isfinite(value) or not ok(value):
+            raise argparse.ArgumentTypeError(f"must be {what}, got {text!r}")
+        return value
+    return parse
 
 
-def nonneg_float(text: str) -> float:
-    """A finite number ≥ 0."""
-    return _number(text, float, lambda v: math.isfinite(v) and v >= 0, "a number >= 0")
+positive_float = _float_type(lambda v: v > 0, "a positive number")
+positive_float.__doc__ = "A finite number > 0."
+nonneg_float = _float_type(lambda v: v >= 0, ">= 0")
+nonneg_float.__doc__ = "A finite number ≥ 0."

@@ -3,14 +3,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import signal
 import sys
 import time
 from dataclasses import replace
 from typing import Callable
 
-from logs.argtypes import UsageError, usage_errors
+from logs.argtypes import UsageError, int_at_least, nonneg_float, positive_float, usage_errors
 from logs.live import add_live_args
 from logs.metrics import factor_text, format_table
 from logs.paths import output_file
@@ -20,19 +19,6 @@ from traffic_algos.memory import memory_problem
 from traffic_algos.params import resolve_params, scenario_default
 from traffic_algos.paramset import ParamSet
 from traffic_algos.scenarios import MAX_AGENTS, R_TARGET_M, SCENARIOS, Scenario
-
-
-def int_at_least(minimum: int):
-    """An argparse type: an integer ≥ ``minimum``."""
-    def parse(text: str) -> int:
-        try:
-            value = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
-        if value < minimum:
-            raise argparse.ArgumentTypeError(f"must be at least {minimum}, got {value}")
-        return value
-    return parse
 
 
 positive_int = int_at_least(2)   # fleet sizes: metrics need two agents
@@ -51,23 +37,6 @@ def fleet_size(text: str) -> int:
     if problem:
         raise argparse.ArgumentTypeError(problem)
     return n
-
-
-def _float_type(ok, what: str):
-    """An argparse type: a finite float satisfying ``ok``."""
-    def parse(text: str) -> float:
-        try:
-            value = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-        if not math.isfinite(value) or not ok(value):
-            raise argparse.ArgumentTypeError(f"must be {what}, got {text!r}")
-        return value
-    return parse
-
-
-positive_float = _float_type(lambda v: v > 0, "a positive number")
-nonneg_float = _float_type(lambda v: v >= 0, ">= 0")
 
 
 def add_scenario_args(p: argparse.ArgumentParser, default_n: int = 100,

@@ -8,10 +8,10 @@ import time
 from dataclasses import asdict
 from pathlib import Path
 
-from logs.argtypes import UsageError, usage_errors
+from logs.argtypes import UsageError, int_at_least, nonneg_float, positive_float, usage_errors
 from logs.paths import output_dir
 from traffic_algos.algo_cli import add_algo_arg
-from traffic_algos.cli import add_r_target_arg, int_at_least, nonneg_float, positive_float, positive_int
+from traffic_algos.cli import add_r_target_arg, positive_int
 from traffic_algos.scenarios import R_TARGET_M, SCENARIOS
 
 EVOLVE_DEFAULTS = {"dim": 2, "mfp": (25.0,), "n": 100, "popsize": 100, "generations": 100,

@@ -9,9 +9,9 @@ import sys
 import time
 from pathlib import Path
 
-from logs.argtypes import UsageError, usage_errors
+from logs.argtypes import UsageError, int_at_least, positive_float, usage_errors
 from traffic_algos.algo_cli import add_algo_arg
-from traffic_algos.cli import add_r_target_arg, int_at_least, positive_float, positive_int
+from traffic_algos.cli import add_r_target_arg, positive_int
 from traffic_algos.experiment_cli import add_parallel_args
 from traffic_algos.scenarios import SCENARIOS, Scenario
 
