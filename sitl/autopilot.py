@@ -25,11 +25,10 @@ from sitl import flavours as fl
 from sitl import mission as ms
 from sitl.flavours import (B_CONTROL, B_FALL, B_GROUND, B_HOLD, B_LAND, B_MISSION, B_RTL,
                            B_TAKEOFF, Flavour)
+from sitl.hold import KP_POS_1_S, V_HOLD_MAX_M_S
 from sitl.navigation import PX4_HOLD, PX4_MISSION, Navigation
 from sitl.params import ParamStore
 
-KP_POS_1_S = 0.5         # position-loop gain: with tau = 1 s gives damping 0.71
-V_HOLD_MAX_M_S = 3.0     # speed cap while holding / landing horizontally
 OFFBOARD_ENTRY_AGE_S = 0.5
 RTL_CLIMB_TOL_M = 1.0    # RTL leaves for home once within this of its return altitude
 SETPOINT_V_ABSURD_M_S = 100.0

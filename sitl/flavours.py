@@ -12,6 +12,8 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mav
 
+from sitl.hold import OFFBOARD_LOSS_S
+
 # flavour-neutral behaviour codes (also the uint8 "mode" written to the MCAP fleet state)
 B_GROUND, B_TAKEOFF, B_HOLD, B_CONTROL, B_LAND, B_RTL, B_MISSION, B_FALL = range(8)
 BEHAVIOUR_NAMES = {B_GROUND: "GROUND", B_TAKEOFF: "TAKEOFF", B_HOLD: "HOLD",
@@ -41,7 +43,7 @@ INT_RANGE = {I32: (-2**31, 2**31 - 1), I16: (-2**15, 2**15 - 1), I8: (-128, 127)
 
 # name: (default, type, min, max) -- min/max are the firmware's documented meaningful range
 PX4_PARAMS: dict[str, tuple[float, int, float, float]] = {
-    "COM_OF_LOSS_T": (1.0, F32, 0.0, 60.0),       # offboard loss timeout (s)
+    "COM_OF_LOSS_T": (OFFBOARD_LOSS_S, F32, 0.0, 60.0),  # offboard loss timeout (s)
     "COM_OBL_RC_ACT": (5, I32, 0, 7),             # offboard loss action: 5 = Hold (no RC in SITL)
     "COM_DISARM_PRFLT": (10.0, F32, -1.0, 20.0),  # auto-disarm if no takeoff after arming (s)
     "COM_DISARM_LAND": (2.0, F32, -1.0, 20.0),    # auto-disarm after landing (s)

@@ -30,13 +30,10 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
+from sitl.hold import KP_POS_1_S, OFFBOARD_LOSS_S, V_HOLD_MAX_M_S
 from traffic_algos.scenarios import Scenario
 
 NEVER = np.iinfo(np.int64).max // 4   # a tick no run reaches
-# The SITL autopilot's hold (sitl.autopilot: KP_POS_1_S, V_HOLD_MAX_M_S; PX4 COM_OF_LOSS_T)
-HOLD_KP_1_S = 0.5
-HOLD_V_MAX_M_S = 3.0
-OFFBOARD_LOSS_S = 1.0
 
 
 @dataclass(frozen=True)
@@ -168,11 +165,11 @@ def fault_setpoint(i, k, fail_tick, hold_tick, straight, hold_pt, est_p, est_v, 
             for c in range(3):
                 hold_pt[i, c] = est_p[c] + est_v[c] * tau
         for c in range(3):
-            out[c] = HOLD_KP_1_S * (hold_pt[i, c] - est_p[c])
+            out[c] = KP_POS_1_S * (hold_pt[i, c] - est_p[c])
         h = math.sqrt(out[0] * out[0] + out[1] * out[1])
-        if h > HOLD_V_MAX_M_S:
-            out[0] *= HOLD_V_MAX_M_S / h
-            out[1] *= HOLD_V_MAX_M_S / h
+        if h > V_HOLD_MAX_M_S:
+            out[0] *= V_HOLD_MAX_M_S / h
+            out[1] *= V_HOLD_MAX_M_S / h
         return 1
     if k >= fail_tick[i]:
         return 2
