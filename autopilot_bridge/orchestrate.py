@@ -25,7 +25,7 @@ from traffic_algos.cli import check_duration, progress_bar
 from logs.metrics import R_COLL_M
 from logs.argtypes import UsageError, usage_errors
 from logs.paths import output_file
-from sitl.config import MAX_VEHICLES, OFFBOARD_REMOTE_OFFSET   # SITL binds P+i, sends to P-40+i
+from sitl.config import MAX_VEHICLES, fleet_remote_base
 from traffic_algos.scenarios import TRANSIENT_S
 
 
@@ -67,7 +67,7 @@ def check_capacity(n: int, base_port: int) -> None:
     """Refuse up front a fleet whose UDP ports or sockets this machine cannot provide."""
     import resource
 
-    remote = base_port + (OFFBOARD_REMOTE_OFFSET if n <= 40 else n)
+    remote = fleet_remote_base(base_port, n)
     top = max(base_port, remote) + n - 1
     if top > 65535:
         most = (65535 - base_port + 1) // 2
@@ -125,8 +125,7 @@ def run_job(args: argparse.Namespace) -> int:
     (td / "config.json").write_text(json.dumps(run_config(plan, args, duration, start_s)))
     ready = td / "ready.json"
     home = ",".join(f"{x:.9g}" for x in args.home)
-    # PX4 layout (P-40+i) up to 40 vehicles; beyond, P-40+i would meet the SITL's P+i
-    remote = args.base_port + (OFFBOARD_REMOTE_OFFSET if sc.n <= 40 else sc.n)
+    remote = fleet_remote_base(args.base_port, sc.n)
     py = [sys.executable, "-m", "uavtraffic"]
     clock = (["--lockstep", "--lockstep-wait-all", "--lockstep-timeout", f"{args.lockstep_timeout:g}"] if lockstep
              else ["--speed", f"{args.speed:g}"])

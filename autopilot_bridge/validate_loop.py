@@ -29,6 +29,7 @@ import numpy as np
 
 from autopilot_bridge.companion import default_start_s
 from logs.reader import read_run
+from sitl.config import fleet_remote_base
 from traffic_algos.params import AlgoParams
 from traffic_algos.registry import loading_spec
 from traffic_algos.profile import Profile
@@ -42,9 +43,8 @@ LOST_LOCKSTEP_TIMEOUT_S = 0.5   # a dead companion holds each lockstep tick this
 
 def _free_block(n: int, start: int = 21000, stop: int = 60000, step: int = 100) -> int:
     """A base port whose offboard binds and remotes (PX4 layout) are free on loopback."""
-    remote_off = -40 if n <= 40 else n
     for base in range(start + (os.getpid() % 50) * step, stop, step):
-        ports = [base + i for i in range(n)] + [base + remote_off + i for i in range(n)]
+        ports = [base + i for i in range(n)] + [fleet_remote_base(base, n) + i for i in range(n)]
         socks = []
         try:
             for p in ports:

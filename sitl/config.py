@@ -29,6 +29,13 @@ LINKS = ("offboard", "gcs")
 MAX_VEHICLES = 250
 
 
+def fleet_remote_base(base_port: int, n: int) -> int:
+    """Offboard remote port of vehicle 0 when one command starts the SITL and the
+    companions: PX4's layout (P-40+i) up to 40 vehicles; beyond, P-40+i would meet the
+    SITL's binds P+i, so the remotes follow the binds (P+n+i)."""
+    return base_port + (OFFBOARD_REMOTE_OFFSET if n <= -OFFBOARD_REMOTE_OFFSET else n)
+
+
 def is_loopback(host: str) -> bool:
     """True if ``host`` (an address or a name) is on 127.0.0.0/8 or ::1."""
     try:
