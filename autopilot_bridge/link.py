@@ -13,6 +13,7 @@ vehicle's local frame and the shared one.  MAVLink units appear only at the wire
 """
 from __future__ import annotations
 
+import errno
 import math
 import select
 import socket
@@ -207,7 +208,10 @@ class Link(TcpReconnect):
                     s.bind((ep.host, ep.port))
                 except OSError as exc:
                     s.close()
-                    raise ValueError(f"cannot listen on {ep}: {exc.strerror}") from None
+                    hint = ("; another program holds it (a ground station listens on 14550): "
+                            "give the fleet another --base-port" if exc.errno == errno.EADDRINUSE
+                            else "")
+                    raise ValueError(f"cannot listen on {ep}: {exc.strerror}{hint}") from None
             else:
                 self.peer = (socket.gethostbyname(ep.host), ep.port)
         s.setblocking(False)

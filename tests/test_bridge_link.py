@@ -223,3 +223,15 @@ def test_tcp_frame_split_across_reads_is_kept():
         link.close()
         peer.close()
         srv.close()
+
+
+def test_a_listen_port_held_by_another_program_names_base_port():
+    """A ground station holding 14550 clashes with companion 10's port: the error says what to do."""
+    holder = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    holder.bind(("127.0.0.1", 0))
+    port = holder.getsockname()[1]
+    try:
+        with pytest.raises(ValueError, match=r"already in use.*another --base-port"):
+            Link(f"udpin:127.0.0.1:{port}")
+    finally:
+        holder.close()

@@ -275,7 +275,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_parallel_args(p)
     p.add_argument("--resume", metavar="DIR", default=None, help="continue the evolution in DIR")
     p.add_argument("--out", metavar="DIR", default=None,
-                   help="output directory: params.json, generations.csv, fitness.png, "
+                   help="output directory (required unless --resume): params.json, generations.csv, fitness.png, "
                         "provenance.json, checkpoint.pkl")
     p.add_argument("--json", action="store_true", help="print one JSON summary, no progress")
     p.set_defaults(func=cmd_evolve)
