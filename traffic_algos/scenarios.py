@@ -26,7 +26,7 @@ MAX_AGENTS = 100_000      # the largest fleet initial_positions places (about a 
 # position estimate.  The paper gives no value; 10 m is a hand-over circle, the same for
 # every scenario: the vehicle's stopping travel from v0 (v0·tau = 4 m) + r_coll (3 m, an
 # agent at the edge clears the one at the point) + 3 sigma of the GPS position error (2 m),
-# rounded up (docs/new-science.md).
+# rounded up (docs/experiments.md, "The capture rule").
 R_TARGET_M = 10.0
 LEGACY_R_TARGET_M = 5.0   # what every run, set and evolution used before it was a parameter
 
