@@ -22,11 +22,15 @@ OUT = Path(__file__).with_name("physics_baseline.json")
 ALGOS = ("cv", "fifo", "mvp")
 SCENARIOS = ("random", "star")
 N, MFP_M, DURATION_S = 100, 20.0, 300.0   # denser than the paper's 25 m: ψ and collisions > 0
+# The capture rule the baseline was flown with (the only rule before it became a scenario
+# parameter); pinned so that the comparison is of physics, not of the default rule.
+R_TARGET_M = 5.0
 SEEDS = range(1000, 1020)
 
 
 def case_metrics(algo: str, scenario: str, seed: int) -> dict:
-    cfg = SimConfig(scenario=Scenario(scenario, dim=2, n=N, mfp_m=MFP_M),
+    rule = {"r_target_m": R_TARGET_M} if "r_target_m" in Scenario.__dataclass_fields__ else {}
+    cfg = SimConfig(scenario=Scenario(scenario, dim=2, n=N, mfp_m=MFP_M, **rule),
                     params=default_params(algo), duration_s=DURATION_S, seed=seed)
     m = run_sim(cfg).metrics
     return {"v_eff": m.v_eff, "psi": m.collision_risk, "collisions": m.collisions}
@@ -43,7 +47,7 @@ def main() -> None:
             print(algo, sc, {k: sum(v) / len(v) for k, v in cases[f"{algo}-{sc}"].items()},
                   flush=True)
     OUT.write_text(json.dumps({"commit": commit, "n": N, "mfp_m": MFP_M,
-                               "duration_s": DURATION_S, "seeds": list(SEEDS),
+                               "duration_s": DURATION_S, "r_target_m": R_TARGET_M, "seeds": list(SEEDS),
                                "cases": cases}, indent=1) + "\n")
 
 
