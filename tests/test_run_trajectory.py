@@ -5,6 +5,12 @@ same initial positions and targets, so any difference in tick order, radio delay
 neighbour timeout or setpoint timing would show up at once.  What remains is the
 MAVLink start state (hovering within mm of the start point) and the wire quantisation of
 UTM_GLOBAL_POSITION (1 cm, 1 cm/s): the trajectories stay within a few cm for 20 s.
+
+Both paths fly the 5 m capture rule, passed to the companions as ``--r-target 5`` (so the
+flag's way to them is checked too).  Under the 10 m default these six agents meet closer
+between 11 and 16 s, and the repulsion amplifies the 1 cm quantisation like any chaotic
+interaction: measured 0.047 m at 15.0 s, 0.17 m at 15.6 s, 1.7 m at 20 s — not a mismatch of
+the two paths, which agree within 5 mm for the first 10 s there as well.
 """
 from __future__ import annotations
 
@@ -27,6 +33,7 @@ from traffic_algos.params import default_params
 from traffic_algos.scenarios import Scenario, initial_positions
 
 N, SEED, T_S, START_S = 6, 1, 25.0, 22.0
+R_TARGET_M = 5.0
 QUIET = VehicleParams(sigma_gps_xy_m2_s2=0.0, sigma_outer_xy_m2_s3=0.0)
 SITL = textwrap.dedent("""
     import json, sys
@@ -47,7 +54,7 @@ SITL = textwrap.dedent("""
 
 
 def test_noise_free_lockstep_run_tracks_fast_path(tmp_path):
-    sc = Scenario(n=N, mfp_m=30.0)
+    sc = Scenario(n=N, mfp_m=30.0, r_target_m=R_TARGET_M)
     fast = FleetSim(SimConfig(scenario=sc, params=default_params("cv"), duration_s=T_S,
                               seed=SEED, vehicle=QUIET)).advance(10 ** 6)
     spawn = initial_positions(sc, np.random.default_rng(SEED))
@@ -59,7 +66,7 @@ def test_noise_free_lockstep_run_tracks_fast_path(tmp_path):
     hand_tuned = Path(traffic_algos.__file__).parent / "paramsets" / "cv_default.json"
     comp = subprocess.Popen(py + ["-m", "uavtraffic", "companions", "--n", str(N), "--mfp", "30",
                                   "--params", str(hand_tuned),
-                                  "--seed", str(SEED), "--lockstep", "--start-s", str(START_S),
+                                  "--seed", str(SEED), "--r-target", str(R_TARGET_M), "--lockstep", "--start-s", str(START_S),
                                   "--connect-base", f"udpin:127.0.0.1:{base - 40}",
                                   "--ready-file", str(tmp_path / "c.ready"), "--json"],
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
