@@ -102,24 +102,24 @@ class Companion:
             home_amsl = ln.home_amsl
             alt = (ln.home[2] - self.start[2]) - home_amsl    # start altitude above home
             climb = min(alt, TAKEOFF_ALT_MAX_M)
-            yield from ln.start_offboard()                    # GUIDED before arming
-            if not ln.tel.armed:
-                yield from ln.arm()
-            if (ln.home[2] - ln.tel.pos[2]) - home_amsl < climb - 1.0:
+            yield from ln.offboard.start()                    # GUIDED before arming
+            if not ln.telemetry.armed:
+                yield from ln.action.arm()
+            if (ln.home[2] - ln.telemetry.pos[2]) - home_amsl < climb - 1.0:
                 # do not wait for the climb: a lockstep clock may be held until our
                 # velocity setpoints (accepted once airborne in GUIDED) take over
-                yield from ln.takeoff(climb, wait=False)
+                yield from ln.action.takeoff(climb, wait=False)
             self.streaming = True
         else:
-            if not ln.tel.armed:              # arm first: then entering OFFBOARD is entering
-                yield from ln.arm()           # control, and a held lockstep clock is only
+            if not ln.telemetry.armed:        # arm first: then entering OFFBOARD is entering
+                yield from ln.action.arm()    # control, and a held lockstep clock is only
             yield from self._enter_offboard()  # released once every vehicle is set up
         if self.phase == SETUP:
             self.phase = POSITION
 
     def _enter_offboard(self) -> Action:
         self.streaming = True
-        yield from self.link.start_offboard()
+        yield from self.link.offboard.start()
 
     # ------------------------------------------------------------ per frame
     def on_position(self, t_ms: int) -> None:
@@ -132,7 +132,7 @@ class Companion:
         if t_ms < self.next_tick_ms:
             if t_ms == self.last_t_ms:        # the same tick asked again (lockstep): answer it
                 out = self.out
-                self.link.send_velocity_ned(out[0], out[1], out[2], t_ms)
+                self.link.offboard.send_velocity_ned(out[0], out[1], out[2], t_ms)
             return
         period = self.period_ms
         k = t_ms // period
@@ -141,7 +141,7 @@ class Companion:
         if self.last_k >= 0 and k > self.last_k + 1:
             self.missed += k - self.last_k - 1
         self.last_k = k
-        tel = self.link.tel
+        tel = self.link.telemetry
         p, v = self.est_p, self.est_v
         p[0], p[1], p[2] = tel.pos
         v[0], v[1], v[2] = tel.vel
@@ -158,8 +158,8 @@ class Companion:
             if d0 * d0 + d1 * d1 + d2 * d2 < self.r2:
                 tgt = self.target = self.schedule.after(self.agent)
                 self.targets_reached += 1
-            self.link.send_utm(p, v, tgt)
-            nb_pos, nb_vel, n_nb = self.link.nb.current(t_ms, period)
+            self.link.neighbours.broadcast(p, v, tgt)
+            nb_pos, nb_vel, n_nb = self.link.neighbours.current(t_ms, period)
             try:
                 self.ctrl(self.prm, p, v, tgt, nb_pos, nb_vel, n_nb, out)
             except Exception as exc:
@@ -181,7 +181,7 @@ class Companion:
             n = math.sqrt(float(out @ out))
             if n > self.v0:
                 out *= self.v0 / n
-        self.link.send_velocity_ned(out[0], out[1], out[2], t_ms)
+        self.link.offboard.send_velocity_ned(out[0], out[1], out[2], t_ms)
         self.ticks += 1
         if self.speed:
             wall = time.monotonic()
@@ -209,13 +209,13 @@ class Companion:
             if self.streaming and now >= self._next_stream:   # keep the stream > 2 Hz in wall time
                 self._next_stream = now + 0.1
                 o = self.out                  # the last setpoint again: idempotent
-                ln.send_velocity_ned(o[0], o[1], o[2])
+                ln.offboard.send_velocity_ned(o[0], o[1], o[2])
             self.step(now)
             return
-        if now - ln.tel.last_rx > self.give_up_s:
+        if now - ln.telemetry.last_rx > self.give_up_s:
             self._fail(f"autopilot on {ln.ep} silent for {self.give_up_s:g} s (SITL gone?)")
             return
-        if not ln.in_offboard() and now >= self._next_reenter and now - ln.tel.last_rx < 1.0:
+        if not ln.offboard.is_active() and now >= self._next_reenter and now - ln.telemetry.last_rx < 1.0:
             self._next_reenter = now + REENTER_S
             self._action = self._enter_offboard()
 
@@ -249,7 +249,7 @@ class Companion:
         self.phase = DONE
         self.streaming = False
         if self.land_at_end:
-            self.link.send_command(CMD_NAV_LAND, 0, 0, 0, math.nan, math.nan, math.nan, math.nan)
+            self.link.action.send_command(CMD_NAV_LAND, 0, 0, 0, math.nan, math.nan, math.nan, math.nan)
 
     def _fail(self, why: str) -> None:
         self.failed_in_setup = self.phase == SETUP
@@ -261,7 +261,7 @@ class Companion:
         """The algorithm failed: stop this agent (zero setpoint, then silence: the autopilot
         holds) and flag it, so the runner can end the run."""
         self.out[:] = 0.0
-        self.link.send_velocity_ned(0.0, 0.0, 0.0, t_ms)
+        self.link.offboard.send_velocity_ned(0.0, 0.0, 0.0, t_ms)
         self.controller_failed = True
         self._fail(f"algorithm {self.algorithm.name!r}: agent {self.agent} at "
                    f"t={t_ms / 1000:g} s: {what} ({n_nb} neighbours)")
@@ -279,5 +279,5 @@ class Companion:
                 "late_scenario": self.late_scenario, "late_ticks_ms": self.late_ticks_ms,
                 "max_late_s": round(self.max_late_s, 4), "targets_reached": self.targets_reached,
                 "frames_in": ln.frames_in, "frames_out": ln.frames_out,
-                "utm_in": ln.nb.frames, "rejected_signature": sum(ln.rejected.values()),
+                "utm_in": ln.neighbours.frames, "rejected_signature": sum(ln.rejected.values()),
                 "reconnects": ln.reconnects}

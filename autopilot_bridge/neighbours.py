@@ -1,17 +1,33 @@
-"""The neighbour table a companion builds from relayed UTM_GLOBAL_POSITION frames.
+"""The neighbour table a companion builds from relayed UTM_GLOBAL_POSITION frames, and
+the link's part that fills it and broadcasts the own state (``link.neighbours``).
 
 Newest broadcast per neighbour (by the frame's ``time`` field), in the shared NED frame
 (SI), with the vehicle time it was received.  A neighbour not heard from for
-``timeout_periods`` control periods is left out — the fast path's rule.
+``timeout_periods`` control periods is left out — the fast path's rule.  Wire units
+(1e-7 deg, mm, cm/s) appear only in :class:`Neighbours`.
 """
 from __future__ import annotations
 
+import math
+from typing import TYPE_CHECKING
+
 import numpy as np
+from pymavlink.dialects.v20 import common as mavlink
+
+from logs.geo import EARTH_RADIUS_M
+
+if TYPE_CHECKING:
+    from autopilot_bridge.link import Link
+
+UTM_FLAGS_ALL = 0xFF
+UTM_GROUND, UTM_AIRBORNE = mavlink.UTM_FLIGHT_STATE_GROUND, mavlink.UTM_FLIGHT_STATE_AIRBORNE
 
 
 class NeighbourTable:
     """Rows (pos 3, vel 3, next target 3) per neighbour sysid, kept as Python tuples: a
     frame costs a dict lookup and two list stores; arrays are built once per tick."""
+
+    __slots__ = ("slot", "rows", "rx_ms", "sent_us", "frames")
 
     def __init__(self) -> None:
         self.slot: dict[int, int] = {}
@@ -54,3 +70,56 @@ class NeighbourTable:
 
 
 _EMPTY = np.zeros((0, 3))
+
+
+class Neighbours(NeighbourTable):
+    """The table of one link plus the conversions between the shared NED frame (SI) and
+    UTM_GLOBAL_POSITION's wire units, about the link's home."""
+
+    __slots__ = ("_link", "klat", "klon")
+
+    def __init__(self, link: Link) -> None:
+        super().__init__()
+        self._link = link
+        self.klat = math.radians(1.0) * EARTH_RADIUS_M          # m per degree latitude
+        self.klon = self.klat * math.cos(math.radians(link.home[0]))
+
+    def on_utm(self, sysid: int, f: tuple) -> None:
+        """A neighbour's broadcast (fields in wire order): into the table, received at the
+        link's current vehicle time plus one period."""
+        (sent_us, lat, lon, alt, _rel, nlat, nlon, nalt, vx, vy, vz, *_) = f
+        ln = self._link
+        h0, h1, h2 = ln.home
+        kl, ko = self.klat, self.klon
+        self.update(sysid, sent_us, ln.telemetry.t_ms + ln.period_ms,
+                    (lat * 1e-7 - h0) * kl, (lon * 1e-7 - h1) * ko, h2 - alt * 1e-3,
+                    vx * 0.01, vy * 0.01, vz * 0.01,
+                    (nlat * 1e-7 - h0) * kl, (nlon * 1e-7 - h1) * ko, h2 - nalt * 1e-3)
+
+    def broadcast(self, pos: np.ndarray | list, vel: np.ndarray | list,
+                  target: np.ndarray | list, airborne: bool = True) -> None:
+        """Own estimate and next target (shared NED, SI) as UTM_GLOBAL_POSITION."""
+        ln = self._link
+        if ln.packer is None:
+            return
+        h = ln.home
+        tel = ln.telemetry
+        t_us = (tel.unix_base_us or 0) + max(tel.t_ms, 0) * 1000
+        home_alt = ln.home_amsl
+        alt = h[2] - pos[2]
+        kl, ko = self.klat, self.klon
+        ln.send(ln.packer.message(
+            mavlink.MAVLINK_MSG_ID_UTM_GLOBAL_POSITION, t_us,
+            round((h[0] + pos[0] / kl) * 1e7), round((h[1] + pos[1] / ko) * 1e7),
+            round(alt * 1000), round((alt - home_alt) * 1000),
+            round((h[0] + target[0] / kl) * 1e7), round((h[1] + target[1] / ko) * 1e7),
+            round((h[2] - target[2]) * 1000),
+            _i16(vel[0] * 100), _i16(vel[1] * 100), _i16(vel[2] * 100), 0, 0, 0,
+            ln.period_ms // 10, b"uavtraffic-%03d" % ln.target,
+            UTM_AIRBORNE if airborne else UTM_GROUND,
+            UTM_FLAGS_ALL if tel.unix_base_us else UTM_FLAGS_ALL & ~1))
+
+
+def _i16(x: float) -> int:
+    v = round(x)
+    return -32768 if v < -32768 else 32767 if v > 32767 else v

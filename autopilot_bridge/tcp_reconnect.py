@@ -11,13 +11,25 @@ from __future__ import annotations
 import select
 import socket
 import time
+from typing import Callable
 
 TCP_RECONNECT_S = 1.0                           # wait between TCP reconnect attempts
 
 
 class TcpReconnect:
-    """State: ``sock``, ``ep``, ``closed``, ``_tcp_buf``, ``_tcp_state`` ("up", "waiting",
-    "connecting"), ``_next_reconnect``, ``reconnects``, ``on_socket_change``."""
+    """Uses the owner's ``sock``, ``ep`` and ``closed``; its own state (:data:`STATE`, set
+    by :meth:`_tcp_init`) is ``_tcp_buf``, ``_tcp_state`` ("up", "waiting",
+    "connecting"), ``_next_reconnect``, ``reconnects`` and ``on_socket_change``."""
+
+    __slots__ = ()
+    STATE = ("_tcp_buf", "_tcp_state", "_next_reconnect", "reconnects", "on_socket_change")
+
+    def _tcp_init(self) -> None:
+        self._tcp_buf = b""
+        self._tcp_state = "up"
+        self._next_reconnect = 0.0
+        self.reconnects = 0
+        self.on_socket_change: Callable[[socket.socket, socket.socket], None] | None = None
 
     def _swap_socket(self, new: socket.socket) -> None:
         old = self.sock

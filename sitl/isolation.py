@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import time
 
-from sitl import mavwire as mw
+from sitl.framescan import scan_frames
 
 INPUT_UNITS_PER_S = 3000.0
 INPUT_BURST = 600.0
@@ -72,11 +72,12 @@ class Isolation:
         def reject(kind: str) -> None:
             pieces[0] += 1
             self._reject(i, kind)
-        frames, stop = mw.split_limited(data, self.signers[i], reject, int(left) + 1)
+        scan = scan_frames(data, self.signers[i], reject, limit=int(left) + 1)
+        frames = scan.frames
         self._input_left[i] = left - len(frames) - pieces[0]
-        if stop < len(data):
+        if scan.stop < len(data):
             drop["input_datagrams"] += 1
-            drop["input_bytes"] += len(data) - stop
+            drop["input_bytes"] += len(data) - scan.stop
         return frames
 
     def _radio_room(self, i: int) -> bool:

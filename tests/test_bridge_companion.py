@@ -31,7 +31,7 @@ def _setup():
                      np.array([0.0, 0.0, -20.0]), start_s=0.4, speed=None)
     comp._action = None                       # skip connect/arm: already flying in offboard
     comp.phase, comp.streaming = POSITION, True
-    link.tel.offset, link.flavour = (0.0, 0.0, 0.0), "px4"
+    link.telemetry.offset, link.flavour = (0.0, 0.0, 0.0), "px4"
     return ap, link, comp, ("127.0.0.1", port)
 
 
@@ -85,7 +85,7 @@ def test_tick_answer_order_reask_and_neighbour_timeout():
         assert utm.flags & mav.UTM_DATA_AVAIL_FLAGS_NEXT_WAYPOINT_AVAILABLE
         tgt = ned_to_geodetic(comp.target, DEFAULT_HOME)
         assert abs(utm.next_lat - tgt[0] * 1e7) <= 1 and abs(utm.next_lon - tgt[1] * 1e7) <= 1
-        assert link.nb.current(400, 200)[2] == 1
+        assert link.neighbours.current(400, 200)[2] == 1
         # the same tick asked again (lockstep re-ask): the same setpoint, no second broadcast
         _send(ap, dst, auto, wire.LOCAL_POSITION_NED, 400, 0.0, 0.0, -20.0, 0.0, 0.0, 0.0)
         _pump(link)
@@ -93,7 +93,7 @@ def test_tick_answer_order_reask_and_neighbour_timeout():
         assert [m.get_type() for m in again] == ["SET_POSITION_TARGET_LOCAL_NED"]
         assert (again[0].vx, again[0].vy) == (msgs[1].vx, msgs[1].vy)
         # received at tick 400: seen at 400, 600, 800, gone at 1000 (3 periods)
-        assert link.nb.current(800, 200)[2] == 1 and link.nb.current(1000, 200)[2] == 0
+        assert link.neighbours.current(800, 200)[2] == 1 and link.neighbours.current(1000, 200)[2] == 0
     finally:
         ap.close()
         link.close()

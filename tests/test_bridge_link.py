@@ -12,12 +12,13 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mav
 
 from autopilot_bridge import wire
-from autopilot_bridge.link import (CMD_ARM_DISARM, CommandError, ConnectTimeout, Link,
-                                   MAV_COMP_ID_ONBOARD_COMPUTER, MAV_TYPE_ONBOARD_CONTROLLER,
-                                   parse_url)
+from autopilot_bridge.link import (CMD_ARM_DISARM, MAV_COMP_ID_ONBOARD_COMPUTER,
+                                   MAV_TYPE_ONBOARD_CONTROLLER, WANTED, CommandError,
+                                   ConnectTimeout, Link, parse_url)
 from autopilot_bridge.neighbours import NeighbourTable
 from conftest import free_udp_port as free_port
 from logs.geo import DEFAULT_HOME, geodetic_to_ned
+from sitl.framescan import scan_frames
 
 
 def test_parse_url_forms():
@@ -44,12 +45,14 @@ def test_frames_roundtrip_with_pymavlink():
     src = mav.MAVLink(None, srcSystem=1, srcComponent=1)
     buf = (src.local_position_ned_encode(400, 1.0, 2.0, -20.0, 0.5, 0.0, 0.0).pack(src)
            + b"\x00garbage" + src.heartbeat_encode(18, 12, 0, 6 << 16, 4).pack(src))
-    got = list(wire.iter_frames(buf, wire.STRUCTS))
-    assert [g[0] for g in got] == [wire.LOCAL_POSITION_NED, wire.HEARTBEAT]
-    assert got[0][3][:4] == (400, 1.0, 2.0, -20.0)
+    got = scan_frames(buf, wanted=wire.STRUCTS, mavlink1=True).frames
+    assert [g.msgid for g in got] == [wire.LOCAL_POSITION_NED, wire.HEARTBEAT]
+    t_ms, x, y, z, *_ = wire.STRUCTS[got[0].msgid].unpack_from(got[0].payload)
+    assert (t_ms, x, y, z) == (400, 1.0, 2.0, -20.0)
     broken = bytearray(buf)
     broken[12] ^= 0xFF                                       # CRC failure: frame skipped
-    assert [g[0] for g in wire.iter_frames(bytes(broken), wire.STRUCTS)] == [wire.HEARTBEAT]
+    got = scan_frames(bytes(broken), wanted=wire.STRUCTS, mavlink1=True).frames
+    assert [g.msgid for g in got] == [wire.HEARTBEAT]
 
 
 def test_signing_matches_pymavlink():
@@ -70,16 +73,16 @@ def test_utm_wire_quantisation():
     b = Link(f"udpin:127.0.0.1:{b_port}", target_sysid=2)
     try:
         a.peer = ("127.0.0.1", b_port)
-        a.tel.t_ms, a.tel.unix_base_us = 1000, 1_700_000_000_000_000
+        a.telemetry.t_ms, a.telemetry.unix_base_us = 1000, 1_700_000_000_000_000
         pos, vel, tgt = [123.456, -78.9, -20.0], [3.21, -1.23, 0.0], [50.0, 60.0, -20.0]
-        a.send_utm(pos, vel, tgt)
+        a.neighbours.broadcast(pos, vel, tgt)
         time.sleep(0.05)
-        b.tel.t_ms = 1000
+        b.telemetry.t_ms = 1000
         b.on_readable()
-        p, v, n = b.nb.current(1000, 200)
+        p, v, n = b.neighbours.current(1000, 200)
         assert n == 1
         assert np.allclose(p[0], pos, atol=0.012) and np.allclose(v[0], vel, atol=0.005)
-        assert np.allclose(b.nb.targets()[1], tgt, atol=0.012)
+        assert np.allclose(b.neighbours.targets()[1], tgt, atol=0.012)
         # the same conversion as logs.geo, up to quantisation
         lla = np.array([DEFAULT_HOME[0] + 123.456 / (math.radians(1) * 6371000.0), DEFAULT_HOME[1], 488.0])
         assert abs(geodetic_to_ned(lla, DEFAULT_HOME)[0] - 123.456) < 1e-6
@@ -137,9 +140,9 @@ def test_link_connects_identifies_and_reports_refusal():
     try:
         link.run(link.connect(5.0))
         assert link.target == 1 and link.flavour == "px4"
-        assert link.tel.pos[:2] == [1.0, 2.0]
+        assert link.telemetry.pos[:2] == [1.0, 2.0]
         with pytest.raises(CommandError) as exc:
-            link.run(link.arm())
+            link.run(link.action.arm())
         assert exc.value.result == mav.MAV_RESULT_DENIED and "DENIED" in str(exc.value)
         link.spin(0.3)
         hb = [m for m in ap.seen if m.get_type() == "HEARTBEAT"]
@@ -177,20 +180,20 @@ def test_mavsdk_shaped_flight_against_the_sitl(tmp_path):
     try:
         link.run(link.connect(20.0))
         assert link.flavour == "px4" and link.target == 1
-        link.run(link.arm())
-        link.run(link.takeoff(5.0))
-        assert link.tel.pos[2] < -4.0
-        link.set_velocity_ned(2.0, 0.0, 0.0)
-        link.run(link.start_offboard())
-        assert link.in_offboard()
-        n0 = link.tel.pos[0]
+        link.run(link.action.arm())
+        link.run(link.action.takeoff(5.0))
+        assert link.telemetry.pos[2] < -4.0
+        link.offboard.set_velocity_ned(2.0, 0.0, 0.0)
+        link.run(link.offboard.start())
+        assert link.offboard.is_active()
+        n0 = link.telemetry.pos[0]
         link.spin(1.0)                                   # 5 s of vehicle time
-        assert link.tel.pos[0] - n0 > 4.0
-        link.stop_stream()
-        link.run(link.land())
-        z0 = link.tel.pos[2]
+        assert link.telemetry.pos[0] - n0 > 4.0
+        link.offboard.stop()
+        link.run(link.action.land())
+        z0 = link.telemetry.pos[2]
         link.spin(0.6)
-        assert link.tel.pos[2] > z0 + 1.0                # descending
+        assert link.telemetry.pos[2] > z0 + 1.0                # descending
     finally:
         link.close()
         sitl.terminate()
@@ -209,8 +212,8 @@ def test_tcp_frame_split_across_reads_is_kept():
         hb = src.heartbeat_encode(2, 12, 0, 0, 3).pack(src)
         buf = hb + hb
         cut = len(hb) + 7
-        assert wire.complete_len(buf[:cut]) == len(hb)
-        assert wire.complete_len(buf) == len(buf)
+        assert scan_frames(buf[:cut], wanted=WANTED).tail == len(hb)
+        assert scan_frames(buf, wanted=WANTED).tail == len(buf)
         for chunk in (buf[:cut], buf[cut:]):
             peer.sendall(chunk)
             deadline = time.monotonic() + 2.0
@@ -218,7 +221,7 @@ def test_tcp_frame_split_across_reads_is_kept():
             while link.frames_in == before and time.monotonic() < deadline:
                 link.on_readable()
                 time.sleep(0.01)
-        assert link.frames_in == 2 and link.tel.heartbeats == 2 and link.target == 1
+        assert link.frames_in == 2 and link.telemetry.heartbeats == 2 and link.target == 1
     finally:
         link.close()
         peer.close()

@@ -203,26 +203,26 @@ def test_global_setpoint_and_mission_vehicle_heard_on_the_radio() -> None:
         link = Link(f"udpin:127.0.0.1:{s.remote(0)}", target_sysid=1)
         try:
             link.run(link.connect())
-            link.run(link.arm())
-            link.run(link.takeoff(3.0))
+            link.run(link.action.arm())
+            link.run(link.action.takeoff(3.0))
             lat, lon, _ = _lla((15.0, -10.0, 0.0))
             enc = M2.MAVLink(None, srcSystem=1, srcComponent=191)
 
             def spt():
                 link.send(bytes(M2.MAVLink_set_position_target_global_int_message(
-                    max(link.tel.t_ms, 0), 1, 1, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                    max(link.telemetry.t_ms, 0), 1, 1, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
                     0b0000_1111_1111_1000, round(lat * 1e7), round(lon * 1e7), 6.0,
                     0, 0, 0, 0, 0, 0, 0, 0).pack(enc)))
             for _ in range(6):
                 spt()
                 link.spin(0.03)
-            link.run(link.set_mode(6))
+            link.run(link.action.set_mode(6))
             t0 = time.monotonic()
             while time.monotonic() - t0 < 14 / SPEED:
                 spt()
                 link.spin(0.05)
-            p = list(link.tel.pos)
-            heard = dict(link.nb.slot)
+            p = list(link.telemetry.pos)
+            heard = dict(link.neighbours.slot)
         finally:
             link.close()
         summary = s.stop()

@@ -100,8 +100,8 @@ def test_companion_verifies_signatures_and_counts_rejections() -> None:
         link = Link(f"udpin:127.0.0.1:{s.remote(0)}", target_sysid=1, signing_key=KEY)
         try:
             link.run(link.connect())
-            hb = link.tel.heartbeats
-            mode = link.tel.custom_mode
+            hb = link.telemetry.heartbeats
+            mode = link.telemetry.custom_mode
             # forged, unsigned HEARTBEATs "from the autopilot" to the companion's port
             forged = FrameTx(1, 1).frame(0, mav2.MAVLink_heartbeat_message.unpacker.pack(
                 6 << 16, 2, 12, 1 | 128, 4, 3))
@@ -113,8 +113,8 @@ def test_companion_verifies_signatures_and_counts_rejections() -> None:
                 sock.sendto(forged, ("127.0.0.1", s.remote(0)))
                 sock.sendto(forged_signed, ("127.0.0.1", s.remote(0)))
             link.spin(1.0)
-            assert link.tel.heartbeats > hb                 # the real, signed ones still count
-            assert link.tel.custom_mode == mode and not link.tel.armed
+            assert link.telemetry.heartbeats > hb                 # the real, signed ones still count
+            assert link.telemetry.custom_mode == mode and not link.telemetry.armed
             assert link.rejected == {"unsigned": 5, "bad_signature": 5}
         finally:
             link.close()
@@ -160,14 +160,14 @@ def test_tcp_link_reconnects() -> None:
     link = Link(f"tcp:127.0.0.1:{ap.port}", target_sysid=1)
     try:
         link.spin(0.5)
-        before = link.tel.heartbeats
+        before = link.telemetry.heartbeats
         assert before >= 3 and ap.accepted == 1
         ap.drop.set()                                   # the autopilot side hangs up
         link.spin(3.0)
         assert ap.accepted == 2 and link.reconnects == 1
-        after = link.tel.heartbeats
+        after = link.telemetry.heartbeats
         link.spin(0.5)
-        assert link.tel.heartbeats > after + 3          # heartbeats flow again
+        assert link.telemetry.heartbeats > after + 3          # heartbeats flow again
     finally:
         ap.done = True
         link.close()
