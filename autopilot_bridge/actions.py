@@ -7,12 +7,12 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Callable, Generator
+from typing import Callable, Generator
 
 from pymavlink.dialects.v20 import common as mavlink
 
-if TYPE_CHECKING:
-    from autopilot_bridge.link import Link
+from autopilot_bridge.connection import Connection
+
 
 MAV_RESULT = {0: "ACCEPTED", 1: "TEMPORARILY_REJECTED", 2: "DENIED", 3: "UNSUPPORTED",
               4: "FAILED", 5: "IN_PROGRESS", 6: "CANCELLED"}
@@ -71,7 +71,7 @@ class Actions:
 
     __slots__ = ("_link", "acks")
 
-    def __init__(self, link: Link) -> None:
+    def __init__(self, link: Connection) -> None:
         self._link = link
         self.acks: dict[int, int] = {}
 

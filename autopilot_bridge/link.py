@@ -1,8 +1,8 @@
 """Companion-side MAVLink link to one autopilot, organised as MAVSDK is.
 
-A :class:`Link` owns the transport: one non-blocking socket (from a mavutil connection
-string, parsed in :func:`parse_url`), the packer of everything it sends, the frame scan
-(:mod:`sitl.framescan`) and dispatch.  What the frames mean lives in its parts, each with
+A :class:`Link` is a :class:`~autopilot_bridge.connection.Connection` (the transport:
+one non-blocking socket from a mavutil connection string, the packer of everything it
+sends) plus the frame scan (:mod:`sitl.framescan`) and dispatch.  What the frames mean lives in its parts, each with
 its own declared state, as MAVSDK's plugins:
 
 - ``link.telemetry`` (:class:`~autopilot_bridge.telemetry.Telemetry`): the autopilot's state;
@@ -18,11 +18,8 @@ NED frame about ``home``; MAVLink units appear only at the wire.
 """
 from __future__ import annotations
 
-import errno
 import select
-import socket
 import time
-from dataclasses import dataclass
 from typing import Callable
 
 from pymavlink.dialects.v20 import common as mavlink
@@ -32,10 +29,10 @@ from autopilot_bridge.actions import (CMD_ARM_DISARM, CMD_NAV_LAND,  # noqa: F40
                                       CMD_REQUEST_MESSAGE, CMD_SET_MESSAGE_INTERVAL, MAV_RESULT,
                                       Action, ActionTimeout, Actions, CommandError,
                                       CommandTimeout, ConnectTimeout, LinkError, Wait)
+from autopilot_bridge.connection import (MAV_COMP_ID_ONBOARD_COMPUTER, Connection,  # noqa: F401
+                                         Endpoint, parse_url)
 from autopilot_bridge.neighbours import Neighbours
 from autopilot_bridge.offboard import Offboard
-from autopilot_bridge.tcp_reconnect import TcpReconnect
-from autopilot_bridge.telemetry import Telemetry
 from logs.geo import DEFAULT_HOME
 from sitl.framescan import scan_frames
 from sitl.mavframe import Signer
@@ -44,7 +41,6 @@ MAV_TYPE_ONBOARD_CONTROLLER = mavlink.MAV_TYPE_ONBOARD_CONTROLLER
 MAV_AUTOPILOT_INVALID = mavlink.MAV_AUTOPILOT_INVALID
 MAV_AUTOPILOT_ARDUPILOTMEGA = mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA
 MAV_COMP_ID_AUTOPILOT1 = mavlink.MAV_COMP_ID_AUTOPILOT1
-MAV_COMP_ID_ONBOARD_COMPUTER = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER
 UNUSED_STREAMS = (mavlink.MAVLINK_MSG_ID_GPS_RAW_INT, mavlink.MAVLINK_MSG_ID_ATTITUDE,
                   mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT)
 HB_AUTOPILOT = mavlink.MAVLink_heartbeat_message.ordered_fieldnames.index("autopilot")
@@ -60,138 +56,25 @@ __all__ = ["Link", "Endpoint", "parse_url", "Wait", "Action", "LinkError", "Conn
            "CommandError", "CommandTimeout", "ActionTimeout", "MAV_RESULT", "WANTED"]
 
 
-@dataclass(frozen=True)
-class Endpoint:
-    """A parsed connection string: kind is 'udpin', 'udpout' or 'tcp'."""
-
-    kind: str
-    host: str
-    port: int
-
-    def __str__(self) -> str:
-        return f"{self.kind}:{self.host}:{self.port}"
-
-
-def parse_url(url: str) -> Endpoint:
-    """mavutil connection strings: ``udpin:H:P``, ``udp:H:P`` (= udpin), ``udpout:H:P``,
-    ``tcp:H:P``; a bare ``H:P`` means udpin, as in mavutil."""
-    parts = url.strip().split(":")
-    if len(parts) == 2:
-        parts = ["udpin"] + parts
-    if len(parts) != 3 or not parts[1]:
-        raise ValueError(f"bad connection string {url!r}: expected udpin:HOST:PORT, udpout:HOST:PORT or tcp:HOST:PORT")
-    kind = {"udp": "udpin", "udpin": "udpin", "udpout": "udpout", "tcp": "tcp"}.get(parts[0])
-    if kind is None:
-        raise ValueError(f"unsupported connection kind {parts[0]!r} in {url!r} (udpin, udpout, tcp)")
-    try:
-        port = int(parts[2])
-    except ValueError:
-        raise ValueError(f"bad port {parts[2]!r} in {url!r}") from None
-    if not 0 < port < 65536:
-        raise ValueError(f"port {port} out of range in {url!r}")
-    return Endpoint(kind, parts[1], port)
-
-
-class Link(TcpReconnect):
+class Link(Connection):
     """One companion's connection to one autopilot (see module docstring)."""
 
-    __slots__ = ("ep", "url", "target", "compid", "home", "period_ms", "trim_streams",
-                 "flavour", "peer", "sock", "closed", "packer", "frames_in", "frames_out",
-                 "send_errors", "rejected", "on_position", "_key", "_verifier", "_next_hb",
-                 "telemetry", "action", "offboard", "neighbours", *TcpReconnect.STATE)
+    __slots__ = ("trim_streams", "rejected", "on_position", "_verifier", "_next_hb",
+                 "action", "offboard", "neighbours")
 
     def __init__(self, url: str, *, target_sysid: int | None = None,
                  compid: int = MAV_COMP_ID_ONBOARD_COMPUTER, home: tuple = DEFAULT_HOME,
                  signing_key: bytes | None = None, f_s_hz: float = 5.0,
                  trim_streams: bool = True) -> None:
-        self.ep = parse_url(url)
-        self.url = url
-        self.target = target_sysid
-        self.compid = compid
-        self.home = tuple(float(x) for x in home)
-        self.period_ms = int(round(1000.0 / f_s_hz))
+        super().__init__(url, target_sysid, compid, home, signing_key, f_s_hz)
         self.trim_streams = trim_streams
-        self.flavour: str | None = None
-        self.peer: tuple | None = None
-        self.closed = False
-        self.frames_in = 0
-        self.frames_out = 0
-        self.send_errors = 0
         self.rejected = {"unsigned": 0, "bad_signature": 0}
         self.on_position: Callable[[int], None] | None = None   # called per LOCAL_POSITION_NED
-        self._key = signing_key
         self._verifier = Signer(signing_key) if signing_key else None
         self._next_hb = 0.0
-        self._tcp_init()
-        self.telemetry = Telemetry(home=self.home)
         self.action = Actions(self)
-        self.offboard = Offboard(self)
+        self.offboard = Offboard(self, self.action)
         self.neighbours = Neighbours(self)
-        self.sock = self._open()
-        self.packer: wire.Packer | None = None
-        if target_sysid is not None:
-            self.packer = wire.Packer(target_sysid, compid, signing_key)
-
-    @property
-    def home_amsl(self) -> float:
-        """The autopilot's home altitude (m AMSL) once reported, else the shared origin's."""
-        return self.telemetry.home_amsl
-
-    # ---------------------------------------------------------------- socket
-    def _open(self) -> socket.socket:
-        ep = self.ep
-        if ep.kind == "tcp":
-            s = socket.create_connection((ep.host, ep.port), timeout=5.0)
-            self.peer = (ep.host, ep.port)
-        else:
-            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-            s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
-            if ep.kind == "udpin":
-                s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-                try:
-                    s.bind((ep.host, ep.port))
-                except OSError as exc:
-                    s.close()
-                    hint = ("; another program holds it (a ground station listens on 14550): "
-                            "give the fleet another --base-port" if exc.errno == errno.EADDRINUSE
-                            else "")
-                    raise ValueError(f"cannot listen on {ep}: {exc.strerror}{hint}") from None
-            else:
-                self.peer = (socket.gethostbyname(ep.host), ep.port)
-        s.setblocking(False)
-        return s
-
-    def fileno(self) -> int:
-        return self.sock.fileno()
-
-    def close(self) -> None:
-        self.closed = True
-        try:
-            self.sock.close()
-        except OSError:
-            pass
-
-    def send(self, frame: bytes) -> None:
-        """Send one packed frame to the autopilot (dropped silently if no peer yet)."""
-        if self.peer is None or self.closed:
-            return
-        try:
-            if self.ep.kind == "tcp":
-                if self._tcp_state != "up":
-                    return
-                self.sock.send(frame)
-            else:
-                self.sock.sendto(frame, self.peer)
-            self.frames_out += 1
-        except (BlockingIOError, InterruptedError):
-            pass
-        except ConnectionRefusedError:
-            if self.ep.kind == "tcp":
-                self._tcp_lost()
-        except OSError:
-            self.send_errors += 1
-            if self.ep.kind == "tcp":
-                self._tcp_lost()
 
     # --------------------------------------------------------------- receive
     def on_readable(self) -> int:
@@ -243,8 +126,8 @@ class Link(TcpReconnect):
                 self.neighbours.on_utm(sysid, f)
             return
         if tgt is None and msgid == wire.HEARTBEAT and f[HB_AUTOPILOT] != MAV_AUTOPILOT_INVALID:
-            tgt = self.target = sysid
-            self.packer = wire.Packer(sysid, self.compid, self._key)
+            self.set_target(sysid)
+            tgt = sysid
         if sysid != tgt or compid != MAV_COMP_ID_AUTOPILOT1:
             return
         tel = self.telemetry

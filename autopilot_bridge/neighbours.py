@@ -9,15 +9,13 @@ Newest broadcast per neighbour (by the frame's ``time`` field), in the shared NE
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
+from autopilot_bridge.connection import Connection
 from logs.geo import EARTH_RADIUS_M
 
-if TYPE_CHECKING:
-    from autopilot_bridge.link import Link
 
 UTM_FLAGS_ALL = 0xFF
 UTM_GROUND, UTM_AIRBORNE = mavlink.UTM_FLIGHT_STATE_GROUND, mavlink.UTM_FLIGHT_STATE_AIRBORNE
@@ -78,7 +76,7 @@ class Neighbours(NeighbourTable):
 
     __slots__ = ("_link", "klat", "klon")
 
-    def __init__(self, link: Link) -> None:
+    def __init__(self, link: Connection) -> None:
         super().__init__()
         self._link = link
         self.klat = math.radians(1.0) * EARTH_RADIUS_M          # m per degree latitude

@@ -4,14 +4,13 @@ setpoints, the 20 Hz stream MAVSDK keeps up, entering and checking offboard cont
 from __future__ import annotations
 
 import time
-from typing import TYPE_CHECKING
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from autopilot_bridge.actions import RESULT_TEMPORARILY_REJECTED, Action, CommandError, Wait
+from autopilot_bridge.actions import (RESULT_TEMPORARILY_REJECTED, Action, Actions, CommandError,
+                                      Wait)
+from autopilot_bridge.connection import Connection
 
-if TYPE_CHECKING:
-    from autopilot_bridge.link import Link
 
 PX4_MAIN_OFFBOARD = 6
 APM_GUIDED = 4
@@ -23,10 +22,11 @@ class Offboard:
     """State: the streamed setpoint (None: no stream), when it is due again, and how many
     setpoints were sent."""
 
-    __slots__ = ("_link", "stream", "next_stream", "setpoints_sent")
+    __slots__ = ("_link", "_action", "stream", "next_stream", "setpoints_sent")
 
-    def __init__(self, link: Link) -> None:
+    def __init__(self, link: Connection, action: Actions) -> None:
         self._link = link
+        self._action = action
         self.stream: tuple[float, float, float] | None = None
         self.next_stream = 0.0
         self.setpoints_sent = 0
@@ -66,7 +66,7 @@ class Offboard:
         ln = self._link
         if ln.flavour == "ardupilot":
             if ln.telemetry.custom_mode != APM_GUIDED:
-                yield from ln.action.set_mode(APM_GUIDED, what="GUIDED mode")
+                yield from self._action.set_mode(APM_GUIDED, what="GUIDED mode")
             return
         start = self.setpoints_sent
         deadline = time.monotonic() + 5.0
@@ -74,7 +74,7 @@ class Offboard:
                    "offboard: setpoint stream not established (no telemetry?)")
         for attempt in range(3):
             try:
-                yield from ln.action.set_mode(PX4_MAIN_OFFBOARD, what="offboard mode")
+                yield from self._action.set_mode(PX4_MAIN_OFFBOARD, what="offboard mode")
                 return
             except CommandError as exc:
                 if exc.result != RESULT_TEMPORARILY_REJECTED or attempt == 2:

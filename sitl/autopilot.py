@@ -25,7 +25,7 @@ from sitl import flavours as fl
 from sitl import mission as ms
 from sitl.flavours import (B_CONTROL, B_FALL, B_GROUND, B_HOLD, B_LAND, B_MISSION, B_RTL,
                            B_TAKEOFF, Flavour)
-from sitl.hold import KP_POS_1_S, V_HOLD_MAX_M_S
+from sitl.hold import KP_POS_1_S, hold_point, hold_velocity
 from sitl.navigation import PX4_HOLD, PX4_MISSION, Navigation
 from sitl.params import ParamStore
 
@@ -136,7 +136,8 @@ class Vehicle(Navigation):
         self.hold_ned_m = np.array(p_est, dtype=float)
         self.hold_speed_m_s = math.nan
         if v_est is not None:
-            self.hold_ned_m += np.asarray(v_est) * float(self.limits["SIM_TAU"])
+            hold_point(self.hold_ned_m, np.asarray(v_est, dtype=float),
+                       float(self.limits["SIM_TAU"]), self.hold_ned_m)
         if self.flying():
             self.behaviour = B_HOLD
 
@@ -399,10 +400,8 @@ class Vehicle(Navigation):
         if b == B_HOLD and math.isfinite(self.hold_speed_m_s):
             climb = self.p("MPC_TKO_SPEED") if self.px4 else self.p("WPNAV_SPEED_UP") / 100.0
             return ms.goto_velocity(p_est, hold, self.hold_speed_m_s, climb, max(climb, 1.0))
-        out = KP_POS_1_S * (hold - p_est)
-        h = float(np.hypot(out[0], out[1]))
-        if h > V_HOLD_MAX_M_S:
-            out[:2] *= V_HOLD_MAX_M_S / h
+        out = np.empty(3)
+        hold_velocity(hold, np.asarray(p_est, dtype=float), out)
         if b == B_TAKEOFF:
             climb = self.p("MPC_TKO_SPEED") if self.px4 else self.p("WPNAV_SPEED_UP") / 100.0
             out[2] = max(-climb, min(climb, KP_POS_1_S * (-self.takeoff_alt_m - p_est[2])))

@@ -34,6 +34,7 @@ from sitl.telemetry import DEFAULT_RATES_HZ, FleetTelemetry, period_ticks
 if TYPE_CHECKING:                   # the log reader loads only when a replay runs
     from logs.reader import RunLog
 
+VFR_HUD = mav.MAVLINK_MSG_ID_VFR_HUD
 TICK_S = 0.2                       # the SITL's telemetry tick (1/T at the default T)
 VFR_HUD_HZ = 4.0                   # PX4's rate on a normal (GCS) link; the SITL streams no VFR_HUD
 NAMES = {mav.MAVLINK_MSG_ID_HEARTBEAT: "HEARTBEAT", mav.MAVLINK_MSG_ID_SYS_STATUS: "SYS_STATUS",
@@ -107,8 +108,8 @@ def vfr_hud_payload(tel: FleetTelemetry, i: int, v: ReplayedVehicle) -> bytes:
     vx, vy, vz = tel.vel[i]
     gs = math.hypot(vx, vy)
     hdg = int(round(math.degrees(v.yaw_rad))) % 360
-    return PACKERS[74].pack(math.sqrt(gs * gs + vz * vz), gs, tel.alt_mm[i] / 1000.0, -vz, hdg,
-                            50 if v.armed else 0)
+    return PACKERS[VFR_HUD].pack(math.sqrt(gs * gs + vz * vz), gs, tel.alt_mm[i] / 1000.0, -vz,
+                                 hdg, 50 if v.armed else 0)
 
 
 def _interp(t: np.ndarray, times: np.ndarray, a: np.ndarray) -> np.ndarray:
@@ -154,7 +155,7 @@ def synthesised(log: "RunLog", sysids: list[int], msgids: dict[int, set[int]],
             vx, vy = tel.vel[i][0], tel.vel[i][1]
             if vx * vx + vy * vy > 0.09:       # heading of motion; kept while hovering
                 v.yaw_rad = math.atan2(vy, vx)
-            pl = vfr_hud_payload(tel, i, v) if m == 74 else tel.payload(i, m, v)
+            pl = vfr_hud_payload(tel, i, v) if m == VFR_HUD else tel.payload(i, m, v)
             yield ns, s, tx[s].frame(m, pl)
 
 

@@ -1,4 +1,4 @@
-"""Isolation of the simulated vehicles (a mixin of :class:`sitl.server.SitlServer`): one
+"""Isolation of the simulated vehicles (a part of :class:`sitl.server.SitlServer`): one
 vehicle's input cannot stall the others, because what it may cost is bounded per tick.
 
 - **Input budget**: the frames and rejected pieces (bad bytes, CRC errors, …) of a
@@ -10,10 +10,7 @@ vehicle's input cannot stall the others, because what it may cost is bounded per
   ``RADIO_PER_TICK`` per tick (a companion broadcasts one); more are dropped (``radio``).
 - **Bounded reply queues**: at most ``REPLY_QUEUE_MAX`` replies wait on a link between
   two sends; more are dropped (``replies``).  Telemetry is never dropped.
-- **Paced parameter lists**: PARAM_REQUEST_LIST starts (a repeated one restarts) one
-  stream per link that sends ``PARAM_BURST`` PARAM_VALUE per tick, as PX4's
-  MavlinkParametersManager sends at most 20 per pass of its loop on UDP links and
-  restarts its list when asked again.
+- **Paced parameter lists**: see :mod:`sitl.param_service`.
 
 The counters are in the run summary (``dropped_per_vehicle``, ``dropped_total``) and in
 the line ``uavtraffic sitl`` prints when it stops.
@@ -21,47 +18,66 @@ the line ``uavtraffic sitl`` prints when it stops.
 from __future__ import annotations
 
 import time
+from typing import Callable
 
+from sitl import mavwire as mw
+from sitl.context import Context
 from sitl.framescan import scan_frames
+from sitl.mavframe import Signer
 
 INPUT_UNITS_PER_S = 3000.0
 INPUT_BURST = 600.0
 RADIO_PER_TICK = 100
 REPLY_QUEUE_MAX = 256
-PARAM_BURST = 20
 DROP_KINDS = ("input_datagrams", "input_bytes", "radio", "replies")
 
 
-class Isolation:
-    """Budgets, bounded queues and paced parameter streams (state set by ``_iso_init``)."""
+class Rejections:
+    """Rejected input per vehicle and kind (:data:`sitl.mavwire.REJECT_KINDS`), logged at
+    the 1st, 2nd, 4th, 8th … of each kind."""
 
-    def _iso_init(self, n: int) -> None:
-        self._input_left = [INPUT_BURST] * n
-        self._input_wall = [time.monotonic()] * n
-        self._radio_left = [RADIO_PER_TICK] * n
+    __slots__ = ("ctx", "rejected")
+
+    def __init__(self, ctx: Context) -> None:
+        self.ctx = ctx
+        self.rejected = [dict.fromkeys(mw.REJECT_KINDS, 0) for _ in range(ctx.cfg.n)]
+
+    def reject(self, i: int, kind: str) -> None:
+        self.rejected[i][kind] += 1
+        c = self.rejected[i][kind]
+        log = self.ctx.log
+        if log is not None and (c & (c - 1)) == 0:   # 1, 2, 4, 8, ... per kind
+            log.event(self.ctx.t, i, "rejected", f"{kind} input (total {c})")
+
+    def summary(self) -> dict:
+        tot = {k: sum(r[k] for r in self.rejected) for k in mw.REJECT_KINDS}
+        return {"rejected_total": tot, "rejected_per_vehicle": self.rejected}
+
+
+class Budgets:
+    """Per vehicle: input tokens left and when they were last refilled (wall), radio
+    frames left this tick, and the drop counters."""
+
+    __slots__ = ("input_left", "input_wall", "radio_left", "dropped")
+
+    def __init__(self, n: int) -> None:
+        self.input_left = [INPUT_BURST] * n
+        self.input_wall = [time.monotonic()] * n
+        self.radio_left = [RADIO_PER_TICK] * n
         self.dropped = [dict.fromkeys(DROP_KINDS, 0) for _ in range(n)]
-        self._param_streams: dict = {}          # (vehicle, link name) -> [link, next index]
 
-    def _new_tick(self) -> None:
-        """Refill the radio budgets and send the next slice of every parameter stream."""
-        self._radio_left = [RADIO_PER_TICK] * len(self._radio_left)
-        for key, st in list(self._param_streams.items()):
-            i, (link, k) = key[0], st
-            store = self.vehicles[i].params
-            end = min(k + PARAM_BURST, len(store.names))
-            for name in store.names[k:end]:
-                self._reply(i, link, 22, store.value_payload(name))
-            if end >= len(store.names):
-                del self._param_streams[key]
-            else:
-                st[1] = end
+    def new_tick(self) -> None:
+        """Refill the radio budgets."""
+        self.radio_left = [RADIO_PER_TICK] * len(self.radio_left)
 
-    def _split_budgeted(self, i: int, data: bytes) -> list:
-        """The frames of one datagram within vehicle ``i``'s input budget (see module)."""
+    def split(self, i: int, data: bytes, signer: Signer | None,
+              reject: Callable[[str], None]) -> list:
+        """The frames of one datagram within vehicle ``i``'s input budget (see module);
+        every rejected piece calls ``reject(kind)``."""
         now = time.monotonic()
-        left = min(INPUT_BURST, self._input_left[i] + INPUT_UNITS_PER_S * (now - self._input_wall[i]))
-        self._input_wall[i] = now
-        self._input_left[i] = left
+        left = min(INPUT_BURST, self.input_left[i] + INPUT_UNITS_PER_S * (now - self.input_wall[i]))
+        self.input_wall[i] = now
+        self.input_left[i] = left
         drop = self.dropped[i]
         if left <= 0:
             drop["input_datagrams"] += 1
@@ -69,36 +85,32 @@ class Isolation:
             return []
         pieces = [0]
 
-        def reject(kind: str) -> None:
+        def counted(kind: str) -> None:
             pieces[0] += 1
-            self._reject(i, kind)
-        scan = scan_frames(data, self.signers[i], reject, limit=int(left) + 1)
+            reject(kind)
+        scan = scan_frames(data, signer, counted, limit=int(left) + 1)
         frames = scan.frames
-        self._input_left[i] = left - len(frames) - pieces[0]
+        self.input_left[i] = left - len(frames) - pieces[0]
         if scan.stop < len(data):
             drop["input_datagrams"] += 1
             drop["input_bytes"] += len(data) - scan.stop
         return frames
 
-    def _radio_room(self, i: int) -> bool:
+    def radio_room(self, i: int) -> bool:
         """May vehicle ``i`` put one more UTM_GLOBAL_POSITION on the radio this tick?"""
-        if self._radio_left[i] <= 0:
+        if self.radio_left[i] <= 0:
             self.dropped[i]["radio"] += 1
             return False
-        self._radio_left[i] -= 1
+        self.radio_left[i] -= 1
         return True
 
-    def _reply_room(self, i: int, link) -> bool:
-        """Is there room for one more reply on ``link``?"""
-        if len(link.out) >= REPLY_QUEUE_MAX:
+    def reply_room(self, i: int, queued: int) -> bool:
+        """Is there room for one more reply on a link with ``queued`` waiting?"""
+        if queued >= REPLY_QUEUE_MAX:
             self.dropped[i]["replies"] += 1
             return False
         return True
 
-    def _start_param_stream(self, i: int, link) -> None:
-        """PARAM_REQUEST_LIST: (re)start this link's paced stream at index 0."""
-        self._param_streams[(i, link.name)] = [link, 0]
-
-    def isolation_summary(self) -> dict:
+    def summary(self) -> dict:
         tot = {k: sum(d[k] for d in self.dropped) for k in DROP_KINDS}
         return {"dropped_total": tot, "dropped_per_vehicle": self.dropped}

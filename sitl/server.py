@@ -1,6 +1,12 @@
 """The SITL server's socket loop: N simulated autopilots on their own UDP endpoints in one
-process, the clock and the world tick.  What each message does is in :mod:`sitl.handlers`,
-missions in :mod:`sitl.mission` and :mod:`sitl.mission_protocol`.
+process, the clock and the world tick.  The server composes one part per concern, each
+with its state declared where it lives: :class:`~sitl.physics.Airframes` (the world),
+:class:`~sitl.transport.Transport` (sockets), :class:`~sitl.inbox.Inbox` (input, guard,
+dispatch), :class:`~sitl.replies.Replies`, :class:`~sitl.streams.TelemetryStreams`,
+:class:`~sitl.commands.Commands`, :class:`~sitl.offboard.Offboard`,
+:class:`~sitl.param_service.ParamService`, :class:`~sitl.mission_service.MissionService`,
+:class:`~sitl.relay.RadioRelay`, :class:`~sitl.signing.Signing` and
+:class:`~sitl.isolation.Budgets`.
 
 Ports (PX4 multi-vehicle layout, base P = 14580 by default, vehicle i 0-based, sysid i+1):
 offboard link binds P+i and sends to P-40+i; GCS link binds P+3990+i and sends to P-30
@@ -29,409 +35,196 @@ last second, the server sends their UTM_GLOBAL_POSITION (next = the current item
 """
 from __future__ import annotations
 
-import errno
-import itertools
-import math
-import selectors
-import socket
 import time
-from collections import deque
 
-import numba
 import numpy as np
+from pymavlink.dialects.v20 import common as M
 
 from sitl import flavours as fl
-from sitl import mavwire as mw
-from sitl import mission as ms
-from sitl import mission_protocol as mp
-from sitl.autopilot import G_M_S2, Vehicle
-from sitl.config import (LINKS, MAX_DATAGRAM, MAX_READS_PER_SOCKET, PortInUseError,  # noqa: F401
-                         ServerConfig, write_ready_file)
-from sitl.handlers import MessageHandlers
-from sitl.isolation import Isolation
-from sitl.radio import receivers_of
-from sitl.telemetry import DEFAULT_RATES_HZ, FleetTelemetry, period_ticks, utm_payload
-from sitl.world import gps_step_inplace, vehicle_step_inplace
+from sitl.autopilot import Vehicle
+from sitl.commands import Commands
+from sitl.config import ServerConfig, write_ready_file  # noqa: F401 (re-exported)
+from sitl.context import Context
+from sitl.inbox import Inbox
+from sitl.isolation import Budgets, Rejections
+from sitl.mission_service import MissionService
+from sitl.offboard import Offboard
+from sitl.param_service import ParamService
+from sitl.physics import Airframes, spawn_points
+from sitl.relay import RadioRelay
+from sitl.replies import Replies
+from sitl.signing import Signing
+from sitl.streams import TelemetryStreams
+from sitl.transport import Transport, endpoint_table
 
-UTM_COMPANION_HOLD_S = 1.0      # a companion's broadcast silences the server's for this long
-RADIO_LINK_ID = 2               # signing link id of the server's own radio broadcasts
-
-
-@numba.njit(cache=True)
-def advance_world(pos, vel, gerr_p, gerr_v, vel_sp, active, falling, v_max, a_max, tau, dt,
-                  outer_std, nsteps, rng) -> None:
-    """``nsteps`` Euler steps of the fleet with ground clamping at z = 0 (NED); vehicles
-    ``falling`` (motors off) fly ballistically under gravity instead."""
-    for _ in range(nsteps):
-        vehicle_step_inplace(pos, vel, gerr_v, vel_sp, active, v_max, a_max, tau, dt,
-                             outer_std, rng)
-        for i in range(pos.shape[0]):
-            if falling[i]:
-                pos[i, 0] += vel[i, 0] * dt
-                pos[i, 1] += vel[i, 1] * dt
-                pos[i, 2] += vel[i, 2] * dt
-                vel[i, 2] += G_M_S2 * dt
-            if pos[i, 2] > 0.0:
-                pos[i, 2] = 0.0
-                if vel[i, 2] > 0.0:
-                    vel[i, 2] = 0.0
+HEARTBEAT = M.MAVLINK_MSG_ID_HEARTBEAT
+HOLD_RESEND_S = 0.5             # telemetry re-sent this often while tick 0 is held
 
 
-class _Link:
-    __slots__ = ("sock", "remote", "tx", "rates", "out", "relay", "name")
-
-    def __init__(self, sock, remote, tx, rates, name) -> None:
-        self.sock, self.remote, self.tx, self.rates, self.name = sock, remote, tx, rates, name
-        self.out: list[bytes] = []
-        self.relay: list[bytes] = []   # radio frames to deliver: logged once, as radio/in
-
-
-class SitlServer(MessageHandlers, Isolation):
+class SitlServer:
     """Hosts the fleet; :meth:`run` is the single-threaded selector loop."""
+
+    # message id -> (part, method): the handlers of the decoded (low-rate) messages
+    HANDLERS: dict[int, tuple[str, str]] = {
+        M.MAVLINK_MSG_ID_COMMAND_LONG: ("commands", "on_command"),
+        M.MAVLINK_MSG_ID_COMMAND_INT: ("commands", "on_command"),
+        M.MAVLINK_MSG_ID_SET_MODE: ("commands", "on_set_mode"),
+        M.MAVLINK_MSG_ID_SET_POSITION_TARGET_GLOBAL_INT: ("offboard", "on_global_setpoint"),
+        M.MAVLINK_MSG_ID_PARAM_REQUEST_LIST: ("params", "on_list"),
+        M.MAVLINK_MSG_ID_PARAM_REQUEST_READ: ("params", "on_read"),
+        M.MAVLINK_MSG_ID_PARAM_SET: ("params", "on_set"),
+        M.MAVLINK_MSG_ID_MISSION_COUNT: ("missions", "on_count"),
+        M.MAVLINK_MSG_ID_MISSION_ITEM_INT: ("missions", "on_item"),
+        M.MAVLINK_MSG_ID_MISSION_ITEM: ("missions", "on_item"),
+        M.MAVLINK_MSG_ID_MISSION_REQUEST_LIST: ("missions", "on_request_list"),
+        M.MAVLINK_MSG_ID_MISSION_REQUEST_INT: ("missions", "on_request"),
+        M.MAVLINK_MSG_ID_MISSION_REQUEST: ("missions", "on_request"),
+        M.MAVLINK_MSG_ID_MISSION_CLEAR_ALL: ("missions", "on_clear"),
+        M.MAVLINK_MSG_ID_MISSION_SET_CURRENT: ("missions", "on_set_current"),
+        M.MAVLINK_MSG_ID_TIMESYNC: ("commands", "on_timesync"),
+        M.MAVLINK_MSG_ID_FILE_TRANSFER_PROTOCOL: ("commands", "on_ftp"),
+    }
+    __slots__ = ("cfg", "flavour", "ctx", "stop", "lockstep_timeouts", "overruns", "crashes",
+                 "signing", "budgets", "rejections", "transport", "telemetry", "replies",
+                 "offboard", "relay", "commands", "params", "missions", "inbox")
 
     def __init__(self, cfg: ServerConfig, log_writer=None) -> None:
         self.cfg = cfg
         self.flavour = fl.FLAVOURS[cfg.flavour]
         n = cfg.n
         vp = cfg.vehicle
-        self.T = cfg.period_s
-        self.T_ms = int(round(self.T * 1000))
-        self.steps_per_tick = int(round(self.T / vp.dt_s))
-        self.log_every = max(1, int(round(0.1 / vp.dt_s)))
-        self.gps_every = vp.gps_period_steps()
-        if cfg.spawn_ned_m is not None:
-            spawn = np.asarray(cfg.spawn_ned_m, dtype=float).reshape(-1, 3)
-            if spawn.shape[0] != n or not np.isfinite(spawn).all():
-                raise ValueError(f"--spawn must hold {n} finite [n, e, d] positions")
-        else:
-            side = int(math.ceil(math.sqrt(n)))
-            d = cfg.spawn_spacing_m
-            spawn = np.array([[d * (i // side), d * (i % side), 0.0] for i in range(n)])
-        spawn[:, 2] = np.minimum(spawn[:, 2], 0.0)
-        self.homes = spawn.copy()
-        self.pos = spawn.copy()
-        self.vel = np.zeros((n, 3))
-        self.gerr_p = np.zeros((n, 3))
-        self.gerr_v = np.zeros((n, 3))
-        self._pe = self.pos + self.gerr_p    # estimated state; changes only in advance()
-        self._ve = self.vel + self.gerr_v
-        self.vel_sp = np.zeros((n, 3))
-        self.active = np.zeros(n, dtype=np.bool_)
-        self.falling = np.zeros(n, dtype=np.bool_)
-        self.outer_std = np.sqrt(2.0 * vp.sigma_outer() * vp.dt_s)
-        ss = np.random.SeedSequence(cfg.seed)
-        s_world, s_radio = ss.spawn(2)
-        self.rng = np.random.default_rng(s_world)
-        self.radio_rng = np.random.default_rng(s_radio)
-        limits = {"SIM_V_MAX": vp.v_max_m_s, "SIM_A_MAX": vp.a_max_m_s2, "SIM_TAU": vp.tau_s,
-                  "home_amsl_m": cfg.home[2]}
-        self.vehicles = [Vehicle(i, self.flavour, spawn[i].copy(), limits) for i in range(n)]
-        self.signers = [mw.Signer(cfg.signing_key) if cfg.signing_key else None for _ in range(n)]
-        self.rejected = [dict.fromkeys(mw.REJECT_KINDS, 0) for _ in range(n)]
-        self._iso_init(n)
-        self.handler_errors = 0
-        self.handler_error_kinds: dict[str, int] = {}
-        self.transfers = [mp.Transfer() for _ in range(n)]
-        self.transfer_links: list = [None] * n
-        self._utm_heard_t = np.full(n, -math.inf)      # vehicle time of a companion's UTM
-        self._utm_tx = [mw.FrameTx(i + 1, 1, self.signers[i], RADIO_LINK_ID) for i in range(n)]
-        self.utm_broadcast = 0
-        self.targets_last = np.full((n, 3), np.nan)
-        self.targets_next = np.full((n, 3), np.nan)
-        self._utm_next_raw: list = [None] * n   # last raw (lat, lon, alt) of next per vehicle
-        self.k = 0
+        self.stop = False
         self.lockstep_timeouts = 0
         self.overruns = 0
-        self.frames_in = 0
-        self.frames_out = 0
-        self.radio_relayed = 0
-        self.radio_datagrams = 0        # datagrams that carried at least one radio frame
-        self.datagrams_out = 0
         self.crashes = 0
-        self.stop = False
-        self.links: list[list[_Link]] = []
-        self._sel = selectors.DefaultSelector()
-        self._radio_pending: list[tuple[int, bytes]] = []
-        self._radio_queue: deque = deque()
-        self._notice_wall: dict = {}
-        self._pending_links: list[tuple[int, _Link]] = []   # links with replies in .out
-        self.telem = FleetTelemetry(cfg.home, time.time(), self.homes)
-        self.log = log_writer
-        self._started_wall = time.monotonic()
+        spawn = spawn_points(cfg)
+        s_world, s_radio = np.random.SeedSequence(cfg.seed).spawn(2)
+        limits = {"SIM_V_MAX": vp.v_max_m_s, "SIM_A_MAX": vp.a_max_m_s2, "SIM_TAU": vp.tau_s,
+                  "home_amsl_m": cfg.home[2]}
+        ctx = self.ctx = Context(
+            cfg, [Vehicle(i, self.flavour, spawn[i].copy(), limits) for i in range(n)],
+            Airframes(cfg, spawn, np.random.default_rng(s_world)), log_writer)
+        self.signing = Signing.for_fleet(n, cfg.signing_key)
+        self.budgets = Budgets(n)
+        self.rejections = Rejections(ctx)
+        self.transport = Transport(ctx, self.signing)
+        self.telemetry = TelemetryStreams(ctx, self.transport)
+        self.replies = Replies(ctx, self.transport, self.budgets, self.telemetry)
+        self.offboard = Offboard(ctx, self.rejections, self.replies)
+        self.relay = RadioRelay(ctx, self.budgets, self.signing, self.telemetry, self.transport,
+                                np.random.default_rng(s_radio))
+        self.commands = Commands(ctx, self.replies, self.telemetry)
+        self.params = ParamService(ctx, self.replies)
+        self.missions = MissionService(ctx, self.replies)
+        self.inbox = Inbox(ctx, self.budgets, self.signing, self.rejections, self.replies,
+                           self.offboard, self.relay)
+        self.inbox.handlers.update({mid: getattr(getattr(self, part), meth)
+                                    for mid, (part, meth) in self.HANDLERS.items()})
 
     # ------------------------------------------------------------------ sockets
     def open(self) -> None:
-        """Bind every endpoint; a taken port raises :class:`PortInUseError`."""
-        cfg = self.cfg
-        try:
-            for i in range(cfg.n):
-                ports = cfg.ports(i)
-                pair = []
-                for li, name in enumerate(LINKS):
-                    if name == "gcs" and not cfg.gcs:
-                        continue
-                    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                    try:
-                        s.bind((cfg.bind, ports[f"{name}_bind"]))
-                    except OSError as exc:
-                        s.close()
-                        if exc.errno in (errno.EADDRINUSE, errno.EACCES):
-                            raise PortInUseError(
-                                f"UDP port {cfg.bind}:{ports[f'{name}_bind']} (vehicle {i + 1} "
-                                f"{name} link) is already in use (another SITL?): give another "
-                                f"--base-port, e.g. --base-port {cfg.base_port + 100}") from None
-                        raise ValueError(f"cannot bind {cfg.bind}:{ports[f'{name}_bind']}: "
-                                         f"{exc.strerror}") from None
-                    s.setblocking(False)
-                    s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
-                    rates = {m: period_ticks(r, self.T) for m, r in DEFAULT_RATES_HZ.items()}
-                    link = _Link(s, (cfg.remote_host, ports[f"{name}_remote"]),
-                                 mw.FrameTx(i + 1, 1, self.signers[i], li), rates, name)
-                    self._sel.register(s, selectors.EVENT_READ, (i, link))
-                    pair.append(link)
-                self.links.append(pair)
-        except Exception:
-            self.close_sockets()
-            raise
+        """Bind every endpoint; a taken port raises :class:`~sitl.config.PortInUseError`."""
+        self.transport.open()
 
     def close_sockets(self) -> None:
-        for pair in self.links:
-            for link in pair:
-                try:
-                    self._sel.unregister(link.sock)
-                except (KeyError, ValueError):
-                    pass
-                link.sock.close()
-        self.links = []
-        self._pending_links = []
+        self.transport.close()
 
     def endpoint_table(self) -> str:
-        c = self.cfg
-        rows = [f"uavtraffic sitl: {c.n} x {c.flavour} vehicles, clock "
-                f"{'lockstep' if c.lockstep else 'speed %g' % c.speed}, home {c.home}, "
-                f"signing {'on' if c.signing_key else 'off'}",
-                f"{'vehicle':>7} {'sysid':>5}  {'offboard bind -> remote':<34} {'gcs bind -> remote'}"]
-        for i in range(c.n):
-            p = c.ports(i)
-            off = f"{c.bind}:{p['offboard_bind']} -> {c.remote_host}:{p['offboard_remote']}"
-            gcs = (f"{c.bind}:{p['gcs_bind']} -> {c.remote_host}:{p['gcs_remote']}"
-                   if c.gcs else "-")
-            rows.append(f"{i:>7} {i + 1:>5}  {off:<34} {gcs}")
-        return "\n".join(rows)
+        return endpoint_table(self.cfg)
 
-    # ------------------------------------------------------------------ time
+    # ------------------------------------------------------------------ shared state
     @property
-    def t_ms(self) -> int:
-        return self.k * self.T_ms
+    def vehicles(self) -> list[Vehicle]:
+        return self.ctx.vehicles
+
+    @property
+    def airframes(self) -> Airframes:
+        return self.ctx.airframes
+
+    @property
+    def handlers(self) -> dict:
+        """Message id → bound handler (a test may replace one)."""
+        return self.inbox.handlers
+
+    @property
+    def log(self):
+        """The run log writer (None: no log); the CLI sets it after opening the sockets."""
+        return self.ctx.log
+
+    @log.setter
+    def log(self, writer) -> None:
+        self.ctx.log = writer
+
+    @property
+    def k(self) -> int:
+        return self.ctx.k
+
+    @property
+    def T(self) -> float:
+        return self.ctx.T
 
     @property
     def t(self) -> float:
-        return self.k * self.T
+        return self.ctx.t
 
     def tg(self) -> float:
-        """Grace clock: wall time in lockstep, vehicle time otherwise."""
-        return time.monotonic() if self.cfg.lockstep else self.t
+        return self.ctx.tg()
 
-    # ------------------------------------------------------------------ receive
     def poll(self, timeout: float) -> None:
         """Wait up to ``timeout`` s for input and handle everything that is ready."""
-        for key, _ in self._sel.select(max(0.0, timeout)):
-            i, link = key.data
-            sock = link.sock
-            for _ in range(MAX_READS_PER_SOCKET):
-                try:
-                    data, addr = sock.recvfrom(65535)
-                except (BlockingIOError, InterruptedError):
-                    break
-                except OSError:
-                    continue      # e.g. ICMP port unreachable from an earlier send
-                self._datagram(i, link, data, addr)
-        self._flush_replies()
-
-    def _flush_replies(self) -> None:
-        pending, self._pending_links = self._pending_links, []
-        if len(pending) > 1:
-            pending.sort(key=lambda p: (p[0], p[1].name == "gcs"))   # vehicle, link order
-        for i, link in pending:
-            if link.out:
-                self._send(i, link, link.out)
-                link.out = []
-
-    def _send(self, i: int, link: _Link, frames: list[bytes]) -> None:
-        """Send pending radio deliveries, then ``frames`` (logged as {link}/out), packed
-        into datagrams of at most MAX_DATAGRAM bytes; with ``radio_batch`` off every radio
-        frame goes alone in its own datagram first (for peers that parse one frame per
-        datagram)."""
-        relay, link.relay = link.relay, []
-        if self.log is not None:
-            for f in frames:
-                self.log.mavlink(self.t, i, link.name, "out", f)
-        self.frames_out += len(frames) + len(relay)
-        if relay and not self.cfg.radio_batch:
-            for f in relay:
-                self._sendto(link, f)
-            self.radio_datagrams += len(relay)
-            relay = []
-        buf, in_buf, radio_left = b"", 0, len(relay)   # relay frames lead the chain
-        for f in itertools.chain(relay, frames):
-            if len(buf) + len(f) > MAX_DATAGRAM and buf:
-                self._sendto(link, buf)
-                self.radio_datagrams += radio_left > 0
-                radio_left = max(0, radio_left - in_buf)
-                buf, in_buf = b"", 0
-            buf += f
-            in_buf += 1
-        if buf:
-            self._sendto(link, buf)
-            self.radio_datagrams += radio_left > 0
-
-    def _sendto(self, link: _Link, buf: bytes) -> None:
-        self.datagrams_out += 1
-        try:
-            link.sock.sendto(buf, link.remote)
-        except OSError:
-            pass          # nobody listening yet (ECONNREFUSED), buffer full: UDP semantics
-
-    # ------------------------------------------------------------------ tick
-    _telem_k = -1
-
-    def _refresh_telem(self) -> None:
-        if self._telem_k != self.k:
-            self.telem.update(self.t_ms, self._pe, self._ve)
-            self._telem_k = self.k
+        self.transport.poll(timeout, self.inbox.datagram)
 
     def waiting_for(self) -> list[int]:
         """Vehicles under control that have not answered the current tick."""
-        t_ms = self.t_ms
-        t = self.t
-        return [v.index for v in self.vehicles if v.under_control(t) and v.sp_stamp_ms < t_ms]
+        return self.offboard.waiting_for()
 
-    def _broadcast_autonomous(self) -> None:
-        """UTM_GLOBAL_POSITION on behalf of mission vehicles without a broadcasting companion."""
-        t = self.t
-        refreshed = False
-        for v in self.vehicles:
-            i = v.index
-            if v.behaviour != fl.B_MISSION or t - self._utm_heard_t[i] < UTM_COMPANION_HOLD_S:
-                continue
-            if not refreshed:
-                self._refresh_telem()
-                refreshed = True
-            nxt = ms.next_target(v, self._pe[i])
-            raw = self._utm_tx[i].frame(340, utm_payload(self.telem, i, v, nxt))
-            self._radio_pending.append((i, raw))
-            self.utm_broadcast += 1
-
+    # ------------------------------------------------------------------ tick
     def advance(self) -> None:
         """Send pending radio frames at t_k, step the world T, then radio and telemetry."""
-        vp = self.cfg.vehicle
-        self._broadcast_autonomous()
-        if self._radio_pending:
-            due = self.t + self.cfg.radio.t_del_s
-            pend = sorted(self._radio_pending, key=lambda p: p[0])   # stable: arrival order kept
-            for sender, raw in pend:
-                rx = receivers_of(sender, self.pos, self.cfg.radio, self.radio_rng)
-                if rx.size:
-                    self._radio_queue.append((due, sender, raw, rx))
-            self._radio_pending = []
-        p_est, v_est = self._pe, self._ve
+        af = self.airframes
+        self.relay.broadcast_autonomous()
+        self.relay.send_pending()
+        p_est, v_est = af.p_est, af.v_est
         tg = self.tg()
         for v in self.vehicles:
             i = v.index
             v.pre_tick(self.t, tg, p_est[i], v_est[i])
-            self.vel_sp[i] = v.velocity_setpoint(p_est[i])
-            self.falling[i] = v.behaviour == fl.B_FALL
-            self.active[i] = v.behaviour not in (fl.B_GROUND, fl.B_FALL)
-        done = 0
-        step0 = self.k * self.steps_per_tick
-        while done < self.steps_per_tick:
-            chunk = min(self.log_every - (step0 + done) % self.log_every,
-                        self.gps_every - (step0 + done) % self.gps_every,
-                        self.steps_per_tick - done)
-            advance_world(self.pos, self.vel, self.gerr_p, self.gerr_v, self.vel_sp, self.active,
-                          self.falling, vp.v_max_m_s, vp.a_max_m_s2, vp.tau_s, vp.dt_s, self.outer_std, chunk,
-                          self.rng)
-            done += chunk
-            s = step0 + done
-            if s % self.gps_every == 0:
-                gps_step_inplace(self.gerr_p, self.gerr_v, vp.sigma_gps(), 1.0 / vp.f_s_hz, self.rng)
-            if self.log is not None and s % self.log_every == 0:
-                self._log_state(s * vp.dt_s)
-        self.k += 1
-        p_est = self._pe = self.pos + self.gerr_p
-        v_est = self._ve = self.vel + self.gerr_v
+            af.vel_sp[i] = v.velocity_setpoint(p_est[i])
+            af.falling[i] = v.behaviour == fl.B_FALL
+            af.active[i] = v.behaviour not in (fl.B_GROUND, fl.B_FALL)
+        af.step(self.k, None if self.log is None else self._log_state)
+        self.ctx.k += 1
+        p_est, v_est = af.p_est, af.v_est
         for v in self.vehicles:
             i = v.index
             was_falling = v.behaviour == fl.B_FALL
-            v.post_tick(self.t, self.pos[i], p_est[i], v_est[i])
+            v.post_tick(self.t, af.pos[i], p_est[i], v_est[i])
             if was_falling and v.behaviour == fl.B_GROUND:
-                self.vel[i] = 0.0                  # the wreck lies still
+                af.vel[i] = 0.0                  # the wreck lies still
                 self.crashes += 1
-            self._drain_vehicle(i)
-        self._service_transfers()
-        self._deliver_radio()
-        self._send_telemetry()
-
-    def _service_transfers(self) -> None:
-        """Repeat unanswered mission item requests (mission protocol time-outs); refill
-        the input budgets and pace the parameter streams (sitl.isolation)."""
-        self._new_tick()
-        now = time.monotonic()
-        for i, tr in enumerate(self.transfers):
-            if tr.next_seq >= 0 and self.transfer_links[i] is not None:
-                for mid, payload in mp.service(tr, now):
-                    self._reply(i, self.transfer_links[i], mid, payload)
+            self.replies.drain_vehicle(i)
+        self.budgets.new_tick()              # refill the radio budgets (sitl.isolation)
+        self.params.service()                # pace the parameter streams
+        self.missions.service()              # mission protocol time-outs
+        self.relay.deliver()
+        self.telemetry.send_tick()
 
     def _log_state(self, t_s: float) -> None:
         modes = np.array([v.behaviour for v in self.vehicles], dtype=np.uint8)
-        self.log.state(t_s, self.pos, self.vel, modes)
-        self.log.targets(t_s, np.nan_to_num(self.targets_last), np.nan_to_num(self.targets_next))
-
-    def _deliver_radio(self) -> None:
-        q = self._radio_queue
-        t = self.t + 1e-9
-        while q and q[0][0] <= t:
-            _, sender, raw, rx = q.popleft()
-            for r in rx.tolist():
-                pair = self.links[r]
-                if pair:
-                    pair[0].relay.append(raw)
-                    self.radio_relayed += 1
-                    if self.log is not None:
-                        self.log.mavlink(self.t, r, "radio", "in", raw)
-
-    def _send_telemetry(self, force: tuple = ()) -> None:
-        self._refresh_telem()
-        self._pending_links = []       # every link's .out is sent below
-        k = self.k
-        tel = self.telem
-        for i, pair in enumerate(self.links):
-            v = self.vehicles[i]
-            ctl = v.under_control(self.t)
-            cache: dict[int, bytes] = {}
-            for li, link in enumerate(pair):
-                out = link.out
-                for mid, per in link.rates.items():
-                    if (per and (k + i) % per == 0) or (li == 0 and ctl and mid == 32) \
-                            or mid in force:
-                        pl = cache.get(mid)
-                        if pl is None:
-                            pl = cache[mid] = tel.payload(i, mid, v)
-                        out.append(link.tx.frame(mid, pl))
-                if out or link.relay:
-                    self._send(i, link, out)
-                    link.out = []
+        self.log.state(t_s, self.airframes.pos, self.airframes.vel, modes)
+        self.log.targets(t_s, np.nan_to_num(self.relay.targets_last),
+                         np.nan_to_num(self.relay.targets_next))
 
     # ------------------------------------------------------------------ loop
     def run(self, ready=None) -> dict:
         """Serve until :attr:`stop` is set or ``duration_s`` of vehicle time has passed."""
         cfg = self.cfg
-        if not self.links:
+        if not self.transport.links:
             self.open()
-        self._warm_up()
+        self.airframes.warm_up()
         if ready is not None:
             ready()
-        self._send_telemetry()
+        self.telemetry.send_tick()
         if cfg.lockstep and cfg.lockstep_wait_all:
             self._hold_until_all_controlled()
         wall0 = time.monotonic()
@@ -439,42 +232,42 @@ class SitlServer(MessageHandlers, Isolation):
         end_k = None if cfg.duration_s is None else int(round(cfg.duration_s / self.T))
         while not self.stop and (end_k is None or self.k < end_k):
             if cfg.lockstep:
-                deadline = time.monotonic() + cfg.lockstep_timeout_s
-                self.poll(0.0)
-                while self.waiting_for() and not self.stop:
-                    left = deadline - time.monotonic()
-                    if left <= 0:
-                        self.lockstep_timeouts += 1
-                        if self.log is not None:
-                            self.log.event(self.t, -1, "lockstep_timeout",
-                                           f"tick {self.k}: waited for {self.waiting_for()}")
-                        break
-                    self.poll(min(left, 0.05))
+                self._wait_lockstep()
             else:
-                due = wall0 + (self.k + 1 - k0) * self.T / cfg.speed
-                while not self.stop:
-                    left = due - time.monotonic()
-                    if left <= 0:
-                        break
-                    self.poll(left)
-                if time.monotonic() - due > 0.5:        # fell behind: rebase, count it
-                    self.overruns += 1
-                    wall0, k0 = time.monotonic(), self.k + 1
-                self.poll(0.0)
+                wall0, k0 = self._wait_wall(wall0, k0)
             if self.stop:
                 break
             self.advance()
         return self.summary()
 
-    def _warm_up(self) -> None:
-        """Load/compile the numba kernels before the clock starts (no state changes)."""
-        vp = self.cfg.vehicle
-        z = np.zeros((1, 3))
-        advance_world(z.copy(), z.copy(), z.copy(), z.copy(), z.copy(), np.zeros(1, np.bool_),
-                      np.zeros(1, np.bool_), vp.v_max_m_s, vp.a_max_m_s2, vp.tau_s, vp.dt_s, self.outer_std, 1,
-                      np.random.default_rng(0))
-        gps_step_inplace(z.copy(), z.copy(), vp.sigma_gps(), 1.0 / vp.f_s_hz,
-                         np.random.default_rng(0))
+    def _wait_lockstep(self) -> None:
+        """Hold tick k until every vehicle under control answered it, or the timeout."""
+        deadline = time.monotonic() + self.cfg.lockstep_timeout_s
+        self.poll(0.0)
+        while self.waiting_for() and not self.stop:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                self.lockstep_timeouts += 1
+                if self.log is not None:
+                    self.log.event(self.t, -1, "lockstep_timeout",
+                                   f"tick {self.k}: waited for {self.waiting_for()}")
+                break
+            self.poll(min(left, 0.05))
+
+    def _wait_wall(self, wall0: float, k0: int) -> tuple[float, int]:
+        """Serve input until wall time reaches tick k+1 (at ``speed``); a run that fell
+        behind by more than 0.5 s is rebased and counted."""
+        due = wall0 + (self.k + 1 - k0) * self.T / self.cfg.speed
+        while not self.stop:
+            left = due - time.monotonic()
+            if left <= 0:
+                break
+            self.poll(left)
+        if time.monotonic() - due > 0.5:        # fell behind: rebase, count it
+            self.overruns += 1
+            wall0, k0 = time.monotonic(), self.k + 1
+        self.poll(0.0)
+        return wall0, k0
 
     def _hold_until_all_controlled(self) -> None:
         """Hold tick 0 until every vehicle is under control (telemetry re-sent every 0.5 s
@@ -483,25 +276,25 @@ class SitlServer(MessageHandlers, Isolation):
         last = time.monotonic()
         while not self.stop and not all(v.under_control(self.t) for v in self.vehicles):
             self.poll(0.05)
-            if time.monotonic() - last >= 0.5:
+            if time.monotonic() - last >= HOLD_RESEND_S:
                 last = time.monotonic()
-                self._send_telemetry(force=(0,))
+                self.telemetry.send_tick(force=(HEARTBEAT,))
         for v in self.vehicles:         # setpoints streamed before entering control do not
             v.sp_stamp_ms = -1          # answer tick 0: ask again
-        self._send_telemetry()
+        self.telemetry.send_tick()
 
     def summary(self) -> dict:
-        tot = {k: sum(r[k] for r in self.rejected) for k in mw.REJECT_KINDS}
-        return {"t_end_s": self.t, "ticks": self.k, "frames_in": self.frames_in,
-                "frames_out": self.frames_out, "radio_relayed": self.radio_relayed,
-                "radio_datagrams": self.radio_datagrams, "datagrams_out": self.datagrams_out,
+        ib, tr, rl = self.inbox, self.transport, self.relay
+        return {"t_end_s": self.t, "ticks": self.k, "frames_in": ib.frames_in,
+                "frames_out": tr.frames_out, "radio_relayed": rl.relayed,
+                "radio_datagrams": tr.radio_datagrams, "datagrams_out": tr.datagrams_out,
                 "radio_batch": self.cfg.radio_batch,
                 "lockstep_timeouts": self.lockstep_timeouts, "overruns": self.overruns,
-                "rejected_total": tot, "rejected_per_vehicle": self.rejected,
-                "handler_errors": self.handler_errors,
-                "handler_error_kinds": dict(self.handler_error_kinds),
-                "utm_broadcast": self.utm_broadcast, "crashes": self.crashes,
-                **self.isolation_summary()}
+                **self.rejections.summary(),
+                "handler_errors": ib.handler_errors,
+                "handler_error_kinds": dict(ib.handler_error_kinds),
+                "utm_broadcast": rl.broadcast, "crashes": self.crashes,
+                **self.budgets.summary()}
 
     def close(self) -> dict:
         s = self.summary()
@@ -510,4 +303,3 @@ class SitlServer(MessageHandlers, Isolation):
             self.log.close(s)
             self.log = None
         return s
-

@@ -30,6 +30,9 @@ DEFAULT_RATES_HZ: dict[int, float] = {
     mav.MAVLINK_MSG_ID_MISSION_CURRENT: 1.0,
 }
 STREAMABLE = tuple(DEFAULT_RATES_HZ)
+_VERSION = PACKERS[mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION]
+_UTM = PACKERS[mav.MAVLINK_MSG_ID_UTM_GLOBAL_POSITION]
+_STATUSTEXT = PACKERS[mav.MAVLINK_MSG_ID_STATUSTEXT]
 _SENSORS = (mav.MAV_SYS_STATUS_SENSOR_3D_GYRO | mav.MAV_SYS_STATUS_SENSOR_3D_ACCEL
             | mav.MAV_SYS_STATUS_SENSOR_3D_MAG | mav.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
             | mav.MAV_SYS_STATUS_SENSOR_GPS | mav.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
@@ -103,37 +106,37 @@ class FleetTelemetry:
         """The packed payload of streamable message ``msgid`` for vehicle ``i`` (state ``v``)."""
         P = self._P[msgid]
         t = self.t_ms
-        if msgid == 32:
+        if msgid == mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
             x, y, z = self.pos[i]
             vx, vy, vz = self.vel[i]
             return P.pack(t, x, y, z, vx, vy, vz)
-        if msgid == 33:
+        if msgid == mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
             hdg = int(round(math.degrees(v.yaw_rad) * 100)) % 36000
             return P.pack(t, self.lat[i], self.lon[i], self.alt_mm[i], self.rel_mm[i],
                           *self.vcm[i], hdg)
-        if msgid == 30:
+        if msgid == mav.MAVLINK_MSG_ID_ATTITUDE:
             return P.pack(t, 0.0, 0.0, v.yaw_rad, 0.0, 0.0, 0.0)
-        if msgid == 0:
+        if msgid == mav.MAVLINK_MSG_ID_HEARTBEAT:
             state = (mav.MAV_STATE_ACTIVE if v.armed else
                      mav.MAV_STATE_EMERGENCY if v.behaviour == fl.B_FALL else mav.MAV_STATE_STANDBY)
             return P.pack(v.custom_mode(), mav.MAV_TYPE_QUADROTOR, v.flavour.autopilot,
                           base_mode(v), state, 3)
-        if msgid == 1:
+        if msgid == mav.MAVLINK_MSG_ID_SYS_STATUS:
             return P.pack(_SENSORS | _GEOFENCE, _SENSORS, _SENSORS | _GEOFENCE, 100, 16200, -1,
                           0, 0, 0, 0, 0, 0, 100, 0, 0, 0)
-        if msgid == 42:
+        if msgid == mav.MAVLINK_MSG_ID_MISSION_CURRENT:
             return mp.current_payload(v.mission, v.in_mission_mode())
-        if msgid == 245:
+        if msgid == mav.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
             ls = _LANDED.get(v.behaviour, mav.MAV_LANDED_STATE_IN_AIR)
             return P.pack(mav.MAV_VTOL_STATE_UNDEFINED, ls)
-        if msgid == 24:
+        if msgid == mav.MAVLINK_MSG_ID_GPS_RAW_INT:
             return P.pack(t * 1000, self.lat[i], self.lon[i], self.alt_mm[i], 70, 100,
                           self.gs_cm[i], self.cog_cd[i], 3, 12, 0, 700, 1000, 100, 0, 0)
-        if msgid == 242:
+        if msgid == mav.MAVLINK_MSG_ID_HOME_POSITION:
             la, lo, al = self.home_lla[i]
             hx, hy, hz = (float(c) for c in self.homes[i])
             return P.pack(la, lo, al, hx, hy, hz, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, t * 1000)
-        if msgid == 2:
+        if msgid == mav.MAVLINK_MSG_ID_SYSTEM_TIME:
             return P.pack(int(self.epoch_unix_s * 1e6) + t * 1000, t)
         raise KeyError(msgid)
 
@@ -142,8 +145,8 @@ def autopilot_version(v) -> bytes:
     """AUTOPILOT_VERSION payload."""
     f = v.flavour
     uid = 0x5549_5400_0000_0000 | v.sysid
-    return PACKERS[148].pack(f.capabilities, uid, f.sw_version, 0, 0, 0, 0x26AC, 0x0011,
-                             *([0] * 8), *([0] * 8), *([0] * 8), *([0] * 18))
+    return _VERSION.pack(f.capabilities, uid, f.sw_version, 0, 0, 0, 0x26AC, 0x0011,
+                         *([0] * 8), *([0] * 8), *([0] * 8), *([0] * 18))
 
 
 def utm_payload(tel: FleetTelemetry, i: int, v, next_ned_m: np.ndarray) -> bytes:
@@ -153,11 +156,11 @@ def utm_payload(tel: FleetTelemetry, i: int, v, next_ned_m: np.ndarray) -> bytes
     vx, vy, vz = tel.vcm[i]
     t_us = int(tel.epoch_unix_s * 1e6) + tel.t_ms * 1000
     state = UTM_AIRBORNE if v.flying() else UTM_GROUND
-    return PACKERS[340].pack(t_us, tel.lat[i], tel.lon[i], tel.alt_mm[i], tel.rel_mm[i],
-                             int(round(nl[0] * 1e7)), int(round(nl[1] * 1e7)),
-                             int(round(nl[2] * 1e3)), vx, vy, vz, 0, 0, 0, 20,
-                             *(b"uavtraffic-%03d" % v.sysid).ljust(18, b"\0"), state, UTM_FLAGS)
+    return _UTM.pack(t_us, tel.lat[i], tel.lon[i], tel.alt_mm[i], tel.rel_mm[i],
+                     int(round(nl[0] * 1e7)), int(round(nl[1] * 1e7)),
+                     int(round(nl[2] * 1e3)), vx, vy, vz, 0, 0, 0, 20,
+                     *(b"uavtraffic-%03d" % v.sysid).ljust(18, b"\0"), state, UTM_FLAGS)
 
 
 def statustext(severity: int, text: str) -> bytes:
-    return PACKERS[253].pack(severity, text.encode()[:50], 0, 0)
+    return _STATUSTEXT.pack(severity, text.encode()[:50], 0, 0)

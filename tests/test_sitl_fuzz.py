@@ -35,7 +35,8 @@ INT_LIMITS = {"int8_t": (-128, 127), "uint8_t": (0, 255), "int16_t": (-2**15, 2*
               "uint32_t": (0, 2**32 - 1), "int64_t": (-2**63, 2**63 - 1),
               "uint64_t": (0, 2**64 - 1), "uint8_t_mavlink_version": (0, 255)}
 FRAMES = (0, 1, 2, 3, 5, 6, 8, 10, 11, 12, 255)
-HANDLED = (*SitlServer._HANDLERS, 84, 340)
+HANDLED = (*SitlServer.HANDLERS, mav.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED,
+           mav.MAVLINK_MSG_ID_UTM_GLOBAL_POSITION)
 PARAM_NAMES = [n.encode() for n in (*fl.PX4_PARAMS, *fl.AP_PARAMS, *fl.SIM_PARAMS)]
 
 

@@ -144,9 +144,9 @@ def test_guard_counts_reports_once_and_goes_on(monkeypatch) -> None:
     base = free_base(1)
     srv = SitlServer(ServerConfig(n=1, base_port=base, gcs=False))
 
-    def boom(self, i, link, fr, msg):
+    def boom(i, link, fr, msg):
         raise RuntimeError("injected")
-    monkeypatch.setitem(SitlServer._HANDLERS, M.MAVLINK_MSG_ID_PARAM_SET, boom)
+    monkeypatch.setitem(srv.handlers, M.MAVLINK_MSG_ID_PARAM_SET, boom)
     srv.open()
     cli = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     cli.bind(("127.0.0.1", base - 40))
