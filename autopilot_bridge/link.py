@@ -8,6 +8,8 @@ its own declared state, as MAVSDK's plugins:
 - ``link.telemetry`` (:class:`~autopilot_bridge.telemetry.Telemetry`): the autopilot's state;
 - ``link.action`` (:class:`~autopilot_bridge.actions.Actions`): commands, arm, takeoff, land;
 - ``link.offboard`` (:class:`~autopilot_bridge.offboard.Offboard`): velocity setpoints;
+- ``link.param`` (:class:`~autopilot_bridge.params.Params`): read and write parameters;
+- ``link.mission`` (:class:`~autopilot_bridge.mission.Mission`): upload, clear, start;
 - ``link.neighbours`` (:class:`~autopilot_bridge.neighbours.Neighbours`): the neighbour
   table from relayed UTM_GLOBAL_POSITION, and the own broadcast.
 
@@ -31,8 +33,10 @@ from autopilot_bridge.actions import (CMD_ARM_DISARM, CMD_NAV_LAND,  # noqa: F40
                                       CommandTimeout, ConnectTimeout, LinkError, Wait)
 from autopilot_bridge.connection import (MAV_COMP_ID_ONBOARD_COMPUTER, Connection,  # noqa: F401
                                          Endpoint, parse_url)
+from autopilot_bridge.mission import Mission
 from autopilot_bridge.neighbours import Neighbours
 from autopilot_bridge.offboard import Offboard
+from autopilot_bridge.params import Params
 from logs.geo import DEFAULT_HOME
 from sitl.framescan import scan_frames
 from sitl.mavframe import Signer
@@ -50,7 +54,8 @@ SIGNATURE_KINDS = {"unsigned": "unsigned", "bad_signature": "bad_signature",
 
 WANTED = {k: wire.STRUCTS[k] for k in (
     wire.HEARTBEAT, wire.SYS_STATUS, wire.SYSTEM_TIME, wire.LOCAL_POSITION_NED,
-    wire.COMMAND_ACK, wire.HOME_POSITION, wire.STATUSTEXT, wire.UTM_GLOBAL_POSITION)}
+    wire.COMMAND_ACK, wire.HOME_POSITION, wire.STATUSTEXT, wire.UTM_GLOBAL_POSITION,
+    wire.PARAM_VALUE, wire.MISSION_REQUEST, wire.MISSION_REQUEST_INT, wire.MISSION_ACK)}
 
 __all__ = ["Link", "Endpoint", "parse_url", "Wait", "Action", "LinkError", "ConnectTimeout",
            "CommandError", "CommandTimeout", "ActionTimeout", "MAV_RESULT", "WANTED"]
@@ -60,7 +65,7 @@ class Link(Connection):
     """One companion's connection to one autopilot (see module docstring)."""
 
     __slots__ = ("trim_streams", "rejected", "on_position", "_verifier", "_next_hb",
-                 "action", "offboard", "neighbours")
+                 "action", "offboard", "param", "mission", "neighbours")
 
     def __init__(self, url: str, *, target_sysid: int | None = None,
                  compid: int = MAV_COMP_ID_ONBOARD_COMPUTER, home: tuple = DEFAULT_HOME,
@@ -74,6 +79,8 @@ class Link(Connection):
         self._next_hb = 0.0
         self.action = Actions(self)
         self.offboard = Offboard(self, self.action)
+        self.param = Params(self)
+        self.mission = Mission(self, self.action)
         self.neighbours = Neighbours(self)
 
     # --------------------------------------------------------------- receive
@@ -150,6 +157,12 @@ class Link(Connection):
             tel.on_system_time(f)
         elif msgid == wire.STATUSTEXT:
             tel.on_statustext(f)
+        elif msgid == wire.PARAM_VALUE:
+            self.param.on_value(f)
+        elif msgid == wire.MISSION_REQUEST_INT or msgid == wire.MISSION_REQUEST:
+            self.mission.on_request(f)
+        elif msgid == wire.MISSION_ACK:
+            self.mission.on_ack(f)
 
     def _count_reject(self, kind: str) -> None:
         """Signature rejections are counted; other bad input is dropped silently."""

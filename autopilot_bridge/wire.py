@@ -27,6 +27,15 @@ SET_POSITION_TARGET_LOCAL_NED = mavlink.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL
 HOME_POSITION = mavlink.MAVLINK_MSG_ID_HOME_POSITION
 STATUSTEXT = mavlink.MAVLINK_MSG_ID_STATUSTEXT
 UTM_GLOBAL_POSITION = mavlink.MAVLINK_MSG_ID_UTM_GLOBAL_POSITION
+PARAM_VALUE = mavlink.MAVLINK_MSG_ID_PARAM_VALUE
+PARAM_SET = mavlink.MAVLINK_MSG_ID_PARAM_SET
+PARAM_REQUEST_READ = mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_READ
+MISSION_COUNT = mavlink.MAVLINK_MSG_ID_MISSION_COUNT
+MISSION_REQUEST = mavlink.MAVLINK_MSG_ID_MISSION_REQUEST
+MISSION_REQUEST_INT = mavlink.MAVLINK_MSG_ID_MISSION_REQUEST_INT
+MISSION_ITEM_INT = mavlink.MAVLINK_MSG_ID_MISSION_ITEM_INT
+MISSION_ACK = mavlink.MAVLINK_MSG_ID_MISSION_ACK
+MISSION_CLEAR_ALL = mavlink.MAVLINK_MSG_ID_MISSION_CLEAR_ALL
 
 _MSG_CLASSES = {
     HEARTBEAT: mavlink.MAVLink_heartbeat_message,
@@ -39,6 +48,15 @@ _MSG_CLASSES = {
     HOME_POSITION: mavlink.MAVLink_home_position_message,
     STATUSTEXT: mavlink.MAVLink_statustext_message,
     UTM_GLOBAL_POSITION: mavlink.MAVLink_utm_global_position_message,
+    PARAM_VALUE: mavlink.MAVLink_param_value_message,
+    PARAM_SET: mavlink.MAVLink_param_set_message,
+    PARAM_REQUEST_READ: mavlink.MAVLink_param_request_read_message,
+    MISSION_COUNT: mavlink.MAVLink_mission_count_message,
+    MISSION_REQUEST: mavlink.MAVLink_mission_request_message,
+    MISSION_REQUEST_INT: mavlink.MAVLink_mission_request_int_message,
+    MISSION_ITEM_INT: mavlink.MAVLink_mission_item_int_message,
+    MISSION_ACK: mavlink.MAVLink_mission_ack_message,
+    MISSION_CLEAR_ALL: mavlink.MAVLink_mission_clear_all_message,
 }
 # payload layouts in wire order (same as pymavlink's; UTM's uas_id kept as one bytes field)
 STRUCTS = {i: c.unpacker for i, c in _MSG_CLASSES.items()}
@@ -46,6 +64,8 @@ STRUCTS[UTM_GLOBAL_POSITION] = struct.Struct("<QiiiiiiihhhHHHH18sBB")
 STRUCTS[SYS_STATUS] = struct.Struct("<IIIHHhHHHHHHb")     # base fields only
 STRUCTS[HOME_POSITION] = struct.Struct("<iiifff4ffff")    # without time_usec extension
 STRUCTS[STATUSTEXT] = struct.Struct("<B50s")
+STRUCTS[PARAM_VALUE] = struct.Struct("<4sHH16sB")      # the value's raw bytes (encodings differ)
+STRUCTS[PARAM_SET] = struct.Struct("<4sBB16sB")
 
 
 class Packer(FrameTx):

@@ -72,10 +72,17 @@ def base_mode(v) -> int:
 
 
 class FleetTelemetry:
-    """Per-tick packed payloads ``payload(i, msgid)`` for every vehicle."""
+    """Per-tick packed payloads ``payload(i, msgid)`` for every vehicle; the wire-unit
+    lists are those of the last :meth:`update`."""
+
+    __slots__ = ("home", "epoch_unix_s", "_P", "homes", "home_lla", "_home_d", "t_ms", "lat",
+                 "lon", "alt_mm", "rel_mm", "vcm", "gs_cm", "cog_cd", "pos", "vel")
 
     def __init__(self, home: tuple[float, float, float], epoch_unix_s: float,
                  homes_ned: np.ndarray) -> None:
+        self.t_ms = 0
+        self.lat = self.lon = self.alt_mm = self.rel_mm = self.gs_cm = self.cog_cd = []
+        self.vcm = self.pos = self.vel = []
         self.home = home
         self.epoch_unix_s = epoch_unix_s
         self._P = {k: PACKERS[k] for k in STREAMABLE}

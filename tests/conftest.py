@@ -138,7 +138,7 @@ MARKS: dict[str, dict[str, set[str]]] = {
                          "test_sitl_ardupilot.py", "test_sitl_clock.py", "test_sitl_faults.py",
                          "test_sitl_fuzz.py", "test_sitl_log.py", "test_sitl_mavsdk.py",
                          "test_sitl_mission.py", "test_sitl_params.py", "test_sitl_safety.py",
-                         "test_sitl_setpoints.py"], {ALL}),
+                         "test_sitl_setpoints.py", "test_link_parts.py"], {ALL}),
         "test_mvp.py": {"test_mvp_flies_over_mavlink", "test_mvp_is_validated_like_cv_and_fifo"},
         "test_live.py": {"test_run_live_streams_while_it_flies_and_results_do_not_change"},
         "test_plugin_example.py": {"test_example_flies_over_mavlink_in_lockstep",
