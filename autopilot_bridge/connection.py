@@ -14,7 +14,6 @@ from pymavlink.dialects.v20 import common as mavlink
 from autopilot_bridge import wire
 from autopilot_bridge.tcp_reconnect import TcpReconnect
 from autopilot_bridge.telemetry import Telemetry
-from logs.geo import DEFAULT_HOME
 
 MAV_COMP_ID_ONBOARD_COMPUTER = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER
 

@@ -2,8 +2,8 @@
 
 A :class:`Link` is a :class:`~autopilot_bridge.connection.Connection` (the transport:
 one non-blocking socket from a mavutil connection string, the packer of everything it
-sends) plus the frame scan (:mod:`sitl.framescan`) and dispatch.  What the frames mean lives in its parts, each with
-its own declared state, as MAVSDK's plugins:
+sends) plus the frame scan (:mod:`sitl.framescan`) and dispatch.  What the frames mean
+lives in its parts, each with its own declared state, as MAVSDK's plugins:
 
 - ``link.telemetry`` (:class:`~autopilot_bridge.telemetry.Telemetry`): the autopilot's state;
 - ``link.action`` (:class:`~autopilot_bridge.actions.Actions`): commands, arm, takeoff, land;
@@ -56,6 +56,9 @@ WANTED = {k: wire.STRUCTS[k] for k in (
     wire.HEARTBEAT, wire.SYS_STATUS, wire.SYSTEM_TIME, wire.LOCAL_POSITION_NED,
     wire.COMMAND_ACK, wire.HOME_POSITION, wire.STATUSTEXT, wire.UTM_GLOBAL_POSITION,
     wire.PARAM_VALUE, wire.MISSION_REQUEST, wire.MISSION_REQUEST_INT, wire.MISSION_ACK)}
+
+UTM = wire.UTM_GLOBAL_POSITION
+UTM_STRUCT = WANTED[UTM]
 
 __all__ = ["Link", "Endpoint", "parse_url", "Wait", "Action", "LinkError", "ConnectTimeout",
            "CommandError", "CommandTimeout", "ActionTimeout", "MAV_RESULT", "WANTED"]
@@ -118,20 +121,20 @@ class Link(Connection):
         """Handle one datagram (possibly several frames); returns where a truncated last
         frame starts (``len(data)`` if none)."""
         scan = scan_frames(data, self._verifier, self._count_reject, wanted=WANTED,
-                           mavlink1=True)
-        for fr in scan.frames:
-            self._dispatch(fr.msgid, fr.sysid, fr.compid,
-                           WANTED[fr.msgid].unpack_from(fr.payload))
+                           mavlink1=True, keep_raw=False)
+        on_utm = self.neighbours.on_utm
+        for msgid, sysid, compid, payload, _ in scan.frames:
+            self.frames_in += 1
+            if msgid == UTM:                     # the many: neighbours' broadcasts
+                if sysid != self.target:
+                    on_utm(sysid, UTM_STRUCT.unpack_from(payload))
+            else:
+                self._dispatch(msgid, sysid, compid, WANTED[msgid].unpack_from(payload))
         return scan.tail
 
     def _dispatch(self, msgid: int, sysid: int, compid: int, f: tuple) -> None:
-        """One wanted frame (fields in wire order) to the part it concerns."""
-        self.frames_in += 1
+        """One wanted frame (fields in wire order) of the autopilot to the part it concerns."""
         tgt = self.target
-        if msgid == wire.UTM_GLOBAL_POSITION:
-            if sysid != tgt:
-                self.neighbours.on_utm(sysid, f)
-            return
         if tgt is None and msgid == wire.HEARTBEAT and f[HB_AUTOPILOT] != MAV_AUTOPILOT_INVALID:
             self.set_target(sysid)
             tgt = sysid

@@ -85,7 +85,8 @@ class Neighbours(NeighbourTable):
     def on_utm(self, sysid: int, f: tuple) -> None:
         """A neighbour's broadcast (fields in wire order): into the table, received at the
         link's current vehicle time plus one period."""
-        (sent_us, lat, lon, alt, _rel, nlat, nlon, nalt, vx, vy, vz, *_) = f
+        (sent_us, lat, lon, alt, _rel, nlat, nlon, nalt, vx, vy, vz, _h_acc, _v_acc, _vel_acc,
+         _rate, _uas_id, _state, _flags) = f
         ln = self._link
         h0, h1, h2 = ln.home
         kl, ko = self.klat, self.klon

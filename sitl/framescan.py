@@ -23,20 +23,22 @@ message's full length (MAVLink 2 truncates trailing zeros).
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Callable, Container
+from typing import Callable, Container, NamedTuple
 
-from sitl.mavframe import CRC_EXTRA, FULL_LEN, IFLAG_SIGNED, SIGNATURE_LEN, STX1, STX2, Signer, crc_ok
+from sitl.mavframe import (CRC_EXTRA, EXTRA_BYTE, FULL_LEN, IFLAG_SIGNED, SIGNATURE_LEN, STX1,
+                           STX2, Signer, mcrf4xx)
 
 __all__ = ["Frame", "Scan", "scan_frames", "REJECT_KINDS"]
 
 REJECT_KINDS = ("garbage", "truncated", "crc", "mavlink1", "unknown_msg", "unsigned",
                 "bad_signature", "future_timestamp")
 NO_LIMIT = 1 << 62
+_ZEROS = bytes(256)
+_new = tuple.__new__
 
 
-@dataclass(slots=True)
-class Frame:
-    """One validated incoming frame."""
+class Frame(NamedTuple):
+    """One validated incoming frame (a named tuple: cheap to make, one per frame)."""
 
     msgid: int
     sysid: int
@@ -70,9 +72,10 @@ def _resync(data: bytes, pos: int) -> int:
 def scan_frames(data: bytes, signer: Signer | None = None,
                 reject: Callable[[str], None] | None = None, *,
                 wanted: Container[int] | None = None, mavlink1: bool = False,
-                limit: int = NO_LIMIT) -> Scan:
+                limit: int = NO_LIMIT, keep_raw: bool = True) -> Scan:
     """Validate and split ``data`` (rules in the module docstring); stop once ``limit``
-    pieces (frames plus rejected pieces) were taken."""
+    pieces (frames plus rejected pieces) were taken.  ``keep_raw=False`` leaves
+    :attr:`Frame.raw` empty (a reader that only decodes saves the copy)."""
     rej = reject or _ignore
     out: list[Frame] = []
     n = len(data)
@@ -129,14 +132,15 @@ def scan_frames(data: bytes, signer: Signer | None = None,
             pos = end
             continue
         body_end = pos + hdr + plen
-        if not crc_ok(data, body_end, extra, pos):
+        if mcrf4xx(EXTRA_BYTE[extra], mcrf4xx(data[pos + 1:body_end])) != \
+                data[body_end] | (data[body_end + 1] << 8):
             pieces += 1
             rej("crc")
             pos = _resync(data, pos)
             if pos < 0:
                 break
             continue
-        raw = data[pos:end]
+        raw = data[pos:end] if keep_raw or signed and signer is not None else b""
         src = pos + 5 if v2 else pos + 3
         sysid, compid = data[src], data[src + 1]
         if signer is not None:
@@ -147,12 +151,11 @@ def scan_frames(data: bytes, signer: Signer | None = None,
                 pos = end
                 continue
         full = FULL_LEN[msgid]
-        payload = data[pos + hdr:body_end]
         if plen < full:
-            payload = payload + bytes(full - plen)
-        elif plen > full:
-            payload = payload[:full]
-        out.append(Frame(msgid, sysid, compid, payload, raw))
+            payload = data[pos + hdr:body_end] + _ZEROS[:full - plen]
+        else:
+            payload = data[pos + hdr:pos + hdr + full]
+        out.append(_new(Frame, (msgid, sysid, compid, payload, raw if keep_raw else b"")))
         pieces += 1
         pos = end
     return Scan(out, n, n)

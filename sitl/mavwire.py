@@ -3,8 +3,8 @@
 Outgoing frames are packed with :mod:`struct` and checksummed with ``fastcrc`` (the
 accelerator pymavlink itself uses); incoming datagrams are split and validated by the one
 scanner, :mod:`sitl.framescan` (magic, length, CRC with crc_extra, optional signature), so
-that only good frames reach pymavlink's decoder, and the hot messages (SET_POSITION_TARGET_LOCAL_NED, UTM_GLOBAL_POSITION)
-are unpacked directly.  One UDP datagram may carry several frames, as PX4 sends them.
+that only good frames reach pymavlink's decoder, and the hot messages
+(SET_POSITION_TARGET_LOCAL_NED, UTM_GLOBAL_POSITION) are unpacked directly.  One UDP datagram may carry several frames, as PX4 sends them.
 
 Framing primitives (CRC, header constants, signing, packing) live in :mod:`sitl.mavframe`;
 ``PACKERS``, ``Signer`` and ``FrameTx`` are re-exported here for the server.

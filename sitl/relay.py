@@ -34,8 +34,9 @@ class RadioRelay:
     receivers), when each vehicle's companion last broadcast, the server's own packers,
     the targets each sender announced, and the counters."""
 
-    __slots__ = ("ctx", "budgets", "telemetry", "transport", "rng", "pending", "in_flight", "heard_t", "utm_tx", "targets_last",
-                 "targets_next", "next_raw", "relayed", "broadcast")
+    __slots__ = ("ctx", "budgets", "telemetry", "transport", "rng", "pending", "in_flight",
+                 "heard_t", "utm_tx", "targets_last", "targets_next", "next_raw", "relayed",
+                 "broadcast")
 
     def __init__(self, ctx: Context, budgets: Budgets, signing: Signing,
                  telemetry: TelemetryStreams, transport: Transport,
