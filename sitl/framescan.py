@@ -75,7 +75,10 @@ def scan_frames(data: bytes, signer: Signer | None = None,
                 limit: int = NO_LIMIT, keep_raw: bool = True) -> Scan:
     """Validate and split ``data`` (rules in the module docstring); stop once ``limit``
     pieces (frames plus rejected pieces) were taken.  ``keep_raw=False`` leaves
-    :attr:`Frame.raw` empty (a reader that only decodes saves the copy)."""
+    :attr:`Frame.raw` empty (a reader that only decodes saves the copy).
+
+    One loop, no helper call per frame: a Python call costs ~0.15 µs of the ~1.8 µs a
+    frame takes here (``python bench/frame_scan.py``)."""
     rej = reject or _ignore
     out: list[Frame] = []
     n = len(data)
