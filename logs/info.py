@@ -9,12 +9,15 @@ from typing import Any
 from logs.mcap_log import MAVLINK_ENCODING, SUMMARY_METADATA
 from logs.reader import (OP_CHANNEL, RunLog, Scan, chunk_records, describe_missing,
                          interrupted_at, interrupted_text, iter_chunk_records, _channel,
-                         read_run, run_metadata, scan)
+                         read_run, run_metadata, scan_summary)
 
 
 def channels_and_counts(sc: Scan, mm: Any) -> tuple[dict[int, dict], Counter]:
-    """All channels and per-channel message counts from the message indexes; chunks are
-    decompressed only where an unknown channel appears (or the index is incomplete)."""
+    """All channels and per-channel message counts: from the summary of a finished file,
+    else from the message indexes, decompressing a chunk only where an unknown channel
+    appears (or the index is incomplete)."""
+    if sc.counts is not None:
+        return dict(sc.channels), Counter(sc.counts)
     channels: dict[int, dict] = {}
     counts: Counter = Counter()
     for c in sc.chunks:
@@ -34,7 +37,7 @@ def channels_and_counts(sc: Scan, mm: Any) -> tuple[dict[int, dict], Counter]:
 
 def mavlink_channels(path: str) -> dict[int, dict]:
     """MAVLink channels of a log: id → channel dict (topic, metadata vehicle/link/direction)."""
-    sc, mm = scan(path)
+    sc, mm = scan_summary(path)
     try:
         run_metadata(sc)
         channels, _ = channels_and_counts(sc, mm)
@@ -45,7 +48,7 @@ def mavlink_channels(path: str) -> dict[int, dict]:
 
 def log_info(path: str) -> dict:
     """Vehicles, duration, channels and counts, configuration, completeness."""
-    sc, mm = scan(path)
+    sc, mm = scan_summary(path)
     try:
         run = run_metadata(sc)
         channels, counts = channels_and_counts(sc, mm)

@@ -6,7 +6,8 @@ encoding ``uavtraffic.raw``); ``/uavtraffic/events`` JSON; ``/tf`` (foxglove.Fra
 ``/scene/vehicles`` and ``/scene/targets`` (foxglove.SceneUpdate), ``/map/v{sysid}``
 (foxglove.LocationFix), ``/log`` (foxglove.Log); ``/mavlink/v{sysid}/{link}/{in|out}`` raw
 frames (message encoding ``mavlink``).  Chunked, zstd, flushed at least every
-``flush_interval_s`` of wall time so a killed run leaves a readable prefix.
+``flush_interval_s`` of wall time so a killed run leaves a readable prefix; the compact
+channels (fleet state, targets, events, metrics) in chunks of their own (:mod:`logs.chunks`).
 """
 from __future__ import annotations
 
@@ -34,9 +35,9 @@ from foxglove_schemas_protobuf.SpherePrimitive_pb2 import SpherePrimitive
 from foxglove_schemas_protobuf.TextPrimitive_pb2 import TextPrimitive
 from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
 from google.protobuf.timestamp_pb2 import Timestamp
-from mcap.writer import CompressionType, Writer
 from mcap_protobuf.schema import build_file_descriptor_set
 
+from logs.chunks import BULK, COMPACT, GroupedWriter
 from logs.foxwire import FoxWire
 from logs.geo import DEFAULT_HOME, ned_to_geodetic
 from logs.live import LiveServer, SchemaSpec
@@ -75,8 +76,23 @@ METRICS_SCHEMA = json.dumps({"type": "object", "title": "uavtraffic.FleetMetrics
     "v_eff_m_s": {"type": "number", "description": "mean effective velocity"},
     "min_separation_m": {"type": ["number", "null"],
                          "description": "closest pair; null when no pair is within 12 m"}}})
+# bulk chunks (Foxglove, MAVLink) grow with the fleet: their message indexes cost 16 B per
+# message plus 15 B per channel and chunk, and a 1000-vehicle fleet has 4000 bulk channels
+BULK_CHUNK_BYTES_PER_VEHICLE = 16 << 10
 _LEVELS = {"collision": Log.WARNING, "rejected": Log.WARNING, "failsafe": Log.ERROR,
            "error": Log.ERROR}
+
+
+# The live view of a large fleet carries about what a LIVE_FULL_N-vehicle fleet's does, so a
+# viewer keeps up (docs/logs.md, "Large fleets"): above it every channel but the few below is
+# served at 1/k of its messages, k = ceil(N / LIVE_FULL_N), and the raw MAVLink not at all.
+LIVE_FULL_N = 200
+LIVE_EVERY_MESSAGE = frozenset({EVENTS_TOPIC, METRICS_TOPIC, "/log", "/scene/vehicles"})
+
+
+def live_decimation(n_vehicles: int) -> int:
+    """k: the live view serves every k-th message of a decimated channel."""
+    return max(1, -(-int(n_vehicles) // LIVE_FULL_N))
 
 
 def package_versions() -> dict[str, str]:
@@ -119,6 +135,7 @@ class RunLogWriter:
                  state_rate_hz: float = 10.0, *, scene_rate_hz: float = 5.0,
                  map_rate_hz: float = 1.0, float_bytes: int = 8,
                  flush_interval_s: float = 0.9, chunk_size: int = 1 << 20,
+                 bulk_chunk_size: int | None = None,
                  start_epoch_ns: int | None = None, mode_names: dict[int, str] | None = None,
                  foxglove: bool = True, live: LiveServer | None = None) -> None:
         if source not in ("sim", "sitl", "run"):
@@ -129,7 +146,8 @@ class RunLogWriter:
             raise ValueError("n_vehicles must be >= 1")
         self.path = None if path is None else str(path)
         self._live = live
-        self._live_of: dict[int, int] = {}       # MCAP channel id → live channel handle
+        self._live_of: dict[int, list[int]] = {}  # MCAP id → [live handle, every, count]
+        self.live_every = live_decimation(n_vehicles)
         self._schemas: dict[int, SchemaSpec] = {}
         self.n = int(n_vehicles)
         self.config = dict(config)
@@ -148,11 +166,14 @@ class RunLogWriter:
         self._colors = [_color(i, self.n) for i in range(self.n)]
         self._tgt_scene_dt = max(self._scene_dt, 1.0)
         self._file: BinaryIO = _Discard() if path is None else open(self.path, "wb")
-        self._w = Writer(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+        self._w = GroupedWriter(self._file, chunk_size, bulk_chunk_size or
+                                max(chunk_size, BULK_CHUNK_BYTES_PER_VEHICLE * self.n))
+        self._group_of: dict[int, int] = {}     # MCAP channel id → COMPACT or BULK
         self._w.start(profile="", library="uavtraffic.logs")
         self._last_ns = self._start_ns
         self._last_flush = time.monotonic()
         self._pending: dict[int, bytearray] = {}   # mavlink channel → frames at _last_ns
+        self._mav_t: float | None = None            # t_s of the last mavlink() call
         self._mav_channels: dict[tuple[int, str, str], int] = {}
         self._last_targets: bytes | None = None
         self._scene_targets: tuple[np.ndarray, np.ndarray] | None = None
@@ -170,6 +191,7 @@ class RunLogWriter:
     def _register(self, source: str, state_rate_hz: float, scene_rate_hz: float,
                   map_rate_hz: float, mode_names: dict[int, str] | None) -> None:
         w = self._w
+        w.use(COMPACT)
         s_state = self._schema("uavtraffic.FleetState", "uavtraffic.layout", STATE_LAYOUT.encode())
         s_tgt = self._schema("uavtraffic.Targets", "uavtraffic.layout", TARGETS_LAYOUT.encode())
         s_ev = self._schema("uavtraffic.Event", "jsonschema", EVENTS_SCHEMA.encode())
@@ -179,15 +201,16 @@ class RunLogWriter:
         self._ch_tgt = self._channel(TARGETS_TOPIC, RAW_ENCODING, s_tgt, meta)
         self._ch_ev = self._channel(EVENTS_TOPIC, "json", s_ev)
         if self._foxglove:
+            s_fm = self._schema("uavtraffic.FleetMetrics", "jsonschema", METRICS_SCHEMA.encode())
+            self._ch_fm = self._channel(METRICS_TOPIC, "json", s_fm)
+            w.use(BULK)
             ids = {cls: self._schema(cls.DESCRIPTOR.full_name, "protobuf",
                                      build_file_descriptor_set(cls).SerializeToString())
                    for cls in (FrameTransforms, SceneUpdate, LocationFix, Log)}
-            s_fm = self._schema("uavtraffic.FleetMetrics", "jsonschema", METRICS_SCHEMA.encode())
             self._ch_tf = self._channel("/tf", "protobuf", ids[FrameTransforms])
             self._ch_veh = self._channel("/scene/vehicles", "protobuf", ids[SceneUpdate])
             self._ch_tsc = self._channel("/scene/targets", "protobuf", ids[SceneUpdate])
             self._ch_log = self._channel("/log", "protobuf", ids[Log])
-            self._ch_fm = self._channel(METRICS_TOPIC, "json", s_fm)
             self._ch_map = [self._channel(f"/map/v{i + 1}", "protobuf", ids[LocationFix],
                                           {"vehicle": str(i), "sysid": str(i + 1)})
                             for i in range(self.n)]
@@ -215,15 +238,23 @@ class RunLogWriter:
         """Register a channel in the file and, when serving live, on the live server: one
         channel table for both."""
         ch = self._w.register_channel(topic, encoding, schema_id, metadata or {})
-        if self._live is not None:
-            self._live_of[ch] = self._live.add_channel(topic, encoding,
-                                                       self._schemas.get(schema_id), metadata)
+        self._group_of[ch] = self._w.group
+        if self._live is not None and not (self.live_every > 1 and encoding == MAVLINK_ENCODING):
+            every = 1 if topic in LIVE_EVERY_MESSAGE else self.live_every
+            self._live_of[ch] = [self._live.add_channel(topic, encoding,
+                                                        self._schemas.get(schema_id), metadata),
+                                 every, 0]
         return ch
 
     def _add(self, ch: int, ns: int, data: bytes) -> None:
+        self._w.use(self._group_of[ch])
         self._w.add_message(ch, ns, data, ns)
         if self._live is not None:
-            self._live.publish(self._live_of[ch], ns, data)
+            live = self._live_of.get(ch)
+            if live is not None:
+                if live[2] % live[1] == 0:
+                    self._live.publish(live[0], ns, data)
+                live[2] += 1
 
     # ---------------------------------------------------------------- time
     def _time(self, t_s: float) -> int:
@@ -324,26 +355,31 @@ class RunLogWriter:
                 frame: bytes) -> None:
         """One raw MAVLink frame; frames of one channel at the same log_time are
         concatenated into one message."""
-        key = (int(vehicle), link, direction)
-        ch = self._mav_channels.get(key)
+        ch = self._mav_channels.get((vehicle, link, direction))
         if ch is None:
-            if link not in LINKS or direction not in DIRECTIONS:
-                raise ValueError(f"bad MAVLink link/direction {link!r}/{direction!r}")
-            if not 0 <= vehicle < self.n:
-                raise ValueError(f"vehicle {vehicle} out of range 0..{self.n - 1}")
-            ch = self._channel(
-                f"/mavlink/v{vehicle + 1}/{link}/{direction}", MAVLINK_ENCODING, 0,
-                {"vehicle": str(vehicle), "sysid": str(vehicle + 1), "link": link,
-                 "direction": direction})
-            self._mav_channels[key] = ch
-        self._time(t_s)
+            ch = self._mav_channel(int(vehicle), link, direction)
+        if t_s != self._mav_t:              # a radio tick logs ~30 frames per vehicle at one t
+            self._time(t_s)
+            self._mav_t = t_s
+            self._maybe_flush()
         buf = self._pending.get(ch)
         if buf is None:
             self._pending[ch] = bytearray(frame)
         else:
             buf += frame
         self.counts["mavlink"] += 1
-        self._maybe_flush()
+
+    def _mav_channel(self, vehicle: int, link: str, direction: str) -> int:
+        if link not in LINKS or direction not in DIRECTIONS:
+            raise ValueError(f"bad MAVLink link/direction {link!r}/{direction!r}")
+        if not 0 <= vehicle < self.n:
+            raise ValueError(f"vehicle {vehicle} out of range 0..{self.n - 1}")
+        self._w.use(BULK)
+        ch = self._channel(f"/mavlink/v{vehicle + 1}/{link}/{direction}", MAVLINK_ENCODING, 0,
+                           {"vehicle": str(vehicle), "sysid": str(vehicle + 1), "link": link,
+                            "direction": direction})
+        self._mav_channels[(vehicle, link, direction)] = ch
+        return ch
 
     # ---------------------------------------------------------------- foxglove
     def _write_tf(self, ns: int, pos: np.ndarray, vel: np.ndarray) -> None:

@@ -24,10 +24,15 @@ from logs.mcap_log import (EVENTS_TOPIC, HEADER, RUN_METADATA, STATE_MAGIC, STAT
 MAGIC = b"\x89MCAP0\r\n"
 OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK = 0x02, 0x03, 0x04, 0x05, 0x06
 OP_MESSAGE_INDEX, OP_METADATA, OP_DATA_END = 0x07, 0x0C, 0x0F
+OP_CHUNK_INDEX, OP_STATISTICS, OP_METADATA_INDEX = 0x08, 0x0B, 0x0D
 _REC = struct.Struct("<BQ")
 _MSG = struct.Struct("<HIQQ")          # channel, sequence, log_time, publish_time
 _CHUNK = struct.Struct("<QQQI")        # start, end, uncompressed size, uncompressed crc
 _U16, _U32, _U64 = struct.Struct("<H"), struct.Struct("<I"), struct.Struct("<Q")
+_FOOTER = struct.Struct("<BQQQI")      # opcode, length, summary start, offsets start, crc
+_CHUNK_INDEX = struct.Struct("<QQQQ")  # start, end, chunk record offset, its length
+_STATS = struct.Struct("<QHIIIIQQ")    # messages, schemas, channels, …, start, end
+_OFFSETS = np.dtype([("ch", "<u2"), ("off", "<u8")])       # message_index_offsets entries
 
 
 @dataclass
@@ -53,6 +58,7 @@ class Scan:
     complete: bool              # data end + footer present
     tail_bytes: int             # bytes of a partial record at the end (truncated files)
     channels: dict[int, dict[str, Any]] = field(default_factory=dict)
+    counts: dict[int, int] | None = None    # messages per channel (summary statistics)
 
 
 @dataclass
@@ -112,9 +118,8 @@ def _channel(buf: Any, off: int) -> dict[str, Any]:
     return {"id": cid, "schema_id": sid, "topic": topic, "encoding": enc, "metadata": meta}
 
 
-def scan(path: str | os.PathLike) -> tuple[Scan, mmap.mmap]:
-    """Walk the top-level records.  Raises ValueError for missing/non-MCAP/empty files."""
-    path = os.fspath(path)
+def _open(path: str) -> tuple[int, mmap.mmap]:
+    """Size and map of an MCAP file.  Raises ValueError for missing/non-MCAP/empty files."""
     if not os.path.isfile(path):
         raise ValueError(f"{path}: no such file")
     size = os.path.getsize(path)
@@ -123,7 +128,85 @@ def scan(path: str | os.PathLike) -> tuple[Scan, mmap.mmap]:
             raise ValueError(f"{path}: not an MCAP file (bad magic)")
         if size < 64:
             raise ValueError(f"{path}: MCAP file truncated beyond repair ({size} bytes)")
-        mm = mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ)
+        return size, mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ)
+
+
+def scan_summary(path: str | os.PathLike, topics: set[str] | None = None
+                 ) -> tuple[Scan, mmap.mmap]:
+    """:func:`scan` from the summary section of a finished file (footer → chunk, metadata
+    and statistics records), without walking the data section; the chunks' message indexes
+    are looked up for the channels of ``topics`` only (None: all channels, no index).  A
+    file without a usable summary (killed writer, other writers) is walked by :func:`scan`."""
+    path = os.fspath(path)
+    size, mm = _open(path)
+    foot = size - len(MAGIC) - _FOOTER.size
+    op, _, start, offsets, crc = _FOOTER.unpack_from(mm, foot)
+    if op == OP_FOOTER and mm[size - len(MAGIC):] == MAGIC and len(MAGIC) < start < foot:
+        if crc and zlib.crc32(mm[foot:foot + _FOOTER.size - 4],
+                               zlib.crc32(mm[start:foot])) != crc:
+            mm.close()
+            raise ValueError(f"{path}: corrupt MCAP summary (CRC mismatch)")
+        try:
+            return _from_summary(path, size, mm, start, foot, topics), mm
+        except (ValueError, struct.error, UnicodeDecodeError, KeyError, IndexError):
+            pass                                  # a summary this reader does not follow
+    mm.close()
+    return scan(path)
+
+
+def _from_summary(path: str, size: int, mm: mmap.mmap, start: int, foot: int,
+                  topics: set[str] | None) -> Scan:
+    channels: dict[int, dict[str, Any]] = {}
+    counts: dict[int, int] = {}
+    index_at: list[int] = []
+    meta_at: list[int] = []
+    pos = start
+    while pos < foot:
+        op, length = _REC.unpack_from(mm, pos)
+        body = pos + 9
+        if op == OP_CHANNEL:
+            ch = _channel(mm, body)
+            channels[ch["id"]] = ch
+        elif op == OP_CHUNK_INDEX:
+            index_at.append(body)
+        elif op == OP_METADATA_INDEX:
+            meta_at.append(_U64.unpack_from(mm, body)[0])
+        elif op == OP_STATISTICS:
+            n_map = _U32.unpack_from(mm, body + _STATS.size)[0]
+            e = np.frombuffer(mm, _OFFSETS, n_map // 10, body + _STATS.size + 4)
+            counts = dict(zip(e["ch"].tolist(), e["off"].tolist()))
+        pos = body + length
+    if not index_at or not meta_at:
+        raise ValueError("summary without chunk or metadata indexes")
+    meta: dict[str, dict[str, str]] = {}
+    for off in meta_at:
+        if _REC.unpack_from(mm, off)[0] != OP_METADATA:
+            raise ValueError("bad metadata index")
+        name, o = _string(mm, off + 9)
+        meta[name], _ = _map(mm, o)
+    wanted = (np.array([c for c, ch in channels.items() if ch["topic"] in topics], dtype="<u2")
+              if topics is not None else np.zeros(0, dtype="<u2"))
+    chunks = []
+    for body in index_at:
+        t0, t1, at, length = _CHUNK_INDEX.unpack_from(mm, body)
+        if _REC.unpack_from(mm, at)[0] != OP_CHUNK:
+            raise ValueError("bad chunk index")
+        c = Chunk(at + 9, length - 9, t0, t1)
+        n_map = _U32.unpack_from(mm, body + _CHUNK_INDEX.size)[0]
+        e = np.frombuffer(mm, _OFFSETS, n_map // 10, body + _CHUNK_INDEX.size + 4)
+        for k in np.flatnonzero(np.isin(e["ch"], wanted)).tolist():
+            rec = int(e["off"][k])                   # the channel's MessageIndex record
+            nb = _U32.unpack_from(mm, rec + 11)[0]
+            c.index[int(e["ch"][k])] = (rec + 15, nb // 16)
+        chunks.append(c)
+    chunks.sort(key=lambda c: c.offset)
+    return Scan(path, size, meta, chunks, True, 0, channels, counts)
+
+
+def scan(path: str | os.PathLike) -> tuple[Scan, mmap.mmap]:
+    """Walk the top-level records.  Raises ValueError for missing/non-MCAP/empty files."""
+    path = os.fspath(path)
+    size, mm = _open(path)
     meta: dict[str, dict[str, str]] = {}
     chunks: list[Chunk] = []
     pos, complete, tail = len(MAGIC), False, 0
@@ -323,7 +406,7 @@ def run_metadata(sc: Scan) -> dict[str, str]:
 
 def read_run(path: str | os.PathLike, *, validate_crc: bool = True) -> RunLog:
     """Load a run log: fleet state, targets (aligned to state times), events, config."""
-    sc, mm = scan(path)
+    sc, mm = scan_summary(path, {STATE_TOPIC, TARGETS_TOPIC, EVENTS_TOPIC})
     try:
         run = run_metadata(sc)
         ids = {int(v): k for k, v in json.loads(run["channels"]).items()}

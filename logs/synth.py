@@ -77,23 +77,28 @@ def synth_fleet(config: dict, rate_hz: float = 10.0) -> SynthRun:
 
 
 class MavlinkSynth:
-    """Real MAVLink 2 frames for each vehicle (sysid i+1) and its companion (compid 191)."""
+    """Real MAVLink 2 frames for each vehicle (sysid i+1, past 250 taken modulo 250: MAVLink's
+    system id is one byte) and its companion (compid 191)."""
 
     def __init__(self, n: int, home: Iterable[float] = DEFAULT_HOME) -> None:
         from pymavlink.dialects.v20 import common as mav
 
         self.m = mav
         self.home = tuple(home)
-        self.ap = [mav.MAVLink(None, srcSystem=i + 1, srcComponent=1) for i in range(n)]
-        self.cc = [mav.MAVLink(None, srcSystem=i + 1, srcComponent=191) for i in range(n)]
+        self.ap = [mav.MAVLink(None, srcSystem=i % 250 + 1, srcComponent=1) for i in range(n)]
+        self.cc = [mav.MAVLink(None, srcSystem=i % 250 + 1, srcComponent=191)
+                   for i in range(n)]
 
     def frame(self, name: str, link: str, direction: str, i: int, t: float,
-              pos: np.ndarray, vel: np.ndarray, tgt: np.ndarray) -> bytes:
+              pos: np.ndarray, vel: np.ndarray, tgt: np.ndarray,
+              lla: tuple | None = None) -> bytes:
+        """One packed frame; ``lla`` = (position, target) geodetic if already known."""
         m = self.m
         ours = self.ap[i] if direction == "out" else self.cc[i]
         ms = int(t * 1000)
-        lat, lon, alt = ned_to_geodetic(pos, self.home)
-        tl, tn, ta = ned_to_geodetic(tgt, self.home)
+        if lla is None and name in ("GLOBAL_POSITION_INT", "UTM_GLOBAL_POSITION"):
+            lla = (ned_to_geodetic(pos, self.home), ned_to_geodetic(tgt, self.home))
+        (lat, lon, alt), (tl, tn, ta) = lla if lla is not None else ((0, 0, 0), (0, 0, 0))
         if name == "HEARTBEAT":
             msg = m.MAVLink_heartbeat_message(2, 12, 157, 6 << 16, 4, 3)
         elif name == "SYS_STATUS":
@@ -108,15 +113,84 @@ class MavlinkSynth:
         elif name == "ATTITUDE":
             msg = m.MAVLink_attitude_message(ms, 0.01, -0.02, float(np.arctan2(vel[1], vel[0])),
                                              0.0, 0.0, 0.0)
+        elif name == "SYSTEM_TIME":
+            msg = m.MAVLink_system_time_message(1_700_000_000_000_000 + int(t * 1e6), ms)
+        elif name == "EXTENDED_SYS_STATE":
+            msg = m.MAVLink_extended_sys_state_message(0, 2)
+        elif name == "MISSION_CURRENT":
+            msg = m.MAVLink_mission_current_message(0)
         elif name == "SET_POSITION_TARGET_LOCAL_NED":
             msg = m.MAVLink_set_position_target_local_ned_message(
-                ms, i + 1, 1, 1, 0b0000110111000111, 0, 0, 0, *map(float, vel), 0, 0, 0, 0, 0)
+                ms, i % 250 + 1, 1, 1, 0b0000110111000111, 0, 0, 0, *map(float, vel), 0, 0, 0, 0, 0)
         else:  # UTM_GLOBAL_POSITION
             msg = m.MAVLink_utm_global_position_message(
                 int(t * 1e6), bytes(18), int(lat * 1e7), int(lon * 1e7), int(alt * 1000),
                 int(-pos[2] * 1000), int(vel[0] * 100), int(vel[1] * 100), int(vel[2] * 100),
                 70, 30, 50, int(tl * 1e7), int(tn * 1e7), int(ta * 1000), 20, 2, 0x3F)
         return msg.pack(ours)
+
+
+# A `uavtraffic run` (PX4 flavour) as its log records it per vehicle, from a 100-vehicle run
+# log: 5 Hz ticks; offboard/out LOCAL_POSITION_NED each tick and five 1 Hz messages;
+# offboard/in a setpoint each tick and the companion's UTM_GLOBAL_POSITION on ~73 % of the
+# ticks, which the radio relays one tick later to the vehicles within r_c (~29 each).
+LOOP_TICK_HZ = 5.0
+LOOP_OUT_1HZ = ("HEARTBEAT", "SYS_STATUS", "SYSTEM_TIME", "EXTENDED_SYS_STATE", "MISSION_CURRENT")
+
+
+def write_loop_log(path: str, run: SynthRun, *, r_c_m: float = 80.0, utm_share: float = 0.73,
+                   rx_share: float = 0.9, **writer_kw) -> SynthRun:
+    """Write a synthetic run with the MAVLink traffic of the SITL loop (``LOOP_*`` above),
+    radio relays included; the random choices come from the run's seed."""
+    from scipy.spatial import cKDTree
+
+    n = run.pos_ned_m.shape[1]
+    rate = 1.0 / float(run.times_s[1] - run.times_s[0])
+    every = max(1, int(round(rate / LOOP_TICK_HZ)))
+    synth = MavlinkSynth(n, run.config.get("home", DEFAULT_HOME))
+    rng = np.random.default_rng(int(run.config.get("seed", 0)) + 1)
+    mode = np.full(n, 3, dtype=np.uint8)
+    frames, relay = 0, []
+    with RunLogWriter(path, run.config, n, "run", rate, **writer_kw) as w:
+        for k, t in enumerate(run.times_s):
+            t = float(t)
+            w.state(t, run.pos_ned_m[k], run.vel_ned_m_s[k], mode)
+            w.targets(t, run.tgt_last_ned_m[k], run.tgt_next_ned_m[k])
+            if k % every:
+                continue
+            pos, vel, tgt = run.pos_ned_m[k], run.vel_ned_m_s[k], run.tgt_next_ned_m[k]
+            p_lla = ned_to_geodetic(pos, synth.home).tolist()
+            t_lla = ned_to_geodetic(tgt, synth.home).tolist()
+            for j, raw, rx in relay:                   # last tick's UTM frames arrive
+                for r in rx:
+                    w.mavlink(t, r, "radio", "in", raw)
+                frames += len(rx)
+            relay = []
+            second = (k // every) % int(LOOP_TICK_HZ) == 0
+            utm = rng.random(n) < utm_share
+            nbrs = cKDTree(pos[:, :2]).query_ball_point(pos[:, :2], r_c_m)
+            for i in range(n):
+                out = [synth.frame("LOCAL_POSITION_NED", "offboard", "out", i, t, pos[i],
+                                   vel[i], tgt[i])]
+                if second:
+                    out += [synth.frame(m, "offboard", "out", i, t, pos[i], vel[i], tgt[i])
+                            for m in LOOP_OUT_1HZ]
+                inn = [synth.frame("SET_POSITION_TARGET_LOCAL_NED", "offboard", "in", i, t,
+                                   pos[i], vel[i], tgt[i])]
+                if utm[i]:
+                    inn.append(synth.frame("UTM_GLOBAL_POSITION", "offboard", "in", i, t,
+                                           pos[i], vel[i], tgt[i], (p_lla[i], t_lla[i])))
+                    rx = [r for r in nbrs[i] if r != i]
+                    keep = rng.random(len(rx)) < rx_share
+                    relay.append((i, inn[-1], [r for r, ok in zip(rx, keep) if ok]))
+                for f in out:
+                    w.mavlink(t, i, "offboard", "out", f)
+                for f in inn:
+                    w.mavlink(t, i, "offboard", "in", f)
+                frames += len(out) + len(inn)
+        w.close({"synthetic": True, "frames": frames})
+    run.frames = frames
+    return run
 
 
 def write_synth_log(path: str, run: SynthRun, *, mavlink_rates: dict | None = None,

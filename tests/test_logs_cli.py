@@ -7,6 +7,9 @@ import sys
 
 import pytest
 
+from mcap.reader import make_reader
+
+from logs.mcap_log import STATE_TOPIC
 from logs.metrics import compute_metrics
 from logs.synth import synth_config, synth_fleet, write_synth_log
 from uavtraffic.cli import main
@@ -70,7 +73,20 @@ def test_log_info(synth, capsys):
     assert info["config"]["n"] == 12 and "numpy" in info["versions"]
 
 
-def _bad_files(tmp_path, good: str) -> dict[str, str]:
+def _damaged_at(good: str, command: str) -> int:
+    """Where to damage a log so that ``command`` reads the damage: a chunk holding the fleet
+    state (metrics, plot, replay's rebuilt telemetry), one holding the Foxglove/MAVLink
+    channels (export-tlog); log info reads only the summary (damaged at the file's end)."""
+    with open(good, "rb") as f:
+        summary = make_reader(f).get_summary()
+    state = next(c for c, ch in summary.channels.items() if ch.topic == STATE_TOPIC)
+    chunks = [ci for ci in summary.chunk_indexes
+              if (state in ci.message_index_offsets) == (command != "export-tlog")]
+    ci = chunks[len(chunks) // 2]
+    return ci.chunk_start_offset + ci.chunk_length // 2
+
+
+def _bad_files(tmp_path, good: str, command: str = "metrics") -> dict[str, str]:
     data = open(good, "rb").read()
     files = {}
     (tmp_path / "text.mcap").write_text("hello, not an mcap file\n")
@@ -80,8 +96,8 @@ def _bad_files(tmp_path, good: str) -> dict[str, str]:
     (tmp_path / "head.mcap").write_bytes(data[:40])
     files["truncated beyond repair"] = str(tmp_path / "head.mcap")
     flipped = bytearray(data)
-    mid = len(data) // 3
-    flipped[mid:mid + 64] = bytes(64)             # zero 64 bytes inside a chunk
+    mid = len(data) - 200 if command == "info" else _damaged_at(good, command)
+    flipped[mid:mid + 64] = bytes(64)             # zero 64 bytes that the command reads
     (tmp_path / "corrupt.mcap").write_bytes(bytes(flipped))
     files["corrupt"] = str(tmp_path / "corrupt.mcap")
     files["missing"] = str(tmp_path / "nope.mcap")
@@ -91,7 +107,8 @@ def _bad_files(tmp_path, good: str) -> dict[str, str]:
 @pytest.mark.parametrize("command", [("metrics",), ("log", "info"), ("plot",),
                                      ("log", "export-tlog", "--vehicle", "1"), ("replay",)])
 def test_bad_files_one_line_exit_2(synth, tmp_path, capsys, command):
-    for what, path in _bad_files(tmp_path, synth[0]).items():
+    what_reads = command[1] if command[0] == "log" else command[0]
+    for what, path in _bad_files(tmp_path, synth[0], what_reads).items():
         argv = [*command[:2 if command[0] == "log" else 1], path, *command[2:]]
         if command[0] == "plot":
             argv += ["--out", str(tmp_path / "plots")]

@@ -55,11 +55,17 @@ def test_crc_validated_read_and_foxglove_decoding(synth_log):
         summary = reader.get_summary()
         assert summary is not None and summary.statistics.chunk_count >= 1
         assert all(c.compression == "zstd" for c in summary.chunk_indexes)
-        last = 0
+        last: dict[int, int] = {}
         for schema, channel, message in reader.iter_messages(log_time_order=False):
-            assert message.log_time >= last          # log_time never decreases in the file
-            last = message.log_time
+            # log_time never decreases along a channel in the file (the compact and the bulk
+            # channels are in chunks of their own, whose time ranges overlap)
+            assert message.log_time >= last.get(channel.id, 0)
+            last[channel.id] = message.log_time
             seen[channel.topic] = seen.get(channel.topic, 0) + 1
+        f.seek(0)
+        reader = make_reader(f, validate_crcs=True)
+        times = [m.log_time for _, _, m in reader.iter_messages(log_time_order=True)]
+        assert times == sorted(times) and len(times) == sum(seen.values())
         f.seek(0)
         reader = make_reader(f, validate_crcs=True, decoder_factories=[DecoderFactory()])
         topics = ["/tf", "/scene/vehicles", "/scene/targets", "/map/v1", "/log"]
