@@ -58,6 +58,8 @@ def main() -> int:
     ap.add_argument("--mfp", type=float, default=25.0)
     ap.add_argument("--mavlink-full", action="store_true",
                     help="write the full-length log with the loop's MAVLink too (slow)")
+    ap.add_argument("--flush", type=float, default=1e9,
+                    help="the size log's flush interval, s of wall time (default: never)")
     ap.add_argument("--keep", default=None, help="keep the logs in this directory")
     args = ap.parse_args()
     from logs.reader import read_run
@@ -70,7 +72,10 @@ def main() -> int:
     n = args.n
     size_log = os.path.join(out, f"loop-{n}.mcap")
     t0 = time.process_time()
-    run = write_loop_log(size_log, synth_fleet(synth_config(n, args.size_duration, mfp_m=args.mfp)))
+    # chunks cut by size, as in a real-time run (this synthetic writer is slower than that,
+    # and the writer's 0.9 s wall-clock flush would cut them smaller here)
+    run = write_loop_log(size_log, synth_fleet(synth_config(n, args.size_duration, mfp_m=args.mfp)),
+                         flush_interval_s=args.flush)
     t_write = time.process_time() - t0
     size = os.path.getsize(size_log)
     veh_s = n * args.size_duration

@@ -122,10 +122,13 @@ def format_info(info: dict) -> str:
     return "\n".join(lines)
 
 
+METRICS_BLOCK = 1024      # samples per MetricsAccumulator.add (the result does not depend on it)
+
+
 def metrics_from_log(log: RunLog, overrides: dict | None = None) -> Any:
     """The paper's metrics of a loaded run, with the parameters its configuration recorded
     (``overrides``: v0_m_s / mfp_m / t0_s given on the command line, None = from the log)."""
-    from logs.metrics import compute_metrics
+    from logs.metrics import MetricsAccumulator
 
     cfg = dict(log.config)
     cfg.update({k: v for k, v in (overrides or {}).items() if v is not None})
@@ -142,11 +145,14 @@ def metrics_from_log(log: RunLog, overrides: dict | None = None) -> Any:
     if log.n_vehicles < 2:
         raise ValueError("metrics need at least two vehicles")
     try:
-        return compute_metrics(log.times_s, log.pos_ned_m, log.vel_ned_m_s, log.tgt_last_ned_m,
-                               log.tgt_next_ned_m, v0_m_s=v0, mfp_m=mfp,
-                               r_coll_m=float(cfg.get("r_coll_m", 3.0)),
-                               transient_s=float(cfg.get("transient_s", 30.0)),
-                               t0_s=float(cfg.get("t0_s", 0.0)))
+        acc = MetricsAccumulator(log.n_vehicles, v0_m_s=v0, mfp_m=mfp,
+                                 r_coll_m=float(cfg.get("r_coll_m", 3.0)),
+                                 transient_s=float(cfg.get("transient_s", 30.0)),
+                                 t0_s=float(cfg.get("t0_s", 0.0)))
+        for a in range(0, log.times_s.size, METRICS_BLOCK):   # targets filled block by block
+            b = slice(a, a + METRICS_BLOCK)
+            acc.add(log.times_s[b], log.pos_ned_m[b], log.vel_ned_m_s[b], *log.targets_at(b))
+        return acc.result()
     except ValueError as exc:
         if log.interrupted_at_s is None:
             raise

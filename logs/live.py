@@ -15,6 +15,25 @@ from typing import Any
 
 DEFAULT_PORT = 8765          # Foxglove's default WebSocket port
 DEFAULT_HOST = "127.0.0.1"
+# The live view of a large fleet carries about what a LIVE_FULL_N-vehicle fleet's does, so a
+# viewer keeps up (docs/logs.md, "Large fleets"): above it every channel but those below is
+# served at every k-th message, k = ceil(N / LIVE_FULL_N), and the raw MAVLink not at all.
+LIVE_FULL_N = 200
+LIVE_EVERY_MESSAGE = frozenset({"/uavtraffic/events", "/uavtraffic/metrics", "/log",
+                                "/scene/vehicles"})
+
+
+def live_decimation(n_vehicles: int) -> int:
+    """k: the live view serves every k-th message of a decimated channel."""
+    return max(1, -(-int(n_vehicles) // LIVE_FULL_N))
+
+
+def live_every(topic: str, message_encoding: str, n_vehicles: int) -> int | None:
+    """Serve every how-many-th message of a channel live; None: not at all."""
+    k = live_decimation(n_vehicles)
+    if k > 1 and message_encoding == "mavlink":
+        return None
+    return 1 if topic in LIVE_EVERY_MESSAGE else k
 
 
 @dataclass(frozen=True)
@@ -90,8 +109,9 @@ class LiveServer:
 
 def serve_log(path: str, server: LiveServer, speed: float = 1.0, wait: bool = True,
               linger_s: float = 2.0) -> int:
-    """Publish every message of a recorded log at its recorded timing / ``speed``, once a
-    viewer has subscribed (``wait``); returns the number published."""
+    """Publish the messages of a recorded log at its recorded timing / ``speed``, once a
+    viewer has subscribed (``wait``), decimated like the live view of the same fleet
+    (:func:`live_every`); returns the number published."""
     from mcap.reader import make_reader
 
     if not speed > 0:
@@ -101,24 +121,37 @@ def serve_log(path: str, server: LiveServer, speed: float = 1.0, wait: bool = Tr
         summary = reader.get_summary()
         if summary is None:
             raise ValueError(f"{path}: no summary (a truncated log); cannot serve it")
-        handles = {}
+        run = next((m.metadata for m in reader.iter_metadata() if m.name == "uavtraffic.run"),
+                   {})
+        n = int(run.get("n_vehicles", 1))
+        handles, every, seen = {}, {}, {}
         for cid, ch in summary.channels.items():
+            k = live_every(ch.topic, ch.message_encoding, n)
+            if k is None:
+                continue
             sc = summary.schemas.get(ch.schema_id)
             spec = None if sc is None else SchemaSpec(sc.name, sc.encoding, bytes(sc.data))
             handles[cid] = server.add_channel(ch.topic, ch.message_encoding, spec,
                                               dict(ch.metadata))
+            every[cid], seen[cid] = k, 0
         while wait and not server.has_viewer():      # nothing is sent before someone looks
             time.sleep(0.05)
         if wait:
             time.sleep(0.5)        # the viewer's other subscriptions arrive in the same burst
         count, t_first, wall0 = 0, None, 0.0
         for _, channel, message in reader.iter_messages(log_time_order=True):
+            cid = channel.id
+            if cid not in handles:
+                continue
+            seen[cid] += 1
+            if (seen[cid] - 1) % every[cid]:
+                continue
             if t_first is None:
                 t_first, wall0 = message.log_time, time.monotonic()
             delay = wall0 + (message.log_time - t_first) / 1e9 / speed - time.monotonic()
             if delay > 0:
                 time.sleep(delay)
-            server.publish(handles[channel.id], message.log_time, message.data)
+            server.publish(handles[cid], message.log_time, message.data)
             count += 1
     time.sleep(linger_s)           # let the viewer drain its queue before the server stops
     return count

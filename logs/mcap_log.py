@@ -40,7 +40,7 @@ from mcap_protobuf.schema import build_file_descriptor_set
 from logs.chunks import BULK, COMPACT, GroupedWriter
 from logs.foxwire import FoxWire
 from logs.geo import DEFAULT_HOME, ned_to_geodetic
-from logs.live import LiveServer, SchemaSpec
+from logs.live import LiveServer, SchemaSpec, live_every
 
 FORMAT_VERSION = 1
 STATE_TOPIC = "/uavtraffic/fleet_state"
@@ -81,18 +81,6 @@ METRICS_SCHEMA = json.dumps({"type": "object", "title": "uavtraffic.FleetMetrics
 BULK_CHUNK_BYTES_PER_VEHICLE = 16 << 10
 _LEVELS = {"collision": Log.WARNING, "rejected": Log.WARNING, "failsafe": Log.ERROR,
            "error": Log.ERROR}
-
-
-# The live view of a large fleet carries about what a LIVE_FULL_N-vehicle fleet's does, so a
-# viewer keeps up (docs/logs.md, "Large fleets"): above it every channel but the few below is
-# served at 1/k of its messages, k = ceil(N / LIVE_FULL_N), and the raw MAVLink not at all.
-LIVE_FULL_N = 200
-LIVE_EVERY_MESSAGE = frozenset({EVENTS_TOPIC, METRICS_TOPIC, "/log", "/scene/vehicles"})
-
-
-def live_decimation(n_vehicles: int) -> int:
-    """k: the live view serves every k-th message of a decimated channel."""
-    return max(1, -(-int(n_vehicles) // LIVE_FULL_N))
 
 
 def package_versions() -> dict[str, str]:
@@ -147,7 +135,6 @@ class RunLogWriter:
         self.path = None if path is None else str(path)
         self._live = live
         self._live_of: dict[int, list[int]] = {}  # MCAP id → [live handle, every, count]
-        self.live_every = live_decimation(n_vehicles)
         self._schemas: dict[int, SchemaSpec] = {}
         self.n = int(n_vehicles)
         self.config = dict(config)
@@ -239,8 +226,8 @@ class RunLogWriter:
         channel table for both."""
         ch = self._w.register_channel(topic, encoding, schema_id, metadata or {})
         self._group_of[ch] = self._w.group
-        if self._live is not None and not (self.live_every > 1 and encoding == MAVLINK_ENCODING):
-            every = 1 if topic in LIVE_EVERY_MESSAGE else self.live_every
+        every = None if self._live is None else live_every(topic, encoding, self.n)
+        if every is not None:
             self._live_of[ch] = [self._live.add_channel(topic, encoding,
                                                         self._schemas.get(schema_id), metadata),
                                  every, 0]

@@ -216,8 +216,11 @@ class MetricsAccumulator:
         w = times >= self.t_start
         self.last_events = [(float(times[t]), int(k // self.n), int(k % self.n))
                             for t, k in ev.tolist() if w[t]]
-        if not w.any():
+        count = int(w.sum())
+        if not count:
             return
+        if np.all(w[np.argmax(w):]):       # the window is a suffix (times in order): views
+            w = slice(int(np.argmax(w)), None)
         veff = effective_velocity(pos[w], np.asarray(vel_ned_m_s)[w],
                                   np.asarray(tgt_last_ned_m)[w], np.asarray(tgt_next_ned_m)[w])
         self._close_sum += int(close[w].sum())
@@ -226,7 +229,7 @@ class MetricsAccumulator:
         self._dmin = min(self._dmin, float(dmin[w].min()))
         if self._samples == 0:
             self._t_first = float(times[w][0])
-        self._samples += int(w.sum())
+        self._samples += count
         self._t_last = float(times[w][-1])
 
     def result(self) -> Metrics:

@@ -70,8 +70,8 @@ class RunLog:
     vel_ned_m_s: np.ndarray      # (T, N, 3) m/s
     mode: np.ndarray             # (T, N) uint8
     target_times_s: np.ndarray   # (K,) s, times the targets changed
-    tgt_last_ned_m: np.ndarray   # (T, N, 3) m, forward-filled to times_s (NaN before first)
-    tgt_next_ned_m: np.ndarray   # (T, N, 3) m
+    target_last_ned_m: np.ndarray   # (K, N, 3) m, as logged at target_times_s
+    target_next_ned_m: np.ndarray   # (K, N, 3) m
     events: list[dict]           # {t_s, vehicle, kind, text}
     config: dict
     metadata: dict[str, str]     # uavtraffic.run metadata (source, versions, seed, …)
@@ -80,6 +80,27 @@ class RunLog:
     missing: str | None          # human-readable description of what is missing
     file_size: int = 0
     interrupted_at_s: float | None = None   # a well-closed log that stopped before its end
+    _filled: tuple[np.ndarray, np.ndarray] | None = field(default=None, repr=False)
+
+    def targets_at(self, samples: slice = slice(None)) -> tuple[np.ndarray, np.ndarray]:
+        """Last and next targets in force at the state samples ``samples`` (NaN before the
+        first), shaped (T', N, 3)."""
+        return _forward_fill(self.times_s[samples], self.target_times_s,
+                             self.target_last_ned_m, self.target_next_ned_m, self.n_vehicles)
+
+    @property
+    def tgt_last_ned_m(self) -> np.ndarray:
+        """(T, N, 3) m: the last targets forward-filled to times_s (built on first use)."""
+        if self._filled is None:
+            self._filled = self.targets_at()
+        return self._filled[0]
+
+    @property
+    def tgt_next_ned_m(self) -> np.ndarray:
+        """(T, N, 3) m: the next targets forward-filled to times_s."""
+        if self._filled is None:
+            self._filled = self.targets_at()
+        return self._filled[1]
 
     @property
     def complete(self) -> bool:
@@ -131,12 +152,12 @@ def _open(path: str) -> tuple[int, mmap.mmap]:
         return size, mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ)
 
 
-def scan_summary(path: str | os.PathLike, topics: set[str] | None = None
-                 ) -> tuple[Scan, mmap.mmap]:
+def scan_summary(path: str | os.PathLike, topics: set[str] | None = None,
+                 channel_ids: set[int] | None = None) -> tuple[Scan, mmap.mmap]:
     """:func:`scan` from the summary section of a finished file (footer → chunk, metadata
     and statistics records), without walking the data section; the chunks' message indexes
-    are looked up for the channels of ``topics`` only (None: all channels, no index).  A
-    file without a usable summary (killed writer, other writers) is walked by :func:`scan`."""
+    are looked up for the channels of ``topics`` and ``channel_ids`` only (neither: none).
+    A file without a usable summary (killed writer, other writers) is walked by :func:`scan`."""
     path = os.fspath(path)
     size, mm = _open(path)
     foot = size - len(MAGIC) - _FOOTER.size
@@ -147,7 +168,8 @@ def scan_summary(path: str | os.PathLike, topics: set[str] | None = None
             mm.close()
             raise ValueError(f"{path}: corrupt MCAP summary (CRC mismatch)")
         try:
-            return _from_summary(path, size, mm, start, foot, topics), mm
+            return _from_summary(path, size, mm, start, foot, topics or set(),
+                                 channel_ids or set()), mm
         except (ValueError, struct.error, UnicodeDecodeError, KeyError, IndexError):
             pass                                  # a summary this reader does not follow
     mm.close()
@@ -155,7 +177,7 @@ def scan_summary(path: str | os.PathLike, topics: set[str] | None = None
 
 
 def _from_summary(path: str, size: int, mm: mmap.mmap, start: int, foot: int,
-                  topics: set[str] | None) -> Scan:
+                  topics: set[str], channel_ids: set[int]) -> Scan:
     channels: dict[int, dict[str, Any]] = {}
     counts: dict[int, int] = {}
     index_at: list[int] = []
@@ -184,8 +206,8 @@ def _from_summary(path: str, size: int, mm: mmap.mmap, start: int, foot: int,
             raise ValueError("bad metadata index")
         name, o = _string(mm, off + 9)
         meta[name], _ = _map(mm, o)
-    wanted = (np.array([c for c, ch in channels.items() if ch["topic"] in topics], dtype="<u2")
-              if topics is not None else np.zeros(0, dtype="<u2"))
+    wanted = np.array([c for c, ch in channels.items()
+                       if ch["topic"] in topics or c in channel_ids], dtype="<u2")
     chunks = []
     for body in index_at:
         t0, t1, at, length = _CHUNK_INDEX.unpack_from(mm, body)
@@ -242,18 +264,41 @@ def scan(path: str | os.PathLike) -> tuple[Scan, mmap.mmap]:
     return Scan(path, size, meta, chunks, complete, tail), mm
 
 
+# (path, inode) → (bytes walked, newest chunk end ns, start epoch ns)
+_WALKED: dict[tuple[str, int], tuple[int, int, int | None]] = {}
+
+
 def logged_until_s(path: str | os.PathLike) -> float | None:
     """Vehicle time the newest flushed chunk of a log (possibly still being written)
-    reaches; None while there is none.  Cheap: chunk bodies are skipped."""
+    reaches; None while there is none.  Cheap: chunk bodies are skipped, and a log that is
+    asked again is walked on from where the last call stopped (it only grows)."""
+    path = os.fspath(path)
     try:
-        sc, mm = scan(path)
+        size, mm = _open(path)
+        key = (path, os.stat(path).st_ino)
     except (ValueError, OSError):
         return None
-    mm.close()
-    run = sc.metadata.get(RUN_METADATA)
-    if not sc.chunks or run is None or "start_epoch_ns" not in run:
+    pos, end, start = _WALKED.get(key, (len(MAGIC), -1, None))
+    if pos > size:
+        pos, end, start = len(MAGIC), -1, None
+    try:
+        while pos + 9 <= size:
+            op, length = _REC.unpack_from(mm, pos)
+            if pos + 9 + length > size or op == OP_DATA_END:
+                break
+            if op == OP_CHUNK:
+                end = max(end, _CHUNK.unpack_from(mm, pos + 9)[1])
+            elif op == OP_METADATA and start is None:
+                name, off = _string(mm, pos + 9)
+                if name == RUN_METADATA:
+                    start = int(_map(mm, off)[0].get("start_epoch_ns", 0)) or None
+            pos += 9 + length
+    except (struct.error, UnicodeDecodeError, ValueError):
         return None
-    return (max(c.end_ns for c in sc.chunks) - int(run["start_epoch_ns"])) / 1e9
+    finally:
+        mm.close()
+    _WALKED[key] = (pos, end, start)
+    return None if end < 0 or start is None else (end - start) / 1e9
 
 
 _dctx = zstandard.ZstdDecompressor()
@@ -288,8 +333,12 @@ def iter_chunk_records(data: bytes) -> Iterator[tuple[int, int, int]]:
         pos += 9 + length
 
 
-def messages_of(mm: Any, c: Chunk, data: bytes, channel_ids: set[int]) -> Iterator[tuple[int, int, bytes]]:
-    """(channel, log_time, payload) of the wanted channels in one chunk, in file order."""
+def messages_of(mm: Any, c: Chunk, data: bytes, channel_ids: set[int], views: bool = False
+                ) -> Iterator[tuple[int, int, bytes]]:
+    """(channel, log_time, payload) of the wanted channels in one chunk, in file order
+    (``views``: payloads as memoryviews of the chunk, not copies)."""
+    if views:
+        data = memoryview(data)
     if c.index_complete:
         hits = []
         for ch in channel_ids:
@@ -313,35 +362,59 @@ def messages_of(mm: Any, c: Chunk, data: bytes, channel_ids: set[int]) -> Iterat
                 yield ch, log_time, data[body + _MSG.size:body + length]
 
 
-def iter_messages(sc: Scan, mm: Any, channel_ids: set[int], validate_crc: bool = True
-                  ) -> Iterator[tuple[int, int, bytes]]:
+def iter_messages(sc: Scan, mm: Any, channel_ids: set[int], validate_crc: bool = True,
+                  views: bool = False) -> Iterator[tuple[int, int, bytes]]:
     """(channel, log_time, payload) of the wanted channels over all chunks, in file order;
     chunks whose complete index holds none of them are not decompressed."""
     for c in sc.chunks:
         if c.index_complete and not any(ch in c.index for ch in channel_ids):
             continue
         data = chunk_records(mm, c, sc.path, validate_crc)
-        yield from messages_of(mm, c, data, channel_ids)
+        yield from messages_of(mm, c, data, channel_ids, views)
 
 
-def _arrays(payloads: list[bytes], magic: bytes, parts: tuple[str, ...], path: str
+def _arrays(payloads: list[Any], magic: bytes, parts: tuple[str, ...], path: str
             ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-    """Decode same-layout raw array messages in one go."""
+    """Decode same-layout raw array messages straight into contiguous (T, N, …) arrays
+    (float64; ``mode`` uint8): one copy out of the decompressed chunks."""
     if not payloads:
         return np.zeros(0), {}
     m, _, item, n, _, _ = HEADER.unpack_from(payloads[0])
     if m != magic:
         raise ValueError(f"{path}: bad {magic.decode()} message header")
-    fields = [("hdr", "V16"), ("t_s", "<f8")]
-    for p in parts:
-        fields.append((p, "u1", (n,)) if p == "mode" else (p, f"<f{item}", (n, 3)))
-    dt = np.dtype(fields)
-    blob = b"".join(payloads)
-    if len(blob) != dt.itemsize * len(payloads):
-        raise ValueError(f"{path}: {magic.decode()} messages of inconsistent size")
-    rec = np.frombuffer(blob, dtype=dt)
-    out = {p: (rec[p] if p == "mode" else rec[p].astype(np.float64, copy=False)) for p in parts}
-    return rec["t_s"].copy(), out
+    width = {p: n if p == "mode" else 3 * n * item for p in parts}
+    size = HEADER.size + sum(width.values())
+    t_n = len(payloads)
+    times = np.empty(t_n)
+    out = {p: np.empty((t_n, n), np.uint8) if p == "mode" else np.empty((t_n, n, 3))
+           for p in parts}
+    flt = np.dtype(f"<f{item}")
+    for i, pl in enumerate(payloads):
+        if len(pl) != size:
+            raise ValueError(f"{path}: {magic.decode()} messages of inconsistent size")
+        times[i] = HEADER.unpack_from(pl)[5]
+        off = HEADER.size
+        for p in parts:
+            if p == "mode":
+                out[p][i] = np.frombuffer(pl, np.uint8, n, off)
+            else:
+                out[p][i] = np.frombuffer(pl, flt, 3 * n, off).reshape(n, 3)
+            off += width[p]
+    return times, out
+
+
+def _forward_fill(times: np.ndarray, t_tg: np.ndarray, t_last: np.ndarray,
+                  t_next: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """The targets in force at each state sample (NaN before the first)."""
+    k = np.searchsorted(t_tg, times, side="right") - 1 if t_tg.size else np.full(times.size, -1)
+    if k.size and k[0] >= 0:                     # in force from the first sample: one gather
+        return t_last[k], t_next[k]
+    last = np.full((times.size, n, 3), np.nan)
+    nxt = np.full((times.size, n, 3), np.nan)
+    ok = k >= 0
+    if ok.any():
+        last[ok], nxt[ok] = t_last[k[ok]], t_next[k[ok]]
+    return last, nxt
 
 
 def expected_duration_s(config: dict) -> float | None:
@@ -411,7 +484,7 @@ def read_run(path: str | os.PathLike, *, validate_crc: bool = True) -> RunLog:
         run = run_metadata(sc)
         ids = {int(v): k for k, v in json.loads(run["channels"]).items()}
         by_topic: dict[str, list[bytes]] = {STATE_TOPIC: [], TARGETS_TOPIC: [], EVENTS_TOPIC: []}
-        for ch, _, payload in iter_messages(sc, mm, set(ids), validate_crc):
+        for ch, _, payload in iter_messages(sc, mm, set(ids), validate_crc, views=True):
             by_topic[ids[ch]].append(payload)
     finally:
         mm.close()
@@ -422,16 +495,12 @@ def read_run(path: str | os.PathLike, *, validate_crc: bool = True) -> RunLog:
         why = "truncated beyond repair" if not sc.complete else "empty"
         raise ValueError(f"{sc.path}: no fleet-state samples ({why})")
     t_tg, tg = _arrays(by_topic[TARGETS_TOPIC], TARGETS_MAGIC, ("last", "next"), sc.path)
-    last = np.full((times.size, n, 3), np.nan)
-    nxt = np.full((times.size, n, 3), np.nan)
-    if t_tg.size:
-        k = np.searchsorted(t_tg, times, side="right") - 1
-        ok = k >= 0
-        last[ok], nxt[ok] = tg["last"][k[ok]], tg["next"][k[ok]]
-    events = [json.loads(p) for p in by_topic[EVENTS_TOPIC]]
+    empty = np.zeros((0, n, 3))
+    events = [json.loads(bytes(p)) for p in by_topic[EVENTS_TOPIC]]
     summ = sc.metadata.get(SUMMARY_METADATA)
     summary = json.loads(summ.get("summary", "{}")) if summ else None
     stop = interrupted_at(float(times[-1]), config, summary) if sc.complete else None
-    return RunLog(times, st["pos"], st["vel"], st["mode"], t_tg, last, nxt, events, config,
+    return RunLog(times, st["pos"], st["vel"], st["mode"], t_tg, tg.get("last", empty),
+                  tg.get("next", empty), events, config,
                   dict(run), summary, not sc.complete,
                   describe_missing(sc, float(times[-1]), config), sc.size, stop)

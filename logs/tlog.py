@@ -10,7 +10,7 @@ import struct
 from typing import Iterator
 
 from logs.info import mavlink_channels
-from logs.reader import iter_messages, scan
+from logs.reader import iter_messages, scan_summary
 
 _TLOG_STAMP = struct.Struct(">Q")
 
@@ -48,7 +48,7 @@ def select_channels(path: str, vehicles: list[int] | None, links: tuple[str, ...
 
 def iter_frames(path: str, channel_ids: set[int]) -> Iterator[tuple[int, int, bytes]]:
     """(log_time_ns, channel id, frame) in recorded order; tolerates truncated files."""
-    sc, mm = scan(path)
+    sc, mm = scan_summary(path, channel_ids=channel_ids)
     try:
         for ch, log_time, payload in iter_messages(sc, mm, channel_ids):
             for frame in split_frames(payload):

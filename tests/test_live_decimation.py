@@ -2,7 +2,7 @@
 `websockets` viewer on 127.0.0.1, subscribed to every channel, receives less than
 LIVE_BUDGET_B_S per second of flight although the log's channels carry several times that;
 the raw MAVLink is not served at all and the decimated channels arrive as every k-th
-message — none lost on the way."""
+message — none lost on the way; `replay --foxglove` of the log serves the same."""
 from __future__ import annotations
 
 import asyncio
@@ -14,8 +14,8 @@ import websockets
 
 from conftest import free_tcp_port
 from logs.info import log_info
-from logs.live import LiveServer
-from logs.mcap_log import LIVE_EVERY_MESSAGE, RunLogWriter, live_decimation
+from logs.live import LIVE_EVERY_MESSAGE, LiveServer, live_decimation, serve_log
+from logs.mcap_log import RunLogWriter
 from logs.synth import MavlinkSynth, synth_config, synth_fleet
 from test_live import SUBPROTOCOL, advertised, subscribe
 
@@ -56,9 +56,9 @@ async def _view(port: int, fly) -> tuple[dict, dict[str, int], dict[str, int], l
     nbytes: dict[str, int] = {}
     later: list[str] = []
     async with ws:
+        flying = asyncio.create_task(asyncio.to_thread(fly))   # waits for the subscription
         channels = await advertised(ws, EXPECT)     # advertised in several messages
         subs = await subscribe(ws, channels)
-        flying = asyncio.create_task(asyncio.to_thread(fly))
         quiet_since = None
         while True:
             try:
@@ -84,29 +84,43 @@ async def _view(port: int, fly) -> tuple[dict, dict[str, int], dict[str, int], l
     return channels, counts, nbytes, later
 
 
+def _check(counts: dict[str, int], nbytes: dict[str, int], in_file: dict[str, int]) -> float:
+    """Every k-th message of each decimated channel, all of the others; the byte rate."""
+    k = live_decimation(N)
+    for topic, n_file in in_file.items():
+        want = n_file if topic in LIVE_EVERY_MESSAGE else math.ceil(n_file / k)
+        assert counts.get(topic, 0) == want, (topic, n_file, counts.get(topic))
+    rate = sum(nbytes.values()) / SIM_S
+    assert rate < LIVE_BUDGET_B_S, rate
+    assert rate * k > LIVE_BUDGET_B_S, rate           # undecimated, they would not fit
+    return rate
+
+
 def test_live_view_of_1000_vehicles_stays_under_its_byte_rate(tmp_path):
     run = synth_fleet(synth_config(N, SIM_S, seed=4))
     frame = MavlinkSynth(1).frame("HEARTBEAT", "offboard", "out", 0, 0.0, *run.pos_ned_m[0, :3])
+    path = str(tmp_path / "live.mcap")
     port = free_tcp_port()
     server = LiveServer(port, backlog=1 << 14)
-    path = str(tmp_path / "live.mcap")
     try:
         writer = RunLogWriter(path, run.config, N, "sitl", 10.0, live=server)
         channels, counts, nbytes, later = asyncio.run(
             _view(port, lambda: _fly(writer, server, run, frame)))
     finally:
         server.close()
-    k = live_decimation(N)
-    assert k == 5
+    assert live_decimation(N) == 5
     info = log_info(path)
     in_file = {c["topic"]: c["messages"] for c in info["channels"]}
     assert info["mavlink"]["messages"] == N * math.ceil(len(run.times_s) / 2)
-    assert not any(t.startswith("/mavlink/") for t in list(channels) + later)
-    for topic, n_file in in_file.items():             # every k-th message, none dropped
-        want = n_file if topic in LIVE_EVERY_MESSAGE else math.ceil(n_file / k)
-        assert counts.get(topic, 0) == want, (topic, n_file, counts.get(topic))
     assert in_file["/tf"] >= 5 * SIM_S                # the log keeps its full rates
-    rate = sum(nbytes.values()) / SIM_S
-    assert rate < LIVE_BUDGET_B_S, rate
-    full = rate * k                                   # about what undecimated channels carry
-    assert full > LIVE_BUDGET_B_S, full
+    assert not any(t.startswith("/mavlink/") for t in list(channels) + later)
+    _check(counts, nbytes, in_file)
+    port = free_tcp_port()                            # `replay --foxglove` of that log
+    server = LiveServer(port, backlog=1 << 14)
+    try:
+        channels, counts, nbytes, later = asyncio.run(
+            _view(port, lambda: serve_log(path, server, speed=SPEED, linger_s=1.0)))
+    finally:
+        server.close()
+    assert not any(t.startswith("/mavlink/") for t in list(channels) + later)
+    _check(counts, nbytes, in_file)
