@@ -9,12 +9,15 @@ from typing import Any
 from logs.mcap_log import MAVLINK_ENCODING, SUMMARY_METADATA
 from logs.reader import (OP_CHANNEL, RunLog, Scan, chunk_records, describe_missing,
                          interrupted_at, interrupted_text, iter_chunk_records, _channel,
-                         read_run, run_metadata, scan)
+                         read_run, run_metadata, scan_summary)
 
 
 def channels_and_counts(sc: Scan, mm: Any) -> tuple[dict[int, dict], Counter]:
-    """All channels and per-channel message counts from the message indexes; chunks are
-    decompressed only where an unknown channel appears (or the index is incomplete)."""
+    """All channels and per-channel message counts: from the summary of a finished file,
+    else from the message indexes, decompressing a chunk only where an unknown channel
+    appears (or the index is incomplete)."""
+    if sc.counts is not None:
+        return dict(sc.channels), Counter(sc.counts)
     channels: dict[int, dict] = {}
     counts: Counter = Counter()
     for c in sc.chunks:
@@ -34,7 +37,7 @@ def channels_and_counts(sc: Scan, mm: Any) -> tuple[dict[int, dict], Counter]:
 
 def mavlink_channels(path: str) -> dict[int, dict]:
     """MAVLink channels of a log: id → channel dict (topic, metadata vehicle/link/direction)."""
-    sc, mm = scan(path)
+    sc, mm = scan_summary(path)
     try:
         run_metadata(sc)
         channels, _ = channels_and_counts(sc, mm)
@@ -45,7 +48,7 @@ def mavlink_channels(path: str) -> dict[int, dict]:
 
 def log_info(path: str) -> dict:
     """Vehicles, duration, channels and counts, configuration, completeness."""
-    sc, mm = scan(path)
+    sc, mm = scan_summary(path)
     try:
         run = run_metadata(sc)
         channels, counts = channels_and_counts(sc, mm)
@@ -119,10 +122,13 @@ def format_info(info: dict) -> str:
     return "\n".join(lines)
 
 
+METRICS_BLOCK = 1024      # samples per MetricsAccumulator.add (the result does not depend on it)
+
+
 def metrics_from_log(log: RunLog, overrides: dict | None = None) -> Any:
     """The paper's metrics of a loaded run, with the parameters its configuration recorded
     (``overrides``: v0_m_s / mfp_m / t0_s given on the command line, None = from the log)."""
-    from logs.metrics import compute_metrics
+    from logs.metrics import MetricsAccumulator
 
     cfg = dict(log.config)
     cfg.update({k: v for k, v in (overrides or {}).items() if v is not None})
@@ -139,11 +145,14 @@ def metrics_from_log(log: RunLog, overrides: dict | None = None) -> Any:
     if log.n_vehicles < 2:
         raise ValueError("metrics need at least two vehicles")
     try:
-        return compute_metrics(log.times_s, log.pos_ned_m, log.vel_ned_m_s, log.tgt_last_ned_m,
-                               log.tgt_next_ned_m, v0_m_s=v0, mfp_m=mfp,
-                               r_coll_m=float(cfg.get("r_coll_m", 3.0)),
-                               transient_s=float(cfg.get("transient_s", 30.0)),
-                               t0_s=float(cfg.get("t0_s", 0.0)))
+        acc = MetricsAccumulator(log.n_vehicles, v0_m_s=v0, mfp_m=mfp,
+                                 r_coll_m=float(cfg.get("r_coll_m", 3.0)),
+                                 transient_s=float(cfg.get("transient_s", 30.0)),
+                                 t0_s=float(cfg.get("t0_s", 0.0)))
+        for a in range(0, log.times_s.size, METRICS_BLOCK):   # targets filled block by block
+            b = slice(a, a + METRICS_BLOCK)
+            acc.add(log.times_s[b], log.pos_ned_m[b], log.vel_ned_m_s[b], *log.targets_at(b))
+        return acc.result()
     except ValueError as exc:
         if log.interrupted_at_s is None:
             raise
