@@ -11,9 +11,8 @@ import sys
 from autopilot_bridge.fleet_args import (EXIT_CONTROLLER_FAILED, add_world_args, parse_agents,
                                          parse_faults, plan_from_args)
 from autopilot_bridge.runner import Runner, build_companions, install_signal_handlers, report_failure
-from logs.argtypes import int_at_least, nonneg_float, port_number, positive_float, usage_errors
+from logs.argtypes import add_live_args, int_at_least, nonneg_float, port_number, positive_float, usage_errors
 from logs.geo import DEFAULT_HOME
-from logs.live import add_live_args
 from logs.paths import output_file
 from sitl.cli import allow_negative_values, parse_home
 from traffic_algos.algo_cli import add_algo_arg

@@ -29,14 +29,6 @@ GIVE_UP_S = 10.0             # autopilot silent this long (wall) while flying: g
 REENTER_S = 2.0              # offboard lost while we fly: try to re-enter this often
 
 
-def default_start_s(sc: Scenario, v0_m_s: float, f_s_hz: float = 5.0) -> float:
-    """Vehicle time at which every companion starts the scenario: room to take off and
-    climb to the highest start point, rounded up to a control tick."""
-    top = -float(sc.centre_ned_m()[2]) + (sc.arena_m / 2 if sc.dim == 3 else 0.0)
-    t = 12.0 + top / min(2.0, v0_m_s / 2)
-    return math.ceil(t * f_s_hz) / f_s_hz
-
-
 class Companion:
     """One agent's companion (see module docstring)."""
 

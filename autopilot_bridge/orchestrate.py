@@ -23,7 +23,7 @@ from autopilot_bridge.runner import FleetPlan, merge_summaries
 from logs.reader import logged_until_s
 from traffic_algos.cli import check_duration, progress_bar
 from logs.metrics import R_COLL_M
-from logs.argtypes import UsageError, usage_errors
+from logs.errors import UsageError, usage_errors
 from logs.paths import output_file
 from sitl.config import MAX_VEHICLES, fleet_remote_base
 from traffic_algos.scenarios import TRANSIENT_S

@@ -27,11 +27,11 @@ from typing import Callable
 
 import numpy as np
 
-from autopilot_bridge.companion import default_start_s
 from logs.reader import read_run
 from sitl.config import fleet_remote_base
 from traffic_algos.params import AlgoParams
 from traffic_algos.registry import loading_spec
+from traffic_algos.scenarios import default_start_s
 from traffic_algos.profile import Profile
 from traffic_algos import verdict as vd
 from traffic_algos.validate import LOST_AGENT, CaseResult, nominal_parts

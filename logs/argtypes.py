@@ -1,29 +1,13 @@
-"""What every command shares at the CLI edge: argparse types for numbers and the user-mistake
-error (bad values: one line, exit 2; anything else is a bug and shows its traceback)."""
+"""What every command shares at the CLI edge: argparse types for numbers and the live-view
+flags (the user-mistake error itself lives in :mod:`logs.errors`, re-exported here)."""
 from __future__ import annotations
 
 import argparse
 import math
-from contextlib import contextmanager
-from typing import Callable, Iterator
+from typing import Any, Callable
 
-
-class UsageError(ValueError):
-    """A user mistake: ``uavtraffic`` reports it as one line on stderr, exit status 2.
-
-    A ValueError, so library callers that catch bad input keep working."""
-
-
-@contextmanager
-def usage_errors() -> Iterator[None]:
-    """Settings built from what the user typed: a ValueError raised here is the user's
-    mistake (a bad flag, file or name) and becomes :class:`UsageError`. Also a decorator."""
-    try:
-        yield
-    except UsageError:
-        raise
-    except ValueError as exc:
-        raise UsageError(str(exc)) from exc
+from logs.errors import UsageError, usage_errors  # noqa: F401  (re-exported)
+from logs.live import DEFAULT_HOST, DEFAULT_PORT
 
 
 def _integer(text: str) -> int:
@@ -68,3 +52,14 @@ positive_float = _float_type(lambda v: v > 0, "a positive number")
 positive_float.__doc__ = "A finite number > 0."
 nonneg_float = _float_type(lambda v: v >= 0, ">= 0")
 nonneg_float.__doc__ = "A finite number ≥ 0."
+
+
+def add_live_args(p: Any, flag: str = "--live") -> None:
+    """``--live [PORT]`` and ``--live-host ADDR`` (``flag`` renames the first)."""
+    p.add_argument(flag, nargs="?", type=port_number, const=DEFAULT_PORT, default=None,
+                   metavar="PORT",
+                   help=f"serve the log's channels live to Foxglove over WebSocket "
+                        f"(default port {DEFAULT_PORT}; connect with Open connection → "
+                        f"Foxglove WebSocket → ws://127.0.0.1:PORT)")
+    p.add_argument(f"{flag}-host", default=DEFAULT_HOST, metavar="ADDR",
+                   help=f"address the live view binds (default {DEFAULT_HOST}, loopback only)")

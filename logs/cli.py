@@ -8,9 +8,8 @@ import time
 from pathlib import Path
 
 from logs.paths import output_dir, output_file
-from logs.live import add_live_args
-from logs.argtypes import (UsageError, int_at_least, nonneg_float, port_number, positive_float,
-                           usage_errors)
+from logs.argtypes import (UsageError, add_live_args, int_at_least, nonneg_float, port_number,
+                           positive_float, usage_errors)
 
 
 def default_output(log: str, suffix: str) -> str:

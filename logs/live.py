@@ -9,9 +9,12 @@ and drops the oldest when a viewer falls behind, so a stalled viewer cannot stal
 """
 from __future__ import annotations
 
+import sys
 import time
 from dataclasses import dataclass
 from typing import Any
+
+from logs.errors import usage_errors
 
 DEFAULT_PORT = 8765          # Foxglove's default WebSocket port
 DEFAULT_HOST = "127.0.0.1"
@@ -124,27 +127,10 @@ def serve_log(path: str, server: LiveServer, speed: float = 1.0, wait: bool = Tr
     return count
 
 
-def add_live_args(p: Any, flag: str = "--live") -> None:
-    """``--live [PORT]`` and ``--live-host ADDR`` (``flag`` renames the first)."""
-    from logs.argtypes import port_number
-
-    p.add_argument(flag, nargs="?", type=port_number, const=DEFAULT_PORT, default=None,
-                   metavar="PORT",
-                   help=f"serve the log's channels live to Foxglove over WebSocket "
-                        f"(default port {DEFAULT_PORT}; connect with Open connection → "
-                        f"Foxglove WebSocket → ws://127.0.0.1:PORT)")
-    p.add_argument(f"{flag}-host", default=DEFAULT_HOST, metavar="ADDR",
-                   help=f"address the live view binds (default {DEFAULT_HOST}, loopback only)")
-
-
 def open_live(port: int | None, host: str, command: str) -> LiveServer | None:
     """The live server the flags ask for (None without them); says where it listens."""
     if port is None:
         return None
-    import sys
-
-    from logs.argtypes import usage_errors
-
     with usage_errors():                         # the port the user chose is taken
         server = LiveServer(port, host)
     sys.stderr.write(f"uavtraffic {command}: Foxglove live view on {server.url}\n")

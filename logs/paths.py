@@ -10,7 +10,7 @@ import os
 import tempfile
 from pathlib import Path
 
-from logs.argtypes import UsageError
+from logs.errors import UsageError
 
 
 def _make_parents(p: Path, flag: str) -> None:

@@ -10,10 +10,10 @@ import socket
 import sys
 import time
 
-from logs.argtypes import (UsageError, int_at_least, nonneg_float, port_number, positive_float,
-                           usage_errors)
+from logs.argtypes import (UsageError, add_live_args, int_at_least, nonneg_float, port_number,
+                           positive_float, usage_errors)
 from logs.geo import DEFAULT_HOME, MAX_HOME_LAT_DEG
-from logs.live import add_live_args, open_live
+from logs.live import open_live
 from logs.paths import output_file
 from sitl.config import is_loopback
 from sitl.mavframe import parse_signing_key

@@ -9,8 +9,7 @@ import time
 from dataclasses import replace
 from typing import Callable
 
-from logs.argtypes import UsageError, int_at_least, nonneg_float, positive_float, usage_errors
-from logs.live import add_live_args
+from logs.argtypes import UsageError, add_live_args, int_at_least, nonneg_float, positive_float, usage_errors
 from logs.metrics import factor_text, format_table
 from logs.paths import output_file
 from sitl.radio import RadioParams

@@ -15,6 +15,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from traffic_algos import PACKAGE_DIR
 from traffic_algos.paramset import ParamSet, param
 
 (IDX_V0, IDX_V_REP, IDX_R0, IDX_GAMMA_REP, IDX_V_REP_MAX, IDX_C_FRICT, IDX_D_FRICT,
@@ -155,7 +156,7 @@ def params_from_dict(data: Any, algo: str | None = None) -> ParamSet:
     return cls(**data)
 
 
-PARAMSETS_DIR = Path(__file__).parent / "paramsets"
+PARAMSETS_DIR = PACKAGE_DIR / "paramsets"
 SET_FILE = "params.json"   # the set inside an evolution's output or a shipped set's folder
 
 

@@ -16,9 +16,10 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
+from traffic_algos import PACKAGE_DIR
 from traffic_algos.scenarios import SCENARIOS
 
-PROFILES_DIR = Path(__file__).parent / "profiles"
+PROFILES_DIR = PACKAGE_DIR / "profiles"
 BUILT_IN = ("default", "strict")
 
 

@@ -11,11 +11,13 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any
 
+from traffic_algos import PACKAGE_DIR
+
 
 def git_commit() -> str | None:
     """The commit of the source tree this package runs from (None outside a checkout);
     ``-dirty`` is appended when the tree has uncommitted changes."""
-    root = Path(__file__).resolve().parent.parent
+    root = PACKAGE_DIR.parent
     try:
         head = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True,
                               text=True, timeout=5, check=True).stdout.strip()

@@ -26,7 +26,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from logs.argtypes import UsageError
+from logs.errors import UsageError
 from traffic_algos.paramset import ParamSet, contract_problem, set_algo_spec
 
 ENTRY_POINT_GROUP = "uavtraffic.algorithms"

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from logs.argtypes import UsageError
+from logs.errors import UsageError
 from logs.metrics import TRANSIENT_S  # noqa: F401  (re-exported: the scenario clock skips it)
 
 SCENARIOS = ("random", "line", "cross", "star", "edge")
@@ -214,3 +214,11 @@ def _candidate(sc: Scenario, line: int, rng: np.random.Generator) -> np.ndarray:
     for ax, o in zip(perp, off):
         p[ax] += o
     return p
+
+
+def default_start_s(sc: Scenario, v0_m_s: float, f_s_hz: float = 5.0) -> float:
+    """Vehicle time at which every companion starts the scenario: room to take off and
+    climb to the highest start point, rounded up to a control tick."""
+    top = -float(sc.centre_ned_m()[2]) + (sc.arena_m / 2 if sc.dim == 3 else 0.0)
+    t = 12.0 + top / min(2.0, v0_m_s / 2)
+    return math.ceil(t * f_s_hz) / f_s_hz

@@ -13,7 +13,7 @@ import importlib
 import sys
 from typing import Sequence
 
-from logs.argtypes import UsageError, usage_errors  # noqa: F401  (re-exported for handlers)
+from logs.errors import UsageError, usage_errors  # noqa: F401  (re-exported for handlers)
 
 COMMAND_MODULES = ("traffic_algos.cli", "traffic_algos.experiment_cli", "traffic_algos.study_cli", "sitl.cli",
                    "autopilot_bridge.cli", "autopilot_bridge.validate_cli",
