@@ -17,10 +17,10 @@ from typing import Optional
 import numpy as np
 
 from autopilot_bridge.link import CMD_NAV_LAND, Action, Link, LinkError, Wait
-from traffic_algos.controllers import floor_guard
-from traffic_algos.paramset import ParamSet
-from traffic_algos.registry import algorithm_of
-from traffic_algos.scenarios import Scenario, TargetSchedule
+from traffic_algos.algorithms.controllers import floor_guard
+from traffic_algos.algorithms.paramset import ParamSet
+from traffic_algos.algorithms.registry import algorithm_of
+from traffic_algos.sim.scenarios import Scenario, TargetSchedule
 
 SETUP, POSITION, SCENARIO, DONE, FAILED = "setup", "position", "scenario", "done", "failed"
 KP_POSITION_1_S = 0.5        # positioning / altitude-hold gain

@@ -20,8 +20,8 @@ from autopilot_bridge.companion import DONE, FAILED, GIVE_UP_S, Companion
 from autopilot_bridge.link import Link, parse_url
 from logs.geo import DEFAULT_HOME
 from sitl.config import MAX_VEHICLES
-from traffic_algos.paramset import ParamSet
-from traffic_algos.scenarios import Scenario, TargetSchedule, default_start_s, initial_positions
+from traffic_algos.algorithms.paramset import ParamSet
+from traffic_algos.sim.scenarios import Scenario, TargetSchedule, default_start_s, initial_positions
 
 SERVICE_PERIOD_S = 0.05
 

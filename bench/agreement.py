@@ -15,7 +15,7 @@ import subprocess
 import sys
 import tempfile
 
-from autopilot_bridge.cli import parse_agents
+from uavtraffic.commands.run import parse_agents
 
 PY = [sys.executable, "-m", "uavtraffic"]
 

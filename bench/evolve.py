@@ -16,8 +16,8 @@ import time
 for _var in ("NUMBA_NUM_THREADS", "OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
-from traffic_algos.evaluate import LocalEvaluator  # noqa: E402
-from traffic_algos.evolve import EvolveConfig, new_state, run_generation  # noqa: E402
+from traffic_algos.experiments.evaluate import LocalEvaluator  # noqa: E402
+from traffic_algos.experiments.evolve import EvolveConfig, new_state, run_generation  # noqa: E402
 
 PAPER_GENERATIONS = 100
 

@@ -34,8 +34,8 @@ def main() -> int:
     from logs.metrics import format_table
     from logs.synth import DEFAULT_MAVLINK_RATES, synth_config, synth_fleet, write_synth_log
 
-    from traffic_algos.params import default_params
-    from traffic_algos.scenarios import Scenario
+    from traffic_algos.algorithms.params import default_params
+    from traffic_algos.sim.scenarios import Scenario
 
     duration = args.duration or Scenario(n=args.n, mfp_m=args.mfp).duration_s(
         default_params("cv").v0_m_s)

@@ -51,7 +51,7 @@ ALGOS = {"cv": (2, 3), "fifo": (2, 3), "mvp": (2,)}
 
 def tableii_caps() -> dict[str, float]:
     """``<algo>-2d-<scenario>-tableii`` → the paper's collisions per run at t_del = 1 s."""
-    from traffic_algos.study import PAPER_COLUMNS, PAPER_TABLE_II
+    from traffic_algos.experiments.study import PAPER_COLUMNS, PAPER_TABLE_II
 
     col = PAPER_COLUMNS.index("coll_1")
     return {f"{a}-2d-{s}-tableii": row[col] for (a, s), row in PAPER_TABLE_II.items()}
@@ -109,7 +109,7 @@ def evolve_round(args: argparse.Namespace, target: int) -> None:
 
 def reselect(args: argparse.Namespace) -> None:
     """Make the final choice again (after the selection rule changed), for every set."""
-    from traffic_algos.evolve import load_checkpoint, save_checkpoint
+    from traffic_algos.experiments.evolve import load_checkpoint, save_checkpoint
 
     for name, *_ in names(args.only, args.tableii):
         out = args.dir / name
@@ -136,7 +136,7 @@ def chosen_fitness(folder: Path) -> float | None:
 def chosen_key(folder: Path) -> tuple | None:
     """The constrained rank key of a finished evolution's final choice (larger better), or
     None: (feasible, -excess, v_eff) under that evolution's own --max-collisions."""
-    from traffic_algos import constrained as con
+    from traffic_algos.experiments import constrained as con
 
     try:
         prov = json.loads((folder / "provenance.json").read_text())

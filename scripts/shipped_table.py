@@ -19,7 +19,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
-from traffic_algos.labels import UNIMPROVED, label, r_target_of  # noqa: E402
+from traffic_algos.algorithms.labels import UNIMPROVED, label, r_target_of  # noqa: E402
 
 PARAMSETS = ROOT / "traffic_algos" / "paramsets"
 DOCS = ROOT / "docs"
@@ -65,7 +65,7 @@ def profile_table() -> str:
     """Every flight-profile field with its unit, the two built-in profiles' values and its
     meaning, from traffic_algos.profile (the fields' declarations and profiles/*.toml)."""
     sys.path.insert(0, str(ROOT))
-    from traffic_algos.profile import field_table, load_profile
+    from traffic_algos.validation.profile import field_table, load_profile
 
     default, strict = load_profile("default"), load_profile("strict")
     lines = ["| field | unit | default | strict | meaning |", "|---|---|---|---|---|"]

@@ -13,8 +13,8 @@ from autopilot_bridge import wire
 from autopilot_bridge.companion import POSITION, SCENARIO, Companion
 from autopilot_bridge.link import Link
 from logs.geo import DEFAULT_HOME, ned_to_geodetic
-from traffic_algos.params import default_params
-from traffic_algos.scenarios import Scenario, TargetSchedule
+from traffic_algos.algorithms.params import default_params
+from traffic_algos.sim.scenarios import Scenario, TargetSchedule
 
 
 def _setup():

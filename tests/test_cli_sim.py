@@ -5,7 +5,7 @@ from pathlib import Path
 import pytest
 
 from conftest import uav
-from traffic_algos.params import default_params
+from traffic_algos.algorithms.params import default_params
 
 KEYS = {"v_eff", "collision_risk", "collisions", "flux", "fitness", "min_separation", "mfp",
         "sim_s", "wall_s"}
@@ -68,7 +68,7 @@ def test_log_records_collision_events(tmp_path):
 def test_progress_bar_on_a_terminal_only():
     import io
 
-    from traffic_algos.cli import progress_bar
+    from uavtraffic.commands.sim import progress_bar
 
     class Tty(io.StringIO):
         def isatty(self) -> bool:

@@ -8,8 +8,8 @@ from pathlib import Path
 
 import pytest
 
-from traffic_algos import constrained as con
-from traffic_algos.evolve import CHECKPOINT, EvolveConfig
+from traffic_algos.experiments import constrained as con
+from traffic_algos.experiments.evolve import CHECKPOINT, EvolveConfig
 
 TINY = ["--algo", "fifo", "--scenario", "random", "--n", "16", "--duration", "40",
         "--popsize", "4", "--final-seeds", "3", "--seed", "5", "--workers", "1"]

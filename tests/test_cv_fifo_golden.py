@@ -14,8 +14,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from traffic_algos.controllers import desired_velocity
-from traffic_algos.params import default_params
+from traffic_algos.algorithms.controllers import desired_velocity
+from traffic_algos.algorithms.params import default_params
 
 DATA = Path(__file__).parent / "data"
 GOLDEN = json.loads((DATA / "cv_fifo_golden.json").read_text())

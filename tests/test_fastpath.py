@@ -4,9 +4,9 @@ import pytest
 from scipy.stats import mannwhitneyu
 
 from sitl.radio import RadioParams
-from traffic_algos.fastpath import FleetSim, SimConfig, run_sim
-from traffic_algos.params import default_params
-from traffic_algos.scenarios import SCENARIOS, Scenario
+from traffic_algos.sim.fastpath import FleetSim, SimConfig, run_sim
+from traffic_algos.algorithms.params import default_params
+from traffic_algos.sim.scenarios import SCENARIOS, Scenario
 
 
 def _cfg(algo="cv", name="random", dim=2, n=12, seed=3, duration=40.0, **kw) -> SimConfig:

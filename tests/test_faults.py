@@ -3,10 +3,10 @@ non-cooperative straight-line traffic, silent vehicles and extra packet loss."""
 import numpy as np
 import pytest
 
-from traffic_algos.fastpath import FleetSim, SimConfig
-from traffic_algos.faults import NEVER, FleetFaults, filter_receptions
-from traffic_algos.params import default_params
-from traffic_algos.scenarios import Scenario
+from traffic_algos.sim.fastpath import FleetSim, SimConfig
+from traffic_algos.sim.faults import NEVER, FleetFaults, filter_receptions
+from traffic_algos.algorithms.params import default_params
+from traffic_algos.sim.scenarios import Scenario
 
 
 def _cfg(faults=None, n=12, duration=60.0, seed=3) -> SimConfig:

@@ -7,7 +7,7 @@ import sys
 
 import pytest
 
-from traffic_algos.memory import MEMORY_ENV, fleet_memory_bytes, largest_fleet, memory_problem
+from traffic_algos.sim.memory import MEMORY_ENV, fleet_memory_bytes, largest_fleet, memory_problem
 
 PY = [sys.executable, "-m", "uavtraffic"]
 

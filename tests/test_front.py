@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from traffic_algos.front import pareto
+from traffic_algos.experiments.front import pareto
 
 TINY = ["--n", "12", "--duration", "40", "--workers", "1"]
 
@@ -108,7 +108,7 @@ def test_delay_study_sets_tableii(tmp_path, monkeypatch, capsys):
     """--sets tableii flies <algo>-2d-<scenario>-tableii; missing ones are named in one line."""
     import shutil
 
-    import traffic_algos.params as params_mod
+    import traffic_algos.algorithms.params as params_mod
     from uavtraffic.cli import main
 
     r = _ut("delay-study", "--sets", "tableii", "--n", "10", check=False)

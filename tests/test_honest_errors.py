@@ -7,13 +7,13 @@ import sys
 
 import pytest
 
-from logs.argtypes import UsageError, usage_errors
+from uavtraffic.commands.argtypes import UsageError, usage_errors
 
 # `uavtraffic sim` whose run raises a ValueError as a bug in the fast path would: the settings
 # are fine, so this is not the user's mistake.
 BUGGY_SIM = """
 import sys
-import traffic_algos.fastpath as fp
+import traffic_algos.sim.fastpath as fp
 def broken(*a, **k):
     raise ValueError("an internal invariant broke")
 fp.run_sim = broken

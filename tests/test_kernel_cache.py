@@ -4,7 +4,7 @@ only generations no process has loaded for a month go."""
 import os
 import time
 
-from traffic_algos import tickloop
+from traffic_algos.sim import tickloop
 
 STEM = "ticks_traffic_algos_controllers_cv_control"
 

@@ -5,8 +5,8 @@ import subprocess
 import sys
 from pathlib import Path
 
-from traffic_algos.labels import EVOLVED, HAND_TUNED, UNFINISHED, UNIMPROVED, label
-from traffic_algos.params import PARAMSETS_DIR, shipped_sets
+from traffic_algos.algorithms.labels import EVOLVED, HAND_TUNED, UNFINISHED, UNIMPROVED, label
+from traffic_algos.algorithms.params import PARAMSETS_DIR, shipped_sets
 
 ROOT = Path(__file__).resolve().parent.parent
 

@@ -11,10 +11,10 @@ import sys
 import numpy as np
 import pytest
 
-from traffic_algos.controllers import desired_velocity
-from traffic_algos.fastpath import FleetSim, SimConfig, run_sim
-from traffic_algos.mvp import MVPParams
-from traffic_algos.scenarios import Scenario
+from traffic_algos.algorithms.controllers import desired_velocity
+from traffic_algos.sim.fastpath import FleetSim, SimConfig, run_sim
+from traffic_algos.algorithms.mvp import MVPParams
+from traffic_algos.sim.scenarios import Scenario
 
 NONE = np.zeros((0, 3))
 
@@ -122,9 +122,9 @@ def test_mvp_is_validated_like_cv_and_fifo():
     judged; the fleet flies and the verdicts come from the measured flights."""
     from dataclasses import replace
 
-    from traffic_algos.evaluate import LocalEvaluator
-    from traffic_algos.profile import load_profile
-    from traffic_algos.validate import CASES, run_fast_cases, seeds_of
+    from traffic_algos.experiments.evaluate import LocalEvaluator
+    from traffic_algos.validation.profile import load_profile
+    from traffic_algos.validation.validate import CASES, run_fast_cases, seeds_of
 
     prof = replace(load_profile("default"), n=10, flight_s=60.0, seeds=3, companion_lost_at_s=40.0)
     results = run_fast_cases(prof, MVPParams(), LocalEvaluator(1), seeds_of(prof))

@@ -18,7 +18,7 @@ import pytest
 from logs.metrics import factor_text
 from logs.reader import logged_until_s, read_run
 from logs.synth import synth_config, synth_fleet, write_synth_log
-from traffic_algos.params import default_params
+from traffic_algos.algorithms.params import default_params
 
 PY = [sys.executable, "-m", "uavtraffic"]
 
@@ -105,8 +105,8 @@ def test_argparse_errors_name_the_subcommand(argv, prog):
 AWAY = """
 from dataclasses import dataclass
 import math
-from traffic_algos.paramset import ParamSet, param
-from traffic_algos.registry import Algorithm
+from traffic_algos.algorithms.paramset import ParamSet, param
+from traffic_algos.algorithms.registry import Algorithm
 
 
 @dataclass(frozen=True)

@@ -4,7 +4,7 @@ import json
 import numpy as np
 import pytest
 
-from traffic_algos.params import (CVParams, FIFOParams, default_params, load_params,
+from traffic_algos.algorithms.params import (CVParams, FIFOParams, default_params, load_params,
                                   params_from_vector)
 
 

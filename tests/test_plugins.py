@@ -14,9 +14,9 @@ import pytest
 
 from conftest import UAV, one_error_line
 from logs.reader import read_run
-from traffic_algos.controllers import desired_velocity
-from traffic_algos.params import default_params, params_from_vector
-from traffic_algos.registry import BUILTINS, PluginError, algorithm_of, get_algorithm, list_algorithms
+from traffic_algos.algorithms.controllers import desired_velocity
+from traffic_algos.algorithms.params import default_params, params_from_vector
+from traffic_algos.algorithms.registry import BUILTINS, PluginError, algorithm_of, get_algorithm, list_algorithms
 
 PY = UAV
 
@@ -24,8 +24,8 @@ HEADER = """
 import math
 from dataclasses import dataclass
 import numba
-from traffic_algos.paramset import ParamSet, param
-from traffic_algos.registry import Algorithm
+from traffic_algos.algorithms.paramset import ParamSet, param
+from traffic_algos.algorithms.registry import Algorithm
 """
 PARAMS = """
 @dataclass(frozen=True)
@@ -92,9 +92,9 @@ def test_unknown_and_malformed_names_are_one_clear_error():
     with pytest.raises(PluginError, match="cannot import 'no_such_module'"):
         get_algorithm("no_such_module:X")
     with pytest.raises(PluginError, match="has no 'NOPE'"):
-        get_algorithm("traffic_algos.mvp:NOPE")
+        get_algorithm("traffic_algos.algorithms.mvp:NOPE")
     with pytest.raises(PluginError, match="is not a traffic_algos.registry.Algorithm"):
-        get_algorithm("traffic_algos.mvp:MVPParams")
+        get_algorithm("traffic_algos.algorithms.mvp:MVPParams")
 
 
 def test_any_algorithm_evolves_within_its_declared_box():

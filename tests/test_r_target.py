@@ -8,9 +8,9 @@ import sys
 import pytest
 
 from logs.reader import read_run
-from traffic_algos.fastpath import SimConfig, run_sim
-from traffic_algos.params import default_params
-from traffic_algos.scenarios import R_TARGET_M, Scenario
+from traffic_algos.sim.fastpath import SimConfig, run_sim
+from traffic_algos.algorithms.params import default_params
+from traffic_algos.sim.scenarios import R_TARGET_M, Scenario
 
 
 def _ut(*args, timeout=300) -> subprocess.CompletedProcess:

@@ -22,15 +22,15 @@ import numpy as np
 import traffic_algos
 from logs.reader import read_run
 from sitl.world import VehicleParams
-from traffic_algos.fastpath import FleetSim, SimConfig
-from traffic_algos.params import default_params
-from traffic_algos.scenarios import Scenario, initial_positions
+from traffic_algos.sim.fastpath import FleetSim, SimConfig
+from traffic_algos.algorithms.params import default_params
+from traffic_algos.sim.scenarios import Scenario, initial_positions
 
 N, SEED, T_S, START_S = 6, 1, 25.0, 22.0
 QUIET = VehicleParams(sigma_gps_xy_m2_s2=0.0, sigma_outer_xy_m2_s3=0.0)
 SITL = textwrap.dedent("""
     import json, sys
-    from sitl.cli import open_log
+    from uavtraffic.commands.sitl import open_log
     from sitl.server import ServerConfig, SitlServer, write_ready_file
     from sitl.world import VehicleParams
     n, log, spawn, dur, base, ready = sys.argv[1:7]

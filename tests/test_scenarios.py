@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from traffic_algos.scenarios import (LANE_HALF_WIDTH_M, SCENARIOS, Scenario, TargetSchedule,
+from traffic_algos.sim.scenarios import (LANE_HALF_WIDTH_M, SCENARIOS, Scenario, TargetSchedule,
                                      initial_positions)
 
 

@@ -6,8 +6,8 @@ import sys
 
 import pytest
 
-from traffic_algos.params import PARAMSETS_DIR
-from traffic_algos.study import PAPER_TABLE_II, STUDY_SCENARIOS, parse_mfp_range
+from traffic_algos.algorithms.params import PARAMSETS_DIR
+from traffic_algos.experiments.study import PAPER_TABLE_II, STUDY_SCENARIOS, parse_mfp_range
 
 
 def _cli(*args) -> subprocess.CompletedProcess:

@@ -4,7 +4,7 @@ import math
 import numpy as np
 import pytest
 
-from traffic_algos.terms import braking, cap_norm, friction, repulsion, sigmoid
+from traffic_algos.algorithms.terms import braking, cap_norm, friction, repulsion, sigmoid
 
 
 @pytest.mark.parametrize("dx, expected", [(5.0, 1.0), (6.0, 1.0), (7.0, 0.5 * (1 + math.cos(math.pi / 4))),

@@ -16,12 +16,12 @@ import pytest
 
 from conftest import UAV
 from logs.reader import read_run
-from traffic_algos import verdict as vd
-from traffic_algos.evaluate import DaskEvaluator, LocalEvaluator
-from traffic_algos.params import default_params
-from traffic_algos.profile import field_table, load_profile
-from traffic_algos.validate import CASES, case_specs, run_fast_cases, seeds_of
-from traffic_algos.validate_report import case_dict
+from traffic_algos.validation import verdict as vd
+from traffic_algos.experiments.evaluate import DaskEvaluator, LocalEvaluator
+from traffic_algos.algorithms.params import default_params
+from traffic_algos.validation.profile import field_table, load_profile
+from traffic_algos.validation.validate import CASES, case_specs, run_fast_cases, seeds_of
+from traffic_algos.validation.report import case_dict
 
 PY = UAV
 CV = str(Path(__file__).parent.parent / "traffic_algos" / "paramsets" / "cv_default.json")
@@ -299,8 +299,8 @@ def test_infeasible_profile_is_refused_before_anything_flies(tmp_path, body, say
 
 
 def test_r_target_reaches_the_fast_path_and_the_loop(tmp_path):
-    from autopilot_bridge.validate_loop import run_command
-    from traffic_algos.validate import case_config
+    from traffic_algos.validation.loop import run_command
+    from traffic_algos.validation.validate import case_config
 
     f = tmp_path / "p.toml"
     f.write_text("[fleet]\nr_target_m = 3.5\n")
@@ -313,7 +313,7 @@ def test_r_target_reaches_the_fast_path_and_the_loop(tmp_path):
 
 
 def test_attainability_is_noted_not_refused():
-    from traffic_algos.validate import attainable
+    from traffic_algos.validation.validate import attainable
 
     assert attainable(load_profile("default")) == []
     few = replace(load_profile("default"), seeds=3)
@@ -405,9 +405,9 @@ companion_lost_at_s = 36.0
 def test_profile_feasibility_is_exactly_validates_pass():
     """A candidate is feasible in the profile evolution iff validate would PASS every case
     of it on the same flights (the bounds, not the means, decide)."""
-    from traffic_algos import constrained as con
-    from traffic_algos.evolve_profile import bounds_of, score_of
-    from traffic_algos.validate import Flight, judge
+    from traffic_algos.experiments import constrained as con
+    from traffic_algos.experiments.evolve_profile import bounds_of, score_of
+    from traffic_algos.validation.validate import Flight, judge
 
     prof = replace(load_profile("default"), seeds=40)
     bounds = bounds_of(prof)
@@ -462,11 +462,11 @@ def test_evolve_profile_finds_a_set_and_validates_it(tmp_path):
     summ = json.loads((out / "validation" / "summary.json").read_text())
     assert res["verdict"] == summ["verdict"] == prov["validation"]
     assert (out / "validation" / "report.md").read_text().startswith("# Pre-flight validation")
-    assert summ["params_sha256"] == __import__("traffic_algos.validate_report", fromlist=["x"]).params_hash(
+    assert summ["params_sha256"] == __import__("traffic_algos.validation.report", fromlist=["x"]).params_hash(
         json.loads((out / "params.json").read_text()))
     assert len((out / "candidates.csv").read_text().splitlines()) == 1 + 2
     # the feasibility it reports is validate's verdict of the chosen set on the final seeds
-    from traffic_algos.params import resolve_params
+    from traffic_algos.algorithms.params import resolve_params
     chosen = resolve_params(str(out / "params.json"))
     again = run_fast_cases(load_profile(prof), chosen, LocalEvaluator(1), prov["final_seeds"])
     assert prov["feasible_on_the_fast_path"] == all(r.verdict == vd.PASS for r in again)

@@ -13,7 +13,7 @@ import math
 import numpy as np
 import pytest
 
-from traffic_algos import verdict as vd
+from traffic_algos.validation import verdict as vd
 
 N = 1500
 CONF = (0.9, 0.95)

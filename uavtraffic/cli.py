@@ -15,11 +15,11 @@ from typing import Sequence
 
 from logs.errors import UsageError, usage_errors  # noqa: F401  (re-exported for handlers)
 
-COMMAND_MODULES = ("traffic_algos.cli", "traffic_algos.experiment_cli", "traffic_algos.study_cli", "sitl.cli",
-                   "autopilot_bridge.cli", "autopilot_bridge.validate_cli",
-                   "autopilot_bridge.evolve_profile_cli", "logs.cli",
-                   "traffic_algos.algo_cli", "traffic_algos.paramsets_cli",
-                   "traffic_algos.front_cli")
+COMMAND_MODULES = ("uavtraffic.commands.sim", "uavtraffic.commands.evolve", "uavtraffic.commands.study", "uavtraffic.commands.sitl",
+                   "uavtraffic.commands.run", "uavtraffic.commands.validate",
+                   "uavtraffic.commands.evolve_profile", "uavtraffic.commands.log",
+                   "uavtraffic.commands.algorithms", "uavtraffic.commands.paramsets",
+                   "uavtraffic.commands.front")
 
 
 class _Parser(argparse.ArgumentParser):

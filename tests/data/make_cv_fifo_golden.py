@@ -18,10 +18,10 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
 from sitl.radio import RadioParams  # noqa: E402
-from traffic_algos.controllers import desired_velocity  # noqa: E402
-from traffic_algos.fastpath import FleetSim, SimConfig, run_sim  # noqa: E402
-from traffic_algos.params import default_params  # noqa: E402
-from traffic_algos.scenarios import LEGACY_R_TARGET_M, Scenario  # noqa: E402
+from traffic_algos.algorithms.controllers import desired_velocity  # noqa: E402
+from traffic_algos.sim.fastpath import FleetSim, SimConfig, run_sim  # noqa: E402
+from traffic_algos.algorithms.params import default_params  # noqa: E402
+from traffic_algos.sim.scenarios import LEGACY_R_TARGET_M, Scenario  # noqa: E402
 
 OUT = Path(__file__).with_name("cv_fifo_golden.json")
 
@@ -70,8 +70,8 @@ def controller_cases(algo: str, k: int = 40) -> list:
 
 
 def evolve_row() -> dict:
-    from traffic_algos import evolve as ev
-    from traffic_algos.evaluate import LocalEvaluator
+    from traffic_algos.experiments import evolve as ev
+    from traffic_algos.experiments.evaluate import LocalEvaluator
 
     cfg = ev.EvolveConfig(algo="fifo", scenarios=("random",), n=8, popsize=4, generations=1,
                           duration_s=40.0, seed=5, r_target_m=LEGACY_R_TARGET_M)

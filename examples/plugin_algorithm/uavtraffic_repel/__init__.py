@@ -5,8 +5,8 @@ from dataclasses import dataclass
 
 import numba
 
-from traffic_algos.paramset import ParamSet, param
-from traffic_algos.registry import Algorithm
+from traffic_algos.algorithms.paramset import ParamSet, param
+from traffic_algos.algorithms.registry import Algorithm
 
 
 @dataclass(frozen=True)

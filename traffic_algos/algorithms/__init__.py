@@ -1,0 +1,2 @@
+"""The algorithms: interaction terms, controllers (CV, FIFO, MVP), the plugin registry and
+parameter sets."""

@@ -1,0 +1,182 @@
+"""CV and FIFO controllers (paper §II-C, §II-D) behind one signature.
+
+``controller(prm, pos, vel, target, nb_pos, nb_vel, n_nb, out)``: ``prm`` is the float
+vector of :mod:`traffic_algos.params`, ``pos``/``vel`` the agent's own GPS estimate,
+``nb_pos[:n_nb]``/``nb_vel[:n_nb]`` its neighbour table (as received: delayed, noisy),
+``target`` its current target; the desired velocity is written to ``out``.  The fast path
+calls these from numba, companions directly; :func:`desired_velocity` is the Python entry
+for any registered algorithm (:mod:`traffic_algos.registry`).
+"""
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+from traffic_algos.algorithms.params import (
+    IDX_A_PREF, IDX_ALPHA_FIFO, IDX_ALPHA_FRICT, IDX_C_FRICT, IDX_D_FRICT, IDX_GAMMA_FRICT,
+    IDX_GAMMA_REP, IDX_P_BRAKE, IDX_R0, IDX_R_FIFO, IDX_TAU_FIFO, IDX_V0, IDX_V_FRICT_MAX,
+    IDX_V_REF, IDX_V_REP, IDX_V_REP_MAX)
+from traffic_algos.algorithms.paramset import ParamSet
+from traffic_algos.algorithms.terms import braking, repulsion_friction, target_direction
+
+# "Parallel" under the model's noise.  The outer (wind-like) noise keeps every true
+# velocity fluctuating by ≈ 0.45 m/s per axis around its setpoint, and a neighbour's
+# broadcast carries that fluctuation: at v0 = 4 m/s one heading is uncertain by
+# ≈ 0.45/4 ≈ 0.11 rad and the angle between two headings by ≈ 0.16 rad (9°).  A head-on or
+# same-direction pair therefore shows sin α up to ~0.3 by noise alone, and with the old
+# threshold sin α < 1e-6 some 8–12 % of noisy head-on pairs entered FIFO with impact zones
+# hundreds of metres long.  25° is 2.7 standard deviations of that noise (≈ 0.7 % of noisy
+# head-on pairs pass), and it caps the zone at r_zone ≤ r_fifo/sin 25° ≈ 2.4·r_fifo.  Pairs
+# closer to parallel than this are left to repulsion and friction, as the paper says.
+PARALLEL_DEG = 25.0
+PARALLEL_SIN = math.sin(math.radians(PARALLEL_DEG))
+# For the same reason a neighbour slower than the noise (the 2D velocity noise has a
+# magnitude of ≈ 0.6 m/s) has no trajectory to extrapolate: its heading is noise, and as
+# r_zone/|v| its impact zone would last for minutes, so every crossing agent would yield to
+# a vehicle hovering or queueing anywhere near its path (a jam that spreads).  Such
+# neighbours are left to repulsion too.
+V_MIN_M_S = 1.0
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def _interaction(prm, pos, vel, nb_pos, nb_vel, n_nb) -> tuple:
+    """v_rep + v_frict (each capped), as (x, y, z)."""
+    return repulsion_friction(pos, vel, nb_pos, nb_vel, n_nb, prm[IDX_V_REP], prm[IDX_R0],
+                              prm[IDX_GAMMA_REP], prm[IDX_V_REP_MAX], prm[IDX_C_FRICT],
+                              prm[IDX_R0] + prm[IDX_D_FRICT], prm[IDX_GAMMA_FRICT],
+                              prm[IDX_ALPHA_FRICT], prm[IDX_V_REF], prm[IDX_V_FRICT_MAX])
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def cv_control(prm, pos, vel, target, nb_pos, nb_vel, n_nb, out) -> None:
+    """CV (eq. 7): v0 · unit(v_rep + v_frict + v0·unit(x_t − x)); zero if they cancel."""
+    v0 = prm[IDX_V0]
+    x, y, z = _interaction(prm, pos, vel, nb_pos, nb_vel, n_nb)
+    _, t0, t1, t2 = target_direction(pos, target)
+    x += v0 * t0
+    y += v0 * t1
+    z += v0 * t2
+    n = math.sqrt(x * x + y * y + z * z)
+    s = v0 / n if n > 0.0 else 0.0
+    out[0] = x * s
+    out[1] = y * s
+    out[2] = z * s
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def _encounter(x0, x1, x2, v0, v1, v2, y0, y1, y2, u0, u1, u2, r_fifo, tau_fifo):
+    """FIFO geometry of agent i (x, v) against j (y, u); see :func:`fifo_encounter`.
+
+    Scalars only (array arguments would cost reference counting per call): this runs for
+    every neighbour of every agent."""
+    nothing = (False, 0.0, 0.0, 0.0, 0.0, 0.0)
+    a = v0 * v0 + v1 * v1 + v2 * v2
+    c = u0 * u0 + u1 * u1 + u2 * u2
+    b = v0 * u0 + v1 * u1 + v2 * u2
+    denom = a * c - b * b                     # = |v_i × v_j|²
+    if a <= 0.0 or c < V_MIN_M_S * V_MIN_M_S or denom < PARALLEL_SIN * PARALLEL_SIN * a * c:
+        return nothing
+    w0 = x0 - y0
+    w1 = x1 - y1
+    w2 = x2 - y2
+    dd = v0 * w0 + v1 * w1 + v2 * w2
+    e = u0 * w0 + u1 * w1 + u2 * w2
+    s_num = b * e - c * dd                    # i reaches its closest point at s = s_num/denom,
+    t_num = a * e - b * dd                    # j at t = t_num/denom
+    # Cheap rejection first (most neighbours), undivided: the half-widths in time are at
+    # most hi² ≤ r_fifo²·c/denom and hj² ≤ r_fifo²·a/denom (d = 0), so a pair whose zone
+    # lies wholly behind or beyond τ_fifo even at that width is out without sqrt or division.
+    r2d = r_fifo * r_fifo * denom
+    lim = tau_fifo * denom
+    if ((s_num < 0.0 and s_num * s_num > r2d * c) or (t_num < 0.0 and t_num * t_num > r2d * a)
+            or (s_num > lim and (s_num - lim) * (s_num - lim) > r2d * c)
+            or (t_num > lim and (t_num - lim) * (t_num - lim) > r2d * a)):
+        return nothing
+    s = s_num / denom
+    t = t_num / denom
+    g0 = w0 + s * v0 - t * u0
+    g1 = w1 + s * v1 - t * u1
+    g2 = w2 + s * v2 - t * u2
+    d2 = g0 * g0 + g1 * g1 + g2 * g2
+    if d2 > r_fifo * r_fifo:
+        return (False, 0.0, 0.0, 0.0, 0.0, math.sqrt(d2))
+    r_zone = math.sqrt((r_fifo * r_fifo - d2) * a * c / denom)   # sqrt(r² − d²)/sin α
+    hi = r_zone / math.sqrt(a)
+    hj = r_zone / math.sqrt(c)
+    # The pair counts while both are still before their exit (an agent inside the zone
+    # keeps its claim until it leaves) and both reach the zone within τ_fifo.
+    if s + hi < 0.0 or t + hj < 0.0 or s - hi > tau_fifo or t - hj > tau_fifo:
+        return (False, s - hi, s + hi, t - hj, t + hj, math.sqrt(d2))
+    return (True, s - hi, s + hi, t - hj, t + hj, math.sqrt(d2))
+
+
+def fifo_encounter(xi, vi, xj, vj, r_fifo: float, tau_fifo: float) -> tuple:
+    """FIFO geometry of one pair: (valid, τ_in_i, τ_out_i, τ_in_j, τ_out_j, d_ij).
+
+    Closest points of the two extrapolated lines (the intersection in 2D), reached at
+    times s (by i) and t (by j); the impact zone has radius r_zone = sqrt(r_fifo² − d²)/sin α
+    along each trajectory, so τ_in/out = s ∓ r_zone/|v_i| (and t ∓ r_zone/|v_j|).  Valid
+    only if the lines are not parallel (angle ≥ PARALLEL_DEG), d ≤ r_fifo, neither agent
+    has left the zone yet (τ_out ≥ 0) and both enter it within τ_fifo.
+    """
+    args = [float(x) for vec in (xi, vi, xj, vj) for x in vec]
+    return _encounter(*args, float(r_fifo), float(tau_fifo))
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def fifo_yields(prm, pos, vel, nb_pos, nb_vel, n_nb) -> bool:
+    """True if some neighbour j is in the impact zone first: τ_in_i ∈ [τ_in_j, τ_out_j]."""
+    r_fifo = prm[IDX_R_FIFO]
+    tau = prm[IDX_TAU_FIFO]
+    for j in range(n_nb):
+        ok, tin_i, tout_i, tin_j, tout_j, d = _encounter(
+            pos[0], pos[1], pos[2], vel[0], vel[1], vel[2], nb_pos[j, 0], nb_pos[j, 1],
+            nb_pos[j, 2], nb_vel[j, 0], nb_vel[j, 1], nb_vel[j, 2], r_fifo, tau)
+        if ok and tin_j <= tin_i <= tout_j:
+            return True
+    return False
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def fifo_control(prm, pos, vel, target, nb_pos, nb_vel, n_nb, out) -> None:
+    """FIFO (eq. 10): v_rep + v_frict + v̂_target, the braked target term scaled by α_fifo
+    when yielding.  The braked term is D(|x_t − x|, a, p, v0)·unit(x_t − x) (eq. 6 as printed
+    multiplies by v0 twice)."""
+    x, y, z = _interaction(prm, pos, vel, nb_pos, nb_vel, n_nb)
+    dist, t0, t1, t2 = target_direction(pos, target)
+    speed = braking(dist, prm[IDX_A_PREF], prm[IDX_P_BRAKE], prm[IDX_V0])
+    if fifo_yields(prm, pos, vel, nb_pos, nb_vel, n_nb):
+        speed *= prm[IDX_ALPHA_FIFO]
+    out[0] = x + speed * t0
+    out[1] = y + speed * t1
+    out[2] = z + speed * t2
+
+
+FLOOR_GAIN_1_S = 0.5   # descent limit per metre above the 3D arena's floor
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def floor_guard(out, pos, floor_z_ned_m) -> None:
+    """3D arenas have a floor: descend no faster than FLOOR_GAIN·(height above it), climb
+    back when below.  Applied to every 3D setpoint, in the fast path and the companions."""
+    lim = FLOOR_GAIN_1_S * (floor_z_ned_m - pos[2])
+    if out[2] > lim:
+        out[2] = lim
+
+
+def desired_velocity(params: ParamSet, pos_ned_m: np.ndarray, vel_ned_m_s: np.ndarray,
+                     target_ned_m: np.ndarray, nb_pos_ned_m: np.ndarray,
+                     nb_vel_ned_m_s: np.ndarray) -> np.ndarray:
+    """Python entry to the controller of any algorithm's set: the desired velocity (m/s, NED)."""
+    nb_pos = np.ascontiguousarray(nb_pos_ned_m, dtype=np.float64).reshape(-1, 3)
+    nb_vel = np.ascontiguousarray(nb_vel_ned_m_s, dtype=np.float64).reshape(-1, 3)
+    out = np.zeros(3)
+    from traffic_algos.algorithms.registry import algorithm_of
+
+    algorithm_of(params).controller(params.to_vector(), np.asarray(pos_ned_m, dtype=np.float64),
+                                    np.asarray(vel_ned_m_s, dtype=np.float64),
+                                    np.asarray(target_ned_m, dtype=np.float64),
+                                    nb_pos, nb_vel, nb_pos.shape[0], out)
+    return out

@@ -1,0 +1,281 @@
+"""``uavtraffic evolve``: CMA-ES on the fast path (scan and delay-study are in study_cli)."""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from dataclasses import asdict
+from pathlib import Path
+
+from uavtraffic.commands.argtypes import UsageError, int_at_least, nonneg_float, positive_float, usage_errors
+from logs.paths import output_dir
+from uavtraffic.commands.algorithms import add_algo_arg
+from uavtraffic.commands.sim import add_r_target_arg, positive_int
+from traffic_algos.sim.scenarios import R_TARGET_M, SCENARIOS
+
+EVOLVE_DEFAULTS = {"dim": 2, "mfp": (25.0,), "n": 100, "popsize": 100, "generations": 100,
+                   "seeds_per_eval": 1, "seed": 1, "t_del": 1.0, "combine": "mean",
+                   "sigma0": 0.2, "duration": None, "final_seeds": 10,
+                   "objective": "fitness", "max_collisions": None, "start": None,
+                   "r_target": R_TARGET_M}
+
+
+def scenario_list(text: str) -> tuple[str, ...]:
+    """An argparse type: comma-separated scenario names."""
+    names = tuple(s.strip() for s in text.split(",") if s.strip())
+    bad = [s for s in names if s not in SCENARIOS]
+    if not names or bad:
+        raise argparse.ArgumentTypeError(f"unknown scenario {(bad or [text])[0]!r}; choose from "
+                                         f"{', '.join(SCENARIOS)}")
+    return names
+
+
+def mfp_list(text: str) -> tuple[float, ...]:
+    """An argparse type: one MFP or a comma-separated list (one per scenario)."""
+    return tuple(positive_float(s) for s in text.split(","))
+
+
+def add_parallel_args(p: argparse.ArgumentParser) -> None:
+    """``--workers W | --cluster tcp://HOST:PORT``, shared by every experiment."""
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--workers", type=int_at_least(1), default=None,
+                   help="local worker processes (default: one per core)")
+    g.add_argument("--cluster", metavar="tcp://HOST:PORT", default=None,
+                   help="run on a Dask distributed scheduler instead (pip install 'uavtraffic[dask]')")
+
+
+@usage_errors()
+def _evolve_config(args: argparse.Namespace, base: dict | None):
+    """The EvolveConfig the flags ask for; with ``base`` (a checkpoint's), unset flags take
+    its values and set ones must agree with it."""
+    from traffic_algos.experiments.evolve import EvolveConfig
+
+    names = {"algo": "algo", "scenario": "scenarios", "dim": "dim", "mfp": "mfp_m", "n": "n",
+             "popsize": "popsize", "generations": "generations",
+             "seeds_per_eval": "seeds_per_eval", "seed": "seed", "t_del": "t_del_s",
+             "combine": "combine", "sigma0": "sigma0", "duration": "duration_s",
+             "final_seeds": "final_seeds", "objective": "objective",
+             "max_collisions": "max_collisions", "start": "start", "r_target": "r_target_m"}
+    values = {}
+    for flag, key in names.items():
+        given = getattr(args, flag)
+        if base is not None:
+            values[key] = given if given is not None else base[key]
+        elif given is not None:
+            values[key] = given
+        elif flag in EVOLVE_DEFAULTS:
+            values[key] = EVOLVE_DEFAULTS[flag]
+        else:
+            raise UsageError(f"--{flag.replace('_', '-')} is required (or --resume DIR)")
+    if (base is None and args.seeds_per_eval is None
+            and (values["objective"] != "fitness" or values["max_collisions"] is not None)):
+        from traffic_algos.experiments.evolve import MIN_CONSTRAINED_SEEDS
+
+        values["seeds_per_eval"] = MIN_CONSTRAINED_SEEDS   # a feasibility verdict needs them
+    values["scenarios"] = tuple(values["scenarios"])
+    values["mfp_m"] = tuple(values["mfp_m"])
+    return EvolveConfig(**values)
+
+
+def _differences(a: dict, b: dict) -> list[str]:
+    return [k for k in a if a[k] != b.get(k)]
+
+
+def _out_dir(args: argparse.Namespace) -> Path:
+    if args.resume and args.out and Path(args.out).resolve() != Path(args.resume).resolve():
+        raise UsageError("--out must be the --resume directory (an evolution continues in place)")
+    out = Path(args.resume or args.out or "")
+    if not (args.resume or args.out):
+        raise UsageError("--out DIR is required")
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out {str(out)!r} exists and is not a directory")
+    return out
+
+
+def cmd_evolve(args: argparse.Namespace) -> int:
+    from traffic_algos.experiments import evolve as ev
+    from traffic_algos.experiments.evaluate import make_evaluator
+    from traffic_algos.sim.fastpath import ControllerError
+
+    out = _out_dir(args)
+    if args.resume:
+        with usage_errors():                      # not an evolution directory
+            state = ev.load_checkpoint(out)
+        cfg = _evolve_config(args, asdict(state.config))
+        diff = _differences(cfg.identity(), state.config.identity())
+        if diff:
+            raise UsageError(f"--resume {str(out)!r} is an evolution of another configuration "
+                             f"(differs in: {', '.join(diff)})")
+        state.config = cfg
+    else:
+        cfg = _evolve_config(args, None)
+        if (out / ev.CHECKPOINT).exists():
+            raise UsageError(f"{str(out)!r} already holds an evolution; continue it with --resume {out}")
+        output_dir(out, "--out")                  # the one output-path rule (logs.paths)
+        with usage_errors():                      # --start: a set of another algorithm
+            state = ev.new_state(cfg)
+    with usage_errors():                          # an unreachable cluster
+        evaluator = make_evaluator(args.workers, args.cluster)
+    session = {"started_utc": _utc(), "from_generation": state.generation,
+               "workers": evaluator.workers, "cluster": bool(args.cluster)}
+    state.sessions.append(session)
+    t_start = time.perf_counter()
+    try:
+        _generations(state, evaluator, out, quiet=args.json)
+        if state.generation and state.selection is None:
+            state.selection = ev.final_selection(state, evaluator)
+        session.update(until_generation=state.generation, wall_s=round(time.perf_counter() - t_start, 1))
+        ev.save_checkpoint(out, state)
+        ev.write_outputs(out, state, state.selection)
+    except KeyboardInterrupt:
+        session.update(until_generation=state.generation, interrupted=True,
+                       wall_s=round(time.perf_counter() - t_start, 1))
+        if state.rows:
+            ev.write_outputs(out, state, None)
+        if (out / ev.CHECKPOINT).exists():
+            sys.stderr.write(f"uavtraffic evolve: interrupted after generation {state.generation}; "
+                             f"continue with --resume {out}\n")
+        else:                                     # no generation finished: nothing to resume
+            sys.stderr.write(f"uavtraffic evolve: interrupted in generation 1, before the first "
+                             f"checkpoint; nothing to resume, run the same command again\n")
+        return 130
+    except ControllerError as exc:   # a candidate's run failed: stop, keep what is done
+        if state.rows:
+            ev.write_outputs(out, state, None)
+        sys.stderr.write(f"uavtraffic evolve: error: {exc} (in generation {state.generation + 1}); "
+                         f"results of earlier generations kept in {out}\n")
+        return 1
+    finally:
+        evaluator.close()
+    _report(out, state, args.json)
+    return 0
+
+
+def _generations(state, evaluator, out: Path, quiet: bool) -> None:
+    from traffic_algos.experiments import evolve as ev
+
+    cfg = state.config
+    tty = sys.stderr.isatty() and not quiet
+    if state.generation < cfg.generations:
+        state.selection = None            # more generations: the old selection is stale
+    while state.generation < cfg.generations:
+        g = state.generation + 1
+
+        def bar(k: int, total: int) -> None:
+            if tty:
+                fill = int(30 * k / total)
+                sys.stderr.write(f"\r  gen {g:>3}/{cfg.generations} [{'#' * fill}{'.' * (30 - fill)}] "
+                                 f"{k}/{total} runs")
+                sys.stderr.flush()
+
+        row = ev.run_generation(state, evaluator, progress=bar)
+        ev.save_checkpoint(out, state)
+        ev.write_csv(out / ev.CSV_FILE, state.rows)
+        _warn_no_signal(g, row)
+        if not quiet:
+            sys.stderr.write(_progress_line(cfg, state, g, row))
+            sys.stderr.flush()
+
+
+def _progress_line(cfg, state, g: int, row: dict) -> str:
+    """One generation's line: the objective's best, the best so far, the time left."""
+    per = state.wall_s / max(1, len(state.rows))
+    eta = per * (cfg.generations - state.generation) / 60.0
+    if cfg.constrained:
+        best = (f"best v_eff {row['best_v_eff']:.3f} ({row['best_collisions']:.2f} coll., "
+                f"{'feasible' if row['best_feasible'] else 'INFEASIBLE'})  feasible "
+                f"{row['feasible_candidates']}/{cfg.popsize}  best so far v_eff "
+                f"{row['best_so_far_v_eff']:.3f} ({row['best_so_far_collisions']:.2f} coll.)")
+    else:
+        best = (f"best F {row['best_fitness']:.4f}  median {row['median_fitness']:.4f}  best so far "
+                f"{row['best_so_far']:.4f}  (v_eff {row['best_v_eff']:.2f} m/s, "
+                f"{row['best_collisions']:.1f} coll.)")
+    return (f"\r  gen {g:>3}/{cfg.generations}  {best}  {row['wall_s']:.1f} s/gen  "
+            f"ETA {eta:.0f} min\n")
+
+NO_SIGNAL_F = 5e-5          # below this every F prints as 0.0000: nothing to select on
+
+
+def _warn_no_signal(generation: int, row: dict) -> None:
+    """Say when every candidate of a generation scored F ≈ 0: CMA-ES then ranks noise."""
+    best = float(row["best_fitness"])
+    if best >= NO_SIGNAL_F:
+        return
+    sys.stderr.write(f"\nuavtraffic evolve: warning: every candidate of generation {generation} "
+                     f"scored F {'= 0' if best <= 0 else f'≈ 0 (best {best:.1e})'}: no signal to "
+                     "select on (collision risk too high or v_eff <= 0); try a larger --mfp, "
+                     "fewer agents (--n) or a longer --duration\n")
+    sys.stderr.flush()
+
+
+def _report(out: Path, state, as_json: bool) -> None:
+    sel = state.selection
+    summary = {"out": str(out), "generations": state.generation, "evaluations": state.evaluations,
+               "wall_s": round(state.wall_s, 1), "chosen": sel["chosen"] if sel else None,
+               "fitness": sel["scores"][sel["chosen"]] if sel else None,
+               "feasible": sel["feasible"][sel["chosen"]] if sel and "feasible" in sel else None}
+    if as_json:
+        print(json.dumps(summary))
+        return
+    print(f"uavtraffic evolve: {state.generation} generations, {state.evaluations} candidates, "
+          f"{state.wall_s / 60:.1f} min")
+    if sel:
+        s = sel["scores"][sel["chosen"]]
+        print(f"  chosen ({sel['chosen']}, {len(sel['seeds'])} fresh seeds): F {s['fitness']:.4f}, "
+              f"v_eff {s['v_eff']:.3f} m/s, {s['collisions']:.2f} collisions per run"
+              + ("" if "feasible" not in sel else
+                 " (feasible)" if sel["feasible"][sel["chosen"]] else
+                 f" (INFEASIBLE: above --max-collisions {state.config.max_collisions:g})"))
+    print(f"  parameter set: {out / 'params.json'} (use it as --params {out})")
+
+
+def _utc() -> str:
+    from datetime import datetime, timezone
+
+    return datetime.now(timezone.utc).isoformat(timespec="seconds")
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("evolve", help="CMA-ES evolution of an algorithm's parameters (fast path)",
+                       description="Evolve an algorithm's parameters with CMA-ES on the fast path, "
+                       "fitness F over the paper's setup; checkpoint every generation.")
+    add_algo_arg(p, default=None)
+    p.add_argument("--scenario", type=scenario_list, default=None, metavar="S[,S...]",
+                   help="scenario(s); several are evolved together (see --combine)")
+    p.add_argument("--dim", type=int, choices=(2, 3), default=None, help="2 or 3 (default 2)")
+    p.add_argument("--mfp", type=mfp_list, default=None, metavar="M[,M...]",
+                   help="mean free path in m, one or one per scenario (default 25)")
+    p.add_argument("--n", type=positive_int, default=None, help="agents per run (default 100)")
+    p.add_argument("--popsize", type=int_at_least(2), default=None, help="default 100 (the paper's)")
+    p.add_argument("--generations", type=int_at_least(1), default=None,
+                   help="total generations (default 100); raise it with --resume to continue")
+    p.add_argument("--seeds-per-eval", type=int_at_least(1), default=None,
+                   help="runs per candidate and scenario (default 1)")
+    p.add_argument("--seed", type=int, default=None, help="seed of CMA-ES and the runs (default 1)")
+    p.add_argument("--t-del", type=nonneg_float, default=None, help="radio delay in s (default 1)")
+    p.add_argument("--combine", choices=("mean", "worst"), default=None,
+                   help="fitness over several scenarios: their mean (default) or the worst")
+    p.add_argument("--sigma0", type=positive_float, default=None,
+                   help="initial CMA-ES step size, in units of each parameter's range (default 0.2)")
+    p.add_argument("--duration", type=positive_float, default=None,
+                   help="simulated s per run (default: the scenario's full length, 10·L/v0)")
+    p.add_argument("--final-seeds", type=int_at_least(1), default=None,
+                   help="fresh seeds on which the final choice is flown (default 10)")
+    p.add_argument("--objective", choices=("fitness", "v_eff"), default=None,
+                   help="what is maximised: F, the paper's fitness (default), or mean v_eff")
+    p.add_argument("--max-collisions", type=nonneg_float, default=None, metavar="C",
+                   help="constrained evolution: mean collisions per run must stay <= C "
+                        "(judged on >= 3 seeds per candidate; violations rank below every "
+                        "feasible candidate, by their excess)")
+    p.add_argument("--start", metavar="SET", default=None,
+                   help="parameter set to start the search from (a shipped name, JSON file or "
+                        "evolve --out directory; default: the hand-tuned default)")
+    add_r_target_arg(p, default=None)
+    add_parallel_args(p)
+    p.add_argument("--resume", metavar="DIR", default=None, help="continue the evolution in DIR")
+    p.add_argument("--out", metavar="DIR", default=None,
+                   help="output directory (required unless --resume): params.json, generations.csv, fitness.png, "
+                        "provenance.json, checkpoint.pkl")
+    p.add_argument("--json", action="store_true", help="print one JSON summary, no progress")
+    p.set_defaults(func=cmd_evolve)
