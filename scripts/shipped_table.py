@@ -1,6 +1,6 @@
 """The evolved sets as a Markdown table, from their provenance — this script writes every
 table in docs/ that comes from data (the sets of docs/experiments.md, the flight-profile
-fields of docs/validation.md from traffic_algos.profile), never copied by hand.
+fields of docs/validation.md from traffic_algos.validation.profile), never copied by hand.
 
     python scripts/shipped_table.py [DIR]     # print; DIR: another folder of sets (evolutions-spe3)
     python scripts/shipped_table.py --write   # regenerate every marked table in docs/
@@ -63,7 +63,7 @@ def _cell(value) -> str:
 
 def profile_table() -> str:
     """Every flight-profile field with its unit, the two built-in profiles' values and its
-    meaning, from traffic_algos.profile (the fields' declarations and profiles/*.toml)."""
+    meaning, from traffic_algos.validation.profile (the fields' declarations and profiles/*.toml)."""
     sys.path.insert(0, str(ROOT))
     from traffic_algos.validation.profile import field_table, load_profile
 

@@ -1,6 +1,6 @@
 """The simulated autopilot's hold model, in one place: the SITL's autopilot
 (:mod:`sitl.autopilot`) and the fast path's lost-companion fault
-(:mod:`traffic_algos.faults`) both fly it.
+(:mod:`traffic_algos.sim.faults`) both fly it.
 
 Hold: the hold point is where a zero-velocity command stops (p̂ + v̂·τ); the velocity
 command is P-control towards it at ``KP_POS_1_S``, horizontally capped at

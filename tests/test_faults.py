@@ -1,4 +1,4 @@
-"""Fault roles of the fast path (traffic_algos.faults): lost companion → PX4 Hold,
+"""Fault roles of the fast path (traffic_algos.sim.faults): lost companion → PX4 Hold,
 non-cooperative straight-line traffic, silent vehicles and extra packet loss."""
 import numpy as np
 import pytest

@@ -15,11 +15,9 @@ from typing import Sequence
 
 from logs.errors import UsageError, usage_errors  # noqa: F401  (re-exported for handlers)
 
-COMMAND_MODULES = ("uavtraffic.commands.sim", "uavtraffic.commands.evolve", "uavtraffic.commands.study", "uavtraffic.commands.sitl",
-                   "uavtraffic.commands.run", "uavtraffic.commands.validate",
-                   "uavtraffic.commands.evolve_profile", "uavtraffic.commands.log",
-                   "uavtraffic.commands.algorithms", "uavtraffic.commands.paramsets",
-                   "uavtraffic.commands.front")
+COMMAND_MODULES = tuple(f"uavtraffic.commands.{m}" for m in (
+    "sim", "evolve", "study", "sitl", "run", "validate", "evolve_profile", "log", "algorithms",
+    "paramsets", "front"))
 
 
 class _Parser(argparse.ArgumentParser):

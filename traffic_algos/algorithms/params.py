@@ -1,7 +1,7 @@
 """Typed parameter sets of CV and FIFO, and loading any algorithm's sets from JSON.
 
 The machinery (fields with units, defaults and declared ranges) is
-:class:`traffic_algos.paramset.ParamSet`, shared with every other algorithm.  Every
+:class:`traffic_algos.algorithms.paramset.ParamSet`, shared with every other algorithm.  Every
 evolvable field declares its (low, high) range: that box is what CMA-ES searches, and
 values outside it are refused on load.  CV and FIFO receive the set as a flat float vector
 (:meth:`AlgoParams.to_vector`) whose layout is fixed by the ``IDX_*`` constants.

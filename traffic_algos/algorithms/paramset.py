@@ -33,7 +33,7 @@ def _plain_name(params: "ParamSet") -> str:
     return params.algo
 
 
-# How a saved set names its algorithm.  traffic_algos.registry installs its rule when it is
+# How a saved set names its algorithm.  traffic_algos.algorithms.registry installs its rule when it is
 # imported (a plugin known only by module:name is saved under that; a plugin's set exists
 # only once the registry loaded it), so this module stays below the registry.
 _algo_spec: Callable[["ParamSet"], str] = _plain_name

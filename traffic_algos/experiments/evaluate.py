@@ -1,7 +1,7 @@
 """Parallel evaluation of fast-path runs: one ``map`` over local processes or a Dask cluster.
 
 Every experiment (evolution, density scans, the delay study, pre-flight validation) turns
-its work into a list of :class:`~traffic_algos.fastpath.SimConfig` and hands it to an
+its work into a list of :class:`~traffic_algos.sim.fastpath.SimConfig` and hands it to an
 evaluator's :meth:`map`, which returns one :class:`RunOutcome` per config, in order.  A
 config fully determines its run (the seed is in it), so the results do not depend on
 where or in which order they ran: ``--workers 1``, ``--workers 2`` and a Dask cluster give

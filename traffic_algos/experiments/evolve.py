@@ -14,7 +14,7 @@ are flown again on ``final_seeds`` fresh seeds and the best of them becomes ``pa
 
 With ``objective="v_eff"`` and/or ``max_collisions`` the evolution is *constrained*: it
 maximises the objective's mean subject to mean collisions per run ≤ ``max_collisions``,
-candidates ranked by :mod:`traffic_algos.constrained` (feasible ones above every
+candidates ranked by :mod:`traffic_algos.experiments.constrained` (feasible ones above every
 infeasible one, those by their excess), CMA-ES told each candidate's rank, and every
 candidate's figures kept in ``candidates.csv`` (for trade-off fronts).  Feasibility needs
 at least ``MIN_CONSTRAINED_SEEDS`` seeds per candidate.
@@ -117,7 +117,7 @@ class EvolveConfig:
 
     @property
     def constrained(self) -> bool:
-        """Ranked by :mod:`traffic_algos.constrained` (not by F alone, the paper's way)."""
+        """Ranked by :mod:`traffic_algos.experiments.constrained` (not by F alone, the paper's way)."""
         return self.objective != "fitness" or self.max_collisions is not None
 
     @property

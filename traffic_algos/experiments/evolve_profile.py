@@ -2,7 +2,7 @@
 v_eff whose every case of the profile meets its acceptance on the fast path.
 
 Constrained as ``evolve --max-collisions`` is (the ranking rule of
-:mod:`traffic_algos.constrained`), with feasibility judged on each case's *bounds*, not
+:mod:`traffic_algos.experiments.constrained`), with feasibility judged on each case's *bounds*, not
 its means: a candidate flies every case of the profile over the same seeds, and every
 criterion's one-sided bound on the safe side (the collision rate's Poisson upper bound,
 the close-pass share's and the jammed share's Clopper–Pearson upper bounds, the mean

@@ -1,5 +1,5 @@
 """``uavtraffic evolve --profile P.toml --algo A --out DIR``: from a flight profile to a
-flight-ready set — the constrained search of :mod:`traffic_algos.evolve_profile` on the
+flight-ready set — the constrained search of :mod:`traffic_algos.experiments.evolve_profile` on the
 fast path, then ``validate`` of the result against the same profile (the loop included),
 its report written beside the set in ``DIR/validation``.
 

@@ -25,7 +25,7 @@ positive_int = int_at_least(2)   # fleet sizes: metrics need two agents
 
 def fleet_size(text: str) -> int:
     """An argparse type: a fleet size, 2 … MAX_AGENTS (placement's stated limit) that fits
-    in the memory available (:mod:`traffic_algos.memory`)."""
+    in the memory available (:mod:`traffic_algos.sim.memory`)."""
     n = positive_int(text)
     if n > MAX_AGENTS:
         raise argparse.ArgumentTypeError(f"at most {MAX_AGENTS} agents, got {n}")
