@@ -17,16 +17,16 @@ import tempfile
 import time
 from pathlib import Path
 
-from uavtraffic.commands.fleet_args import (EXIT_CONTROLLER_FAILED, parse_faults, plan_from_args,
-                                         world_flags)
 from autopilot_bridge.runner import FleetPlan, merge_summaries
-from logs.reader import logged_until_s
-from uavtraffic.commands.sim import check_duration, progress_bar
-from logs.metrics import R_COLL_M
 from logs.errors import UsageError, usage_errors
+from logs.metrics import R_COLL_M
 from logs.paths import output_file
+from logs.reader import logged_until_s
 from sitl.config import MAX_VEHICLES, fleet_remote_base
 from traffic_algos.sim.scenarios import TRANSIENT_S
+from uavtraffic.commands.fleet_args import (EXIT_CONTROLLER_FAILED, parse_faults, plan_from_args,
+                                         world_flags)
+from uavtraffic.commands.sim import check_duration, progress_bar
 
 
 class JobError(Exception):

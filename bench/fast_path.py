@@ -16,8 +16,8 @@ import time
 for _var in ("NUMBA_NUM_THREADS", "OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
-from traffic_algos.sim.fastpath import SimConfig, run_sim, warm_up  # noqa: E402
 from traffic_algos.algorithms.params import default_params  # noqa: E402
+from traffic_algos.sim.fastpath import SimConfig, run_sim, warm_up  # noqa: E402
 from traffic_algos.sim.scenarios import Scenario  # noqa: E402
 
 

@@ -30,9 +30,9 @@ try:                                   # since the fast-path work; absent in old
     from sitl.world import draw_outer_kicks, vehicle_kinematics  # noqa: E402
 except ImportError:                    # (run this script with PYTHONPATH=<old checkout>)
     draw_outer_kicks = vehicle_kinematics = None
-from traffic_algos.sim.fastpath import FleetSim, SimConfig, run_sim, warm_up  # noqa: E402
 from traffic_algos.algorithms.params import default_params  # noqa: E402
 from traffic_algos.algorithms.registry import algorithm_of  # noqa: E402
+from traffic_algos.sim.fastpath import FleetSim, SimConfig, run_sim, warm_up  # noqa: E402
 from traffic_algos.sim.scenarios import Scenario  # noqa: E402
 
 

@@ -20,9 +20,9 @@ import numpy as np
 from logs.metrics import R_COLL_M
 from sitl.radio import RadioParams
 from sitl.world import VehicleParams, gps_step_inplace
+from traffic_algos.algorithms.params import resolve_params
 from traffic_algos.experiments.evaluate import evaluate, make_evaluator
 from traffic_algos.sim.fastpath import SimConfig
-from traffic_algos.algorithms.params import resolve_params
 from traffic_algos.sim.scenarios import Scenario
 
 SETS = "cv-2d-random,cv-2d-star,fifo-2d-random,fifo-2d-star"

@@ -27,6 +27,8 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mav
 
 from logs.geo import DEFAULT_HOME
+from logs.reader import read_run
+from logs.tlog import iter_frames
 from sitl import flavours as fl
 from sitl.mavframe import CRC, CRC_EXTRA, IFLAG_SIGNED, PACKERS, STX2, FrameTx, crc16
 from sitl.telemetry import DEFAULT_RATES_HZ, FleetTelemetry, period_ticks
@@ -90,7 +92,6 @@ def _msgid(frame: bytes) -> int:
 
 def recorded_rates(path: str, sysid_of: dict[int, int], span_s: float) -> dict[tuple[int, int], float]:
     """(sysid, msgid) → mean recorded rate (Hz) of the GCS-stream messages."""
-    from logs.tlog import iter_frames
 
     counts: dict[tuple[int, int], int] = {}
     if sysid_of:
@@ -189,7 +190,6 @@ def gcs_augment(vehicles: list[int] | None = None, rebuilt_count: dict[str, int]
             yield item
 
     def augment(path: str, recorded, sysid_of: dict[int, int]):
-        from logs.reader import read_run
 
         log = read_run(path)
         n = log.n_vehicles

@@ -10,8 +10,8 @@ from pathlib import Path
 
 import pytest
 
-from traffic_algos.experiments.evolve import CHECKPOINT, EvolveConfig, to_params, to_unit
 from traffic_algos.algorithms.params import FIFOParams, default_params, resolve_params
+from traffic_algos.experiments.evolve import CHECKPOINT, EvolveConfig, to_params, to_unit
 
 TINY = ["--algo", "fifo", "--scenario", "random,star", "--n", "16", "--duration", "40",
         "--popsize", "4", "--final-seeds", "2", "--seed", "5"]

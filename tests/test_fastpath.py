@@ -4,8 +4,8 @@ import pytest
 from scipy.stats import mannwhitneyu
 
 from sitl.radio import RadioParams
-from traffic_algos.sim.fastpath import FleetSim, SimConfig, run_sim
 from traffic_algos.algorithms.params import default_params
+from traffic_algos.sim.fastpath import FleetSim, SimConfig, run_sim
 from traffic_algos.sim.scenarios import SCENARIOS, Scenario
 
 

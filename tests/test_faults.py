@@ -3,9 +3,9 @@ non-cooperative straight-line traffic, silent vehicles and extra packet loss."""
 import numpy as np
 import pytest
 
+from traffic_algos.algorithms.params import default_params
 from traffic_algos.sim.fastpath import FleetSim, SimConfig
 from traffic_algos.sim.faults import NEVER, FleetFaults, filter_receptions
-from traffic_algos.algorithms.params import default_params
 from traffic_algos.sim.scenarios import Scenario
 
 

@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 
 from traffic_algos.algorithms.controllers import desired_velocity
-from traffic_algos.sim.fastpath import FleetSim, SimConfig, run_sim
 from traffic_algos.algorithms.mvp import MVPParams
+from traffic_algos.sim.fastpath import FleetSim, SimConfig, run_sim
 from traffic_algos.sim.scenarios import Scenario
 
 NONE = np.zeros((0, 3))

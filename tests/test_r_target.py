@@ -8,8 +8,8 @@ import sys
 import pytest
 
 from logs.reader import read_run
-from traffic_algos.sim.fastpath import SimConfig, run_sim
 from traffic_algos.algorithms.params import default_params
+from traffic_algos.sim.fastpath import SimConfig, run_sim
 from traffic_algos.sim.scenarios import R_TARGET_M, Scenario
 
 

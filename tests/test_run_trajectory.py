@@ -19,11 +19,11 @@ import time
 
 import numpy as np
 
-import traffic_algos
 from logs.reader import read_run
 from sitl.world import VehicleParams
-from traffic_algos.sim.fastpath import FleetSim, SimConfig
+import traffic_algos
 from traffic_algos.algorithms.params import default_params
+from traffic_algos.sim.fastpath import FleetSim, SimConfig
 from traffic_algos.sim.scenarios import Scenario, initial_positions
 
 N, SEED, T_S, START_S = 6, 1, 25.0, 22.0

@@ -16,12 +16,12 @@ import pytest
 
 from conftest import UAV
 from logs.reader import read_run
-from traffic_algos.validation import verdict as vd
-from traffic_algos.experiments.evaluate import DaskEvaluator, LocalEvaluator
 from traffic_algos.algorithms.params import default_params
+from traffic_algos.experiments.evaluate import DaskEvaluator, LocalEvaluator
+from traffic_algos.validation import verdict as vd
 from traffic_algos.validation.profile import field_table, load_profile
-from traffic_algos.validation.validate import CASES, case_specs, run_fast_cases, seeds_of
 from traffic_algos.validation.report import case_dict
+from traffic_algos.validation.validate import CASES, case_specs, run_fast_cases, seeds_of
 
 PY = UAV
 CV = str(Path(__file__).parent.parent / "traffic_algos" / "paramsets" / "cv_default.json")

@@ -19,8 +19,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
 from sitl.radio import RadioParams  # noqa: E402
 from traffic_algos.algorithms.controllers import desired_velocity  # noqa: E402
-from traffic_algos.sim.fastpath import FleetSim, SimConfig, run_sim  # noqa: E402
 from traffic_algos.algorithms.params import default_params  # noqa: E402
+from traffic_algos.sim.fastpath import FleetSim, SimConfig, run_sim  # noqa: E402
 from traffic_algos.sim.scenarios import LEGACY_R_TARGET_M, Scenario  # noqa: E402
 
 OUT = Path(__file__).with_name("cv_fifo_golden.json")

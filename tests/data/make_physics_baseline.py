@@ -14,8 +14,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
-from traffic_algos.sim.fastpath import SimConfig, run_sim  # noqa: E402
 from traffic_algos.algorithms.params import default_params  # noqa: E402
+from traffic_algos.sim.fastpath import SimConfig, run_sim  # noqa: E402
 from traffic_algos.sim.scenarios import Scenario  # noqa: E402
 
 OUT = Path(__file__).with_name("physics_baseline.json")

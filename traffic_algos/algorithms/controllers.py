@@ -20,6 +20,7 @@ from traffic_algos.algorithms.params import (
     IDX_V_REF, IDX_V_REP, IDX_V_REP_MAX)
 from traffic_algos.algorithms.paramset import ParamSet
 from traffic_algos.algorithms.terms import braking, repulsion_friction, target_direction
+from traffic_algos.algorithms.registry import algorithm_of
 
 # "Parallel" under the model's noise.  The outer (wind-like) noise keeps every true
 # velocity fluctuating by ≈ 0.45 m/s per axis around its setpoint, and a neighbour's
@@ -173,7 +174,6 @@ def desired_velocity(params: ParamSet, pos_ned_m: np.ndarray, vel_ned_m_s: np.nd
     nb_pos = np.ascontiguousarray(nb_pos_ned_m, dtype=np.float64).reshape(-1, 3)
     nb_vel = np.ascontiguousarray(nb_vel_ned_m_s, dtype=np.float64).reshape(-1, 3)
     out = np.zeros(3)
-    from traffic_algos.algorithms.registry import algorithm_of
 
     algorithm_of(params).controller(params.to_vector(), np.asarray(pos_ned_m, dtype=np.float64),
                                     np.asarray(vel_ned_m_s, dtype=np.float64),

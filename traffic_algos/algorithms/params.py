@@ -17,6 +17,7 @@ import numpy as np
 
 from traffic_algos import PACKAGE_DIR
 from traffic_algos.algorithms.paramset import ParamSet, param
+from traffic_algos.algorithms.registry import BUILTINS, PluginError, get_algorithm
 
 (IDX_V0, IDX_V_REP, IDX_R0, IDX_GAMMA_REP, IDX_V_REP_MAX, IDX_C_FRICT, IDX_D_FRICT,
  IDX_GAMMA_FRICT, IDX_ALPHA_FRICT, IDX_V_FRICT_MAX, IDX_V_REF, IDX_R_FIFO, IDX_TAU_FIFO,
@@ -121,14 +122,12 @@ def default_params(algo: str) -> ParamSet:
 
 def param_class(algo: str) -> type[ParamSet]:
     """The parameter class of ``algo``, through the algorithm registry."""
-    from traffic_algos.algorithms.registry import get_algorithm
 
     return get_algorithm(algo).params
 
 
 def _names_class(spec: Any, cls: type[ParamSet]) -> bool:
     """``spec`` (e.g. a plugin's module:name) loads the algorithm of ``cls``."""
-    from traffic_algos.algorithms.registry import PluginError
 
     try:
         return isinstance(spec, str) and ":" in spec and param_class(spec) is cls
@@ -197,7 +196,6 @@ def _algorithm_defaults(spec: str) -> ParamSet | None:
     """The defaults of the algorithm ``spec`` names (``NAME``, ``NAME_default`` or
     ``module:name``) if it is not a file or a shipped set; None otherwise.  A module:name
     that fails to load is an error; a plain word that is no algorithm is None."""
-    from traffic_algos.algorithms.registry import BUILTINS, PluginError, get_algorithm
 
     if Path(spec).exists() or (PARAMSETS_DIR / spec / SET_FILE).is_file():
         return None

@@ -33,11 +33,14 @@ from typing import Callable
 import numpy as np
 
 from sitl.radio import RadioParams
+from traffic_algos.algorithms.labels import label_fields
+from traffic_algos.algorithms.params import (SET_FILE, AlgoParams, default_params, param_class,
+                                             params_from_vector, resolve_params)
 from traffic_algos.experiments import constrained as con
 from traffic_algos.experiments.evaluate import Evaluator, RunOutcome, evaluate
-from traffic_algos.sim.fastpath import SimConfig
-from traffic_algos.algorithms.params import SET_FILE, AlgoParams, default_params, param_class, params_from_vector
+from traffic_algos.experiments.figures import plot_fitness
 from traffic_algos.experiments.provenance import provenance_base, write_json_atomic
+from traffic_algos.sim.fastpath import SimConfig
 from traffic_algos.sim.scenarios import LEGACY_R_TARGET_M, R_TARGET_M, SCENARIOS, TRANSIENT_S, Scenario
 
 CHECKPOINT = "checkpoint.pkl"
@@ -218,7 +221,6 @@ def start_unit(cfg: EvolveConfig) -> np.ndarray:
     """The starting point: ``cfg.start``'s set (if given) or the hand-tuned default."""
     if cfg.start is None:
         return to_unit(default_params(cfg.algo))
-    from traffic_algos.algorithms.params import resolve_params
 
     params = resolve_params(cfg.start)
     if type(params) is not param_class(cfg.algo):
@@ -363,7 +365,6 @@ def write_outputs(out: Path, state: EvolveState, selection: dict | None) -> None
     cfg = state.config
     write_csv(out / CSV_FILE, state.rows)
     write_csv(out / CANDIDATES_FILE, state.candidates)
-    from traffic_algos.experiments.figures import plot_fitness
 
     plot_fitness(out / PLOT_FILE, state.rows, f"{cfg.algo.upper()} {'+'.join(cfg.scenarios)} "
                  f"{cfg.dim}D, N={cfg.n}, popsize {cfg.popsize}")
@@ -389,7 +390,6 @@ def write_outputs(out: Path, state: EvolveState, selection: dict | None) -> None
                  "wall_s": round(state.wall_s, 1), "sessions": state.sessions,
                  "best_ever": state.best, "final_selection": selection,
                  "finished": selection is not None})
-    from traffic_algos.algorithms.labels import label_fields
 
     prov.update(label_fields(prov))      # "unimproved" when the start point won the selection
     write_json_atomic(out / PROVENANCE, prov)

@@ -15,6 +15,8 @@ import json
 from pathlib import Path
 from typing import Iterable, Sequence
 
+from traffic_algos.experiments.figures import _pyplot, _save
+from traffic_algos.experiments.study import PAPER_COLUMNS, PAPER_TABLE_II
 from traffic_algos.sim.scenarios import LEGACY_R_TARGET_M
 
 
@@ -123,7 +125,6 @@ def chosen_point(folder: Path, name: str) -> dict | None:
 
 def paper_point(algo: str, scenario: str) -> dict | None:
     """Table II of the paper at t_del = 1 s for this row, or None."""
-    from traffic_algos.experiments.study import PAPER_COLUMNS, PAPER_TABLE_II
 
     row = PAPER_TABLE_II.get((algo, scenario))
     if row is None:
@@ -136,7 +137,6 @@ def paper_point(algo: str, scenario: str) -> dict | None:
 def plot_front(path: Path, points: Sequence[dict], front: Sequence[dict],
                marks: dict[str, dict | None], title: str) -> None:
     """All points grey, the front as a line, the marked points (paper, our sets) on top."""
-    from traffic_algos.experiments.figures import _pyplot, _save
 
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(7, 4.5))

@@ -12,9 +12,9 @@ from typing import Callable, Sequence
 import numpy as np
 
 from sitl.radio import RadioParams
+from traffic_algos.algorithms.params import AlgoParams
 from traffic_algos.experiments.evaluate import Evaluator, RunOutcome, evaluate
 from traffic_algos.sim.fastpath import SimConfig
-from traffic_algos.algorithms.params import AlgoParams
 from traffic_algos.sim.scenarios import R_TARGET_M, Scenario
 
 # Table II of "Self-organized UAV Traffic in Realistic Environments" (IROS 2016), 2D,

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from logs.info import metrics_from_log
 from logs.metrics import effective_velocity
 from logs.reader import RunLog, read_run
 from traffic_algos.validation.profile import Profile
@@ -120,7 +121,6 @@ def case_of(profile: Profile, run: RunLog, name: str) -> tuple[CaseSpec, list[st
 
 def flight_from_log(run: RunLog, spec: CaseSpec, seed: int) -> Flight:
     """The figures validation judges, computed from a flown log's fleet state."""
-    from logs.info import metrics_from_log
 
     m = metrics_from_log(run)
     cfg = run.config

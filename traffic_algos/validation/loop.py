@@ -32,8 +32,8 @@ from sitl.config import fleet_remote_base
 from traffic_algos.algorithms.params import AlgoParams
 from traffic_algos.algorithms.registry import loading_spec
 from traffic_algos.sim.scenarios import default_start_s
-from traffic_algos.validation.profile import Profile
 from traffic_algos.validation import verdict as vd
+from traffic_algos.validation.profile import Profile
 from traffic_algos.validation.validate import LOST_AGENT, CaseResult, nominal_parts
 
 V_EFF_TOL_M_S = 0.3       # tests/test_run_agreement.py

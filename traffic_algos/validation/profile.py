@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from traffic_algos import PACKAGE_DIR
+from traffic_algos.algorithms.registry import PluginError, get_algorithm
 from traffic_algos.sim.scenarios import SCENARIOS
 
 PROFILES_DIR = PACKAGE_DIR / "profiles"
@@ -81,7 +82,6 @@ class Profile:
             if not isinstance(getattr(self, key), str):
                 raise ValueError(f"profile.{key} must be a string, got {getattr(self, key)!r}")
         if self.algo != "any":              # any registered algorithm (or a plugin)
-            from traffic_algos.algorithms.registry import PluginError, get_algorithm
 
             try:
                 get_algorithm(self.algo)

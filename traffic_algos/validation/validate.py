@@ -18,14 +18,15 @@ from typing import Callable
 import numpy as np
 
 from logs.metrics import R_COLL_M, TRANSIENT_S, effective_velocity
+from sitl.config import MAX_VEHICLES
 from sitl.radio import RadioParams
 from sitl.world import VehicleParams
-from traffic_algos.validation import verdict as vd
+from traffic_algos.algorithms.params import AlgoParams
 from traffic_algos.sim.fastpath import SimConfig, run_sim
 from traffic_algos.sim.faults import FleetFaults
-from traffic_algos.algorithms.params import AlgoParams
+from traffic_algos.sim.scenarios import Scenario, initial_positions
+from traffic_algos.validation import verdict as vd
 from traffic_algos.validation.profile import Profile
-from traffic_algos.sim.scenarios import Scenario
 
 CASES = (("nominal", "nominal"), ("density_plus_50", "density +50 %"),
          ("density_minus_50", "density −50 %"), ("delay_x2", "delay ×2"),
@@ -222,8 +223,6 @@ def check_profile(profile: Profile, params: AlgoParams) -> None:
     """Refuse (ValueError, one line) a profile the fast path or the loop cannot fly, before
     anything flies: the loop's fleet limit and control rate, every case's configuration
     and initial placement, and thresholds no flight could be judged against."""
-    from sitl.config import MAX_VEHICLES
-    from traffic_algos.sim.scenarios import initial_positions
 
     where = f"profile {profile.name!r}"
     if profile.n > MAX_VEHICLES:

@@ -18,8 +18,8 @@ import tempfile
 import time
 from pathlib import Path
 
-from uavtraffic.commands.argtypes import usage_errors
 from logs.paths import output_dir
+from uavtraffic.commands.argtypes import usage_errors
 
 # evolve flags the profile decides (given with --profile they are refused)
 PROFILE_DECIDES = ("scenario", "dim", "mfp", "n", "t_del", "duration", "objective", "max_collisions",

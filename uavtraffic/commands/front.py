@@ -9,11 +9,11 @@ import sys
 import time
 from pathlib import Path
 
-from uavtraffic.commands.argtypes import UsageError, int_at_least, positive_float, usage_errors
-from uavtraffic.commands.algorithms import add_algo_arg
-from uavtraffic.commands.sim import add_r_target_arg, positive_int
-from uavtraffic.commands.evolve import add_parallel_args
 from traffic_algos.sim.scenarios import SCENARIOS, Scenario
+from uavtraffic.commands.algorithms import add_algo_arg
+from uavtraffic.commands.argtypes import UsageError, int_at_least, positive_float, usage_errors
+from uavtraffic.commands.evolve import add_parallel_args
+from uavtraffic.commands.sim import add_r_target_arg, positive_int
 
 DEFAULT_DIRS = ("evolutions", "evolutions-spe3")
 

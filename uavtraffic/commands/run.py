@@ -8,16 +8,16 @@ import json
 import os
 import sys
 
-from uavtraffic.commands.fleet_args import (EXIT_CONTROLLER_FAILED, add_world_args, parse_agents,
-                                         parse_faults, plan_from_args)
 from autopilot_bridge.runner import Runner, build_companions, install_signal_handlers, report_failure
-from uavtraffic.commands.argtypes import add_live_args, int_at_least, nonneg_float, port_number, positive_float, usage_errors
 from logs.geo import DEFAULT_HOME
 from logs.paths import output_file
-from uavtraffic.commands.sitl import allow_negative_values, parse_home
-from uavtraffic.commands.algorithms import add_algo_arg
-from uavtraffic.commands.sim import add_r_target_arg, add_scenario_args, positive_int, scenario_and_params
 from traffic_algos.sim.scenarios import SCENARIOS
+from uavtraffic.commands.algorithms import add_algo_arg
+from uavtraffic.commands.argtypes import add_live_args, int_at_least, nonneg_float, port_number, positive_float, usage_errors
+from uavtraffic.commands.fleet_args import (EXIT_CONTROLLER_FAILED, add_world_args, parse_agents,
+                                         parse_faults, plan_from_args)
+from uavtraffic.commands.sim import add_r_target_arg, add_scenario_args, positive_int, scenario_and_params
+from uavtraffic.commands.sitl import allow_negative_values, parse_home
 
 
 def cmd_companions(args: argparse.Namespace) -> int:

@@ -10,8 +10,6 @@ import socket
 import sys
 import time
 
-from uavtraffic.commands.argtypes import (UsageError, add_live_args, int_at_least, nonneg_float, port_number,
-                           positive_float, usage_errors)
 from logs.geo import DEFAULT_HOME, MAX_HOME_LAT_DEG
 from logs.live import open_live
 from logs.paths import output_file
@@ -20,6 +18,8 @@ from sitl.mavframe import parse_signing_key
 from sitl.radio import RadioParams
 from sitl.server import ServerConfig, SitlServer, write_ready_file
 from sitl.world import VehicleParams
+from uavtraffic.commands.argtypes import (UsageError, add_live_args, int_at_least, nonneg_float, port_number,
+                           positive_float, usage_errors)
 
 
 def parse_home(text: str) -> tuple[float, float, float]:

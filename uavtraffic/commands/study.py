@@ -9,11 +9,11 @@ import sys
 import time
 from pathlib import Path
 
-from uavtraffic.commands.argtypes import UsageError, int_at_least, nonneg_float, positive_float, usage_errors
 from logs.paths import output_dir
-from uavtraffic.commands.sim import add_r_target_arg, positive_int
-from uavtraffic.commands.evolve import add_parallel_args
 from traffic_algos.sim.scenarios import SCENARIOS, Scenario
+from uavtraffic.commands.argtypes import UsageError, int_at_least, nonneg_float, positive_float, usage_errors
+from uavtraffic.commands.evolve import add_parallel_args
+from uavtraffic.commands.sim import add_r_target_arg, positive_int
 
 
 def _bar(label: str, quiet: bool):

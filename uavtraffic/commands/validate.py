@@ -16,8 +16,8 @@ import sys
 import time
 from pathlib import Path
 
-from uavtraffic.commands.argtypes import UsageError, int_at_least, usage_errors
 from logs.paths import output_dir, output_file
+from uavtraffic.commands.argtypes import UsageError, int_at_least, usage_errors
 from uavtraffic.commands.evolve import add_parallel_args
 
 
