@@ -8,25 +8,29 @@ companions and the SITL in order (the SITL closes its log) and exits 130.
 """
 from __future__ import annotations
 
-import argparse
 import json
+import resource
 import signal
 import subprocess
 import sys
 import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
+from typing import Callable
 
-from autopilot_bridge.runner import FleetPlan, merge_summaries
+from autopilot_bridge.runner import EXIT_CONTROLLER_FAILED, FleetPlan, merge_summaries
 from logs.errors import UsageError, usage_errors
-from logs.metrics import R_COLL_M
+from logs.info import metrics_from_log
+from logs.metrics import R_COLL_M, factor_text, format_table
 from logs.paths import output_file
-from logs.reader import logged_until_s
+from logs.reader import interrupted_text, logged_until_s, read_run
 from sitl.config import MAX_VEHICLES, fleet_remote_base
+from sitl.mavframe import parse_signing_key
+from sitl.runspec import RunSpec
 from traffic_algos.sim.scenarios import TRANSIENT_S
-from uavtraffic.commands.fleet_args import (EXIT_CONTROLLER_FAILED, parse_faults, plan_from_args,
-                                         world_flags)
-from uavtraffic.commands.sim import check_duration, progress_bar
+
+Progress = Callable[[float], None]   # shown the fraction of the run flown
 
 
 class JobError(Exception):
@@ -65,8 +69,6 @@ def default_log_path(scenario: str) -> str:
 
 def check_capacity(n: int, base_port: int) -> None:
     """Refuse up front a fleet whose UDP ports or sockets this machine cannot provide."""
-    import resource
-
     remote = fleet_remote_base(base_port, n)
     top = max(base_port, remote) + n - 1
     if top > 65535:
@@ -79,7 +81,7 @@ def check_capacity(n: int, base_port: int) -> None:
                          f"{soft} (raise it with `ulimit -n`)")
 
 
-def run_config(plan: FleetPlan, args: argparse.Namespace, duration_s: float, start_s: float) -> dict:
+def run_config(plan: FleetPlan, spec: RunSpec, duration_s: float, start_s: float) -> dict:
     """Keys the metrics readers need plus the scenario definition."""
     sc = plan.scenario
     return {"algo": plan.params.algo, "scenario": sc.name, "dim": sc.dim, "n": sc.n,
@@ -87,58 +89,80 @@ def run_config(plan: FleetPlan, args: argparse.Namespace, duration_s: float, sta
             "v0_m_s": plan.params.v0_m_s, "r_coll_m": R_COLL_M, "transient_s": TRANSIENT_S,
             "t0_s": start_s, "scenario_duration_s": duration_s, "t_end_s": start_s + duration_s,
             "params": plan.params.to_dict(), "r_target_m": sc.r_target_m,
-            "t_del_s": args.t_del, "flavour": args.flavour, "source": "run",
-            "conditions": run_conditions(args)}
+            "t_del_s": spec.radio.t_del_s, "flavour": spec.fleet.flavour, "source": "run",
+            "conditions": run_conditions(spec)}
 
 
-def run_conditions(args: argparse.Namespace) -> dict:
+def run_conditions(spec: RunSpec) -> dict:
     """The flight's conditions as flown (what `validate --logs` matches to a profile's cases)."""
-    keys = {"r_c_m": "r_c", "loss_ratio": "loss_ratio", "loss_distance_m": "loss_distance",
-            "gps_xy_m2_s2": "gps_noise", "wind_xy_m2_s3": "wind_noise"}
-    out = {k: getattr(args, a) for k, a in keys.items() if getattr(args, a, None) is not None}
-    out["faults"] = {str(a): t for a, t in parse_faults(getattr(args, "fault", None)).items()}
-    return out
+    r, w = spec.radio, spec.world
+    return {"r_c_m": r.r_c_m, "loss_ratio": r.loss_ratio, "loss_distance_m": r.loss_distance_m,
+            "gps_xy_m2_s2": w.gps_xy_m2_s2, "wind_xy_m2_s3": w.wind_xy_m2_s3,
+            "faults": {str(a): t for a, t in spec.fleet.faults_agent_t_s}}
 
 
-def run_job(args: argparse.Namespace) -> int:
-    check_duration(args)
-    plan = plan_from_args(args)
+def flown_spec(spec: RunSpec, plan: FleetPlan) -> RunSpec:
+    """The spec the child processes fly: algorithm and start time resolved once, here."""
+    return replace(spec, algorithm=spec.algorithm or plan.params.algo,
+                   world=replace(spec.world, start_s=plan.start_time_s()))
+
+
+def sitl_command(td: Path, flown: RunSpec, end_s: float, log: str) -> list[str]:
+    """The SITL process: the spec's settings plus this run's files and its length."""
+    wait = ["--lockstep-wait-all"] if flown.clock.lockstep else []
+    return [sys.executable, "-m", "uavtraffic", "sitl", "--config", str(td / "run.json"), *wait,
+            "--spawn", str(td / "spawn.json"), "--duration", f"{end_s:.6g}", "--log", log,
+            "--ready-file", str(td / "ready.json"), "--no-gcs", "--quiet",
+            "--run-config", str(td / "config.json"), "--summary", str(td / "sitl.json")]
+
+
+def companion_commands(td: Path, flown: RunSpec) -> list[tuple[list[str], list[int]]]:
+    """One companions process per shard of agents (agent i in shard i mod k)."""
+    n, k = flown.world.n, flown.fleet.companion_procs
+    shards = [list(range(j, n, k)) for j in range(k)]
+    return [([sys.executable, "-m", "uavtraffic", "companions", "--config", str(td / "run.json"),
+              "--agents", ",".join(map(str, agents)),
+              "--ready-file", str(td / f"companions{j}.ready"), "--json", "--strict-setup"], agents)
+            for j, agents in enumerate(shards) if agents]
+
+
+def prepare(spec: RunSpec) -> tuple[FleetPlan, float, float, str]:
+    """The plan, start time, scenario duration and log path; UsageError up front for what
+    cannot fly (too many vehicles, ports, files, a bad key or set)."""
+    with usage_errors():
+        plan = FleetPlan.from_spec(spec)
+        parse_signing_key(spec.fleet.signing_key_hex)
     sc = plan.scenario
     if sc.n > MAX_VEHICLES:
         raise UsageError(f"--n {sc.n}: one SITL hosts at most {MAX_VEHICLES} vehicles (MAVLink "
                          "system ids are 8 bits); use `uavtraffic sim` for larger fleets")
-    start_s = plan.start_time_s()
-    duration = args.duration or sc.duration_s(plan.params.v0_m_s)
-    lockstep = args.speed is None
-    log = output_file(args.log or default_log_path(sc.name), "--log")
-    check_capacity(sc.n, args.base_port)
-    faults = parse_faults(args.fault)
-    from sitl.mavframe import parse_signing_key
-    with usage_errors():
-        key = parse_signing_key(args.signing_key)        # ValueError -> one line, exit 2
-    signing = ["--signing-key", key.hex()] if key else []
-    tmp = tempfile.TemporaryDirectory(prefix="uavtraffic-run-")
-    td = Path(tmp.name)
+    duration = spec.world.duration_s or sc.duration_s(plan.params.v0_m_s)
+    log = output_file(spec.log_path or default_log_path(sc.name), "--log")
+    check_capacity(sc.n, spec.ports.base_port)
+    return plan, plan.start_time_s(), duration, log
+
+
+def write_inputs(td: Path, spec: RunSpec, plan: FleetPlan, duration: float, start_s: float) -> RunSpec:
+    """The children's input files in ``td``; the spec they fly."""
     spawn = plan.initial_positions()
     spawn[:, 2] = 0.0                                  # on the ground below the start point
     (td / "spawn.json").write_text(json.dumps({"pos_ned_m": spawn.tolist()}))
-    (td / "config.json").write_text(json.dumps(run_config(plan, args, duration, start_s)))
-    ready = td / "ready.json"
-    home = ",".join(f"{x:.9g}" for x in args.home)
-    remote = fleet_remote_base(args.base_port, sc.n)
-    py = [sys.executable, "-m", "uavtraffic"]
-    clock = (["--lockstep", "--lockstep-wait-all", "--lockstep-timeout", f"{args.lockstep_timeout:g}"] if lockstep
-             else ["--speed", f"{args.speed:g}"])
-    sitl_cmd = py + ["sitl", "--n", str(sc.n), "--flavour", args.flavour, *clock,
-                     "--base-port", str(args.base_port), "--remote-base", str(remote),
-                     "--home", home, "--seed", str(args.seed),
-                     "--spawn", str(td / "spawn.json"), "--duration", f"{start_s + duration:.6g}",
-                     "--log", log, "--ready-file", str(ready), "--no-gcs", "--quiet",
-                     "--t-del", f"{args.t_del:g}", "--run-config", str(td / "config.json"),
-                     "--summary", str(td / "sitl.json"), *world_flags(args), *signing,
-                     "--radio-batch" if getattr(args, "radio_batch", True) else "--no-radio-batch"]
-    if args.live is not None:             # the SITL writes the log, so it serves it live
-        sitl_cmd += ["--live", str(args.live), "--live-host", args.live_host]
+    (td / "config.json").write_text(json.dumps(run_config(plan, spec, duration, start_s)))
+    flown = flown_spec(spec, plan)
+    flown.write(str(td / "run.json"))
+    return flown
+
+
+def run_job(spec: RunSpec, as_json: bool = False,
+            progress: Callable[[], Progress] | None = None) -> int:
+    """Fly ``spec`` in the loop and print its metrics (one JSON object with ``as_json``);
+    ``progress()``, called once the SITL is up, makes what is shown the fraction of vehicle
+    time logged. The exit status."""
+    plan, start_s, duration, log = prepare(spec)
+    tmp = tempfile.TemporaryDirectory(prefix="uavtraffic-run-")
+    td = Path(tmp.name)
+    flown = write_inputs(td, spec, plan, duration, start_s)
+    timeout = spec.clock.ready_timeout_s
     sitl_err = open(td / "sitl.stderr", "w+")
     interrupted = False
     procs: list[tuple[subprocess.Popen, list[int]]] = []
@@ -153,69 +177,26 @@ def run_job(args: argparse.Namespace) -> int:
     old = signal.signal(signal.SIGINT, on_int)
     old_term = signal.signal(signal.SIGTERM, on_int)
     try:
-        base = f"udpin:127.0.0.1:{remote}"
-        k = args.companion_procs
-        shards = [list(range(j, sc.n, k)) for j in range(k)]
-        for j, agents in enumerate(shards):
-            if not agents:
-                continue
-            cmd = py + ["companions", "--n", str(sc.n), "--algo", args.algo,
-                        "--scenario", sc.name, "--dim", str(sc.dim), "--mfp", f"{sc.mfp_m!r}",
-                        "--r-target", f"{sc.r_target_m!r}",
-                        "--seed", str(args.seed), "--agents", ",".join(map(str, agents)),
-                        "--connect-base", base, "--home", home, "--start-s", f"{start_s:g}",
-                        "--ready-file", str(td / f"companions{j}.ready"),
-                        "--connect-timeout", f"{args.ready_timeout:g}", "--json", *signing,
-                        "--strict-setup",
-                        *(["--lockstep"] if lockstep else ["--speed", f"{args.speed:g}"])]
-            if args.params:
-                cmd += ["--params", args.params]
-            for a, t in faults.items():
-                if a in agents:
-                    cmd += ["--fault", f"{a}@{t:g}"]
+        for j, (cmd, agents) in enumerate(companion_commands(td, flown)):
             err = open(td / f"companions{j}.stderr", "w+")
             comp_errs.append(err)
             procs.append((_proc(cmd, stdout=subprocess.PIPE, stderr=err, text=True), agents))
         # companions first (their sockets must listen before the SITL's clock starts)
         _wait_files([td / f"companions{j}.ready" for j in range(len(procs))],
-                    [p for p, _ in procs], args.ready_timeout, "companions", lambda: interrupted,
+                    [p for p, _ in procs], timeout, "companions", lambda: interrupted,
                     comp_errs)
-        sitl = _proc(sitl_cmd, stdout=subprocess.DEVNULL, stderr=sitl_err)
-        _wait_files([ready], [sitl], args.ready_timeout, "SITL", lambda: interrupted, [sitl_err])
-        if args.live is not None:
+        sitl = _proc(sitl_command(td, flown, start_s + duration, log), stdout=subprocess.DEVNULL,
+                     stderr=sitl_err)
+        _wait_files([td / "ready.json"], [sitl], timeout, "SITL", lambda: interrupted, [sitl_err])
+        if spec.ports.live_port is not None:
             sys.stderr.write(f"uavtraffic run: Foxglove live view on "
-                             f"ws://{args.live_host}:{args.live}\n")
-        show = None if args.json else progress_bar()
-        next_look = time.monotonic() + 2.0
-        while sitl.poll() is None and not interrupted:
-            time.sleep(0.1)
-            if show is not None and time.monotonic() >= next_look:   # vehicle time logged
-                next_look = time.monotonic() + 2.0
-                t = logged_until_s(log)
-                if t is not None:
-                    show(min(max(t, 0.0) / (start_s + duration), 0.999))
-            bad = [j for j, (p, _) in enumerate(procs) if p.poll() == 3]
-            if bad:
-                raise JobError("a companion could not set its vehicle up; log kept: "
-                               f"{log}{_tail(comp_errs[bad[0]], 'companion stderr')}")
-            broken = [p for p, _ in procs if p.poll() == EXIT_CONTROLLER_FAILED]
-            if broken:
-                raise JobError(f"{_controller_failure(broken[0])}; log kept: {log}")
-            if all(p.poll() is not None for p, _ in procs):      # every companion gone
-                raise JobError("all companions exited early: "
-                               + "; ".join(_exit_text(p.returncode) for p, _ in procs)
-                               + _tail(comp_errs[0], "companion stderr"))
-        if interrupted:
-            raise KeyboardInterrupt
-        if show is not None and sitl.returncode == 0:
-            show(1.0)
-        if sitl.returncode != 0:
-            raise JobError(f"SITL exited unexpectedly ({_exit_text(sitl.returncode)}); "
-                           f"log kept: {log}{_tail(sitl_err, 'SITL stderr')}")
+                             f"ws://{spec.ports.live_host}:{spec.ports.live_port}\n")
+        _watch(sitl, procs, comp_errs, sitl_err, log, start_s + duration, progress,
+               lambda: interrupted)
     except KeyboardInterrupt:
         _shutdown(procs, sitl)
         sys.stderr.write(f"uavtraffic run: {_interrupted_line(log, start_s + duration)}\n")
-        _interrupted_summary(args, plan, log)
+        _interrupted_summary(as_json, plan, log)
         return 130
     except JobError as exc:
         _shutdown(procs, sitl)
@@ -231,13 +212,45 @@ def run_job(args: argparse.Namespace) -> int:
     except (OSError, ValueError):
         sitl_summary = {}
     tmp.cleanup()
-    return _report(args, plan, log, start_s, duration, wall, summaries, lost, sitl_summary)
+    return _report(spec, as_json, plan, log, start_s, duration, wall, summaries, lost, sitl_summary)
+
+
+def _watch(sitl: subprocess.Popen, procs: list, comp_errs: list, sitl_err, log: str,
+           end_s: float, make_progress: Callable[[], Progress] | None,
+           interrupted: Callable[[], bool]) -> None:
+    """Until the SITL ends the run: progress from the log, a JobError when a companion
+    process fails or the SITL exits badly, KeyboardInterrupt when interrupted."""
+    progress = make_progress() if make_progress is not None else None
+    next_look = time.monotonic() + 2.0
+    while sitl.poll() is None and not interrupted():
+        time.sleep(0.1)
+        if progress is not None and time.monotonic() >= next_look:   # vehicle time logged
+            next_look = time.monotonic() + 2.0
+            t = logged_until_s(log)
+            if t is not None:
+                progress(min(max(t, 0.0) / end_s, 0.999))
+        bad = [j for j, (p, _) in enumerate(procs) if p.poll() == 3]
+        if bad:
+            raise JobError("a companion could not set its vehicle up; log kept: "
+                           f"{log}{_tail(comp_errs[bad[0]], 'companion stderr')}")
+        broken = [p for p, _ in procs if p.poll() == EXIT_CONTROLLER_FAILED]
+        if broken:
+            raise JobError(f"{_controller_failure(broken[0])}; log kept: {log}")
+        if all(p.poll() is not None for p, _ in procs):      # every companion gone
+            raise JobError("all companions exited early: "
+                           + "; ".join(_exit_text(p.returncode) for p, _ in procs)
+                           + _tail(comp_errs[0], "companion stderr"))
+    if interrupted():
+        raise KeyboardInterrupt
+    if progress is not None and sitl.returncode == 0:
+        progress(1.0)
+    if sitl.returncode != 0:
+        raise JobError(f"SITL exited unexpectedly ({_exit_text(sitl.returncode)}); "
+                       f"log kept: {log}{_tail(sitl_err, 'SITL stderr')}")
 
 
 def _interrupted_line(log: str, end_s: float) -> str:
     """What an interrupted run leaves: how far it flew and that its log is kept."""
-    from logs.reader import logged_until_s
-
     t = logged_until_s(log)
     if t is None:
         return f"interrupted before the first recorded second; log kept: {log}"
@@ -245,20 +258,16 @@ def _interrupted_line(log: str, end_s: float) -> str:
             "(`uavtraffic log info`/`metrics` report it as interrupted)")
 
 
-def _interrupted_summary(args, plan: FleetPlan, log: str) -> None:
+def _interrupted_summary(as_json: bool, plan: FleetPlan, log: str) -> None:
     """The metrics of what an interrupted run flew, headed as interrupted (nothing if the
     log is unreadable or ends inside the transient: the stderr line has said why)."""
-    from logs.info import metrics_from_log
-    from logs.metrics import format_table
-    from logs.reader import interrupted_text, read_run
-
     try:
         run = read_run(log)
         metrics = metrics_from_log(run)
     except (ValueError, OSError):
         return
     stop = float(run.times_s[-1])
-    if args.json:
+    if as_json:
         print(json.dumps({**metrics.to_dict(), "complete": False, "interrupted_at_s": stop,
                           "algo": plan.params.algo, "scenario": plan.scenario.name,
                           "dim": plan.scenario.dim, "seed": plan.seed, "log": log}))
@@ -363,12 +372,11 @@ def _cpu(sitl: dict, summaries: list[dict], n: int, vehicle_s: float) -> dict:
             "per_vehicle_s": round(total / (n * vehicle_s), 6) if n * vehicle_s > 0 else None}
 
 
-def _report(args, plan: FleetPlan, log: str, start_s: float, duration: float, wall: float,
-            summaries: list[dict], lost: list[dict], sitl: dict) -> int:
-    from logs.info import metrics_from_log
-    from logs.metrics import factor_text, format_table
-    from logs.reader import read_run
-
+def _report(spec: RunSpec, as_json: bool, plan: FleetPlan, log: str, start_s: float,
+            duration: float, wall: float, summaries: list[dict], lost: list[dict],
+            sitl: dict) -> int:
+    """The metrics of the run's log and the job's counters (the exit status: 0)."""
+    speed = spec.clock.speed
     run = read_run(log)
     metrics = metrics_from_log(run)
     failsafes = sorted({e["vehicle"] for e in run.events if e.get("kind") == "failsafe"})
@@ -378,14 +386,14 @@ def _report(args, plan: FleetPlan, log: str, start_s: float, duration: float, wa
     lost_agents = sorted({a for x in lost for a in x["agents"]})
     out = {**metrics.to_dict(), "sim_s": round(sim_s, 3), "wall_s": round(wall, 3),
            "algo": plan.params.algo, "scenario": plan.scenario.name, "dim": plan.scenario.dim,
-           "seed": plan.seed, "clock": "lockstep" if args.speed is None else f"speed {args.speed:g}",
+           "seed": plan.seed, "clock": "lockstep" if speed is None else f"speed {speed:g}",
            "r_target_m": plan.scenario.r_target_m,
            "companions_r_target_m": sorted({s["r_target_m"] for s in summaries if "r_target_m" in s}),
-           "flavour": args.flavour, "t0_s": start_s, "log": log,
+           "flavour": spec.fleet.flavour, "t0_s": start_s, "log": log,
            "losses": {"companions": lost_agents, "failsafe_vehicles": failsafes,
                       "details": lost},
            "ticks": ticks, "late_fraction": tot["late_fraction"],
-           "late_tick_share": tot["late_fraction"] if args.speed is not None else None,
+           "late_tick_share": tot["late_fraction"] if speed is not None else None,
            "cpu_s": _cpu(sitl, summaries, plan.scenario.n, start_s + sim_s),
            "max_late_s": tot["max_late_s"],
            "late_ticks_s": [t / 1000 for t in tot["late_ticks_ms"]],
@@ -394,18 +402,18 @@ def _report(args, plan: FleetPlan, log: str, start_s: float, duration: float, wa
                                               "radio_datagrams", "datagrams_out", "radio_batch",
                                               "lockstep_timeouts", "overruns", "handler_errors",
                                               "crashes")}}
-    if args.json:
+    if as_json:
         print(json.dumps(out))
         return 0
     sc = plan.scenario
     rtf = (start_s + duration) / wall if wall > 0 else float("inf")
     print(f"uavtraffic run: {plan.params.algo.upper()} {sc.name.upper()} {sc.dim}D, N={sc.n}, "
-          f"MFP={sc.mfp_m:g} m, t_del={args.t_del:g} s, r_target={sc.r_target_m:g} m, "
-          f"seed={plan.seed}, {args.flavour}, "
+          f"MFP={sc.mfp_m:g} m, t_del={spec.radio.t_del_s:g} s, r_target={sc.r_target_m:g} m, "
+          f"seed={plan.seed}, {spec.fleet.flavour}, "
           f"{out['clock']}")
     extra = {"simulated (s)": f"{sim_s:.1f}", "wall (s)": f"{wall:.1f}",
              "real-time factor": factor_text(rtf), "companion ticks": str(ticks),
-             "late ticks": (f"{100 * out['late_fraction']:.2f} %" if args.speed is not None
+             "late ticks": (f"{100 * out['late_fraction']:.2f} %" if speed is not None
                             else "n/a (lockstep)"),
              "lost companions": ",".join(map(str, lost_agents)) or "none",
              "failsafe vehicles": ",".join(map(str, failsafes)) or "none",

@@ -20,10 +20,13 @@ from autopilot_bridge.companion import DONE, FAILED, GIVE_UP_S, Companion
 from autopilot_bridge.link import Link, parse_url
 from logs.geo import DEFAULT_HOME
 from sitl.config import MAX_VEHICLES
+from sitl.runspec import RunSpec
+from traffic_algos.algorithms.params import flown_params
 from traffic_algos.algorithms.paramset import ParamSet
 from traffic_algos.sim.scenarios import Scenario, TargetSchedule, default_start_s, initial_positions
 
 SERVICE_PERIOD_S = 0.05
+EXIT_CONTROLLER_FAILED = 4   # `companions`: an agent's controller raised or returned NaN
 
 
 @dataclass
@@ -35,6 +38,14 @@ class FleetPlan:
     seed: int = 0
     start_s: Optional[float] = None      # vehicle time of the scenario start (default: derived)
     home: tuple = DEFAULT_HOME
+
+    @classmethod
+    def from_spec(cls, spec: RunSpec) -> "FleetPlan":
+        """The plan of a run's settings (ValueError on a bad parameter set or scenario)."""
+        w = spec.world
+        params = flown_params(spec.paramset, spec.algorithm, w.scenario, w.dim)
+        sc = Scenario(name=w.scenario, dim=w.dim, n=w.n, mfp_m=w.mfp_m, r_target_m=w.r_target_m)
+        return cls(sc, params, seed=w.seed, start_s=w.start_s, home=w.home_lat_deg_lon_deg_alt_m)
 
     def start_time_s(self) -> float:
         return self.start_s if self.start_s is not None else default_start_s(

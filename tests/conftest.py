@@ -89,6 +89,7 @@ MARKS: dict[str, dict[str, set[str]]] = {
             "test_readme_pymavlink_snippet_flies_ardupilot_guided_and_lands",
         },
         "test_run_agreement.py": {"test_lockstep_mavlink_agrees_with_fast_path"},
+        "test_runspec.py": {"test_sitl_and_companions_fly_the_same_from_config_as_from_flags"},
         "test_run_job.py": {
             "test_companion_failing_setup_ends_run_instead_of_hanging",
             "test_ctrl_c_stops_everything",
@@ -147,6 +148,7 @@ MARKS: dict[str, dict[str, set[str]]] = {
         "test_validate.py": {"test_validate_end_to_end_with_a_companion_really_lost"},
         "test_bridge_link.py": {"test_mavsdk_shaped_flight_against_the_sitl"},
         "test_bad_input.py": {"test_run_with_a_port_in_use_exits_2"},
+        "test_runspec.py": {"test_sitl_and_companions_fly_the_same_from_config_as_from_flags"},
     },
 }
 

@@ -299,7 +299,7 @@ def test_infeasible_profile_is_refused_before_anything_flies(tmp_path, body, say
 
 
 def test_r_target_reaches_the_fast_path_and_the_loop(tmp_path):
-    from traffic_algos.validation.loop import run_command
+    from traffic_algos.validation.loop import run_spec
     from traffic_algos.validation.validate import case_config
 
     f = tmp_path / "p.toml"
@@ -308,8 +308,8 @@ def test_r_target_reaches_the_fast_path_and_the_loop(tmp_path):
     assert prof.r_target_m == 3.5 and load_profile("default").r_target_m == 5.0
     for spec in case_specs(prof):
         assert case_config(prof, default_params("cv"), spec, 1).scenario.r_target_m == 3.5
-    cmd = run_command(prof, default_params("cv"), tmp_path / "p.json", "", 1, tmp_path / "x.mcap", 21000)
-    assert cmd[cmd.index("--r-target") + 1] == "3.5"
+    spec = run_spec(prof, default_params("cv"), tmp_path / "p.json", "", 1, tmp_path / "x.mcap", 21000)
+    assert spec.world.r_target_m == 3.5
 
 
 def test_attainability_is_noted_not_refused():

@@ -212,6 +212,12 @@ def _algorithm_defaults(spec: str) -> ParamSet | None:
         return None
 
 
+def flown_params(paramset: str | None, algo: str | None, scenario: str, dim: int) -> ParamSet:
+    """The set a flight flies: ``paramset`` resolved (for ``algo``), else the scenario's
+    default for ``algo`` (cv when None)."""
+    return resolve_params(paramset, algo) if paramset else scenario_default(algo or "cv", scenario, dim)
+
+
 def scenario_default(algo: str, scenario: str, dim: int) -> ParamSet:
     """The default set for a scenario: its shipped evolved set if there is one, else the
     hand-tuned default of ``algo``."""

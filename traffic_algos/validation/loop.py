@@ -22,6 +22,7 @@ import os
 import socket
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 from typing import Callable
 
@@ -29,6 +30,7 @@ import numpy as np
 
 from logs.reader import read_run
 from sitl.config import fleet_remote_base
+from sitl.runspec import ClockSpec, FleetSpec, PortSpec, RadioSpec, RunSpec, WorldSpec
 from traffic_algos.algorithms.params import AlgoParams
 from traffic_algos.algorithms.registry import loading_spec
 from traffic_algos.sim.scenarios import default_start_s
@@ -60,24 +62,30 @@ def _free_block(n: int, start: int = 21000, stop: int = 60000, step: int = 100) 
     raise RuntimeError("no free block of UDP ports on 127.0.0.1 for the in-the-loop flights")
 
 
-def run_command(profile: Profile, params: AlgoParams, params_file: Path, scenario: str, seed: int,
-                log: Path, base_port: int, lost_at_s: float | None = None) -> list[str]:
-    """The ``uavtraffic run`` command line of one in-the-loop flight (``params_file``
-    holds ``params``, the set flown)."""
+def run_spec(profile: Profile, params: AlgoParams, params_file: Path, scenario: str, seed: int,
+             log: Path, base_port: int, lost_at_s: float | None = None) -> RunSpec:
+    """The settings of one in-the-loop flight (``params_file`` holds ``params``, the set
+    flown); ``lost_at_s``: agent 0's companion stops this long after the start."""
     sc, radio, veh = nominal_parts(profile, scenario)
     start_s = default_start_s(sc, params.v0_m_s, profile.f_s_hz)
-    cmd = [sys.executable, "-m", "uavtraffic", "run", "--n", str(sc.n), "--algo",
-           loading_spec(params), "--scenario", sc.name, "--dim", str(sc.dim),
-           "--mfp", f"{sc.mfp_m!r}", "--duration", f"{profile.flight_s!r}", "--seed", str(seed),
-           "--params", str(params_file), "--t-del", f"{radio.t_del_s!r}",
-           "--r-c", f"{radio.r_c_m!r}", "--loss-ratio", f"{radio.loss_ratio!r}",
-           "--loss-distance", f"{radio.loss_distance_m!r}",
-           "--gps-noise", f"{veh.sigma_gps_xy_m2_s2!r}", "--wind-noise", f"{veh.sigma_outer_xy_m2_s3!r}",
-           "--r-target", f"{sc.r_target_m!r}", "--start-s", f"{start_s!r}", "--base-port", str(base_port), "--log", str(log), "--json"]
-    if lost_at_s is not None:
-        cmd += ["--fault", f"{LOST_AGENT}@{start_s + lost_at_s!r}",
-                "--lockstep-timeout", f"{LOST_LOCKSTEP_TIMEOUT_S:g}"]
-    return cmd
+    lost = lost_at_s is not None
+    world = WorldSpec(scenario=sc.name, dim=sc.dim, n=sc.n, mfp_m=sc.mfp_m,
+                      r_target_m=sc.r_target_m, seed=seed, duration_s=profile.flight_s,
+                      start_s=start_s, gps_xy_m2_s2=veh.sigma_gps_xy_m2_s2,
+                      wind_xy_m2_s3=veh.sigma_outer_xy_m2_s3)
+    return RunSpec(world=world,
+                   radio=RadioSpec(t_del_s=radio.t_del_s, r_c_m=radio.r_c_m,
+                                   loss_ratio=radio.loss_ratio,
+                                   loss_distance_m=radio.loss_distance_m),
+                   fleet=FleetSpec(faults_agent_t_s=((LOST_AGENT, start_s + lost_at_s),) if lost else ()),
+                   clock=ClockSpec(lockstep_timeout_s=LOST_LOCKSTEP_TIMEOUT_S if lost else 2.0),
+                   ports=PortSpec(base_port=base_port), algorithm=loading_spec(params),
+                   paramset=str(params_file), log_path=str(log))
+
+
+def run_command(spec_file: Path) -> list[str]:
+    """The ``uavtraffic run`` of the flight whose settings ``spec_file`` holds."""
+    return [sys.executable, "-m", "uavtraffic", "run", "--config", str(spec_file), "--json"]
 
 
 def fly_in_loop(cmd: list[str], timeout_s: float) -> dict:
@@ -128,49 +136,58 @@ def run_loop_cases(profile: Profile, params: AlgoParams, params_file: Path, resu
                    evidence_dir: Path, progress: Callable[[str, int, int], None] | None = None) -> None:
     """Fly the in-the-loop flights and attach their evidence (and failures) to the
     nominal and companion-lost cases of ``results``."""
+    with tempfile.TemporaryDirectory(prefix="uavtraffic-validate-") as td:
+        for res in results:
+            _fly_case(res, profile, params, params_file, seeds, evidence_dir, Path(td), progress)
+
+
+def _fly_case(res: CaseResult, profile: Profile, params: AlgoParams, params_file: Path,
+              seeds: list[int], evidence_dir: Path, td: Path,
+              progress: Callable[[str, int, int], None] | None) -> None:
+    """The in-the-loop flights of one case, their evidence attached to ``res``."""
     loop_seeds = seeds[:profile.loop_seeds]
     timeout = 120.0 + 3.0 * profile.flight_s
-    for res in results:
-        spec = res.spec
-        if spec.case not in ("nominal", "companion_lost"):
-            continue
-        lost = spec.case == "companion_lost"
-        flights = loop_seeds[:1] if lost else loop_seeds
-        runs = []
-        for j, seed in enumerate(flights):
-            if progress:
-                progress(f"{spec.key} (loop)", j, len(flights))
-            log = evidence_dir / f"{spec.key.replace('[', '-').rstrip(']')}-seed{seed}.mcap"
-            base = _free_block(profile.n)
-            cmd = run_command(profile, params, params_file, spec.scenario, seed, log, base,
-                              profile.companion_lost_at_s if lost else None)
-            out = fly_in_loop(cmd, timeout)
-            out["seed"], out["log_file"] = seed, log.name
-            runs.append(out)
+    spec = res.spec
+    if spec.case not in ("nominal", "companion_lost"):
+        return
+    lost = spec.case == "companion_lost"
+    flights = loop_seeds[:1] if lost else loop_seeds
+    runs = []
+    for j, seed in enumerate(flights):
         if progress:
-            progress(f"{spec.key} (loop)", len(flights), len(flights))
-        errors = [r["error"] for r in runs if "error" in r]
-        loop = {"flights": [_brief(r) for r in runs]}
-        if errors:
-            res.failures.append(f"in-the-loop flight failed: {errors[0]}")
-        elif lost:
-            r = runs[0]
-            ev = lost_evidence(evidence_dir / r["log_file"], LOST_AGENT, r["t0_s"] + profile.companion_lost_at_s)
-            loop["lost"] = ev
-            if LOST_AGENT not in r["losses"]["companions"] or not ev["failsafe_events"]:
-                res.failures.append("companion not lost in the loop (no loss or no PX4 failsafe in the log)")
-        else:
-            fast = {f.seed: f for f in res.flights}
-            sd = float(np.std([f.v_eff_m_s for f in res.flights], ddof=1)) if len(res.flights) > 1 else math.nan
-            res.agreement = agreement([fast[r["seed"]].v_eff_m_s for r in runs], [r["v_eff"] for r in runs],
-                                      sum(fast[r["seed"]].collisions for r in runs),
-                                      sum(r["collisions"] for r in runs),
-                                      sum(fast[r["seed"]].vehicle_hours for r in runs), profile, sd)
-            loop["agreement"] = {"criteria": [c.to_dict() for c in res.agreement],
-                                 "v_eff_diff_per_seed_m_s": [r["v_eff"] - fast[r["seed"]].v_eff_m_s
-                                                             for r in runs]}
-        res.loop = loop
-        res.rejudge()
+            progress(f"{spec.key} (loop)", j, len(flights))
+        log = evidence_dir / f"{spec.key.replace('[', '-').rstrip(']')}-seed{seed}.mcap"
+        base = _free_block(profile.n)
+        settings = td / f"{log.stem}.json"
+        run_spec(profile, params, params_file, spec.scenario, seed, log, base,
+                 profile.companion_lost_at_s if lost else None).write(str(settings))
+        out = fly_in_loop(run_command(settings), timeout)
+        out["seed"], out["log_file"] = seed, log.name
+        runs.append(out)
+    if progress:
+        progress(f"{spec.key} (loop)", len(flights), len(flights))
+    errors = [r["error"] for r in runs if "error" in r]
+    loop = {"flights": [_brief(r) for r in runs]}
+    if errors:
+        res.failures.append(f"in-the-loop flight failed: {errors[0]}")
+    elif lost:
+        r = runs[0]
+        ev = lost_evidence(evidence_dir / r["log_file"], LOST_AGENT, r["t0_s"] + profile.companion_lost_at_s)
+        loop["lost"] = ev
+        if LOST_AGENT not in r["losses"]["companions"] or not ev["failsafe_events"]:
+            res.failures.append("companion not lost in the loop (no loss or no PX4 failsafe in the log)")
+    else:
+        fast = {f.seed: f for f in res.flights}
+        sd = float(np.std([f.v_eff_m_s for f in res.flights], ddof=1)) if len(res.flights) > 1 else math.nan
+        res.agreement = agreement([fast[r["seed"]].v_eff_m_s for r in runs], [r["v_eff"] for r in runs],
+                                  sum(fast[r["seed"]].collisions for r in runs),
+                                  sum(r["collisions"] for r in runs),
+                                  sum(fast[r["seed"]].vehicle_hours for r in runs), profile, sd)
+        loop["agreement"] = {"criteria": [c.to_dict() for c in res.agreement],
+                             "v_eff_diff_per_seed_m_s": [r["v_eff"] - fast[r["seed"]].v_eff_m_s
+                                                         for r in runs]}
+    res.loop = loop
+    res.rejudge()
 
 
 def _brief(r: dict) -> dict:

@@ -1,5 +1,6 @@
-"""What every command shares at the CLI edge: argparse types for numbers and the live-view
-flags (the user-mistake error itself lives in :mod:`logs.errors`, re-exported here)."""
+"""What every command shares at the CLI edge: argparse types for numbers, the live-view
+flags and ``--config FILE`` (the user-mistake error itself lives in :mod:`logs.errors`,
+re-exported here)."""
 from __future__ import annotations
 
 import argparse
@@ -8,6 +9,7 @@ from typing import Any, Callable
 
 from logs.errors import UsageError, usage_errors  # noqa: F401  (re-exported)
 from logs.live import DEFAULT_HOST, DEFAULT_PORT
+from sitl.runspec import RunSpec
 
 
 def _integer(text: str) -> int:
@@ -63,3 +65,21 @@ def add_live_args(p: Any, flag: str = "--live") -> None:
                         f"Foxglove WebSocket → ws://127.0.0.1:PORT)")
     p.add_argument(f"{flag}-host", default=DEFAULT_HOST, metavar="ADDR",
                    help=f"address the live view binds (default {DEFAULT_HOST}, loopback only)")
+
+
+def add_config_arg(p: argparse.ArgumentParser, flags: Callable[[RunSpec], dict[str, Any]]) -> None:
+    """``--config FILE``: the settings of a RunSpec JSON file (flags after it override it)."""
+
+    class ConfigAction(argparse.Action):
+        def __call__(self, parser, namespace, path, option_string=None) -> None:
+            try:
+                spec = RunSpec.read(path)
+            except UsageError as exc:                   # one line, exit 2
+                raise argparse.ArgumentError(self, str(exc)) from None
+            for dest, value in flags(spec).items():
+                setattr(namespace, dest, value)
+            setattr(namespace, self.dest, path)
+
+    p.add_argument("--config", action=ConfigAction, metavar="FILE", default=None,
+                   help="take the run's settings from a JSON file (`uavtraffic run ... "
+                        "--write-config FILE` writes one); flags after it override it")

@@ -8,21 +8,26 @@ import json
 import os
 import sys
 
+from autopilot_bridge.orchestrate import run_job
 from autopilot_bridge.runner import Runner, build_companions, install_signal_handlers, report_failure
 from logs.geo import DEFAULT_HOME
 from logs.paths import output_file
+from sitl.mavframe import parse_signing_key
 from traffic_algos.sim.scenarios import SCENARIOS
 from uavtraffic.commands.algorithms import add_algo_arg
-from uavtraffic.commands.argtypes import add_live_args, int_at_least, nonneg_float, port_number, positive_float, usage_errors
-from uavtraffic.commands.fleet_args import (EXIT_CONTROLLER_FAILED, add_world_args, parse_agents,
-                                         parse_faults, plan_from_args)
-from uavtraffic.commands.sim import add_r_target_arg, add_scenario_args, positive_int, scenario_and_params
+from uavtraffic.commands.argtypes import (UsageError, add_config_arg, add_live_args, int_at_least, nonneg_float,
+                                          port_number, positive_float, usage_errors)
+from uavtraffic.commands.fleet_args import (EXIT_CONTROLLER_FAILED, add_world_args, companion_flags,
+                                            parse_agents, parse_faults, plan_from_args, run_flags,
+                                            spec_from_args)
+from uavtraffic.commands.sim import (add_r_target_arg, add_scenario_args, check_duration,
+                                     positive_int, progress_bar)
 from uavtraffic.commands.sitl import allow_negative_values, parse_home
 
 
 def cmd_companions(args: argparse.Namespace) -> int:
-    from sitl.mavframe import parse_signing_key
-
+    if args.n is None:                        # as argparse words it: --config may give it
+        raise UsageError("the following arguments are required: --n")
     plan = plan_from_args(args)
     agents = parse_agents(args.agents, plan.scenario.n)
     end_s = None if args.duration is None else plan.start_time_s() + args.duration
@@ -78,9 +83,13 @@ def cmd_companions(args: argparse.Namespace) -> int:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from autopilot_bridge.orchestrate import run_job
-
-    return run_job(args)
+    check_duration(args)
+    spec = spec_from_args(args)                     # the run's settings, built once, here
+    if args.write_config:
+        output_file(args.write_config, "--write-config")
+        spec.write(args.write_config)
+        return 0
+    return run_job(spec, as_json=args.json, progress=None if args.json else progress_bar)
 
 
 def _common(p: argparse.ArgumentParser) -> None:
@@ -100,7 +109,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("companions", help="fly the traffic algorithm as offboard companions",
                        description="Host one companion per vehicle link in one process: connect, "
                        "arm, take off, offboard/GUIDED, then fly the scenario in vehicle time.")
-    p.add_argument("--n", type=positive_int, required=True, help="number of agents in the scenario")
+    p.add_argument("--n", type=positive_int, default=None,
+                   help="number of agents in the scenario (required unless --config)")
     add_algo_arg(p, "cv", fast_path=False)
     p.add_argument("--scenario", choices=SCENARIOS, default="random", help="default random")
     p.add_argument("--dim", type=int, choices=(2, 3), default=2, help="2 or 3 (default 2)")
@@ -130,6 +140,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--strict-setup", action="store_true",
                    help="exit (status 3) as soon as any companion fails before flying")
     _common(p)
+    add_config_arg(p, companion_flags)
     p.set_defaults(func=cmd_companions)
 
     p = sub.add_parser("run", help="the main job: SITL + companions over MAVLink, then metrics",
@@ -157,4 +168,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="seconds to wait for the SITL to bind its ports")
     add_world_args(p)
     _common(p)
+    add_config_arg(p, run_flags)
+    p.add_argument("--write-config", metavar="FILE", default=None,
+                   help="write the run's settings as JSON to FILE (for --config) and exit "
+                        "without flying")
     p.set_defaults(func=cmd_run)

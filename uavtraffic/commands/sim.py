@@ -12,7 +12,7 @@ from typing import Callable
 from logs.metrics import factor_text, format_table
 from logs.paths import output_file
 from sitl.radio import RadioParams
-from traffic_algos.algorithms.params import resolve_params, scenario_default
+from traffic_algos.algorithms.params import flown_params
 from traffic_algos.algorithms.paramset import ParamSet
 from traffic_algos.sim.memory import memory_problem
 from traffic_algos.sim.scenarios import MAX_AGENTS, R_TARGET_M, SCENARIOS, Scenario
@@ -73,8 +73,7 @@ def add_r_target_arg(p: argparse.ArgumentParser, default: float | None = R_TARGE
 @usage_errors()
 def scenario_and_params(args: argparse.Namespace) -> tuple[Scenario, ParamSet]:
     """The scenario and parameter set the shared flags name (UsageError on bad content)."""
-    params = (resolve_params(args.params, args.algo) if args.params
-              else scenario_default(args.algo or "cv", args.scenario, args.dim))
+    params = flown_params(args.params, args.algo, args.scenario, args.dim)
     if args.algo is None:                  # what flies: the --params set's algorithm
         args.algo = params.algo
     return Scenario(name=args.scenario, dim=args.dim, n=args.n, mfp_m=args.mfp,

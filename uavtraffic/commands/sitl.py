@@ -9,6 +9,7 @@ import signal
 import socket
 import sys
 import time
+from typing import Any
 
 from logs.geo import DEFAULT_HOME, MAX_HOME_LAT_DEG
 from logs.live import open_live
@@ -16,10 +17,11 @@ from logs.paths import output_file
 from sitl.config import is_loopback
 from sitl.mavframe import parse_signing_key
 from sitl.radio import RadioParams
+from sitl.runspec import RunSpec
 from sitl.server import ServerConfig, SitlServer, write_ready_file
 from sitl.world import VehicleParams
-from uavtraffic.commands.argtypes import (UsageError, add_live_args, int_at_least, nonneg_float, port_number,
-                           positive_float, usage_errors)
+from uavtraffic.commands.argtypes import (UsageError, add_config_arg, add_live_args, int_at_least,
+                                          nonneg_float, port_number, positive_float, usage_errors)
 
 
 def parse_home(text: str) -> tuple[float, float, float]:
@@ -62,6 +64,21 @@ def _host(text: str) -> str:
     except socket.gaierror as exc:
         raise argparse.ArgumentTypeError(f"cannot resolve {text!r} ({exc.strerror})") from None
     return text
+
+
+def sitl_flags(spec: RunSpec) -> dict[str, Any]:
+    """`sitl`'s flag values of a spec (the vehicles' run length stays a flag: it depends on
+    the parameter set, which the SITL does not read)."""
+    w, r, c, p = spec.world, spec.radio, spec.clock, spec.ports
+    key = spec.fleet.signing_key_hex
+    return {"n": w.n, "flavour": spec.fleet.flavour, "lockstep": c.lockstep,
+            "speed": c.speed or 1.0, "lockstep_timeout": c.lockstep_timeout_s,
+            "base_port": p.base_port, "remote_base": p.remote_base(w.n),
+            "home": w.home_lat_deg_lon_deg_alt_m, "seed": w.seed, "log": spec.log_path,
+            "live": p.live_port, "live_host": p.live_host, "radio_batch": r.batch,
+            "t_del": r.t_del_s, "r_c": r.r_c_m, "loss_ratio": r.loss_ratio,
+            "loss_distance": r.loss_distance_m, "gps_noise": w.gps_xy_m2_s2,
+            "wind_noise": w.wind_xy_m2_s3, "signing_key": parse_signing_key(key) if key else None}
 
 
 def register(subparsers) -> None:
@@ -138,6 +155,7 @@ def register(subparsers) -> None:
                    help="JSON object merged into the log's configuration: v0_m_s, mfp_m "
                         "(and t0_s, the scenario start) let `uavtraffic metrics` read the log; "
                         "`uavtraffic run` passes its whole scenario this way")
+    add_config_arg(p, sitl_flags)
     p.set_defaults(func=main)
 
 
