@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 
 from sitl.world import VehicleParams, gps_step_inplace, vehicle_step_inplace
-from traffic_algos.algorithms.controllers import PARALLEL_DEG, desired_velocity, fifo_encounter, floor_guard
+from traffic_algos.algorithms.controllers import (PARALLEL_DEG, desired_velocity, fifo_encounter,
+                                                  floor_guard)
 from traffic_algos.algorithms.params import CVParams, FIFOParams
 
 

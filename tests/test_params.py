@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from traffic_algos.algorithms.params import (CVParams, FIFOParams, default_params, load_params,
-                                  params_from_vector)
+                                             params_from_vector)
 
 
 @pytest.mark.parametrize("algo", ["cv", "fifo"])

@@ -8,7 +8,8 @@ from pathlib import Path
 
 import pytest
 
-from traffic_algos.algorithms.params import PARAMSETS_DIR, resolve_params, scenario_default, shipped_sets
+from traffic_algos.algorithms.params import (PARAMSETS_DIR, resolve_params, scenario_default,
+                                             shipped_sets)
 
 EVOLUTIONS = Path(__file__).resolve().parent.parent / "evolutions"
 TABLE_II_SETS = [f"{a}-2d-{s}" for a in ("cv", "fifo") for s in ("random", "star", "edge", "cross", "line")]

@@ -16,7 +16,8 @@ from conftest import UAV, one_error_line
 from logs.reader import read_run
 from traffic_algos.algorithms.controllers import desired_velocity
 from traffic_algos.algorithms.params import default_params, params_from_vector
-from traffic_algos.algorithms.registry import BUILTINS, PluginError, algorithm_of, get_algorithm, list_algorithms
+from traffic_algos.algorithms.registry import (BUILTINS, PluginError, algorithm_of, get_algorithm,
+                                               list_algorithms)
 
 PY = UAV
 

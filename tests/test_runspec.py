@@ -54,6 +54,17 @@ def test_json_round_trip_is_exact_and_covers_every_field():
     assert RunSpec.from_json("{}") == RunSpec()                     # left out: the defaults
 
 
+def test_the_defaults_are_runs():
+    from traffic_algos.sim.scenarios import R_TARGET_M
+    from uavtraffic.commands.fleet_args import _home
+
+    spec = spec_from_args(build_parser().parse_args(["run"]))
+    home = _home(RunSpec().world.home_lat_deg_lon_deg_alt_m)   # as every process reads it
+    assert spec == dataclasses.replace(RunSpec(), world=dataclasses.replace(
+        RunSpec().world, home_lat_deg_lon_deg_alt_m=home))
+    assert RunSpec().world.r_target_m == R_TARGET_M
+
+
 def test_flags_to_spec_to_config_file_back_to_the_same_spec(tmp_path):
     flags = ["run", "--n", "7", "--scenario", "star", "--dim", "3", "--mfp", "31.5",
              "--r-target", "4.25", "--seed", "11", "--duration", "95.5", "--start-s", "23.4",

@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from traffic_algos.sim.scenarios import (LANE_HALF_WIDTH_M, SCENARIOS, Scenario, TargetSchedule,
-                                     initial_positions)
+                                         initial_positions)
 
 
 def _inside(sc: Scenario, p: np.ndarray) -> bool:

@@ -41,7 +41,8 @@ from traffic_algos.experiments.evaluate import Evaluator, RunOutcome, evaluate
 from traffic_algos.experiments.figures import plot_fitness
 from traffic_algos.experiments.provenance import provenance_base, write_json_atomic
 from traffic_algos.sim.fastpath import SimConfig
-from traffic_algos.sim.scenarios import LEGACY_R_TARGET_M, R_TARGET_M, SCENARIOS, TRANSIENT_S, Scenario
+from traffic_algos.sim.scenarios import (LEGACY_R_TARGET_M, R_TARGET_M, SCENARIOS, TRANSIENT_S,
+                                         Scenario)
 
 CHECKPOINT = "checkpoint.pkl"
 CSV_FILE = "generations.csv"

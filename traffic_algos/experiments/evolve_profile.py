@@ -24,12 +24,14 @@ from typing import Callable
 import numpy as np
 from scipy import stats
 
-from traffic_algos.algorithms.params import AlgoParams, default_params, param_class, params_from_vector
+from traffic_algos.algorithms.params import (AlgoParams, default_params, param_class,
+                                             params_from_vector)
 from traffic_algos.experiments import constrained as con
 from traffic_algos.experiments.evolve import eval_seeds, final_seeds
 from traffic_algos.validation import verdict as vd
 from traffic_algos.validation.profile import Profile
-from traffic_algos.validation.validate import CaseSpec, Flight, case_config, case_specs, effective_params, fly
+from traffic_algos.validation.validate import (CaseSpec, Flight, case_config, case_specs,
+                                               effective_params, fly)
 
 CRITERIA = ("collision_rate", "close_pass_share", "v_eff", "jammed_share")
 

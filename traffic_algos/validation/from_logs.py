@@ -19,8 +19,8 @@ from logs.info import metrics_from_log
 from logs.metrics import effective_velocity
 from logs.reader import RunLog, read_run
 from traffic_algos.validation.profile import Profile
-from traffic_algos.validation.validate import (LOST_AGENT, SEP_BINS_M, SERIES_DT_S, CaseResult, CaseSpec, Flight,
-                                    case_specs, judge)
+from traffic_algos.validation.validate import (LOST_AGENT, SEP_BINS_M, SERIES_DT_S, CaseResult,
+                                               CaseSpec, Flight, case_specs, judge)
 
 REL_TOL = 0.02          # conditions within 2 % are the same
 LENGTH_TOL = 0.10       # a flight within 10 % of the profile's length stands for it

@@ -11,7 +11,8 @@ from pathlib import Path
 from logs.paths import output_dir
 from traffic_algos.sim.scenarios import R_TARGET_M, SCENARIOS
 from uavtraffic.commands.algorithms import add_algo_arg
-from uavtraffic.commands.argtypes import UsageError, int_at_least, nonneg_float, positive_float, usage_errors
+from uavtraffic.commands.argtypes import (UsageError, int_at_least, nonneg_float, positive_float,
+                                          usage_errors)
 from uavtraffic.commands.sim import add_r_target_arg, positive_int
 
 EVOLVE_DEFAULTS = {"dim": 2, "mfp": (25.0,), "n": 100, "popsize": 100, "generations": 100,

@@ -8,8 +8,8 @@ import time
 from pathlib import Path
 
 from logs.paths import output_dir, output_file
-from uavtraffic.commands.argtypes import (UsageError, add_live_args, int_at_least, nonneg_float, port_number,
-                           positive_float, usage_errors)
+from uavtraffic.commands.argtypes import (UsageError, add_live_args, int_at_least, nonneg_float,
+                                          port_number, positive_float, usage_errors)
 
 
 def default_output(log: str, suffix: str) -> str:

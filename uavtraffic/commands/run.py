@@ -9,17 +9,18 @@ import os
 import sys
 
 from autopilot_bridge.orchestrate import run_job
-from autopilot_bridge.runner import Runner, build_companions, install_signal_handlers, report_failure
+from autopilot_bridge.runner import (Runner, build_companions, install_signal_handlers,
+                                     report_failure)
 from logs.geo import DEFAULT_HOME
 from logs.paths import output_file
 from sitl.mavframe import parse_signing_key
 from traffic_algos.sim.scenarios import SCENARIOS
 from uavtraffic.commands.algorithms import add_algo_arg
-from uavtraffic.commands.argtypes import (UsageError, add_config_arg, add_live_args, int_at_least, nonneg_float,
-                                          port_number, positive_float, usage_errors)
-from uavtraffic.commands.fleet_args import (EXIT_CONTROLLER_FAILED, add_world_args, companion_flags,
-                                            parse_agents, parse_faults, plan_from_args, run_flags,
-                                            spec_from_args)
+from uavtraffic.commands.argtypes import (UsageError, add_config_arg, add_live_args, int_at_least,
+                                          nonneg_float, port_number, positive_float, usage_errors)
+from uavtraffic.commands.fleet_args import (EXIT_CONTROLLER_FAILED, add_world_args,
+                                            companion_flags, parse_agents, parse_faults,
+                                            plan_from_args, run_flags, spec_from_args)
 from uavtraffic.commands.sim import (add_r_target_arg, add_scenario_args, check_duration,
                                      positive_int, progress_bar)
 from uavtraffic.commands.sitl import allow_negative_values, parse_home

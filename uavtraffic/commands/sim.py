@@ -17,7 +17,8 @@ from traffic_algos.algorithms.paramset import ParamSet
 from traffic_algos.sim.memory import memory_problem
 from traffic_algos.sim.scenarios import MAX_AGENTS, R_TARGET_M, SCENARIOS, Scenario
 from uavtraffic.commands.algorithms import add_algo_arg
-from uavtraffic.commands.argtypes import UsageError, add_live_args, int_at_least, nonneg_float, positive_float, usage_errors
+from uavtraffic.commands.argtypes import (UsageError, add_live_args, int_at_least, nonneg_float,
+                                          positive_float, usage_errors)
 
 
 positive_int = int_at_least(2)   # fleet sizes: metrics need two agents

@@ -11,7 +11,8 @@ from pathlib import Path
 
 from logs.paths import output_dir
 from traffic_algos.sim.scenarios import SCENARIOS, Scenario
-from uavtraffic.commands.argtypes import UsageError, int_at_least, nonneg_float, positive_float, usage_errors
+from uavtraffic.commands.argtypes import (UsageError, int_at_least, nonneg_float, positive_float,
+                                          usage_errors)
 from uavtraffic.commands.evolve import add_parallel_args
 from uavtraffic.commands.sim import add_r_target_arg, positive_int
 
@@ -128,7 +129,8 @@ def study_sets(algos: list[str]) -> dict:
     """The (algo, scenario) rows of the delay study with the set each one flies: the paper's
     Table II rows for CV and FIFO, every 2D scenario for any other algorithm; the shipped
     evolved set where there is one, else the algorithm's hand-tuned default."""
-    from traffic_algos.algorithms.params import PARAMSETS_DIR, SET_FILE, param_class, scenario_default, set_name
+    from traffic_algos.algorithms.params import (PARAMSETS_DIR, SET_FILE, param_class,
+                                                 scenario_default, set_name)
     from traffic_algos.experiments.study import PAPER_TABLE_II, STUDY_SCENARIOS
 
     out = {}
