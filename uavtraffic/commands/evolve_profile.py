@@ -19,7 +19,10 @@ import time
 from pathlib import Path
 
 from logs.paths import output_dir
+from traffic_algos.algorithms.params import SET_FILE
+from traffic_algos.algorithms.params import default_params, resolve_params
 from uavtraffic.commands.argtypes import usage_errors
+from uavtraffic.commands.validate import validate_set
 
 # evolve flags the profile decides (given with --profile they are refused)
 PROFILE_DECIDES = ("scenario", "dim", "mfp", "n", "t_del", "duration", "objective", "max_collisions",
@@ -30,7 +33,6 @@ PROFILE_DECIDES = ("scenario", "dim", "mfp", "n", "t_del", "duration", "objectiv
 def _checked(args: argparse.Namespace):
     """Profile, search and start set, every check before anything flies (ValueError)."""
     from traffic_algos.experiments.evolve_profile import ProfileSearch
-    from traffic_algos.algorithms.params import default_params, resolve_params
     from traffic_algos.validation.profile import load_profile
     from traffic_algos.validation.validate import check_profile
 
@@ -57,11 +59,9 @@ def _checked(args: argparse.Namespace):
 
 
 def cmd_evolve_profile(args: argparse.Namespace) -> int:
-    from uavtraffic.commands.validate import validate_set
     from traffic_algos.experiments.evaluate import make_evaluator
     from traffic_algos.experiments.evolve import write_csv
     from traffic_algos.experiments.evolve_profile import evolve_for_profile
-    from traffic_algos.algorithms.params import SET_FILE
     from traffic_algos.experiments.provenance import provenance_base, write_json_atomic
 
     profile, search, start, out = _checked(args)

@@ -7,7 +7,15 @@ import sys
 import time
 from pathlib import Path
 
+from logs.info import format_info, log_info
+from logs.info import metrics_report
+from logs.live import LiveServer, serve_log
+from logs.metrics import format_table
 from logs.paths import output_dir, output_file
+from logs.reader import interrupted_text
+from logs.reader import read_run
+from logs.tlog import export_tlog
+from sitl.gcs_replay import gcs_augment
 from uavtraffic.commands.argtypes import (UsageError, add_live_args, int_at_least, nonneg_float,
                                           port_number, positive_float, usage_errors)
 
@@ -19,8 +27,6 @@ def default_output(log: str, suffix: str) -> str:
 
 
 def cmd_metrics(args: argparse.Namespace) -> int:
-    from logs.info import metrics_report
-    from logs.metrics import format_table
 
     overrides = {"v0_m_s": args.v0, "mfp_m": args.mfp, "t0_s": args.t0}
     with usage_errors():              # the log the user named is unreadable or incomplete
@@ -58,13 +64,11 @@ def _heading(log, overrides: dict) -> str:
     if cfg.get("seed") is not None:
         parts.append(f"seed={cfg['seed']}")
     if log.interrupted_at_s is not None:
-        from logs.reader import interrupted_text
         parts.append(interrupted_text(log.interrupted_at_s, log.config))
     return ", ".join(p.strip() for p in parts if p.strip())
 
 
 def cmd_info(args: argparse.Namespace) -> int:
-    from logs.info import format_info, log_info
 
     with usage_errors():
         info = log_info(args.file)
@@ -73,7 +77,6 @@ def cmd_info(args: argparse.Namespace) -> int:
 
 
 def cmd_export_tlog(args: argparse.Namespace) -> int:
-    from logs.tlog import export_tlog
 
     if args.vehicle < 1:
         raise UsageError("--vehicle is a MAVLink sysid (1 … N)")
@@ -110,7 +113,6 @@ def _gcs_augment(args: argparse.Namespace, rebuilt: dict[str, int] | None = None
     if args.recorded_only:
         return None
     from logs.replay import parse_vehicles
-    from sitl.gcs_replay import gcs_augment
 
     return gcs_augment(parse_vehicles(args.vehicles), rebuilt)
 
@@ -120,8 +122,6 @@ def _replay_foxglove(args: argparse.Namespace, gcs: str | None) -> int:
     ground station alongside, started when the first viewer subscribes)."""
     import threading
 
-    from logs.live import LiveServer, serve_log
-    from logs.reader import read_run
     from logs.replay import parse_vehicles, replay
 
     with usage_errors():
@@ -161,7 +161,6 @@ def _replay_foxglove(args: argparse.Namespace, gcs: str | None) -> int:
 
 def cmd_plot(args: argparse.Namespace) -> int:
     from logs.plot import plot_run
-    from logs.reader import read_run
 
     with usage_errors():                  # a missing or bad log: one line, nothing created
         log = read_run(args.file)

@@ -9,8 +9,12 @@ import time
 from dataclasses import replace
 from typing import Callable
 
-from logs.metrics import factor_text, format_table
+from logs.live import open_live
+from logs.mcap_log import RunLogWriter
+from logs.metrics import TRANSIENT_S, factor_text, format_table
 from logs.paths import output_file
+from logs.reader import logged_until_s
+from sitl.config import MAX_VEHICLES   # one SITL: 8-bit system ids
 from sitl.radio import RadioParams
 from traffic_algos.algorithms.params import flown_params
 from traffic_algos.algorithms.paramset import ParamSet
@@ -46,7 +50,6 @@ def add_scenario_args(p: argparse.ArgumentParser, default_n: int = 100,
     add_algo_arg(p, None, fast_path, "the --params set's algorithm, else cv")
     p.add_argument("--scenario", choices=SCENARIOS, default="random", help="default random")
     p.add_argument("--dim", type=int, choices=(2, 3), default=2, help="2 or 3 (default 2)")
-    from sitl.config import MAX_VEHICLES   # one SITL: 8-bit system ids
 
     most = MAX_AGENTS if fast_path else MAX_VEHICLES
     p.add_argument("--n", type=fleet_size, default=default_n,
@@ -119,7 +122,6 @@ def _duration_text(s: float) -> str:
 
 def check_duration(args: argparse.Namespace) -> None:
     """Refuse up front a run too short to have statistics (they skip the transient)."""
-    from logs.metrics import TRANSIENT_S
 
     if args.duration is not None and args.duration <= TRANSIENT_S:
         raise UsageError(f"--duration {args.duration:g}: statistics skip the first "
@@ -140,8 +142,6 @@ def cmd_sim(args: argparse.Namespace) -> int:
     if args.log:
         output_file(args.log, "--log")
     if args.log or args.live is not None:
-        from logs.live import open_live
-        from logs.mcap_log import RunLogWriter
 
         live = open_live(args.live, args.live_host, "sim")
         writer = RunLogWriter(args.log, cfg.to_dict(), cfg.scenario.n, "sim", live=live)
@@ -245,7 +245,6 @@ def _interrupted_text(log: str | None) -> str:
     """The line a Ctrl-C'd `sim` ends with: how far it flew, and where its log is kept."""
     if not log:
         return "interrupted (no --log: nothing recorded)"
-    from logs.reader import logged_until_s
 
     t = logged_until_s(log)
     at = f" at t = {t:.1f} s" if t is not None else ""

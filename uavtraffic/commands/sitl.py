@@ -15,6 +15,7 @@ from logs.geo import DEFAULT_HOME, MAX_HOME_LAT_DEG
 from logs.live import open_live
 from logs.paths import output_file
 from sitl.config import is_loopback
+from sitl.flavours import BEHAVIOUR_NAMES
 from sitl.mavframe import parse_signing_key
 from sitl.radio import RadioParams
 from sitl.runspec import RunSpec
@@ -189,7 +190,6 @@ def open_log(cfg: ServerConfig, run_config: dict | None = None, live=None):
     if not cfg.log and live is None:
         return None
     from logs.mcap_log import RunLogWriter   # optional dependency chain (mcap, protobuf)
-    from sitl.flavours import BEHAVIOUR_NAMES
     conf = cfg.log_config()
     conf.update({"vehicle_params": conf.pop("vehicle"), "radio_params": conf.pop("radio")})
     conf.update(run_config or {})

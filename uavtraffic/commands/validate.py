@@ -17,6 +17,7 @@ import time
 from pathlib import Path
 
 from logs.paths import output_dir, output_file
+from traffic_algos.algorithms.params import resolve_params
 from uavtraffic.commands.argtypes import UsageError, int_at_least, usage_errors
 from uavtraffic.commands.evolve import add_parallel_args
 
@@ -48,7 +49,6 @@ def _bar(total_cases: int, quiet: bool):
 @usage_errors()
 def _inputs(args: argparse.Namespace):
     """Profile, parameter set and its source text (UsageError on bad input)."""
-    from traffic_algos.algorithms.params import resolve_params
     from traffic_algos.validation.profile import load_profile
 
     profile = load_profile(args.profile)
