@@ -171,8 +171,8 @@ class RunSpec:
             with open(path) as fh:
                 text = fh.read()
         except OSError as exc:
-            raise UsageError(f"cannot read --config {path}: {exc.strerror}") from None
-        return cls.from_json(text, f"--config {path}")
+            raise UsageError(f"cannot read {path}: {exc.strerror}") from None
+        return cls.from_json(text, path)
 
     def write(self, path: str) -> None:
         with open(path, "w") as fh:

@@ -114,7 +114,8 @@ def test_a_bad_config_file_is_one_line_exit_2(tmp_path, command):
     line = one_error_line(r)
     assert f"uavtraffic {command}: error:" in line and "world.mfp_m must be a finite number" in line
     r = uav(command, "--config", str(tmp_path / "missing.json"), timeout=120)
-    assert r.returncode == 2 and "cannot read --config" in one_error_line(r)
+    assert r.returncode == 2
+    assert "argument --config: cannot read " in one_error_line(r)
 
 
 # ------------------------------------------------------------ the same flight, flags or file
