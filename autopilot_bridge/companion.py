@@ -17,24 +17,16 @@ from typing import Optional
 import numpy as np
 
 from autopilot_bridge.link import CMD_NAV_LAND, Action, Link, LinkError, Wait
-from traffic_algos.controllers import floor_guard
-from traffic_algos.paramset import ParamSet
-from traffic_algos.registry import algorithm_of
-from traffic_algos.scenarios import Scenario, TargetSchedule
+from traffic_algos.algorithms.controllers import floor_guard
+from traffic_algos.algorithms.paramset import ParamSet
+from traffic_algos.algorithms.registry import algorithm_of
+from traffic_algos.sim.scenarios import Scenario, TargetSchedule
 
 SETUP, POSITION, SCENARIO, DONE, FAILED = "setup", "position", "scenario", "done", "failed"
 KP_POSITION_1_S = 0.5        # positioning / altitude-hold gain
 TAKEOFF_ALT_MAX_M = 5.0      # take off this high, then climb to the start point in offboard
 GIVE_UP_S = 10.0             # autopilot silent this long (wall) while flying: give up
 REENTER_S = 2.0              # offboard lost while we fly: try to re-enter this often
-
-
-def default_start_s(sc: Scenario, v0_m_s: float, f_s_hz: float = 5.0) -> float:
-    """Vehicle time at which every companion starts the scenario: room to take off and
-    climb to the highest start point, rounded up to a control tick."""
-    top = -float(sc.centre_ned_m()[2]) + (sc.arena_m / 2 if sc.dim == 3 else 0.0)
-    t = 12.0 + top / min(2.0, v0_m_s / 2)
-    return math.ceil(t * f_s_hz) / f_s_hz
 
 
 class Companion:

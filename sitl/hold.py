@@ -1,6 +1,7 @@
 """The simulated autopilot's hold model, in one place: the SITL's autopilot
-(:mod:`sitl.autopilot`) flies it, and the fast path's lost-companion fault should fly the
-same kernels (:func:`hold_point`, :func:`hold_velocity`) and constants.
+(:mod:`sitl.autopilot`) flies it, and the fast path's lost-companion fault
+(:mod:`traffic_algos.sim.faults`) should fly the same kernels (:func:`hold_point`,
+:func:`hold_velocity`) and constants.
 
 Hold: the hold point is where a zero-velocity command stops (p̂ + v̂·τ); the velocity
 command is P-control towards it at ``KP_POS_1_S``, horizontally capped at

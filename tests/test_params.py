@@ -4,8 +4,8 @@ import json
 import numpy as np
 import pytest
 
-from traffic_algos.params import (CVParams, FIFOParams, default_params, load_params,
-                                  params_from_vector)
+from traffic_algos.algorithms.params import (CVParams, FIFOParams, default_params, load_params,
+                                             params_from_vector)
 
 
 @pytest.mark.parametrize("algo", ["cv", "fifo"])

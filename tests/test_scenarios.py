@@ -2,8 +2,8 @@
 import numpy as np
 import pytest
 
-from traffic_algos.scenarios import (LANE_HALF_WIDTH_M, SCENARIOS, Scenario, TargetSchedule,
-                                     initial_positions)
+from traffic_algos.sim.scenarios import (LANE_HALF_WIDTH_M, SCENARIOS, Scenario, TargetSchedule,
+                                         initial_positions)
 
 
 def _inside(sc: Scenario, p: np.ndarray) -> bool:
