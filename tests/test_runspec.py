@@ -122,13 +122,15 @@ def test_a_bad_config_file_is_one_line_exit_2(tmp_path, command):
 def _fly(tmp: Path, sitl_argv: list[str], comp_argv: list[str]) -> Path:
     """Companions first, then the SITL until its --duration; the SITL's log."""
     ready = tmp / "companions.ready"
+    out, err = open(tmp / "companions.out", "w"), open(tmp / "companions.err", "w+")
+    # files, not pipes: a pipe nobody reads fills up under load and would stall the
+    # companions, and with them the lockstep SITL
     comp = subprocess.Popen(UAV + ["companions", *comp_argv, "--ready-file", str(ready), "--json"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            start_new_session=True)
+                            stdout=out, stderr=err, text=True, start_new_session=True)
     try:
         end = time.monotonic() + 120
         while not ready.exists():
-            assert comp.poll() is None, comp.communicate()[1]
+            assert comp.poll() is None, (tmp / "companions.err").read_text()
             assert time.monotonic() < end, "companions not ready"
             time.sleep(0.05)
         log = tmp / "run.mcap"
@@ -138,7 +140,9 @@ def _fly(tmp: Path, sitl_argv: list[str], comp_argv: list[str]) -> Path:
         assert sitl.returncode == 0, sitl.stderr
     finally:
         comp.send_signal(signal.SIGINT)
-        comp.communicate(timeout=30)
+        comp.wait(timeout=30)
+        out.close()
+        err.close()
     return log
 
 
