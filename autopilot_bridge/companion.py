@@ -17,7 +17,7 @@ from typing import Optional
 import numpy as np
 
 from autopilot_bridge.link import CMD_NAV_LAND, Action, Link, LinkError, Wait
-from traffic_algos.controllers import floor_guard
+from traffic_algos.controllers import agent_setpoint
 from traffic_algos.paramset import ParamSet
 from traffic_algos.registry import algorithm_of
 from traffic_algos.scenarios import Scenario, TargetSchedule
@@ -25,6 +25,7 @@ from traffic_algos.scenarios import Scenario, TargetSchedule
 SETUP, POSITION, SCENARIO, DONE, FAILED = "setup", "position", "scenario", "done", "failed"
 KP_POSITION_1_S = 0.5        # positioning / altitude-hold gain
 TAKEOFF_ALT_MAX_M = 5.0      # take off this high, then climb to the start point in offboard
+_agent_setpoint = agent_setpoint.py_func   # the fast path's per-agent step, called from Python
 GIVE_UP_S = 10.0             # autopilot silent this long (wall) while flying: give up
 REENTER_S = 2.0              # offboard lost while we fly: try to re-enter this often
 
@@ -160,20 +161,18 @@ class Companion:
                 self.targets_reached += 1
             self.link.send_utm(p, v, tgt)
             nb_pos, nb_vel, n_nb = self.link.nb.current(t_ms, period)
+            vz_hold = KP_POSITION_1_S * (self.start[2] - p[2])     # 2D: hold the altitude
             try:
-                self.ctrl(self.prm, p, v, tgt, nb_pos, nb_vel, n_nb, out)
+                ok = _agent_setpoint(self.ctrl, self.prm, p, v, tgt, nb_pos, nb_vel, n_nb,
+                                     self.hold_alt, vz_hold, self.floor_z, out)
             except Exception as exc:
                 self._controller_failure(t_ms, n_nb, f"controller raised {type(exc).__name__}: "
                                          f"{str(exc).strip() or '(no message)'}")
                 return
-            if not (math.isfinite(out[0]) and math.isfinite(out[1]) and math.isfinite(out[2])):
+            if not ok:
                 self._controller_failure(t_ms, n_nb, "controller returned a non-finite velocity "
                                          f"{out.tolist()}")
                 return
-            if self.hold_alt:
-                out[2] = KP_POSITION_1_S * (self.start[2] - p[2])
-            else:
-                floor_guard(out, p, self.floor_z)
         else:
             # to the start point, also while setup still runs: what a tick sends must not
             # depend on when (in wall time) an action completed — lockstep determinism

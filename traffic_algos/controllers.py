@@ -166,6 +166,32 @@ def floor_guard(out, pos, floor_z_ned_m) -> None:
         out[2] = lim
 
 
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def altitude_rule(out, pos, hold_alt, vz_hold, floor_z_ned_m) -> None:
+    """The vertical part of a setpoint: in 2D ``vz_hold`` (the fast path's model keeps
+    its altitude with 0, a real vehicle needs the companion's altitude hold), in 3D the
+    :func:`floor_guard`."""
+    if hold_alt:
+        out[2] = vz_hold
+    else:
+        floor_guard(out, pos, floor_z_ned_m)
+
+
+@numba.njit(error_model="numpy", inline="always")
+def agent_setpoint(ctrl, prm, pos, vel, target, nb_pos, nb_vel, n_nb, hold_alt, vz_hold,
+                   floor_z_ned_m, out) -> bool:
+    """One agent's control step, the same in the fast path's tick loop and in a companion:
+    the controller's velocity into ``out``, then :func:`altitude_rule`; False (and ``out``
+    as the controller left it) if the velocity is not finite.  A controller's exception
+    propagates (the caller names it).  Compiled inline into the tick loop; a companion
+    calls ``agent_setpoint.py_func``."""
+    ctrl(prm, pos, vel, target, nb_pos, nb_vel, n_nb, out)
+    if not (math.isfinite(out[0]) and math.isfinite(out[1]) and math.isfinite(out[2])):
+        return False
+    altitude_rule(out, pos, hold_alt, vz_hold, floor_z_ned_m)
+    return True
+
+
 def desired_velocity(params: ParamSet, pos_ned_m: np.ndarray, vel_ned_m_s: np.ndarray,
                      target_ned_m: np.ndarray, nb_pos_ned_m: np.ndarray,
                      nb_vel_ned_m_s: np.ndarray) -> np.ndarray:

@@ -26,7 +26,8 @@ from traffic_algos.params import default_params
 from traffic_algos.paramset import ParamSet
 from traffic_algos.registry import BUILTINS, Algorithm, algorithm_of, get_algorithm
 from traffic_algos.scenarios import TRANSIENT_S, Scenario, TargetSchedule, initial_positions
-from traffic_algos.tickloop import CTRL_RAISED, NEED_RADIO, NEED_TARGETS, loop_for
+from traffic_algos.tickloop import (CTRL_RAISED, NEED_RADIO, NEED_TARGETS, Faults, Model, Ring,
+                                    SampleBuf, Targets, World, loop_for)
 
 TARGET_BLOCK = 16     # targets drawn at once for an agent about to run out
 FIRST_TARGETS = 3     # table entries per agent at the start: last, first, next
@@ -151,6 +152,19 @@ class FleetSim:
         self.tick = 0
         self.n_ticks = int(round(cfg.length_s * veh.f_s_hz))
         self.failure: ControllerError | None = None
+        self.world = World(self.pos, self.vel, self.gerr_p, self.gerr_v, self.vsp, self.active)
+        self.model = Model(self.prm, self.veh, self.outer_std, veh.sigma_gps(),
+                           int(self.steps_per_tick), int(self.sample_every),
+                           float(sc.r_target_m), sc.dim == 2, float(sc.floor_z_ned_m))
+        self.faults = None if faults is None else Faults(
+            self.fail_tick, self.hold_tick, self.silent_tick, self.straight, self.hold_pt,
+            float(faults.extra_loss))
+
+    def _ring(self) -> Ring:
+        """The radio ring as the loop sees it (its index array grows between calls)."""
+        r, rad = self.ring, self.cfg.radio
+        return Ring(r.snap, r.ptr, r.idx, r.valid, int(rad.delay_periods()),
+                    int(rad.timeout_periods), self.radio, self.stamp, self.nb[0], self.nb[1])
 
     def _extend_targets(self, first: bool = False) -> None:
         """Draw targets ahead, per agent: at the start the last/first/next of each, later
@@ -187,23 +201,14 @@ class FleetSim:
         n = self.cfg.scenario.n
         buf = Samples(np.empty(cap), *(np.empty((cap, n, 3)) for _ in range(4)))
         written = 0
-        rad = self.cfg.radio
         while self.tick < k1 and self.failure is None:
             o = written
             k, ns, status, need, n_nb = self.loop(
-                self.tick, k1, self.prm, self.cfg.scenario.dim == 2,
-                self.cfg.scenario.floor_z_ned_m, self.pos,
-                self.vel, self.gerr_p, self.gerr_v, self.vsp, self.active, self.veh,
-                self.outer_std, self.cfg.vehicle.sigma_gps(), self.steps_per_tick,
-                self.cfg.scenario.r_target_m, self.tgt_table, self.tgt_idx, self.tgt_fill,
-                self.ring.snap,
-                self.ring.ptr, self.ring.idx, self.ring.valid, rad.delay_periods(),
-                rad.timeout_periods,
-                self.radio, self.stamp, *self.nb, self.sample_every, buf.times_s[o:],
-                buf.pos_ned_m[o:], buf.vel_ned_m_s[o:], buf.tgt_last_ned_m[o:],
-                buf.tgt_next_ned_m[o:], self.rng, self.cfg.faults is not None, self.fail_tick,
-                self.hold_tick, self.silent_tick, self.straight, self.hold_pt,
-                self.cfg.faults.extra_loss if self.cfg.faults else 0.0)
+                self.tick, k1, self.world, self.model,
+                Targets(self.tgt_table, self.tgt_idx, self.tgt_fill), self._ring(),
+                SampleBuf(*(a[o:] for a in (buf.times_s, buf.pos_ned_m, buf.vel_ned_m_s,
+                                            buf.tgt_last_ned_m, buf.tgt_next_ned_m))),
+                self.faults, self.rng)
             self.tick, written = k, written + ns
             if status == NEED_TARGETS:
                 self._extend_targets()

@@ -1,16 +1,29 @@
-"""The fast path's tick loop, compiled once per controller.
+"""The fast path's tick loop: its state as data, compiled once per controller.
 
-:func:`tick_loop` is written once, as plain Python taking the controller as its first
-argument.  For a numba controller it is compiled with that controller built in, so the
-call is direct (inlined like any numba callee) and the loop runs at full speed: the
-template's source is written to a small generated module that imports the controller by
-name, and numba caches that module like any other (numba cannot cache a function that
-takes another jitted function as an argument).  The module's file name carries a hash of
-the template, the controller's module and our own kernels, so editing any of them gives a
-fresh compile instead of a stale cache.  A controller that is not importable by name
-(a closure, ``__main__``) gets the same loop compiled in-process, uncached.  A
-plain-Python controller runs the template as Python (the numba kernels it calls still run
-compiled): the same semantics, much slower.
+:func:`tick_loop` is written once, as numba code taking the controller, the fleet's state
+and the run's constants as a few named tuples (:class:`World`, :class:`Model`,
+:class:`Targets`, :class:`Ring`, :class:`SampleBuf`, :class:`Faults`).  ``faults`` is
+either a :class:`Faults` or ``None``: numba compiles one specialisation per type, and in the
+``None`` one the fault branches are pruned at compile time, so the variant is chosen once,
+by the run's configuration, not per tick.
+
+For a numba controller the loop runs with that controller built in, so the call is direct
+(inlined like any numba callee).  numba cannot cache a function that takes another jitted
+function as an argument, so each controller gets a small generated module of a few fixed
+lines (:func:`_source`) whose cached ``run_ticks`` calls :func:`tick_loop` with the
+controller imported by name; numba caches that module like any other.  Its file name
+carries a hash of the packages the compiled loop may inline, so editing any of them gives
+a fresh compile instead of a stale cache.  A controller that is not importable by name (a
+closure, ``__main__``) gets the same loop compiled in-process, uncached.  A plain-Python
+controller runs the loop as Python (the numba kernels it calls still run compiled): the
+same semantics, much slower.
+
+Cost of the named tuples, measured against the former 43 positional arguments (CPU time,
+alternating runs, load 7 on 2 cores, N = 100, 625 s, 3 seeds, best of each): a call takes
+31 µs instead of 22 µs (≈ 160 calls per run: 0.2 %), and a whole run 0–5 % more (CV
+940 against 992×, FIFO 711 against 719×, MVP 898 against 901× in the last pair; the
+spread between pairs was larger than that).  Kept: the difference is within the noise of
+that machine; re-measure on a quiet one.
 """
 from __future__ import annotations
 
@@ -18,45 +31,122 @@ import functools
 import hashlib
 import importlib
 import importlib.util
-import inspect
 import math
 import os
 import re
 import sys
 import tempfile
 import time
+import types
 from pathlib import Path
-from typing import Callable
+from typing import Callable, NamedTuple
 
 import numba
 import numpy as np
 
 from sitl.radio import build_rx_lists, gather_neighbours
 from sitl.world import draw_outer_kicks, gps_step_inplace, vehicle_kinematics
-from traffic_algos.controllers import floor_guard
+from traffic_algos.controllers import agent_setpoint, altitude_rule
 from traffic_algos.faults import fault_setpoint, filter_receptions
 
 NEED_TARGETS, NEED_RADIO, CTRL_RAISED, CTRL_NONFINITE = 1, 2, 3, 4
-__all__ = ["np", "math", "build_rx_lists", "gather_neighbours", "gps_step_inplace",
-           "draw_outer_kicks", "vehicle_kinematics", "floor_guard", "fault_setpoint", "filter_receptions", "NEED_TARGETS", "NEED_RADIO", "CTRL_RAISED",
-           "CTRL_NONFINITE"]
 
 
-def tick_loop(ctrl, k0, k1, prm, hold_alt, floor_z, pos, vel, gerr_p, gerr_v, vsp, active,
-              veh, outer_std, sigma_gps, steps_per_tick, r_target, tgt_table, tgt_idx,
-              tgt_fill, snap, ptr, idx, valid, delay, timeout, radio, stamp, nb_pos, nb_vel,
-              sample_every, s_t, s_pos, s_vel, s_last, s_next, rng,
-              roles, fail_tick, hold_tick, silent_tick, straight, hold_pt, extra_loss):
+class World(NamedTuple):
+    """The fleet's state (true and GPS error), changed in place, and its setpoints."""
+
+    pos: np.ndarray        # (n, 3) m, NED, true
+    vel: np.ndarray        # (n, 3) m/s, true
+    gerr_p: np.ndarray     # (n, 3) m, GPS error
+    gerr_v: np.ndarray     # (n, 3) m/s
+    vsp: np.ndarray        # (n, 3) m/s, the setpoints held for a tick
+    active: np.ndarray     # (n,) bool
+
+
+class Model(NamedTuple):
+    """The run's constants."""
+
+    prm: np.ndarray        # the algorithm's parameter vector
+    veh: np.ndarray        # v_max m/s, a_max m/s², tau s, dt s, control period s
+    outer_std: np.ndarray  # (3,) per-step outer-noise std, m/s
+    sigma_gps: np.ndarray  # (3,) GPS noise
+    steps_per_tick: int
+    sample_every: int      # integration steps between samples
+    r_target: float        # m, capture radius (own estimate)
+    hold_alt: bool         # 2D: the setpoint's vertical part is 0
+    floor_z: float         # m, NED, the 3D arena's floor
+
+
+class Targets(NamedTuple):
+    """Per agent the drawn targets (row tgt_idx is the current one) and how many."""
+
+    table: np.ndarray      # (n, width, 3) m
+    idx: np.ndarray        # (n,) int
+    fill: np.ndarray       # (n,) int
+
+
+class Ring(NamedTuple):
+    """The radio's delay line (:class:`sitl.radio.RadioRing`) and the neighbour table."""
+
+    snap: np.ndarray       # (slots, n, 9) broadcast estimate, velocity, target
+    ptr: np.ndarray        # (slots, n + 1) CSR receivers
+    idx: np.ndarray        # (slots, capacity) senders
+    valid: np.ndarray      # (slots,) bool
+    delay: int             # ticks
+    timeout: int           # ticks
+    radio: np.ndarray      # r_c m, loss ratio, loss distance m
+    stamp: np.ndarray      # (n,) int, senders taken (gather_neighbours)
+    nb_pos: np.ndarray     # (n, 3) one agent's neighbour table
+    nb_vel: np.ndarray
+
+
+class SampleBuf(NamedTuple):
+    """Where samples go (true state, last and next target), from row 0."""
+
+    t: np.ndarray
+    pos: np.ndarray
+    vel: np.ndarray
+    last: np.ndarray
+    next: np.ndarray
+
+
+class Faults(NamedTuple):
+    """Fault roles per agent (:mod:`traffic_algos.faults`)."""
+
+    fail_tick: np.ndarray
+    hold_tick: np.ndarray
+    silent_tick: np.ndarray
+    straight: np.ndarray
+    hold_pt: np.ndarray    # (n, 3) m, written when the autopilot starts holding
+    extra_loss: float
+
+
+@numba.njit(error_model="numpy", inline="always")
+def tick_loop(ctrl, k0, k1, w, mdl, tg, ring, smp, faults, rng):
     """Advance ticks k0..k1−1 in place; returns (next tick, samples written, status, aux,
     n_nb).  A tick that needs more targets or radio room returns before it changes
     anything (aux = radio capacity needed), so Python can make room and resume at the same
     tick.  A controller that raises or writes a non-finite velocity stops the loop at once
     (aux = the agent, n_nb its neighbour count; its inputs are still in place).  With
-    ``roles``, the fault roles of :mod:`traffic_algos.faults` apply (silent vehicles, extra
-    loss, failed / holding / non-cooperative agents)."""
+    ``faults`` (not None), the fault roles of :mod:`traffic_algos.faults` apply (silent
+    vehicles, extra loss, failed / holding / non-cooperative agents)."""
+    # Every field in a local first: a named tuple's array read inside a loop is a reference
+    # count increment and decrement (atomic) per read.
+    pos, vel, gerr_p, gerr_v, vsp, active = w.pos, w.vel, w.gerr_p, w.gerr_v, w.vsp, w.active
+    prm, veh, outer_std, sigma_gps = mdl.prm, mdl.veh, mdl.outer_std, mdl.sigma_gps
+    steps_per_tick, sample_every, hold_alt, floor_z = (mdl.steps_per_tick, mdl.sample_every,
+                                                        mdl.hold_alt, mdl.floor_z)
+    tgt_table, tgt_idx, tgt_fill = tg.table, tg.idx, tg.fill
+    snap, ptr, idx, valid, delay, timeout = (ring.snap, ring.ptr, ring.idx, ring.valid,
+                                             ring.delay, ring.timeout)
+    radio, stamp, nb_pos, nb_vel = ring.radio, ring.stamp, ring.nb_pos, ring.nb_vel
+    s_t, s_pos, s_vel, s_last, s_next = smp.t, smp.pos, smp.vel, smp.last, smp.next
+    if faults is not None:
+        fail_tick, hold_tick, silent_tick = faults.fail_tick, faults.hold_tick, faults.silent_tick
+        straight, hold_pt, extra_loss = faults.straight, faults.hold_pt, faults.extra_loss
     n = pos.shape[0]
     v_max, a_max, tau, dt, period = veh[0], veh[1], veh[2], veh[3], veh[4]
-    r2 = r_target * r_target
+    r2 = mdl.r_target * mdl.r_target
     est_p = np.empty(3)
     est_v = np.empty(3)
     out = np.empty(3)
@@ -71,7 +161,7 @@ def tick_loop(ctrl, k0, k1, prm, hold_alt, floor_z, pos, vel, gerr_p, gerr_v, vs
         m = build_rx_lists(pos, radio[0], radio[1], radio[2], rng, ptr[s], idx[s])
         if m < 0:                               # nothing done yet this tick: grow, redo
             return k, ns, NEED_RADIO, -m, 0
-        if roles:                               # silent vehicles, extra loss
+        if faults is not None:                  # silent vehicles, extra loss
             filter_receptions(k, silent_tick, extra_loss, rng, ptr[s], idx[s])
         for i in range(n):                      # arrivals, then the broadcast snapshot
             d2 = 0.0
@@ -88,31 +178,29 @@ def tick_loop(ctrl, k0, k1, prm, hold_alt, floor_z, pos, vel, gerr_p, gerr_v, vs
         for i in range(n):                      # controllers on delayed neighbour tables
             if not active[i]:
                 continue
-            stamp_val = k * n + i + 1
             n_nb = gather_neighbours(i, k, delay, timeout, snap, ptr, idx, valid, stamp,
-                                     stamp_val, nb_pos, nb_vel)
+                                     k * n + i + 1, nb_pos, nb_vel)
             for c in range(3):
                 est_p[c] = snap[s, i, c]
                 est_v[c] = snap[s, i, 3 + c]
             role = 0
-            if roles:
+            if faults is not None:
                 role = fault_setpoint(i, k, fail_tick, hold_tick, straight, hold_pt, est_p,
                                       est_v, tgt_table[i, tgt_idx[i]], prm[0], tau, out)
                 if role == 2:
                     continue
+                if role == 1:
+                    altitude_rule(out, est_p, hold_alt, 0.0, floor_z)
             if role == 0:
                 try:
-                    ctrl(prm, est_p, est_v, tgt_table[i, tgt_idx[i]], nb_pos, nb_vel, n_nb, out)
+                    ok = agent_setpoint(ctrl, prm, est_p, est_v, tgt_table[i, tgt_idx[i]],
+                                        nb_pos, nb_vel, n_nb, hold_alt, 0.0, floor_z, out)
                 except Exception:
                     return k, ns, CTRL_RAISED, i, n_nb
-                if not (math.isfinite(out[0]) and math.isfinite(out[1]) and math.isfinite(out[2])):
+                if not ok:
                     return k, ns, CTRL_NONFINITE, i, n_nb
             for c in range(3):
                 vsp[i, c] = out[c]
-            if hold_alt:
-                vsp[i, 2] = 0.0
-            else:
-                floor_guard(vsp[i], est_p, floor_z)
         for st in range(steps_per_tick):
             draw_outer_kicks(kick, active, outer_std, rng)
             vehicle_kinematics(pos, vel, gerr_v, vsp, active, v_max, a_max, tau, dt,
@@ -135,19 +223,28 @@ _LOOPS: dict[int, Callable] = {}
 
 
 def loop_for(ctrl: Callable) -> Callable:
-    """The tick loop for ``ctrl``, called as ``loop(k0, k1, prm, …)`` (template order)."""
+    """The tick loop for ``ctrl``, called as ``loop(k0, k1, world, model, targets, ring,
+    samples, faults, rng)``."""
     loop = _LOOPS.get(id(ctrl))
     if loop is None:
         from numba.core.dispatcher import Dispatcher
 
         if not isinstance(ctrl, Dispatcher):
-            loop = functools.partial(tick_loop, ctrl)
+            loop = functools.partial(_python_loop(), ctrl)
         else:
             name = _importable_name(ctrl)
-            loop = (_generated(ctrl, *name) if name
-                    else functools.partial(numba.njit(error_model="numpy")(tick_loop), ctrl))
+            loop = _generated(ctrl, *name) if name else functools.partial(tick_loop, ctrl)
         _LOOPS[id(ctrl)] = loop
     return loop
+
+
+def _python_loop() -> Callable:
+    """:func:`tick_loop` as Python, for a plain-Python controller: the same code with the
+    Python versions of the helpers that receive the controller (numba cannot type a Python
+    function as an argument); every other kernel it calls stays compiled."""
+    py = tick_loop.py_func
+    return types.FunctionType(py.__code__, {**py.__globals__, "agent_setpoint": agent_setpoint.py_func},
+                              py.__name__, py.__defaults__, py.__closure__)
 
 
 def _importable_name(ctrl) -> tuple[str, str] | None:
@@ -180,30 +277,42 @@ def kernel_dir() -> Path:
 
 
 def _source(mod: str, name: str) -> str:
-    body = inspect.getsource(tick_loop)
-    body = body.replace("def tick_loop(ctrl, ", "def run_ticks(", 1)
+    """The generated module binding ``mod.name`` into the tick loop (fixed text, names
+    filled in)."""
     return (f'"""Generated by traffic_algos.tickloop: the fast-path tick loop with controller '
             f'{mod}:{name} built in.  Do not edit."""\n'
             "import numba\n\n"
-            "from traffic_algos.tickloop import *  # noqa: F401,F403  (the loop's kernels)\n"
+            f"from {tick_loop.py_func.__module__} import tick_loop\n"
             f"from {mod} import {name} as ctrl\n\n\n"
-            "@numba.njit(cache=True, error_model=\"numpy\")\n" + body)
+            "@numba.njit(cache=True, error_model=\"numpy\")\n"
+            "def run_ticks(k0, k1, world, model, targets, ring, samples, faults, rng):\n"
+            "    return tick_loop(ctrl, k0, k1, world, model, targets, ring, samples, faults, rng)\n")
 
 
 def _fingerprint(src: str, mod: str) -> str:
     """Hash of the generated source, numba/Python versions and every source file the
-    compiled loop may inline: the controller's package directory, traffic_algos, sitl."""
+    compiled loop may inline: the whole packages of the controller, of this module and of
+    the SITL's kernels (numba's cache of the generated module checks only that module)."""
     h = hashlib.sha256(src.encode())
     h.update(f"{numba.__version__} {sys.version}".encode())
-    dirs = {Path(__file__).parent, Path(inspect.getfile(build_rx_lists.py_func)).parent}
-    m = sys.modules.get(mod)
-    if m is not None and getattr(m, "__file__", None):
-        dirs.add(Path(m.__file__).parent)
-    for d in sorted(dirs):
-        for f in sorted(d.glob("*.py")):
-            h.update(f.name.encode())
-            h.update(f.read_bytes())
+    files: set[Path] = set()
+    for m in {__name__, build_rx_lists.py_func.__module__, mod}:
+        files |= _package_files(m)
+    for f in sorted(files):
+        h.update(f.name.encode())
+        h.update(f.read_bytes())
     return h.hexdigest()[:16]
+
+
+def _package_files(modname: str) -> set[Path]:
+    """The source files of ``modname``'s top-level package, or the module's own file if it
+    is not in a package."""
+    top = sys.modules.get(modname.split(".")[0])
+    f = getattr(top, "__file__", None)
+    if not f:
+        return set()
+    f = Path(f)
+    return set(f.parent.rglob("*.py")) if f.name == "__init__.py" else {f}
 
 
 def _generated(ctrl, mod: str, name: str) -> Callable:
