@@ -132,7 +132,7 @@ def _timed(fn, *args) -> float:
 
 def profile(algo: str, n: int, mfp: float, reps: int) -> None:
     cfg = SimConfig(scenario=Scenario(n=n, mfp_m=mfp), params=default_params(algo),
-                    duration_s=None if n <= 100 else 60.0, seed=1)
+                    duration_s=None if n <= 100 else 120.0, seed=1)   # ≥ 110 s: 300 + 250 ticks below
     warm_up(algorithm_of(cfg.params))
     cpu = time.process_time()
     whole = run_sim(cfg)

@@ -88,6 +88,10 @@ def _rx_scan(pos, r_c, loss_ratio, loss_distance, rng, ptr, idx, fill) -> int:
     the losses and write the CSR lists; without, only count the in-range pairs."""
     n = pos.shape[0]
     order, start, cid, nx, ny, _ = _cell_sort(pos, r_c)
+    spos = np.empty((n, 3))                  # positions in cell order: a cell block's
+    for s in range(n):                       # candidates are read in sequence (large fleets
+        for k in range(3):                   # missed the cache on every candidate)
+            spos[s, k] = pos[order[s], k]
     r2 = r_c * r_c
     m = 0
     cap = idx.shape[0] if fill else 0
@@ -97,6 +101,7 @@ def _rx_scan(pos, r_c, loss_ratio, loss_distance, rng, ptr, idx, fill) -> int:
             ptr[i] = m
         cx = cid[i] // ny
         cy = cid[i] % ny
+        p0, p1, p2 = pos[i, 0], pos[i, 1], pos[i, 2]
         for gx in range(max(cx - 1, 0), min(cx + 2, nx)):
             for gy in range(max(cy - 1, 0), min(cy + 2, ny)):
                 c = gx * ny + gy
@@ -105,9 +110,12 @@ def _rx_scan(pos, r_c, loss_ratio, loss_distance, rng, ptr, idx, fill) -> int:
                     if j == i:
                         continue
                     d2 = 0.0
-                    for k in range(3):
-                        dd = pos[i, k] - pos[j, k]
-                        d2 += dd * dd
+                    dd = p0 - spos[s, 0]
+                    d2 += dd * dd
+                    dd = p1 - spos[s, 1]
+                    d2 += dd * dd
+                    dd = p2 - spos[s, 2]
+                    d2 += dd * dd
                     if lossless:             # no branch on the distance: half the pairs
                         if m < cap:          # of a cell block are out of range, unpredictably
                             idx[m] = j
