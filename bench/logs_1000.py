@@ -64,8 +64,8 @@ def main() -> int:
     args = ap.parse_args()
     from logs.reader import read_run
     from logs.synth import synth_config, synth_fleet, write_loop_log, write_synth_log
-    from traffic_algos.params import default_params
-    from traffic_algos.scenarios import Scenario
+    from traffic_algos.algorithms.params import default_params
+    from traffic_algos.sim.scenarios import Scenario
 
     out = args.keep or tempfile.mkdtemp()
     os.makedirs(out, exist_ok=True)

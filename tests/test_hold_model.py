@@ -7,7 +7,7 @@ import numpy as np
 from sitl import flavours as fl
 from sitl.autopilot import Vehicle
 from sitl.hold import V_HOLD_MAX_M_S, hold_point, hold_velocity
-from traffic_algos.faults import fault_setpoint
+from traffic_algos.sim.faults import fault_setpoint
 
 LIMITS = {"SIM_V_MAX": 12.0, "SIM_A_MAX": 5.0, "SIM_TAU": 1.0, "home_amsl_m": 488.0}
 

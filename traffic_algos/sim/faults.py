@@ -1,7 +1,7 @@
 """Adverse roles in a fast-path fleet: lost companions, non-cooperative traffic, extra loss.
 
 Pre-flight validation flies a parameter set against conditions the nominal runs never
-show.  :class:`FleetFaults` names them per agent; :class:`~traffic_algos.fastpath.FleetSim`
+show.  :class:`FleetFaults` names them per agent; :class:`~traffic_algos.sim.fastpath.FleetSim`
 turns them into per-agent arrays for its tick loop:
 
 * **lost companion** (agent, t): from the tick at t on the companion is dead and sends no
