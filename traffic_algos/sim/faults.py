@@ -30,7 +30,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
-from sitl.hold import KP_POS_1_S, OFFBOARD_LOSS_S, V_HOLD_MAX_M_S
+from sitl.hold import OFFBOARD_LOSS_S, hold_point, hold_velocity
 from traffic_algos.sim.scenarios import Scenario
 
 NEVER = np.iinfo(np.int64).max // 4   # a tick no run reaches
@@ -160,16 +160,10 @@ def fault_setpoint(i, k, fail_tick, hold_tick, straight, hold_pt, est_p, est_v, 
                    v0, tau, out) -> int:
     """The setpoint of an agent with a fault role at tick k: returns 0 (no role now: run
     the controller), 1 (``out`` written) or 2 (keep the previous setpoint)."""
-    if k >= hold_tick[i]:
+    if k >= hold_tick[i]:                  # the SITL autopilot's own hold kernels
         if k == hold_tick[i]:
-            for c in range(3):
-                hold_pt[i, c] = est_p[c] + est_v[c] * tau
-        for c in range(3):
-            out[c] = KP_POS_1_S * (hold_pt[i, c] - est_p[c])
-        h = math.sqrt(out[0] * out[0] + out[1] * out[1])
-        if h > V_HOLD_MAX_M_S:
-            out[0] *= V_HOLD_MAX_M_S / h
-            out[1] *= V_HOLD_MAX_M_S / h
+            hold_point(est_p, est_v, tau, hold_pt[i])
+        hold_velocity(hold_pt[i], est_p, out)
         return 1
     if k >= fail_tick[i]:
         return 2
