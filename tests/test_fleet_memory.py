@@ -1,7 +1,6 @@
 """A fleet that does not fit in memory is refused before anything is allocated, in one line
 with exit status 2 and the bound; the estimate behind it covers what a run really uses."""
 import os
-import resource
 import subprocess
 import sys
 
@@ -42,9 +41,14 @@ def test_a_bad_memory_setting_is_one_line():
 
 @pytest.mark.slow
 def test_the_estimate_covers_a_real_run():
-    before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
-    r = sim("--n", "5000", "--duration", "31", "--json")
-    assert r.returncode == 0, r.stderr
-    peak = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss * 1024   # Linux: KiB
-    assert before * 1024 < fleet_memory_bytes(5000)
-    assert peak <= fleet_memory_bytes(5000), (peak, fleet_memory_bytes(5000))
+    """The sim's own peak RSS, read by a fresh parent whose only child it is (this worker's
+    RUSAGE_CHILDREN holds the largest of every child it ever had)."""
+    probe = ("import resource, subprocess, sys; "
+             "r = subprocess.run(sys.argv[1:], capture_output=True); "
+             "print(r.returncode, resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss)")
+    r = subprocess.run([sys.executable, "-c", probe, *PY, "sim", "--n", "5000", "--duration", "31",
+                        "--json"], capture_output=True, text=True, timeout=300)
+    rc, peak_kib = map(int, r.stdout.split())
+    assert rc == 0, r.stderr
+    assert peak_kib * 1024 > 50 * 2**20              # it did measure the 5000-agent sim
+    assert peak_kib * 1024 <= fleet_memory_bytes(5000), (peak_kib * 1024, fleet_memory_bytes(5000))
