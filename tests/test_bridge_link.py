@@ -19,6 +19,7 @@ from autopilot_bridge.neighbours import NeighbourTable
 from conftest import free_udp_port as free_port
 from logs.geo import DEFAULT_HOME, geodetic_to_ned
 from sitl.framescan import scan_frames
+from test_sitl_util import free_base
 
 
 def test_parse_url_forms():
@@ -168,10 +169,9 @@ def test_link_gives_up_on_silent_port():
 
 def test_mavsdk_shaped_flight_against_the_sitl(tmp_path):
     """connect → arm → takeoff → offboard (streamed setpoint) → move → land, on our SITL."""
-    import os
     import subprocess
     import sys
-    base = 38580 + (os.getpid() % 40) * 10
+    base = free_base(1)
     ready = tmp_path / "ready"
     sitl = subprocess.Popen([sys.executable, "-m", "uavtraffic", "sitl", "--n", "1", "--speed", "5",
                              "--base-port", str(base), "--no-gcs", "--quiet", "--ready-file", str(ready)],

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import subprocess
 import sys
 
@@ -15,6 +14,7 @@ from traffic_algos.algorithms.controllers import desired_velocity
 from traffic_algos.algorithms.mvp import MVPParams
 from traffic_algos.sim.fastpath import FleetSim, SimConfig, run_sim
 from traffic_algos.sim.scenarios import Scenario
+from test_sitl_util import free_base
 
 NONE = np.zeros((0, 3))
 
@@ -107,7 +107,7 @@ def test_mvp_same_seed_same_result(dim):
 
 
 def test_mvp_flies_over_mavlink(tmp_path):
-    port = 27000 + (os.getpid() % 200) * 20 + 5
+    port = free_base(3)
     p = subprocess.run([sys.executable, "-m", "uavtraffic", "run", "--algo", "mvp", "--n", "3",
                         "--mfp", "30", "--duration", "40", "--json", "--base-port", str(port),
                         "--log", str(tmp_path / "mvp.mcap")],

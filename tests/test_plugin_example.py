@@ -14,6 +14,7 @@ import pytest
 
 from conftest import UAV
 from logs.reader import read_run
+from test_sitl_util import free_base
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLE = ROOT / "examples" / "plugin_algorithm"
@@ -66,7 +67,7 @@ def test_sim_by_entry_point_equals_sim_by_module_name(site, tmp_path):
 
 def test_example_flies_over_mavlink_in_lockstep(site, tmp_path):
     log = tmp_path / "run.mcap"
-    port = 26000 + (os.getpid() % 200) * 20 + 5
+    port = free_base(3)
     out = json.loads(uavtraffic(site, "run", "--algo", "repel", "--n", "3", "--mfp", "30",
                                 "--duration", "40", "--json", "--base-port", str(port),
                                 "--log", str(log), timeout=180).stdout)

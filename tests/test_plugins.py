@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from conftest import UAV, one_error_line
+from test_sitl_util import free_base
 from logs.reader import read_run
 from traffic_algos.algorithms.controllers import desired_velocity
 from traffic_algos.algorithms.params import default_params, params_from_vector
@@ -168,7 +169,7 @@ def test_plain_python_controller_flies_and_the_run_says_so_once(plugdir):
 
 def test_mavlink_run_ends_when_a_companion_controller_fails(plugdir, tmp_path):
     log = tmp_path / "run.mcap"
-    port = 25000 + (os.getpid() % 200) * 20 + 5       # clear of the other run tests' blocks
+    port = free_base(3)
     p = uavtraffic(plugdir, "run", "--algo", "plug_nan:ALGORITHM", "--n", "3", "--mfp", "10",
                    "--duration", "60", "--base-port", str(port), "--log", str(log), timeout=180)
     assert p.returncode == 1, p.stderr

@@ -1,7 +1,6 @@
 """The capture rule as a parameter: ``--r-target M`` on every command that flies scenarios,
 recorded in logs, sets and provenance; bad values refused with one line."""
 import json
-import os
 import subprocess
 import sys
 
@@ -11,6 +10,7 @@ from logs.reader import read_run
 from traffic_algos.algorithms.params import default_params
 from traffic_algos.sim.fastpath import SimConfig, run_sim
 from traffic_algos.sim.scenarios import R_TARGET_M, Scenario
+from test_sitl_util import free_base
 
 
 def _ut(*args, timeout=300) -> subprocess.CompletedProcess:
@@ -59,7 +59,7 @@ def test_sim_log_records_the_capture_rule(tmp_path):
 
 
 def test_run_hands_the_capture_rule_to_its_companions(tmp_path):
-    port = 27000 + (os.getpid() % 200) * 20 + 11
+    port = free_base(3)
     log = tmp_path / "run.mcap"
     r = _ut("run", "--n", "3", "--mfp", "30", "--duration", "40", "--json", "--r-target", "9.5",
             "--base-port", str(port), "--log", str(log), timeout=240)

@@ -65,11 +65,11 @@ def _fly(s) -> dict:
             vn, ve = 20.0 * math.cos(i) - msg.x, 20.0 * math.sin(i) - msg.y
             d = math.hypot(vn, ve) or 1.0
             utm = m.mav.utm_global_position_encode(
-                time=t * 1000, uas_id=bytes(18), lat=473977420 + int(msg.x * 90), lon=85455940,
+                time=t * 1000, uas_id=bytes([i + 1]) + bytes(17), lat=473977420 + int(msg.x * 90), lon=85455940,
                 alt=491000, relative_alt=3000, vx=0, vy=0, vz=0, h_acc=0, v_acc=0, vel_acc=0,
                 next_lat=473977420, next_lon=85455940, next_alt=491000, update_rate=5,
                 flight_state=3, flags=0)
-            raw = bytes(utm.pack(m.mav))
+            raw = bytes(utm.pack(m.mav))       # unique per sender: uas_id carries i + 1
             sent[i][raw] = t
             m.write(raw)                            # UTM first, then the tick's setpoint
             m.mav.set_position_target_local_ned_send(t, i + 1, 1, M.MAV_FRAME_LOCAL_NED,

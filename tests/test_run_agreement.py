@@ -13,10 +13,11 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import subprocess
+from typing import Callable
 
 from conftest import UAV
+from test_sitl_util import run_on_free_ports
 
 PY = UAV
 SEEDS = (0, 1, 2, 3)
@@ -25,19 +26,20 @@ V_EFF_TOL_M_S = 0.3
 PHI = 2.0
 
 
-def _json(cmd: list[str]) -> dict:
-    p = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+def _json(cmd: list[str] | Callable[[int], list[str]]) -> dict:
+    """The last JSON line of ``cmd`` (a ``run`` is given as a function of its base port)."""
+    p = (run_on_free_ports(cmd, n=20) if callable(cmd)
+         else subprocess.run(cmd, capture_output=True, text=True, timeout=300))
     assert p.returncode == 0, p.stderr
     return json.loads(p.stdout.strip().splitlines()[-1])
 
 
 def test_lockstep_mavlink_agrees_with_fast_path(tmp_path):
-    port = 36040 + (os.getpid() % 50) * 20
     d, cs, cr = [], 0, 0
     for s in SEEDS:
         sim = _json(PY + ["sim", *ARGS, "--seed", str(s)])
-        run = _json(PY + ["run", *ARGS, "--seed", str(s), "--base-port", str(port),
-                          "--log", str(tmp_path / f"{s}.mcap")])
+        run = _json(lambda port: PY + ["run", *ARGS, "--seed", str(s), "--base-port",
+                                       str(port), "--log", str(tmp_path / f"{s}.mcap")])
         assert not run["losses"]["companions"]
         d.append(run["v_eff"] - sim["v_eff"])
         cs += sim["collisions"]

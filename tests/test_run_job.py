@@ -17,15 +17,12 @@ import pytest
 
 from conftest import UAV
 from logs.reader import logged_until_s, read_run
+from test_sitl_util import free_base
 
 PY = UAV
-_next = [0]
-
-
 def base_port() -> int:
-    """A block of ports no other test (or a default SITL) uses."""
-    _next[0] += 1
-    return 30000 + (os.getpid() % 200) * 100 + _next[0] * 10 % 100 + 40
+    """A port layout (up to 12 vehicles) that was free a moment ago."""
+    return free_base(12)
 
 
 def run_cmd(*extra: str, port: int, log: Path) -> list[str]:

@@ -31,6 +31,7 @@ import traffic_algos
 from traffic_algos.algorithms.params import default_params
 from traffic_algos.sim.fastpath import FleetSim, SimConfig
 from traffic_algos.sim.scenarios import Scenario, initial_positions
+from test_sitl_util import free_base
 
 N, SEED, T_S, START_S = 6, 1, 25.0, 22.0
 R_TARGET_M = 5.0
@@ -61,7 +62,7 @@ def test_noise_free_lockstep_run_tracks_fast_path(tmp_path):
     spawn[:, 2] = 0.0
     (tmp_path / "spawn.json").write_text(json.dumps({"pos_ned_m": spawn.tolist()}))
     (tmp_path / "quiet_sitl.py").write_text(SITL)
-    base = 37580 + (os.getpid() % 40) * 20
+    base = free_base(N)
     py = [sys.executable]
     hand_tuned = Path(traffic_algos.__file__).parent / "paramsets" / "cv_default.json"
     comp = subprocess.Popen(py + ["-m", "uavtraffic", "companions", "--n", str(N), "--mfp", "30",

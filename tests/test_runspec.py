@@ -12,7 +12,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import UAV, free_udp_port, one_error_line, uav
+from conftest import UAV, one_error_line, uav
+from test_sitl_util import free_base
 from logs.errors import UsageError
 from logs.reader import read_run
 from sitl.runspec import ClockSpec, FleetSpec, PortSpec, RadioSpec, RunSpec, WorldSpec
@@ -147,7 +148,7 @@ def _fly(tmp: Path, sitl_argv: list[str], comp_argv: list[str]) -> Path:
 
 
 def test_sitl_and_companions_fly_the_same_from_config_as_from_flags(tmp_path):
-    base = 20000 + free_udp_port() % 20000 // 100 * 100
+    base = free_base(3)
     spec = RunSpec(world=WorldSpec(n=3, mfp_m=30.0, seed=4, start_s=18.0, gps_xy_m2_s2=0.004),
                    radio=RadioSpec(t_del_s=0.6, r_c_m=70.0),
                    ports=PortSpec(base_port=base), algorithm="cv")

@@ -113,7 +113,8 @@ def test_nan_and_absurd_setpoints_hold_with_statustext() -> None:
         assert math.hypot(b.x - a.x, b.y - a.y) < 2.0          # holding (flying: ~6 m)
         assert any("setpoint rejected" in t for t in texts), texts
         assert latest(m, "HEARTBEAT").custom_mode == (4 << 16) | (3 << 24)
-        _px4_reenter = [send_velocity(m, 0.0, 2.0, 0.0) for _ in range(3)]
+        for _ in range(3):                                       # PX4: setpoints before OFFBOARD
+            send_velocity(m, 0.0, 2.0, 0.0)
         assert command(m, M.MAV_CMD_DO_SET_MODE, 1, 6, 0) == M.MAV_RESULT_ACCEPTED
         _stream([m], [(0.0, 2.0, 0.0)], 4.0 / SPEED)             # valid again: flies on
         assert latest(m, "LOCAL_POSITION_NED").vy > 0.5

@@ -4,7 +4,6 @@ verify signatures, a companion's TCP link reconnects."""
 from __future__ import annotations
 
 import math
-import os
 import socket
 import subprocess
 import sys
@@ -17,7 +16,7 @@ from pymavlink.dialects.v20 import common as mav2
 from autopilot_bridge.link import Link
 from logs.reader import read_run
 from sitl.mavframe import FrameTx
-from test_sitl_util import GCS_BIND_OFFSET, command, connect, latest, sitl
+from test_sitl_util import GCS_BIND_OFFSET, command, free_base, connect, latest, sitl
 
 M = mavutil.mavlink
 PY = [sys.executable, "-m", "uavtraffic"]
@@ -86,7 +85,7 @@ def test_non_loopback_bind_needs_signing_or_insecure() -> None:
     assert r.returncode == 2
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and "--signing-key" in lines[0] and "--insecure" in lines[0]
-    base = 20000 + os.getpid() % 20000
+    base = free_base(1)
     for extra, warned in ((["--insecure"], True), (["--signing-key", KEY.hex()], False)):
         r = subprocess.run(PY + ["sitl", "--bind", "0.0.0.0", "--n", "1", "--no-gcs", "--quiet",
                                  "--base-port", str(base), "--duration", "0.2", *extra],

@@ -12,6 +12,7 @@ import sys
 import tempfile
 import time
 from contextlib import contextmanager
+from typing import Callable
 
 from pymavlink import mavutil
 
@@ -40,6 +41,19 @@ def free_base(n: int, tries: int = 200) -> int:
         if all(_free(q) for q in ports):
             return p
     raise RuntimeError("no free port range")
+
+
+def run_on_free_ports(build: Callable[[int], list[str]], n: int, timeout: float = 300,
+                      tries: int = 4, **kw) -> subprocess.CompletedProcess:
+    """Run the command ``build(base_port)`` on a port layout for ``n`` vehicles that was
+    free a moment ago; a port another test took between the check and the bind is
+    retried on a fresh layout (the only exit-2 error that mentions "already in use")."""
+    for _ in range(tries):
+        p = subprocess.run(build(free_base(n)), capture_output=True, text=True,
+                           timeout=timeout, **kw)
+        if p.returncode != 2 or "already in use" not in p.stderr:
+            return p
+    return p
 
 
 class Sitl:
