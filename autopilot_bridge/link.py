@@ -2,7 +2,7 @@
 
 A :class:`Link` is a :class:`~autopilot_bridge.connection.Connection` (the transport:
 one non-blocking socket from a mavutil connection string, the packer of everything it
-sends) plus the frame scan (:mod:`sitl.framescan`) and dispatch.  What the frames mean
+sends) plus the frame scan (:mod:`logs.framescan`) and dispatch.  What the frames mean
 lives in its parts, each with its own declared state, as MAVSDK's plugins:
 
 - ``link.telemetry`` (:class:`~autopilot_bridge.telemetry.Telemetry`): the autopilot's state;
@@ -38,8 +38,8 @@ from autopilot_bridge.neighbours import Neighbours
 from autopilot_bridge.offboard import Offboard
 from autopilot_bridge.params import Params
 from logs.geo import DEFAULT_HOME
-from sitl.framescan import scan_frames
-from sitl.mavframe import Signer
+from logs.framescan import scan_frames
+from logs.mavframe import Signer
 
 MAV_TYPE_ONBOARD_CONTROLLER = mavlink.MAV_TYPE_ONBOARD_CONTROLLER
 MAV_AUTOPILOT_INVALID = mavlink.MAV_AUTOPILOT_INVALID

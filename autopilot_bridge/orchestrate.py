@@ -26,7 +26,7 @@ from logs.metrics import R_COLL_M, factor_text, format_table
 from logs.paths import output_file
 from logs.reader import interrupted_text, logged_until_s, read_run
 from sitl.config import MAX_VEHICLES, fleet_remote_base
-from sitl.mavframe import parse_signing_key
+from logs.mavframe import parse_signing_key
 from sitl.runspec import RunSpec
 from traffic_algos.sim.scenarios import TRANSIENT_S
 

@@ -3,9 +3,9 @@ packer of outgoing frames (optionally signed).
 
 pymavlink's parser decodes every message into an object (~10–20 µs each); a companion
 hears dozens of relayed UTM frames per tick, so a frame costs the scan of
-:mod:`sitl.framescan` (one scanner for the SITL and companions: header, CRC of a wanted
+:mod:`logs.framescan` (one scanner for the SITL and companions: header, CRC of a wanted
 id) and one ``struct.unpack_from`` here.  The framing primitives (CRC, constants,
-signing, packing) are shared with the SITL in :mod:`sitl.mavframe`.
+signing, packing) are shared with the SITL in :mod:`logs.mavframe`.
 Units on the wire are MAVLink's; conversion to SI happens in :mod:`autopilot_bridge.link`.
 """
 from __future__ import annotations
@@ -14,7 +14,7 @@ import struct
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from sitl.mavframe import FrameTx, Signer
+from logs.mavframe import FrameTx, Signer
 
 # ids decoded by companions (others are skipped after the header)
 HEARTBEAT = mavlink.MAVLINK_MSG_ID_HEARTBEAT

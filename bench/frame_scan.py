@@ -1,4 +1,4 @@
-"""CPU time per frame of the one MAVLink frame scanner (sitl.framescan), as the SITL calls
+"""CPU time per frame of the one MAVLink frame scanner (logs.framescan), as the SITL calls
 it (every id, within an input budget) and as a companion's Link does (wanted ids only,
 decoded into the link's parts): a datagram of 40 relayed UTM_GLOBAL_POSITION frames plus
 autopilot telemetry, as a companion hears it in a dense fleet.
@@ -14,7 +14,7 @@ import time
 from pymavlink.dialects.v20 import common as mav
 
 from autopilot_bridge.link import WANTED, Link
-from sitl.framescan import scan_frames
+from logs.framescan import scan_frames
 
 
 def datagram() -> list[bytes]:

@@ -1,7 +1,8 @@
-"""Raw MAVLink out of a run log: frame splitting, per-vehicle iteration, .tlog export.
+"""Raw MAVLink out of a run log: per-vehicle iteration, .tlog export.
 
 A ``mavlink`` message holds one or more complete MAVLink 1/2 frames recorded at the same
-log_time on one channel (``/mavlink/v{sysid}/{link}/{in|out}``).
+log_time on one channel (``/mavlink/v{sysid}/{link}/{in|out}``); they are split by the
+same scanner the SITL and the companions use (:func:`logs.framescan.scan_frames`).
 """
 from __future__ import annotations
 
@@ -9,27 +10,11 @@ import os
 import struct
 from typing import Iterator
 
+from logs.framescan import scan_frames
 from logs.info import mavlink_channels
 from logs.reader import iter_messages, scan_summary
 
 _TLOG_STAMP = struct.Struct(">Q")
-
-
-def split_frames(buf: bytes) -> list[bytes]:
-    """Split concatenated MAVLink frames (v1 0xFE, v2 0xFD incl. signature)."""
-    out, pos, n = [], 0, len(buf)
-    while pos < n:
-        stx = buf[pos]
-        if stx == 0xFD and pos + 10 <= n:
-            size = 12 + buf[pos + 1] + (13 if buf[pos + 2] & 0x01 else 0)
-        elif stx == 0xFE and pos + 6 <= n:
-            size = 8 + buf[pos + 1]
-        else:
-            out.append(buf[pos:])           # not framed: keep the bytes as they are
-            break
-        out.append(buf[pos:pos + size])
-        pos += size
-    return out
 
 
 def select_channels(path: str, vehicles: list[int] | None, links: tuple[str, ...] | None,
@@ -51,8 +36,8 @@ def iter_frames(path: str, channel_ids: set[int]) -> Iterator[tuple[int, int, by
     sc, mm = scan_summary(path, channel_ids=channel_ids)
     try:
         for ch, log_time, payload in iter_messages(sc, mm, channel_ids):
-            for frame in split_frames(payload):
-                yield log_time, ch, frame
+            for frame in scan_frames(payload, mavlink1=True).frames:
+                yield log_time, ch, frame.raw
     finally:
         mm.close()
 
@@ -88,4 +73,4 @@ def export_tlog(path: str, sysid: int, out: str | os.PathLike, link: str | None 
     return count, link
 
 
-__all__ = ["split_frames", "select_channels", "iter_frames", "pick_link", "export_tlog"]
+__all__ = ["select_channels", "iter_frames", "pick_link", "export_tlog"]

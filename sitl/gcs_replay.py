@@ -30,7 +30,7 @@ from logs.geo import DEFAULT_HOME
 from logs.reader import read_run
 from logs.tlog import iter_frames
 from sitl import flavours as fl
-from sitl.mavframe import CRC, CRC_EXTRA, IFLAG_SIGNED, PACKERS, STX2, FrameTx, crc16
+from logs.mavframe import CRC, CRC_EXTRA, IFLAG_SIGNED, PACKERS, STX2, FrameTx, crc16
 from sitl.telemetry import DEFAULT_RATES_HZ, FleetTelemetry, period_ticks
 
 if TYPE_CHECKING:                   # the log reader loads only when a replay runs

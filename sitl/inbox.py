@@ -56,7 +56,6 @@ class Inbox:
         self.handler_error_kinds: dict[str, int] = {}
 
     def datagram(self, i: int, link: UdpLink, data: bytes, addr: tuple) -> None:
-        ctx = self.ctx
         try:                                         # sitl.isolation: bounded per tick
             frames = self.budgets.split(i, data, self.signing.signers[i],
                                         lambda kind: self.rejections.reject(i, kind))

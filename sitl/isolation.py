@@ -22,8 +22,8 @@ from typing import Callable
 
 from sitl import mavwire as mw
 from sitl.context import Context
-from sitl.framescan import scan_frames
-from sitl.mavframe import Signer
+from logs.framescan import scan_frames
+from logs.mavframe import Signer
 
 INPUT_UNITS_PER_S = 3000.0
 INPUT_BURST = 600.0

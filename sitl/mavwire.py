@@ -2,20 +2,20 @@
 
 Outgoing frames are packed with :mod:`struct` and checksummed with ``fastcrc`` (the
 accelerator pymavlink itself uses); incoming datagrams are split and validated by the one
-scanner, :mod:`sitl.framescan` (magic, length, CRC with crc_extra, optional signature), so
+scanner, :mod:`logs.framescan` (magic, length, CRC with crc_extra, optional signature), so
 that only good frames reach pymavlink's decoder, and the hot messages
 (SET_POSITION_TARGET_LOCAL_NED, UTM_GLOBAL_POSITION) are unpacked directly.  One UDP datagram may carry several frames, as PX4 sends them.
 
-Framing primitives (CRC, header constants, signing, packing) live in :mod:`sitl.mavframe`;
+Framing primitives (CRC, header constants, signing, packing) live in :mod:`logs.mavframe`;
 ``PACKERS``, ``Signer`` and ``FrameTx`` are re-exported here for the server.
 """
 from __future__ import annotations
 
 from pymavlink.dialects.v20 import common as mav
 
-from sitl import framescan
-from sitl.framescan import Frame, scan_frames
-from sitl.mavframe import PACKERS, FrameTx, Signer
+from logs import framescan
+from logs.framescan import Frame, scan_frames
+from logs.mavframe import PACKERS, FrameTx, Signer
 
 __all__ = ["PACKERS", "Signer", "FrameTx", "Frame", "scan_frames", "decode", "SPT", "UTM",
            "MSG_SPT", "MSG_UTM", "REJECT_KINDS"]

@@ -91,7 +91,6 @@ class MissionService:
                                                        msg.mission_type))
 
     def on_clear(self, i: int, link: UdpLink, fr: mw.Frame, msg) -> None:
-        ctx = self.ctx
         if mp.busy(self.transfers[i]):          # PX4: STATUSTEXT only, nothing cleared
             self.replies.notice(i, mav.MAV_SEVERITY_CRITICAL, "WPM: IGN CLEAR CMD: Busy")
             return

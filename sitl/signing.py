@@ -1,11 +1,11 @@
 """MAVLink 2 signing of the simulated vehicles (a part of :class:`sitl.server.SitlServer`):
-one :class:`~sitl.mavframe.Signer` per vehicle (None: signing off), shared by the
+one :class:`~logs.mavframe.Signer` per vehicle (None: signing off), shared by the
 vehicle's links and its radio broadcasts, so one stream of timestamps per vehicle."""
 from __future__ import annotations
 
 from dataclasses import dataclass
 
-from sitl.mavframe import FrameTx, Signer
+from logs.mavframe import FrameTx, Signer
 
 RADIO_LINK_ID = 2               # signing link id of the server's own radio broadcasts
 

@@ -13,7 +13,7 @@ import time
 
 from pymavlink.dialects.v20 import common as mav
 
-from sitl.mavframe import CRC, CRC_EXTRA, HDR, crc16
+from logs.mavframe import CRC, CRC_EXTRA, HDR, crc16
 
 DATAGRAM = 65_000
 

@@ -18,7 +18,7 @@ from autopilot_bridge.link import (CMD_ARM_DISARM, MAV_COMP_ID_ONBOARD_COMPUTER,
 from autopilot_bridge.neighbours import NeighbourTable
 from conftest import free_udp_port as free_port
 from logs.geo import DEFAULT_HOME, geodetic_to_ned
-from sitl.framescan import scan_frames
+from logs.framescan import scan_frames
 from test_sitl_util import free_base
 
 

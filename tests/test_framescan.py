@@ -1,12 +1,12 @@
-"""The one frame scanner (sitl.framescan) on frames packed by pymavlink: several frames in
+"""The one frame scanner (logs.framescan) on frames packed by pymavlink: several frames in
 one datagram, resync after garbage, truncated frames, bad CRC, MAVLink 1, signed MAVLink 2."""
 from __future__ import annotations
 
 from pymavlink.dialects.v10 import common as mav1
 from pymavlink.dialects.v20 import common as mav
 
-from sitl.framescan import REJECT_KINDS, scan_frames
-from sitl.mavframe import FULL_LEN, Signer, signing_now
+from logs.framescan import REJECT_KINDS, scan_frames
+from logs.mavframe import FULL_LEN, Signer, signing_now
 
 KEY = bytes(range(32))
 

@@ -15,7 +15,8 @@ from logs.info import log_info, metrics_report
 from logs.mcap_log import STATE_TOPIC
 from logs.metrics import compute_metrics
 from logs.synth import synth_fleet, write_synth_log
-from logs.tlog import export_tlog, split_frames
+from logs.framescan import scan_frames
+from logs.tlog import export_tlog
 
 DATA = Path(__file__).parent / "data"
 sys.path.insert(0, str(DATA))
@@ -64,7 +65,7 @@ def test_old_log_info_and_mavlink_from_summary_equal_the_walk(tmp_path):
     n, link = export_tlog(OLD, 2, tmp_path / "v2.tlog", "radio")
     assert link == "radio" and n == sum(int(hz * 32) + 1 for hz in RATES["radio", "in"].values())
     data = (tmp_path / "v2.tlog").read_bytes()
-    frame = data[8:8 + len(split_frames(data[8:])[0])]
+    frame = scan_frames(data[8:]).frames[0].raw
     assert mav.MAVLink(None).decode(bytearray(frame)).get_type() == "UTM_GLOBAL_POSITION"
 
 

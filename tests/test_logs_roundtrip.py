@@ -11,7 +11,7 @@ from mcap_protobuf.decoder import DecoderFactory
 from logs.mcap_log import RunLogWriter
 from logs.reader import read_run
 from logs.synth import synth_config, synth_fleet, write_synth_log
-from logs.tlog import split_frames
+from logs.framescan import scan_frames
 
 RATES = {("offboard", "out"): {"HEARTBEAT": 1, "LOCAL_POSITION_NED": 10},
          ("offboard", "in"): {"SET_POSITION_TARGET_LOCAL_NED": 5},
@@ -111,7 +111,7 @@ def test_mavlink_frames_concatenate_per_timestamp_and_split(tmp_path):
     topic, enc, meta, data, _ = msgs[0]
     assert (topic, enc) == ("/mavlink/v1/gcs/out", "mavlink")
     assert meta == {"vehicle": "0", "sysid": "1", "link": "gcs", "direction": "out"}
-    assert split_frames(data) == frames
+    assert [f.raw for f in scan_frames(data).frames] == frames
     parser = mav.MAVLink(None)
     assert [p.get_type() for p in parser.parse_buffer(data)] == ["HEARTBEAT", "ATTITUDE"]
     assert msgs[1][4] - msgs[0][4] == 500_000_000

@@ -21,7 +21,7 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mav
 
 from sitl import flavours as fl
-from sitl.mavframe import FrameTx
+from logs.mavframe import FrameTx
 from sitl.server import SitlServer
 from sitl_bursts import GapWatch, bursts, measure
 from test_sitl_util import GCS_BIND_OFFSET, command, connect, latest, send_velocity, sitl

@@ -15,7 +15,7 @@ from pymavlink.dialects.v20 import common as mav2
 
 from autopilot_bridge.link import Link
 from logs.reader import read_run
-from sitl.mavframe import FrameTx
+from logs.mavframe import FrameTx
 from test_sitl_util import GCS_BIND_OFFSET, command, free_base, connect, latest, sitl
 
 M = mavutil.mavlink
@@ -104,7 +104,7 @@ def test_companion_verifies_signatures_and_counts_rejections() -> None:
             # forged, unsigned HEARTBEATs "from the autopilot" to the companion's port
             forged = FrameTx(1, 1).frame(0, mav2.MAVLink_heartbeat_message.unpacker.pack(
                 6 << 16, 2, 12, 1 | 128, 4, 3))
-            bad_key = FrameTx(1, 1, __import__("sitl.mavframe").mavframe.Signer(bytes(32)))
+            bad_key = FrameTx(1, 1, __import__("logs.mavframe").mavframe.Signer(bytes(32)))
             forged_signed = bad_key.frame(0, mav2.MAVLink_heartbeat_message.unpacker.pack(
                 6 << 16, 2, 12, 1 | 128, 4, 3))
             sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)

@@ -7,7 +7,7 @@ import time
 
 from pymavlink import mavutil
 
-from sitl.mavframe import TS_MAX, FrameTx, Signer, signing_now
+from logs.mavframe import TS_MAX, FrameTx, Signer, signing_now
 from test_sitl_util import command, latest, sitl
 
 M = mavutil.mavlink

@@ -138,8 +138,8 @@ def cmd_evolve(args: argparse.Namespace) -> int:
             sys.stderr.write(f"uavtraffic evolve: interrupted after generation {state.generation}; "
                              f"continue with --resume {out}\n")
         else:                                     # no generation finished: nothing to resume
-            sys.stderr.write(f"uavtraffic evolve: interrupted in generation 1, before the first "
-                             f"checkpoint; nothing to resume, run the same command again\n")
+            sys.stderr.write("uavtraffic evolve: interrupted in generation 1, before the first "
+                             "checkpoint; nothing to resume, run the same command again\n")
         return 130
     except ControllerError as exc:   # a candidate's run failed: stop, keep what is done
         if state.rows:

@@ -7,7 +7,7 @@ import argparse
 from typing import Any
 
 from autopilot_bridge.runner import EXIT_CONTROLLER_FAILED, FleetPlan  # noqa: F401  (re-exported)
-from sitl.mavframe import parse_signing_key
+from logs.mavframe import parse_signing_key
 from sitl.radio import RadioParams
 from sitl.runspec import ClockSpec, FleetSpec, PortSpec, RadioSpec, RunSpec, WorldSpec
 from sitl.world import VehicleParams

@@ -13,7 +13,7 @@ from autopilot_bridge.runner import (Runner, build_companions, install_signal_ha
                                      report_failure)
 from logs.geo import DEFAULT_HOME
 from logs.paths import output_file
-from sitl.mavframe import parse_signing_key
+from logs.mavframe import parse_signing_key
 from traffic_algos.sim.scenarios import SCENARIOS
 from uavtraffic.commands.algorithms import add_algo_arg
 from uavtraffic.commands.argtypes import (UsageError, add_config_arg, add_live_args, int_at_least,

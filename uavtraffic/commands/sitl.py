@@ -16,7 +16,7 @@ from logs.live import open_live
 from logs.paths import output_file
 from sitl.config import is_loopback
 from sitl.flavours import BEHAVIOUR_NAMES
-from sitl.mavframe import parse_signing_key
+from logs.mavframe import parse_signing_key
 from sitl.radio import RadioParams
 from sitl.runspec import RunSpec
 from sitl.server import ServerConfig, SitlServer, write_ready_file

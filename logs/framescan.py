@@ -15,7 +15,7 @@ Per piece of input, in order:
 - **bad CRC**: ``crc``, resync at the byte after its start (a corrupt length byte must not
   swallow the frames behind it);
 - **signing** (``signer`` given): an unsigned frame is ``unsigned``, a bad signature is
-  what :meth:`sitl.mavframe.Signer.check` says (``bad_signature``, ``future_timestamp``).
+  what :meth:`logs.mavframe.Signer.check` says (``bad_signature``, ``future_timestamp``).
 
 Each bad piece calls ``reject(kind)`` once.  A good frame's payload is zero-padded to the
 message's full length (MAVLink 2 truncates trailing zeros).
@@ -25,7 +25,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Callable, Container, NamedTuple
 
-from sitl.mavframe import (CRC_EXTRA, EXTRA_BYTE, FULL_LEN, IFLAG_SIGNED, SIGNATURE_LEN, STX1,
+from logs.mavframe import (CRC_EXTRA, EXTRA_BYTE, FULL_LEN, IFLAG_SIGNED, SIGNATURE_LEN, STX1,
                            STX2, Signer, mcrf4xx)
 
 __all__ = ["Frame", "Scan", "scan_frames", "REJECT_KINDS"]
