@@ -43,6 +43,20 @@ class GroupedWriter(Writer):
             self._Writer__chunk_size = self._sizes[group]
             self._group = group
 
+    def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int,
+                    sequence: int = 0) -> None:
+        """Add one message to the group in use; when that fills a bulk chunk, the compact
+        chunk in progress is written with it, so a file cut off after the bulk chunk (a
+        killed SITL) still holds the fleet state up to that time (a fast lockstep run can
+        fill a bulk chunk before the time-based flush comes)."""
+        bulk = self._builders[BULK]
+        before = bulk.num_messages
+        super().add_message(channel_id, log_time, data, publish_time, sequence)
+        if self._group == BULK and bulk.num_messages <= before:
+            self.use(COMPACT)
+            super().flush()
+            self.use(BULK)
+
     def flush(self) -> None:
         """Finish both groups' chunks in progress and push them to the stream."""
         group = self._group

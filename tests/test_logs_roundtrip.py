@@ -172,3 +172,24 @@ def test_hand_encoded_foxglove_messages_equal_protobuf_built():
         fix = LocationFix.FromString(data)
         assert fix == LocationFix(frame_id=f"v{i + 1}", latitude=lla[i, 0], longitude=lla[i, 1],
                                   altitude=lla[i, 2], heading=heading[i], timestamp={})
+
+
+def test_a_full_bulk_chunk_takes_the_fleet_state_with_it(tmp_path):
+    """A killed writer (no close, no time-based flush yet) whose bulk chunk filled by size:
+    the file still holds the fleet state up to that chunk's end (a fast lockstep SITL
+    fills bulk chunks faster than the wall-clock flush)."""
+    path = tmp_path / "k.mcap"
+    w = RunLogWriter(str(path), {"n": 2}, 2, "sitl", flush_interval_s=1e9, chunk_size=1 << 20,
+                     bulk_chunk_size=1 << 14)
+    frame = bytes(range(60))
+    t = 0.0
+    while path.stat().st_size < 40_000:
+        t += 0.1
+        w.state(t, np.full((2, 3), t), np.zeros((2, 3)), [0, 0])
+        for i in range(2):
+            w.mavlink(t, i, "offboard", "out", frame)
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(path.read_bytes())         # what a SIGKILL would leave on disk now
+    run = read_run(cut)
+    assert run.truncated and run.times_s[-1] > 0.5 * t
+    w.close()

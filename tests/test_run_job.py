@@ -20,6 +20,8 @@ from logs.reader import logged_until_s, read_run
 from test_sitl_util import free_base
 
 PY = UAV
+
+
 def base_port() -> int:
     """A port layout (up to 12 vehicles) that was free a moment ago."""
     return free_base(12)
