@@ -27,6 +27,7 @@ that machine; re-measure on a quiet one.
 """
 from __future__ import annotations
 
+import contextlib
 import functools
 import hashlib
 import importlib
@@ -334,7 +335,48 @@ def _generated(ctrl, mod: str, name: str) -> Callable:
         module = importlib.util.module_from_spec(spec)
         sys.modules[modname] = module
         spec.loader.exec_module(module)
-    return module.run_ticks
+    return CompileOnce(module.run_ticks, path.with_name(f".{path.stem}.lock"))
+
+
+class CompileOnce:
+    """A generated loop whose first call per variant (with and without faults) holds an
+    exclusive lock on the loop's lock file.  Processes that start together on a cold
+    cache (an evolution's or a validation's workers, a parallel test run) then compile
+    the loop once; the others wait and load numba's cache when the lock frees, instead
+    of each spending ~10 s of CPU compiling the same loop."""
+
+    __slots__ = ("fn", "lock", "warm")
+
+    def __init__(self, fn: Callable, lock: Path) -> None:
+        self.fn = fn
+        self.lock = lock
+        self.warm: set[bool] = set()
+
+    def __call__(self, k0, k1, world, model, targets, ring, samples, faults, rng):
+        variant = faults is None
+        if variant in self.warm:
+            return self.fn(k0, k1, world, model, targets, ring, samples, faults, rng)
+        with _exclusive(self.lock):
+            out = self.fn(k0, k1, world, model, targets, ring, samples, faults, rng)
+        self.warm.add(variant)
+        return out
+
+
+@contextlib.contextmanager
+def _exclusive(path: Path):
+    """An exclusive advisory lock on ``path`` (none where fcntl is missing or the file
+    cannot be opened: the lock only saves work, correctness does not depend on it)."""
+    try:
+        import fcntl
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    except (ImportError, OSError):
+        yield
+        return
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        yield
+    finally:
+        os.close(fd)      # closing releases the lock
 
 
 STALE_AFTER_S = 30 * 86400   # a generation no process has loaded for this long is removed
@@ -372,7 +414,8 @@ def _remove_stale(d: Path, stem: str, keep: Path, now: float | None = None) -> N
             continue
         if now - _last_use(old) < STALE_AFTER_S:
             continue
-        for f in [old, _marker(old), *(d / "__pycache__").glob(f"{old.stem}.*")]:
+        for f in [old, _marker(old), old.with_name(f".{old.stem}.lock"),
+                  *(d / "__pycache__").glob(f"{old.stem}.*")]:
             try:
                 f.unlink()
             except OSError:
