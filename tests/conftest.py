@@ -65,14 +65,19 @@ MARKS: dict[str, dict[str, set[str]]] = {
             "test_workers_2_gives_the_same_evolution",
             "test_workers_exit_when_the_evolution_is_killed",
         },
+        "test_compile_once.py": {ALL},
+        "test_constrained.py": {"test_constrained_resume_continues_bit_for_bit"},
         "test_fastpath.py": {"test_removing_delay_lowers_collisions_and_raises_v_eff"},
+        "test_front.py": {"test_one_constrained_evolution_per_cap"},
         "test_live.py": {
             "test_a_stalled_viewer_does_not_stall_the_sim",
             "test_replay_foxglove_serves_a_recorded_log",
             "test_run_live_streams_while_it_flies_and_results_do_not_change",
             "test_sim_live_advertises_the_log_channels_and_streams_decodable_messages",
         },
+        "test_live_decimation.py": {"test_live_view_of_1000_vehicles_stays_under_its_byte_rate"},
         "test_logs_plot.py": {"test_plot_cli_png_and_gif"},
+        "test_mvp.py": {"test_mvp_is_validated_like_cv_and_fifo"},
         "test_plugin_example.py": {
             "test_example_evolves_one_generation",
             "test_example_flies_over_mavlink_in_lockstep",
@@ -86,6 +91,7 @@ MARKS: dict[str, dict[str, set[str]]] = {
         },
         "test_readme_snippet.py": {
             "test_readme_mavsdk_snippet_flies_takes_off_first_and_lands",
+            "test_readme_snippets_say_no_autopilot_found_without_a_sitl",
             "test_readme_pymavlink_snippet_flies_ardupilot_guided_and_lands",
         },
         "test_run_agreement.py": {"test_lockstep_mavlink_agrees_with_fast_path"},
@@ -117,6 +123,7 @@ MARKS: dict[str, dict[str, set[str]]] = {
             "test_mavsdk_flies_4_waypoint_mission_and_goto_location",
             "test_mavwp_wpl_file_flies_in_ardupilot_auto",
         },
+        "test_sitl_rtl.py": {"test_rtl_climbs_to_return_altitude_then_flies_home"},
         "test_sitl_setpoints.py": {
             "test_body_ned_velocity_follows_commanded_yaw_and_position_setpoints",
         },

@@ -8,8 +8,6 @@ import os
 import subprocess
 import sys
 
-import pytest
-
 CHILD = """
 import json, sys
 from traffic_algos.sim.fastpath import FleetSim, SimConfig
@@ -23,7 +21,6 @@ print(json.dumps({"misses": sum(sim.loop.fn.stats.cache_misses.values()),
 """
 
 
-@pytest.mark.slow
 def test_two_processes_on_a_cold_cache_compile_the_loop_once(tmp_path):
     env = {**os.environ, "UAVTRAFFIC_KERNEL_DIR": str(tmp_path / "kernels")}
     procs = [subprocess.Popen([sys.executable, "-c", CHILD], stdout=subprocess.PIPE,

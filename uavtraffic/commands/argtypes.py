@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import socket
 from typing import Any, Callable
 
 from logs.errors import UsageError, usage_errors  # noqa: F401  (re-exported)
@@ -54,6 +55,21 @@ positive_float = _float_type(lambda v: v > 0, "a positive number")
 positive_float.__doc__ = "A finite number > 0."
 nonneg_float = _float_type(lambda v: v >= 0, ">= 0")
 nonneg_float.__doc__ = "A finite number ≥ 0."
+
+
+def cluster_address(text: str) -> str:
+    """A Dask scheduler address; a ``tcp://host:port`` where nothing listens is refused at
+    once (Dask's client retries a refused connection until its 10 s timeout)."""
+    scheme, sep, rest = text.rpartition("://")
+    host, _, port = rest.rpartition(":")
+    if (sep and scheme != "tcp") or not host or not port.isdigit():
+        return text                       # other schemes and forms: Dask's own checks
+    try:
+        socket.create_connection((host.strip("[]"), int(port)), timeout=10.0).close()
+    except OSError as exc:
+        raise argparse.ArgumentTypeError(
+            f"cannot reach the Dask scheduler at {text}: {exc.strerror or exc}") from None
+    return text
 
 
 def add_live_args(p: Any, flag: str = "--live") -> None:

@@ -11,8 +11,8 @@ from pathlib import Path
 from logs.paths import output_dir
 from traffic_algos.sim.scenarios import R_TARGET_M, SCENARIOS
 from uavtraffic.commands.algorithms import add_algo_arg
-from uavtraffic.commands.argtypes import (UsageError, int_at_least, nonneg_float, positive_float,
-                                          usage_errors)
+from uavtraffic.commands.argtypes import (UsageError, cluster_address, int_at_least, nonneg_float,
+                                          positive_float, usage_errors)
 from uavtraffic.commands.sim import add_r_target_arg, positive_int
 
 EVOLVE_DEFAULTS = {"dim": 2, "mfp": (25.0,), "n": 100, "popsize": 100, "generations": 100,
@@ -42,7 +42,7 @@ def add_parallel_args(p: argparse.ArgumentParser) -> None:
     g = p.add_mutually_exclusive_group()
     g.add_argument("--workers", type=int_at_least(1), default=None,
                    help="local worker processes (default: one per core)")
-    g.add_argument("--cluster", metavar="tcp://HOST:PORT", default=None,
+    g.add_argument("--cluster", metavar="tcp://HOST:PORT", type=cluster_address, default=None,
                    help="run on a Dask distributed scheduler instead (pip install 'uavtraffic[dask]')")
 
 
