@@ -38,6 +38,7 @@ from autopilot_bridge.neighbours import Neighbours
 from autopilot_bridge.offboard import Offboard
 from autopilot_bridge.params import Params
 from logs.geo import DEFAULT_HOME
+from logs.identity import UAS_ID_LEN
 from logs.framescan import scan_frames
 from logs.mavframe import Signer
 
@@ -59,6 +60,8 @@ WANTED = {k: wire.STRUCTS[k] for k in (
 
 UTM = wire.UTM_GLOBAL_POSITION
 UTM_STRUCT = WANTED[UTM]
+UTM_UAS_ID = 15                       # the uas_id field's place in UTM_STRUCT
+NO_UAS_ID = bytes(UAS_ID_LEN)
 
 __all__ = ["Link", "Endpoint", "parse_url", "Wait", "Action", "LinkError", "ConnectTimeout",
            "CommandError", "CommandTimeout", "ActionTimeout", "MAV_RESULT", "WANTED"]
@@ -68,13 +71,14 @@ class Link(Connection):
     """One companion's connection to one autopilot (see module docstring)."""
 
     __slots__ = ("trim_streams", "rejected", "on_position", "_verifier", "_next_hb",
-                 "action", "offboard", "param", "mission", "neighbours")
+                 "action", "offboard", "param", "mission", "neighbours", "uas_id")
 
     def __init__(self, url: str, *, target_sysid: int | None = None,
                  compid: int = MAV_COMP_ID_ONBOARD_COMPUTER, home: tuple = DEFAULT_HOME,
                  signing_key: bytes | None = None, f_s_hz: float = 5.0,
-                 trim_streams: bool = True) -> None:
+                 trim_streams: bool = True, uas_id: bytes | None = None) -> None:
         super().__init__(url, target_sysid, compid, home, signing_key, f_s_hz)
+        self.uas_id = uas_id          # radio identity (default: from the sysid, up to 250)
         self.trim_streams = trim_streams
         self.rejected = {"unsigned": 0, "bad_signature": 0}
         self.on_position: Callable[[int], None] | None = None   # called per LOCAL_POSITION_NED
@@ -123,11 +127,14 @@ class Link(Connection):
         scan = scan_frames(data, self._verifier, self._count_reject, wanted=WANTED,
                            mavlink1=True, keep_raw=False)
         on_utm = self.neighbours.on_utm
+        own = self.neighbours.own_id()
         for msgid, sysid, compid, payload, _ in scan.frames:
             self.frames_in += 1
             if msgid == UTM:                     # the many: neighbours' broadcasts
-                if sysid != self.target:
-                    on_utm(sysid, UTM_STRUCT.unpack_from(payload))
+                f = UTM_STRUCT.unpack_from(payload)
+                who = f[UTM_UAS_ID] if f[UTM_UAS_ID] != NO_UAS_ID else sysid
+                if who != own and (who != sysid or sysid != self.target):
+                    on_utm(who, f)
             else:
                 self._dispatch(msgid, sysid, compid, WANTED[msgid].unpack_from(payload))
         return scan.tail

@@ -15,6 +15,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot_bridge.connection import Connection
 from logs.geo import EARTH_RADIUS_M
+from logs.identity import uas_id_of
 
 
 UTM_FLAGS_ALL = 0xFF
@@ -22,24 +23,25 @@ UTM_GROUND, UTM_AIRBORNE = mavlink.UTM_FLIGHT_STATE_GROUND, mavlink.UTM_FLIGHT_S
 
 
 class NeighbourTable:
-    """Rows (pos 3, vel 3, next target 3) per neighbour sysid, kept as Python tuples: a
-    frame costs a dict lookup and two list stores; arrays are built once per tick."""
+    """Rows (pos 3, vel 3, next target 3) per neighbour, kept as Python tuples: a frame
+    costs a dict lookup and two list stores; arrays are built once per tick.  A neighbour
+    is its UTM uas_id (bytes; unique past 250 vehicles), or its sysid (int) if it sent none."""
 
     __slots__ = ("slot", "rows", "rx_ms", "sent_us", "frames")
 
     def __init__(self) -> None:
-        self.slot: dict[int, int] = {}
+        self.slot: dict[bytes | int, int] = {}
         self.rows: list[tuple] = []
         self.rx_ms: list[float] = []
         self.sent_us: list[int] = []
         self.frames = 0
 
-    def update(self, sysid: int, sent_us: int, rx_ms: float, *row: float) -> None:
-        """Store one broadcast unless an older copy of what we already hold."""
+    def update(self, who: bytes | int, sent_us: int, rx_ms: float, *row: float) -> None:
+        """Store one broadcast of neighbour ``who`` unless an older copy of what we hold."""
         self.frames += 1
-        s = self.slot.get(sysid)
+        s = self.slot.get(who)
         if s is None:
-            self.slot[sysid] = len(self.rows)
+            self.slot[who] = len(self.rows)
             self.rows.append(row)
             self.rx_ms.append(rx_ms)
             self.sent_us.append(sent_us)
@@ -62,8 +64,8 @@ class NeighbourTable:
         a = np.array(rows)
         return np.ascontiguousarray(a[:, 0:3]), np.ascontiguousarray(a[:, 3:6]), len(rows)
 
-    def targets(self) -> dict[int, np.ndarray]:
-        """Latest announced next target of each neighbour (by sysid)."""
+    def targets(self) -> dict[bytes | int, np.ndarray]:
+        """Latest announced next target of each neighbour (by uas_id, else sysid)."""
         return {sid: np.array(self.rows[s][6:9]) for sid, s in self.slot.items()}
 
 
@@ -82,15 +84,23 @@ class Neighbours(NeighbourTable):
         self.klat = math.radians(1.0) * EARTH_RADIUS_M          # m per degree latitude
         self.klon = self.klat * math.cos(math.radians(link.home[0]))
 
-    def on_utm(self, sysid: int, f: tuple) -> None:
-        """A neighbour's broadcast (fields in wire order): into the table, received at the
-        link's current vehicle time plus one period."""
+    def own_id(self) -> bytes | None:
+        """This link's radio identity: the uas_id it was given, else vehicle number =
+        sysid's (the rule up to 250 vehicles), None before the autopilot is known."""
+        ln = self._link
+        if ln.uas_id is not None:
+            return ln.uas_id
+        return None if ln.target is None else uas_id_of(ln.target - 1)
+
+    def on_utm(self, who: bytes | int, f: tuple) -> None:
+        """Neighbour ``who``'s broadcast (fields in wire order): into the table, received
+        at the link's current vehicle time plus one period."""
         (sent_us, lat, lon, alt, _rel, nlat, nlon, nalt, vx, vy, vz, _h_acc, _v_acc, _vel_acc,
          _rate, _uas_id, _state, _flags) = f
         ln = self._link
         h0, h1, h2 = ln.home
         kl, ko = self.klat, self.klon
-        self.update(sysid, sent_us, ln.telemetry.t_ms + ln.period_ms,
+        self.update(who, sent_us, ln.telemetry.t_ms + ln.period_ms,
                     (lat * 1e-7 - h0) * kl, (lon * 1e-7 - h1) * ko, h2 - alt * 1e-3,
                     vx * 0.01, vy * 0.01, vz * 0.01,
                     (nlat * 1e-7 - h0) * kl, (nlon * 1e-7 - h1) * ko, h2 - nalt * 1e-3)
@@ -114,7 +124,7 @@ class Neighbours(NeighbourTable):
             round((h[0] + target[0] / kl) * 1e7), round((h[1] + target[1] / ko) * 1e7),
             round((h[2] - target[2]) * 1000),
             _i16(vel[0] * 100), _i16(vel[1] * 100), _i16(vel[2] * 100), 0, 0, 0,
-            ln.period_ms // 10, b"uavtraffic-%03d" % ln.target,
+            ln.period_ms // 10, self.own_id() or b"",
             UTM_AIRBORNE if airborne else UTM_GROUND,
             UTM_FLAGS_ALL if tel.unix_base_us else UTM_FLAGS_ALL & ~1))
 

@@ -134,8 +134,9 @@ def prepare(spec: RunSpec) -> tuple[FleetPlan, float, float, str]:
         parse_signing_key(spec.fleet.signing_key_hex)
     sc = plan.scenario
     if sc.n > MAX_VEHICLES:
-        raise UsageError(f"--n {sc.n}: one SITL hosts at most {MAX_VEHICLES} vehicles (MAVLink "
-                         "system ids are 8 bits); use `uavtraffic sim` for larger fleets")
+        raise UsageError(f"--n {sc.n}: one SITL hosts at most {MAX_VEHICLES} vehicles (four "
+                         "port groups of 250 MAVLink system ids); use `uavtraffic sim` for "
+                         "larger fleets")
     duration = spec.world.duration_s or sc.duration_s(plan.params.v0_m_s)
     log = output_file(spec.log_path or default_log_path(sc.name), "--log")
     check_capacity(sc.n, spec.ports.base_port)

@@ -19,7 +19,7 @@ import numpy as np
 from autopilot_bridge.companion import DONE, FAILED, GIVE_UP_S, Companion
 from autopilot_bridge.link import Link, parse_url
 from logs.geo import DEFAULT_HOME
-from sitl.config import MAX_VEHICLES
+from logs.identity import MAX_VEHICLES, sysid_of, uas_id_of
 from sitl.runspec import RunSpec
 from traffic_algos.algorithms.params import flown_params
 from traffic_algos.algorithms.paramset import ParamSet
@@ -69,21 +69,21 @@ def build_companions(plan: FleetPlan, agents: list[int], connect_base: str, *,
                      connect_timeout_s: float = 10.0, signing_key: bytes | None = None,
                      land_at_end: bool = False, faults: dict[int, float] | None = None,
                      give_up_s: float = GIVE_UP_S) -> list[Companion]:
-    """One companion per agent, agent i on ``connect_base`` port + i, autopilot sysid i+1."""
+    """One companion per agent, agent i on ``connect_base`` port + i, its autopilot's
+    sysid and radio id those of vehicle i (:mod:`logs.identity`)."""
     sc = plan.scenario
     bad = [a for a in agents if not 0 <= a < sc.n]
     if bad:
         raise ValueError(f"agent {bad[0]} out of range 0..{sc.n - 1}")
     if max(agents, default=0) >= MAX_VEHICLES:
-        raise ValueError(f"agent {max(agents)}: autopilot system ids stop at {MAX_VEHICLES} "
-                         "(one SITL hosts at most that many vehicles)")
+        raise ValueError(f"agent {max(agents)}: one SITL hosts at most {MAX_VEHICLES} vehicles")
     start = plan.initial_positions()
     schedule = TargetSchedule(sc, plan.seed, agents=agents)
     out = []
     try:
         for a in agents:
-            link = Link(agent_url(connect_base, a), target_sysid=a + 1, home=plan.home,
-                        signing_key=signing_key)
+            link = Link(agent_url(connect_base, a), target_sysid=sysid_of(a), home=plan.home,
+                        signing_key=signing_key, uas_id=uas_id_of(a))
             out.append(Companion(a, link, plan.params, sc, schedule, start[a], plan.start_time_s(),
                                  end_s=end_s, speed=speed, connect_timeout_s=connect_timeout_s,
                                  land_at_end=land_at_end, give_up_s=give_up_s,

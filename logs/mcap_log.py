@@ -40,6 +40,7 @@ from mcap_protobuf.schema import build_file_descriptor_set
 from logs.chunks import BULK, COMPACT, GroupedWriter
 from logs.foxwire import FoxWire
 from logs.geo import DEFAULT_HOME, ned_to_geodetic
+from logs.identity import sysid_of
 from logs.live import LiveServer, SchemaSpec, live_every
 
 FORMAT_VERSION = 1
@@ -199,7 +200,7 @@ class RunLogWriter:
             self._ch_tsc = self._channel("/scene/targets", "protobuf", ids[SceneUpdate])
             self._ch_log = self._channel("/log", "protobuf", ids[Log])
             self._ch_map = [self._channel(f"/map/v{i + 1}", "protobuf", ids[LocationFix],
-                                          {"vehicle": str(i), "sysid": str(i + 1)})
+                                          {"vehicle": str(i), "sysid": str(sysid_of(i))})
                             for i in range(self.n)]
         run = {"format_version": str(FORMAT_VERSION), "source": source,
                "n_vehicles": str(self.n), "state_rate_hz": str(state_rate_hz),
@@ -363,7 +364,7 @@ class RunLogWriter:
             raise ValueError(f"vehicle {vehicle} out of range 0..{self.n - 1}")
         self._w.use(BULK)
         ch = self._channel(f"/mavlink/v{vehicle + 1}/{link}/{direction}", MAVLINK_ENCODING, 0,
-                           {"vehicle": str(vehicle), "sysid": str(vehicle + 1), "link": link,
+                           {"vehicle": str(vehicle), "sysid": str(sysid_of(vehicle)), "link": link,
                             "direction": direction})
         self._mav_channels[(vehicle, link, direction)] = ch
         return ch

@@ -1,8 +1,10 @@
 """Replay a run's recorded outgoing MAVLink on the wire, at the recorded timing (scaled).
 
-Each vehicle's frames leave from its own UDP socket bound to ``host:base_port + sysid - 1``
+Each vehicle's frames leave from its own UDP socket bound to ``host:base_port + number - 1``
 (like the live SITL's per-vehicle endpoints) and go to the GCS address, so a ground station
-sees the fleet fly again.  An ``augment`` may rewrite the stream first: `uavtraffic replay`
+sees the fleet fly again; past 250 vehicles, port group g goes to the GCS port + g, as live
+(:mod:`logs.identity`).  "sysid" in this module's names is the vehicle number, which is
+the system id up to 250 vehicles.  An ``augment`` may rewrite the stream first: `uavtraffic replay`
 passes the SITL's (``sitl.gcs_replay``), which adds the GCS telemetry a recorded offboard
 link lacks; this package stays free of the SITL.
 """
@@ -12,7 +14,8 @@ import socket
 import time
 from typing import Callable, Iterator
 
-from logs.tlog import iter_frames, pick_link, select_channels
+from logs.identity import group_of
+from logs.tlog import iter_frames, pick_link, select_channels, vehicle_number
 
 
 def parse_udp(addr: str) -> tuple[str, int]:
@@ -63,22 +66,22 @@ def recorded_channels(path: str, vehicles: list[int] | None = None,
     MAVLink (``sim``) gives {} instead of an error."""
     chans = select_channels(path, vehicles, ("offboard", "gcs", "radio"), ("out",))
     if vehicles is not None and chans:       # a sysid the log never had is a typo, not silence
-        absent = sorted(set(vehicles) - {int(c["metadata"]["sysid"]) for c in chans.values()})
+        absent = sorted(set(vehicles) - {vehicle_number(c["metadata"]) for c in chans.values()})
         if absent:
             raise ValueError(f"{path}: no recorded outgoing MAVLink for vehicle "
                              f"{', '.join(map(str, absent))} (--vehicles are sysids 1 … N)")
     if links is None:
         by_vehicle: dict[int, set[str]] = {}
         for ch in chans.values():
-            by_vehicle.setdefault(int(ch["metadata"]["sysid"]), set()).add(ch["metadata"]["link"])
+            by_vehicle.setdefault(vehicle_number(ch["metadata"]), set()).add(ch["metadata"]["link"])
         pick = {v: pick_link(ls) for v, ls in by_vehicle.items()}
         chans = {k: c for k, c in chans.items()
-                 if c["metadata"]["link"] == pick[int(c["metadata"]["sysid"])]}
+                 if c["metadata"]["link"] == pick[vehicle_number(c["metadata"])]}
     else:
         chans = {k: c for k, c in chans.items() if c["metadata"]["link"] in links}
     if not chans and not allow_none:
         raise ValueError(f"{path}: no recorded outgoing MAVLink for the selected vehicles")
-    return {k: int(c["metadata"]["sysid"]) for k, c in chans.items()}
+    return {k: vehicle_number(c["metadata"]) for k, c in chans.items()}
 
 
 def recorded_frames(path: str, sysid_of: dict[int, int]) -> Frames:
@@ -142,7 +145,7 @@ def replay(path: str, *, gcs: str = "udp:127.0.0.1:14550", speed: float = 1.0,
             delay = due - time.monotonic()
             if delay > 0:
                 time.sleep(delay)
-            socks[sysid].sendto(frame, dest)
+            socks[sysid].sendto(frame, (dest[0], dest[1] + group_of(sysid - 1)))
             sent[sysid] += 1
             if on_frame is not None:
                 on_frame(sysid, (log_time - t_first) / 1e9, frame)

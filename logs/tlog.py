@@ -17,6 +17,13 @@ from logs.reader import iter_messages, scan_summary
 _TLOG_STAMP = struct.Struct(">Q")
 
 
+def vehicle_number(metadata: dict) -> int:
+    """A MAVLink channel's vehicle number (1 … N; the sysid up to 250 vehicles, and in logs
+    written before vehicles had a number of their own)."""
+    v = metadata.get("vehicle")
+    return int(v) + 1 if v is not None else int(metadata.get("sysid", -1))
+
+
 def select_channels(path: str, vehicles: list[int] | None, links: tuple[str, ...] | None,
                     directions: tuple[str, ...]) -> dict[int, dict]:
     """MAVLink channels of the given sysids (None = all) on the given links (None = all)
@@ -24,7 +31,7 @@ def select_channels(path: str, vehicles: list[int] | None, links: tuple[str, ...
     out = {}
     for cid, ch in mavlink_channels(path).items():
         md = ch["metadata"]
-        if vehicles is not None and int(md.get("sysid", -1)) not in vehicles:
+        if vehicles is not None and vehicle_number(md) not in vehicles:
             continue
         if (links is None or md.get("link") in links) and md.get("direction") in directions:
             out[cid] = ch
@@ -73,4 +80,4 @@ def export_tlog(path: str, sysid: int, out: str | os.PathLike, link: str | None 
     return count, link
 
 
-__all__ = ["select_channels", "iter_frames", "pick_link", "export_tlog"]
+__all__ = ["vehicle_number", "select_channels", "iter_frames", "pick_link", "export_tlog"]

@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from pymavlink.dialects.v20 import common as mav
 
+from logs.identity import sysid_of
 from sitl import flavours as fl
 from sitl import mission as ms
 from sitl.flavours import (B_CONTROL, B_FALL, B_GROUND, B_HOLD, B_LAND, B_MISSION, B_RTL,
@@ -78,7 +79,7 @@ class Vehicle(Navigation):
     notices: list = field(default_factory=list)   # (severity, text) STATUSTEXT to send
 
     def __post_init__(self) -> None:
-        self.sysid = self.index + 1
+        self.sysid = sysid_of(self.index)
         if self.params is None:
             self.params = ParamStore(self.flavour, self.limits)
         for k in ("MAV_SYS_ID", "SYSID_THISMAV"):

@@ -1,8 +1,11 @@
 """Configuration of a SITL run and the PX4 multi-vehicle port layout.
 
-Vehicle i (0-based, sysid i+1), base P = 14580 by default: the offboard link binds P+i and
-sends to P−40+i; the GCS link binds P+3990+i and sends to P−30 (18570+i → 14550).  Above
-40 vehicles the offboard remotes collide with the binds, so ``remote_base`` must be given.
+Vehicle i (0-based), base P = 14580 by default: the offboard link binds P+i and sends to
+P−40+i; the GCS link binds P+3990+i and sends to P−30 (18570+i → 14550).  Above 40 vehicles
+the offboard remotes collide with the binds, so ``remote_base`` must be given.  Up to 250
+vehicles that is PX4's layout with sysid i+1; above, vehicles come in port groups of 250
+(:mod:`logs.identity`: vehicle i has sysid i % 250 + 1) and group g's GCS links send to
+P−30+g, so each ground-station port hears 250 distinct system ids at most.
 """
 from __future__ import annotations
 
@@ -14,6 +17,7 @@ import socket
 from dataclasses import asdict, dataclass, field
 
 from logs.geo import DEFAULT_HOME
+from logs.identity import MAX_VEHICLES, group_of, groups
 from sitl import flavours as fl
 from sitl.radio import RadioParams
 from sitl.world import VehicleParams
@@ -24,9 +28,6 @@ OFFBOARD_REMOTE_OFFSET = -40
 MAX_DATAGRAM = 1400
 MAX_READS_PER_SOCKET = 256
 LINKS = ("offboard", "gcs")
-# MAVLink system ids are 8 bits; 255 is a ground station's by convention and PX4's
-# MAV_SYS_ID stops at 250: vehicle i has sysid i+1, so one SITL hosts at most 250
-MAX_VEHICLES = 250
 
 
 def fleet_remote_base(base_port: int, n: int) -> int:
@@ -85,7 +86,7 @@ class ServerConfig:
             raise ValueError("--n must be >= 1")
         if self.n > MAX_VEHICLES:
             raise ValueError(f"--n {self.n}: one SITL hosts at most {MAX_VEHICLES} vehicles "
-                             "(MAVLink system ids are 8 bits; vehicle i has sysid i+1)")
+                             "(four port groups of 250 MAVLink system ids)")
         if self.flavour not in fl.FLAVOURS:
             raise ValueError(f"unknown flavour {self.flavour!r} (px4|ardupilot)")
         if not (math.isfinite(self.speed) and self.speed > 0):
@@ -101,12 +102,32 @@ class ServerConfig:
             raise ValueError(f"offboard remote ports {rb}..{rb + self.n - 1} overlap the bind ports "
                              f"{self.base_port}..{self.base_port + self.n - 1} (PX4's layout only "
                              "fits 40 vehicles): give --remote-base")
+        self._check_layout()
         if self.signing_key is not None and len(self.signing_key) != 32:
             raise ValueError("--signing-key must be 32 bytes (64 hex digits)")
         if self.signing_key is None and not self.insecure and not is_loopback(self.bind):
             raise ValueError(f"--bind {self.bind} is reachable from other machines and the links "
                              "are unsigned (anyone could take over a vehicle): give "
                              "--signing-key, or --insecure to accept that")
+
+    def _check_layout(self) -> None:
+        """No port the SITL binds is bound twice or is also a port it sends to (two remotes
+        may coincide: PX4's own layout sends vehicle 11's offboard link to 14550)."""
+        binds: dict[int, str] = {}
+        remotes: dict[int, str] = {}
+        for i in range(self.n):
+            for name, port in self.ports(i).items():
+                if not self.gcs and name.startswith("gcs"):
+                    continue
+                (binds if name.endswith("bind") else remotes).setdefault(
+                    port, f"vehicle {i + 1}'s {name.replace('_', ' ')}")
+        clash = sorted(set(binds) & set(remotes))
+        if clash or len(binds) < self.n * (2 if self.gcs else 1):
+            port = clash[0] if clash else None
+            what = f"port {port} is {binds[port]} and {remotes[port]}" if clash else \
+                "two links bind one port"
+            raise ValueError(f"{what} for n={self.n}, --base-port {self.base_port}: give "
+                             "--remote-base / --gcs-remote apart from the binds")
 
     @property
     def offboard_remote_base(self) -> int:
@@ -118,7 +139,12 @@ class ServerConfig:
         rb = self.offboard_remote_base
         gr = P + GCS_REMOTE_OFFSET if self.gcs_remote is None else self.gcs_remote
         return {"offboard_bind": P + i, "offboard_remote": rb + i,
-                "gcs_bind": P + GCS_BIND_OFFSET + i, "gcs_remote": gr}
+                "gcs_bind": P + GCS_BIND_OFFSET + i, "gcs_remote": gr + group_of(i)}
+
+    @property
+    def port_groups(self) -> int:
+        """Port groups of 250 vehicles (one GCS remote port each)."""
+        return groups(self.n)
 
     def log_config(self) -> dict:
         d = {k: v for k, v in asdict(self).items() if k not in ("signing_key", "spawn_ned_m",

@@ -30,6 +30,7 @@ from logs.geo import DEFAULT_HOME
 from logs.reader import read_run
 from logs.tlog import iter_frames
 from sitl import flavours as fl
+from logs.identity import sysid_of as wire_sysid
 from logs.mavframe import CRC, CRC_EXTRA, IFLAG_SIGNED, PACKERS, STX2, FrameTx, crc16
 from sitl.telemetry import DEFAULT_RATES_HZ, FleetTelemetry, period_ticks
 
@@ -143,7 +144,7 @@ def synthesised(log: "RunLog", sysids: list[int], msgids: dict[int, set[int]],
     if log.metadata.get("source") == "sim":     # the fast path flies offboard throughout
         modes = np.full_like(modes, fl.B_CONTROL)
     veh = {s: ReplayedVehicle(flavour) for s in sysids}
-    tx = {s: FrameTx(s, 1) for s in sysids}
+    tx = {s: FrameTx(wire_sysid(s - 1), 1) for s in sysids}
     for j, k in enumerate(ticks.tolist()):
         due = [(s, m) for s in sysids for m in sorted(msgids[s]) if (k + s - 1) % per[m] == 0]
         if not due:

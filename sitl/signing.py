@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from logs.identity import sysid_of
 from logs.mavframe import FrameTx, Signer
 
 RADIO_LINK_ID = 2               # signing link id of the server's own radio broadcasts
@@ -21,5 +22,5 @@ class Signing:
         return cls([Signer(key) if key else None for _ in range(n)])
 
     def frame_tx(self, i: int, link_id: int) -> FrameTx:
-        """The packer of vehicle ``i``'s frames on link ``link_id`` (sysid i+1, compid 1)."""
-        return FrameTx(i + 1, 1, self.signers[i], link_id)
+        """The packer of vehicle ``i``'s frames on link ``link_id`` (its sysid, compid 1)."""
+        return FrameTx(sysid_of(i), 1, self.signers[i], link_id)

@@ -13,6 +13,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mav
 
 from logs.geo import ned_to_geodetic
+from logs.identity import uas_id_of
 from sitl import flavours as fl
 from sitl import mission_protocol as mp
 from sitl.mavwire import PACKERS
@@ -151,7 +152,7 @@ class FleetTelemetry:
 def autopilot_version(v) -> bytes:
     """AUTOPILOT_VERSION payload."""
     f = v.flavour
-    uid = 0x5549_5400_0000_0000 | v.sysid
+    uid = 0x5549_5400_0000_0000 | (v.index + 1)      # unique past 250 vehicles
     return _VERSION.pack(f.capabilities, uid, f.sw_version, 0, 0, 0, 0x26AC, 0x0011,
                          *([0] * 8), *([0] * 8), *([0] * 8), *([0] * 18))
 
@@ -166,7 +167,7 @@ def utm_payload(tel: FleetTelemetry, i: int, v, next_ned_m: np.ndarray) -> bytes
     return _UTM.pack(t_us, tel.lat[i], tel.lon[i], tel.alt_mm[i], tel.rel_mm[i],
                      int(round(nl[0] * 1e7)), int(round(nl[1] * 1e7)),
                      int(round(nl[2] * 1e3)), vx, vy, vz, 0, 0, 0, 20,
-                     *(b"uavtraffic-%03d" % v.sysid).ljust(18, b"\0"), state, UTM_FLAGS)
+                     *uas_id_of(v.index), state, UTM_FLAGS)
 
 
 def statustext(severity: int, text: str) -> bytes:

@@ -11,6 +11,7 @@ import socket
 from typing import Callable
 
 from sitl import mavwire as mw
+from logs.identity import sysid_of
 from sitl.config import LINKS, MAX_DATAGRAM, MAX_READS_PER_SOCKET, PortInUseError, ServerConfig
 from sitl.context import Context
 from sitl.signing import Signing
@@ -42,7 +43,7 @@ def endpoint_table(c: ServerConfig) -> str:
         off = f"{c.bind}:{p['offboard_bind']} -> {c.remote_host}:{p['offboard_remote']}"
         gcs = (f"{c.bind}:{p['gcs_bind']} -> {c.remote_host}:{p['gcs_remote']}"
                if c.gcs else "-")
-        rows.append(f"{i:>7} {i + 1:>5}  {off:<34} {gcs}")
+        rows.append(f"{i:>7} {sysid_of(i):>5}  {off:<34} {gcs}")
     return "\n".join(rows)
 
 

@@ -67,7 +67,7 @@ MALFORMED = [
     ("sitl", ["sitl", "--base-port", "70000"], "--base-port"),
     ("sitl", ["sitl", "--loss-ratio", "-1"], "--loss-ratio"),
     ("companions", ["companions", "--n", "0"], "--n"),
-    ("run", ["run", "--n", "30000"], "at most 250 vehicles"),
+    ("run", ["run", "--n", "30000"], "at most 1000 vehicles"),
     ("run", ["run", "--mfp", "nan"], "--mfp"),
     ("metrics", ["metrics", "{log}", "--v0", "abc"], "--v0"),
     ("export-tlog", ["log", "export-tlog", "{log}", "--vehicle", "0"], "--vehicle"),

@@ -19,6 +19,7 @@ from autopilot_bridge.neighbours import NeighbourTable
 from conftest import free_udp_port as free_port
 from logs.geo import DEFAULT_HOME, geodetic_to_ned
 from logs.framescan import scan_frames
+from logs.identity import uas_id_of
 from test_sitl_util import free_base
 
 
@@ -83,7 +84,7 @@ def test_utm_wire_quantisation():
         p, v, n = b.neighbours.current(1000, 200)
         assert n == 1
         assert np.allclose(p[0], pos, atol=0.012) and np.allclose(v[0], vel, atol=0.005)
-        assert np.allclose(b.neighbours.targets()[1], tgt, atol=0.012)
+        assert np.allclose(b.neighbours.targets()[uas_id_of(0)], tgt, atol=0.012)
         # the same conversion as logs.geo, up to quantisation
         lla = np.array([DEFAULT_HOME[0] + 123.456 / (math.radians(1) * 6371000.0), DEFAULT_HOME[1], 488.0])
         assert abs(geodetic_to_ned(lla, DEFAULT_HOME)[0] - 123.456) < 1e-6

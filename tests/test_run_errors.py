@@ -11,11 +11,11 @@ PY = UAV
 
 
 def test_run_refuses_fleet_beyond_sysid_space_in_one_line(tmp_path) -> None:
-    p = subprocess.run(PY + ["run", "--n", "400", "--log", str(tmp_path / "x.mcap")],
+    p = subprocess.run(PY + ["run", "--n", "1001", "--log", str(tmp_path / "x.mcap")],
                        capture_output=True, text=True, timeout=60)
     assert p.returncode == 2
     lines = p.stderr.strip().splitlines()
-    assert len(lines) == 1 and "at most 250 vehicles" in lines[0], p.stderr
+    assert len(lines) == 1 and "at most 1000 vehicles" in lines[0], p.stderr
     assert not (tmp_path / "x.mcap").exists()
 
 

@@ -20,6 +20,7 @@ from pymavlink.dialects.v20 import common as M2
 
 from autopilot_bridge.link import Link
 from logs.geo import DEFAULT_HOME, geodetic_to_ned, ned_to_geodetic
+from logs.identity import uas_id_of
 from sitl import flavours as fl
 from test_sitl_util import ack, command, connect, latest, sitl
 
@@ -227,7 +228,7 @@ def test_global_setpoint_and_mission_vehicle_heard_on_the_radio() -> None:
             link.close()
         summary = s.stop()
     assert math.hypot(p[0] - 15.0, p[1] + 10.0) < 2.5 and abs(p[2] + 6.0) < 1.2, p
-    assert 2 in heard, "the mission vehicle was not heard on the radio"
+    assert uas_id_of(1) in heard, "the mission vehicle was not heard on the radio"
     assert summary["utm_broadcast"] > 0 and summary["handler_errors"] == 0
 
 

@@ -181,9 +181,9 @@ def test_guard_counts_reports_once_and_goes_on(monkeypatch) -> None:
 def test_fleet_beyond_sysid_space_refused_in_one_line(tmp_path) -> None:
     import subprocess
     import sys
-    r = subprocess.run([sys.executable, "-m", "uavtraffic", "sitl", "--n", "400", "--quiet"],
+    r = subprocess.run([sys.executable, "-m", "uavtraffic", "sitl", "--n", "1001", "--quiet"],
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 2
     lines = r.stderr.strip().splitlines()
-    assert len(lines) == 1 and "at most 250 vehicles" in lines[0], r.stderr
+    assert len(lines) == 1 and "at most 1000 vehicles" in lines[0], r.stderr
     assert max(fl.PX4_PARAMS["MAV_SYS_ID"][3], 250) == 250

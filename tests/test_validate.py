@@ -280,7 +280,7 @@ def test_threshold_out_of_range_is_refused_by_the_command(tmp_path):
 
 # ------------------------------------------------------------------ profiles checked before flying
 @pytest.mark.parametrize("body, says", [
-    ("[fleet]\nn = 300\n", "fleet.n = 300: the in-the-loop flights host at most 250 vehicles"),
+    ("[fleet]\nn = 1001\n", "fleet.n = 1001 is out of range [2, 1000]"),
     ("[radio]\nf_s_hz = 10.0\nt_del_s = 1.0\n", "radio.f_s_hz = 10: the in-the-loop flights run the companions at 5 Hz"),
     ("[fleet]\nflight_s = 35.0\n[runs]\ncompanion_lost_at_s = 20.0\n", "statistics need at least 10 s"),
     ("[acceptance]\nmin_separation_m = 15.0\n", "measured only below 12 m"),
@@ -437,7 +437,7 @@ def _evolve(*args: str, timeout: float = 600) -> subprocess.CompletedProcess:
 @pytest.mark.parametrize("profile_body, args, says", [
     ('[fleet]\nalgo = "fifo"\n', ["--algo", "cv"], "is for fleet.algo = fifo, not --algo cv"),
     ("", ["--algo", "cv", "--scenario", "cross"], "--scenario: the profile decides"),
-    ("[fleet]\nn = 300\n", ["--algo", "cv"], "at most 250 vehicles"),
+    ("[fleet]\nn = 1001\n", ["--algo", "cv"], "fleet.n = 1001 is out of range [2, 1000]"),
     ("", ["--algo", "nonesuch"], "nonesuch"),
 ])
 def test_evolve_profile_bad_input_is_one_line_and_exit_2(tmp_path, profile_body, args, says):

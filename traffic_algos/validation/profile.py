@@ -16,6 +16,7 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
+from logs.identity import MAX_VEHICLES
 from traffic_algos import PACKAGE_DIR
 from traffic_algos.algorithms.registry import PluginError, get_algorithm
 from traffic_algos.sim.scenarios import SCENARIOS
@@ -41,7 +42,7 @@ class Profile:
     algo: str = _f("fleet", 0, 0, "", "algorithm the parameter set must be for: cv, fifo, mvp, a plugin or any", str)
     scenarios: tuple = _f("fleet", 0, 0, "", "scenario(s) flown; each case runs once per scenario", list)
     dim: int = _f("fleet", 2, 3, "", "2 or 3 dimensions", int)
-    n: int = _f("fleet", 2, 400, "", "vehicles flying the traffic algorithm", int)
+    n: int = _f("fleet", 2, MAX_VEHICLES, "", "vehicles flying the traffic algorithm", int)
     mfp_m: float = _f("fleet", 0, 1000, "m", "density as mean free path (or give arena_m)", low_open=True, optional=True)
     arena_m: float = _f("fleet", 0, 100000, "m", "density as arena side L (instead of mfp_m)", low_open=True, optional=True)
     v0_m_s: float = _f("fleet", 0.1, 20, "m/s", "cruise speed (default: the parameter set's v0)", optional=True)

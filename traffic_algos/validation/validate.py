@@ -18,7 +18,6 @@ from typing import Callable
 import numpy as np
 
 from logs.metrics import R_COLL_M, TRANSIENT_S, effective_velocity
-from sitl.config import MAX_VEHICLES
 from sitl.radio import RadioParams
 from sitl.world import VehicleParams
 from traffic_algos.algorithms.params import AlgoParams
@@ -221,13 +220,11 @@ def judge(spec: CaseSpec, flights: list[Flight], profile: Profile) -> CaseResult
 
 def check_profile(profile: Profile, params: AlgoParams) -> None:
     """Refuse (ValueError, one line) a profile the fast path or the loop cannot fly, before
-    anything flies: the loop's fleet limit and control rate, every case's configuration
-    and initial placement, and thresholds no flight could be judged against."""
+    anything flies: the loop's control rate, every case's configuration and initial
+    placement, and thresholds no flight could be judged against (the loop's fleet limit
+    is the range of ``fleet.n``)."""
 
     where = f"profile {profile.name!r}"
-    if profile.n > MAX_VEHICLES:
-        raise ValueError(f"{where}: fleet.n = {profile.n}: the in-the-loop flights host at most "
-                         f"{MAX_VEHICLES} vehicles in one SITL (8-bit MAVLink system ids)")
     if profile.f_s_hz != LOOP_F_S_HZ:
         raise ValueError(f"{where}: radio.f_s_hz = {profile.f_s_hz:g}: the in-the-loop flights run "
                          f"the companions at {LOOP_F_S_HZ:g} Hz; only {LOOP_F_S_HZ:g} is supported")

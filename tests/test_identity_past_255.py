@@ -1,0 +1,83 @@
+"""Past 250 vehicles, on real sockets: a 260-vehicle SITL puts vehicles 1-250 on the first
+ground-station port and 251-260 (system ids 1-10 again) on the next, and two companions
+whose autopilots share system id 1 (vehicles 1 and 251) hear each other on the radio,
+told apart by their UTM uas_id."""
+from __future__ import annotations
+
+import socket
+import subprocess
+import sys
+import time
+
+from pymavlink.dialects.v20 import common as mav2
+
+from autopilot_bridge.link import Link
+from logs.framescan import scan_frames
+from logs.identity import uas_id_of
+from test_sitl_util import GCS_REMOTE_OFFSET, free_base
+
+N = 260
+HEARTBEAT = {mav2.MAVLINK_MSG_ID_HEARTBEAT}
+
+
+def _gcs_sysids(socks: list[socket.socket], seconds: float) -> list[set[int]]:
+    """System ids of the HEARTBEATs each ground-station socket hears (the fleet's whole GCS
+    stream arrives: frames are split by the project's scanner, CRCs checked)."""
+    seen: list[set[int]] = [set() for _ in socks]
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        idle = True
+        for k, s in enumerate(socks):
+            try:
+                data = s.recv(65535)
+            except BlockingIOError:
+                continue
+            idle = False
+            seen[k].update(f.sysid for f in scan_frames(data, wanted=HEARTBEAT).frames)
+        if idle:
+            time.sleep(0.001)
+    return seen
+
+
+def test_port_groups_and_radio_identity_past_250(tmp_path) -> None:
+    base = free_base(2 * N)              # binds P..P+2N-1 (remotes P+N+i), GCS P+3990+i
+    remote = base + N
+    gcs = []
+    for g in range(2):
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
+        s.bind(("127.0.0.1", base + GCS_REMOTE_OFFSET + g))
+        s.setblocking(False)
+        gcs.append(s)
+    ready = tmp_path / "ready"
+    sitl = subprocess.Popen([sys.executable, "-m", "uavtraffic", "sitl", "--n", str(N),
+                             "--base-port", str(base), "--remote-base", str(remote),
+                             "--r-c", "1000", "--quiet", "--ready-file", str(ready)],
+                            stderr=subprocess.PIPE, text=True)
+    links = [Link(f"udpin:127.0.0.1:{remote + i}", target_sysid=1, uas_id=uas_id_of(i))
+             for i in (0, 250)]
+    try:
+        t0 = time.monotonic()
+        while not ready.exists():
+            assert sitl.poll() is None and time.monotonic() - t0 < 60, sitl.stderr.read()
+            time.sleep(0.05)
+        for ln in links:
+            ln.run(ln.connect(20.0))
+            assert ln.target == 1                        # both autopilots are system id 1
+        heard = _gcs_sysids(gcs, 4.0)                  # HEARTBEAT at 1 Hz
+        assert heard[0] == set(range(1, 251)) and heard[1] == set(range(1, 11))
+        end = time.monotonic() + 8.0
+        while time.monotonic() < end and not all(
+                len(ln.neighbours.slot) for ln in links):
+            for k, ln in enumerate(links):
+                ln.neighbours.broadcast([5.0 * k, 0.0, -2.0], [0.0, 0.0, 0.0], [0.0, 0.0, -2.0])
+                ln.spin(0.2)
+        assert set(links[0].neighbours.slot) == {uas_id_of(250)}
+        assert set(links[1].neighbours.slot) == {uas_id_of(0)}
+    finally:
+        for ln in links:
+            ln.close()
+        for s in gcs:
+            s.close()
+        sitl.terminate()
+        sitl.wait(20)
