@@ -4,20 +4,32 @@ whose autopilots share system id 1 (vehicles 1 and 251) hear each other on the r
 told apart by their UTM uas_id."""
 from __future__ import annotations
 
+import json
 import socket
 import subprocess
 import sys
 import time
+from typing import Iterator
 
 from pymavlink.dialects.v20 import common as mav2
 
 from autopilot_bridge.link import Link
-from logs.framescan import scan_frames
+from conftest import UAV
+from logs.framescan import Frame, scan_frames
 from logs.identity import uas_id_of
-from test_sitl_util import GCS_REMOTE_OFFSET, free_base
+from logs.info import mavlink_channels
+from logs.tlog import iter_frames
+from test_sitl_util import GCS_REMOTE_OFFSET, free_base, run_on_free_ports
 
 N = 260
 HEARTBEAT = {mav2.MAVLINK_MSG_ID_HEARTBEAT}
+UAS_ID_AT = mav2.MAVLink_utm_global_position_message.unpacker.size - 18 - 2   # uas_id, state, flags
+
+
+def _frames(path: str, channels: set[int]) -> Iterator[tuple[int, int, Frame]]:
+    for t, ch, raw in iter_frames(path, channels):
+        for f in scan_frames(raw).frames:
+            yield t, ch, f
 
 
 def _gcs_sysids(socks: list[socket.socket], seconds: float) -> list[set[int]]:
@@ -81,3 +93,23 @@ def test_port_groups_and_radio_identity_past_250(tmp_path) -> None:
             s.close()
         sitl.terminate()
         sitl.wait(20)
+
+
+def test_run_flies_260_vehicles_in_lockstep(tmp_path) -> None:
+    """`run` past 250: every companion flies (none lost), vehicle 251's channels carry
+    system id 1, and group-0 vehicles hear group-1 vehicles on the radio (by uas_id)."""
+    log = tmp_path / "big.mcap"
+    p = run_on_free_ports(lambda port: UAV + [
+        "run", "--n", str(N), "--mfp", "30", "--duration", "31", "--json",
+        "--base-port", str(port), "--log", str(log)], n=2 * N, timeout=600)
+    assert p.returncode == 0, p.stderr
+    out = json.loads(p.stdout.strip().splitlines()[-1])
+    assert out["losses"]["companions"] == [] and out["sitl"]["lockstep_timeouts"] == 0
+    chans = mavlink_channels(str(log))
+    meta = {(int(c["metadata"]["vehicle"]), c["metadata"]["link"], c["metadata"]["direction"]):
+            (k, c["metadata"]) for k, c in chans.items()}
+    assert meta[(250, "offboard", "out")][1]["sysid"] == "1"
+    radio_in = {k for (v, link, d), (k, _) in meta.items() if link == "radio" and v < 250}
+    senders = {f.payload[UAS_ID_AT:UAS_ID_AT + 18] for _, _, f in _frames(str(log), radio_in)}
+    assert any(uas_id_of(i) in senders for i in range(250, N))
+    assert any(uas_id_of(i) in senders for i in range(250))
