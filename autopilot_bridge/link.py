@@ -37,9 +37,9 @@ from autopilot_bridge.mission import Mission
 from autopilot_bridge.neighbours import Neighbours
 from autopilot_bridge.offboard import Offboard
 from autopilot_bridge.params import Params
+from logs.framescan import scan_frames
 from logs.geo import DEFAULT_HOME
 from logs.identity import UAS_ID_LEN
-from logs.framescan import scan_frames
 from logs.mavframe import Signer
 
 MAV_TYPE_ONBOARD_CONTROLLER = mavlink.MAV_TYPE_ONBOARD_CONTROLLER

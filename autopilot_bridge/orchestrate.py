@@ -22,11 +22,11 @@ from typing import Callable
 from autopilot_bridge.runner import EXIT_CONTROLLER_FAILED, FleetPlan, merge_summaries
 from logs.errors import UsageError, usage_errors
 from logs.info import metrics_from_log
+from logs.mavframe import parse_signing_key
 from logs.metrics import R_COLL_M, factor_text, format_table
 from logs.paths import output_file
 from logs.reader import interrupted_text, logged_until_s, read_run
 from sitl.config import MAX_VEHICLES, fleet_remote_base
-from logs.mavframe import parse_signing_key
 from sitl.runspec import RunSpec
 from traffic_algos.sim.scenarios import TRANSIENT_S
 

@@ -1,4 +1,5 @@
-"""The whole MAVLink loop (SITL + companions over loopback UDP) at 100 and 200 vehicles.
+"""The whole MAVLink loop (SITL + companions over loopback UDP) at 100 and 200 vehicles
+(or any N up to 1000).
 
     python bench/mavlink_loop.py [--n 100 200] [--rt-duration 35] [--ls-duration 60] [--profile]
 
@@ -67,7 +68,10 @@ def main() -> None:
                   f"out {ls['frames_out'] / ticks:.2f}; SITL frames/vehicle/tick in "
                   f"{ls['sitl']['frames_in'] / max(1, ls['sitl']['ticks']) / n:.1f} out "
                   f"{ls['sitl']['frames_out'] / max(1, ls['sitl']['ticks']) / n:.1f}; real-time "
-                  f"SITL overruns {rt['sitl']['overruns']}", flush=True)
+                  f"SITL overruns {rt['sitl']['overruns']}; late SITL ticks "
+                  f"{100 * (rt['late_tick_share'] or 0):.1f} %; CPU per vehicle-second "
+                  f"{1000 * rt['cpu_s']['per_vehicle_s']:.2f} ms real time, "
+                  f"{1000 * ls['cpu_s']['per_vehicle_s']:.2f} ms lockstep", flush=True)
             if args.profile and os.path.exists(prof):
                 pstats.Stats(prof).sort_stats("tottime").print_stats(12)
 

@@ -27,11 +27,11 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mav
 
 from logs.geo import DEFAULT_HOME
+from logs.identity import sysid_of as wire_sysid
+from logs.mavframe import CRC, CRC_EXTRA, IFLAG_SIGNED, PACKERS, STX2, FrameTx, crc16
 from logs.reader import read_run
 from logs.tlog import iter_frames
 from sitl import flavours as fl
-from logs.identity import sysid_of as wire_sysid
-from logs.mavframe import CRC, CRC_EXTRA, IFLAG_SIGNED, PACKERS, STX2, FrameTx, crc16
 from sitl.telemetry import DEFAULT_RATES_HZ, FleetTelemetry, period_ticks
 
 if TYPE_CHECKING:                   # the log reader loads only when a replay runs

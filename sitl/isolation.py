@@ -20,10 +20,10 @@ from __future__ import annotations
 import time
 from typing import Callable
 
-from sitl import mavwire as mw
-from sitl.context import Context
 from logs.framescan import scan_frames
 from logs.mavframe import Signer
+from sitl import mavwire as mw
+from sitl.context import Context
 
 INPUT_UNITS_PER_S = 3000.0
 INPUT_BURST = 600.0

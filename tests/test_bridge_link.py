@@ -17,8 +17,8 @@ from autopilot_bridge.link import (CMD_ARM_DISARM, MAV_COMP_ID_ONBOARD_COMPUTER,
                                    ConnectTimeout, Link, parse_url)
 from autopilot_bridge.neighbours import NeighbourTable
 from conftest import free_udp_port as free_port
-from logs.geo import DEFAULT_HOME, geodetic_to_ned
 from logs.framescan import scan_frames
+from logs.geo import DEFAULT_HOME, geodetic_to_ned
 from logs.identity import uas_id_of
 from test_sitl_util import free_base
 

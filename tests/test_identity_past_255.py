@@ -5,7 +5,6 @@ told apart by their UTM uas_id."""
 from __future__ import annotations
 
 import json
-import socket
 import subprocess
 import sys
 import time
@@ -19,10 +18,10 @@ from logs.framescan import Frame, scan_frames
 from logs.identity import uas_id_of
 from logs.info import mavlink_channels
 from logs.tlog import iter_frames
-from test_sitl_util import GCS_REMOTE_OFFSET, free_base, run_on_free_ports
+from test_sitl_util import (GCS_REMOTE_OFFSET, free_base, gcs_listeners, heartbeat_sysids,
+                            run_on_free_ports)
 
 N = 260
-HEARTBEAT = {mav2.MAVLINK_MSG_ID_HEARTBEAT}
 UAS_ID_AT = mav2.MAVLink_utm_global_position_message.unpacker.size - 18 - 2   # uas_id, state, flags
 
 
@@ -32,35 +31,10 @@ def _frames(path: str, channels: set[int]) -> Iterator[tuple[int, int, Frame]]:
             yield t, ch, f
 
 
-def _gcs_sysids(socks: list[socket.socket], seconds: float) -> list[set[int]]:
-    """System ids of the HEARTBEATs each ground-station socket hears (the fleet's whole GCS
-    stream arrives: frames are split by the project's scanner, CRCs checked)."""
-    seen: list[set[int]] = [set() for _ in socks]
-    end = time.monotonic() + seconds
-    while time.monotonic() < end:
-        idle = True
-        for k, s in enumerate(socks):
-            try:
-                data = s.recv(65535)
-            except BlockingIOError:
-                continue
-            idle = False
-            seen[k].update(f.sysid for f in scan_frames(data, wanted=HEARTBEAT).frames)
-        if idle:
-            time.sleep(0.001)
-    return seen
-
-
 def test_port_groups_and_radio_identity_past_250(tmp_path) -> None:
     base = free_base(2 * N)              # binds P..P+2N-1 (remotes P+N+i), GCS P+3990+i
     remote = base + N
-    gcs = []
-    for g in range(2):
-        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
-        s.bind(("127.0.0.1", base + GCS_REMOTE_OFFSET + g))
-        s.setblocking(False)
-        gcs.append(s)
+    gcs = gcs_listeners(base + GCS_REMOTE_OFFSET, 2)
     ready = tmp_path / "ready"
     sitl = subprocess.Popen([sys.executable, "-m", "uavtraffic", "sitl", "--n", str(N),
                              "--base-port", str(base), "--remote-base", str(remote),
@@ -76,7 +50,8 @@ def test_port_groups_and_radio_identity_past_250(tmp_path) -> None:
         for ln in links:
             ln.run(ln.connect(20.0))
             assert ln.target == 1                        # both autopilots are system id 1
-        heard = _gcs_sysids(gcs, 4.0)                  # HEARTBEAT at 1 Hz
+        end = time.monotonic() + 4.0                   # HEARTBEAT at 1 Hz
+        heard = heartbeat_sysids(gcs, lambda: time.monotonic() > end)
         assert heard[0] == set(range(1, 251)) and heard[1] == set(range(1, 11))
         end = time.monotonic() + 8.0
         while time.monotonic() < end and not all(

@@ -11,11 +11,11 @@ from mcap.reader import make_reader
 from pymavlink.dialects.v20 import common as mav
 
 import logs.reader as reader
+from logs.framescan import scan_frames
 from logs.info import log_info, metrics_report
 from logs.mcap_log import STATE_TOPIC
 from logs.metrics import compute_metrics
 from logs.synth import synth_fleet, write_synth_log
-from logs.framescan import scan_frames
 from logs.tlog import export_tlog
 
 DATA = Path(__file__).parent / "data"

@@ -8,10 +8,10 @@ import pytest
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
+from logs.framescan import scan_frames
 from logs.mcap_log import RunLogWriter
 from logs.reader import read_run
 from logs.synth import synth_config, synth_fleet, write_synth_log
-from logs.framescan import scan_frames
 
 RATES = {("offboard", "out"): {"HEARTBEAT": 1, "LOCAL_POSITION_NED": 10},
          ("offboard", "in"): {"SET_POSITION_TARGET_LOCAL_NED": 5},

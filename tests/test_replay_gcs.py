@@ -14,11 +14,10 @@ import numpy as np
 import pytest
 from pymavlink import mavutil
 
-from logs.framescan import scan_frames
 from logs.geo import geodetic_to_ned
 from logs.reader import read_run
 from logs.synth import synth_config, synth_fleet, write_synth_log
-from test_sitl_util import free_base
+from test_sitl_util import free_base, gcs_listeners, heartbeat_sysids
 
 PY = [sys.executable, "-m", "uavtraffic"]
 GCS_TYPES = {"HEARTBEAT", "SYS_STATUS", "GLOBAL_POSITION_INT", "GPS_RAW_INT", "ATTITUDE",
@@ -160,32 +159,12 @@ def test_past_250_vehicles_each_port_group_replays_to_its_own_gcs_port(tmp_path)
     path = str(tmp_path / "big.mcap")
     write_synth_log(path, synth_fleet(synth_config(252, 3.0, seed=1)), source="sim")
     gcs = free_base(2)
-    socks = []
-    for g in range(2):
-        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
-        s.bind(("127.0.0.1", gcs + g))
-        s.setblocking(False)
-        socks.append(s)
+    socks = gcs_listeners(gcs, 2)
     p = subprocess.Popen([sys.executable, "-m", "uavtraffic", "replay", path, "--speed", "4",
                           "--gcs", f"udp:127.0.0.1:{gcs}", "--base-port", str(free_base(252))],
                          stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    seen: list[set[int]] = [set(), set()]
     try:
-        while True:
-            done = p.poll() is not None          # read on until the sender ended and all is in
-            got = False
-            for g, s in enumerate(socks):
-                try:
-                    data = s.recv(65535)
-                except BlockingIOError:
-                    continue
-                got = True
-                seen[g].update(f.sysid for f in scan_frames(data, wanted={0}).frames)
-            if done and not got:
-                break
-            if not got:
-                time.sleep(0.002)
+        seen = heartbeat_sysids(socks, lambda: p.poll() is not None)
         assert p.returncode == 0, p.stderr.read()
     finally:
         if p.poll() is None:

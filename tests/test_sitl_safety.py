@@ -14,9 +14,9 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mav2
 
 from autopilot_bridge.link import Link
-from logs.reader import read_run
 from logs.mavframe import FrameTx
-from test_sitl_util import GCS_BIND_OFFSET, command, free_base, connect, latest, sitl
+from logs.reader import read_run
+from test_sitl_util import GCS_BIND_OFFSET, command, connect, free_base, latest, sitl
 
 M = mavutil.mavlink
 PY = [sys.executable, "-m", "uavtraffic"]

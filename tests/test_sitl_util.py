@@ -56,6 +56,45 @@ def run_on_free_ports(build: Callable[[int], list[str]], n: int, timeout: float 
     return p
 
 
+def gcs_listeners(first_port: int, count: int) -> list[socket.socket]:
+    """Non-blocking UDP sockets on 127.0.0.1 ports first_port … first_port+count−1, with
+    room for a whole fleet's GCS stream."""
+    out = []
+    for k in range(count):
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
+        s.bind(("127.0.0.1", first_port + k))
+        s.setblocking(False)
+        out.append(s)
+    return out
+
+
+def heartbeat_sysids(socks: list[socket.socket], done: Callable[[], bool],
+                     drain_s: float = 1.0) -> list[set[int]]:
+    """System ids of the HEARTBEATs each socket hears, read until ``done()``, then what is
+    still queued (for at most ``drain_s``: a live stream never runs dry).  Frames are split
+    by the project's scanner, CRCs checked."""
+    from logs.framescan import scan_frames
+    seen: list[set[int]] = [set() for _ in socks]
+    stop_at = None
+    while stop_at is None or time.monotonic() < stop_at:
+        if stop_at is None and done():
+            stop_at = time.monotonic() + drain_s
+        got = False
+        for k, s in enumerate(socks):
+            try:
+                data = s.recv(65535)
+            except BlockingIOError:
+                continue
+            got = True
+            seen[k].update(f.sysid for f in scan_frames(data, wanted={0}).frames)
+        if not got:
+            if stop_at is not None:
+                break
+            time.sleep(0.001)
+    return seen
+
+
 class Sitl:
     """`uavtraffic sitl` in a subprocess."""
 

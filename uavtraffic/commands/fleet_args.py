@@ -14,6 +14,7 @@ from sitl.world import VehicleParams
 from uavtraffic.commands.argtypes import UsageError, nonneg_float, positive_float, usage_errors
 from uavtraffic.commands.sitl import parse_home
 
+
 def parse_agents(text: str | None, n: int) -> list[int]:
     """'0-9,12' → [0..9, 12]; None → all n agents."""
     if text is None:

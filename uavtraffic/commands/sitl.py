@@ -13,10 +13,10 @@ from typing import Any
 
 from logs.geo import DEFAULT_HOME, MAX_HOME_LAT_DEG
 from logs.live import open_live
+from logs.mavframe import parse_signing_key
 from logs.paths import output_file
 from sitl.config import is_loopback
 from sitl.flavours import BEHAVIOUR_NAMES
-from logs.mavframe import parse_signing_key
 from sitl.radio import RadioParams
 from sitl.runspec import RunSpec
 from sitl.server import ServerConfig, SitlServer, write_ready_file
@@ -189,7 +189,7 @@ def open_log(cfg: ServerConfig, run_config: dict | None = None, live=None):
     configuration extended by what `uavtraffic run` flies."""
     if not cfg.log and live is None:
         return None
-    from logs.mcap_log import RunLogWriter   # optional dependency chain (mcap, protobuf)
+    from logs.mcap_log import RunLogWriter  # optional dependency chain (mcap, protobuf)
     conf = cfg.log_config()
     conf.update({"vehicle_params": conf.pop("vehicle"), "radio_params": conf.pop("radio")})
     conf.update(run_config or {})
