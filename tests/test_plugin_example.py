@@ -19,11 +19,13 @@ from test_sitl_util import free_base
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLE = ROOT / "examples" / "plugin_algorithm"
 PY = UAV
+KERNELS: list[Path] = []          # set by the `site` fixture, which every test here uses
 
 
 @pytest.fixture(scope="module")
 def site(tmp_path_factory) -> Path:
     tmp = tmp_path_factory.mktemp("example")
+    KERNELS[:] = [tmp / "kernels"]
     src = tmp / "src"
     shutil.copytree(EXAMPLE, src)                 # pip's build leaves files in the source tree
     target = tmp / "site"
@@ -35,10 +37,16 @@ def site(tmp_path_factory) -> Path:
     return target
 
 
+def env_for(path: Path) -> dict:
+    """The example importable from ``path``; compiled loops in one directory per module
+    run, not the user's cache (the example's package is the same wherever it is imported
+    from, so its loop compiles once for every test here)."""
+    return {**os.environ, "PYTHONPATH": str(path), "UAVTRAFFIC_KERNEL_DIR": str(KERNELS[0])}
+
+
 def uavtraffic(path: Path, *args: str, timeout: float = 300) -> subprocess.CompletedProcess:
-    env = {**os.environ, "PYTHONPATH": str(path),
-           "UAVTRAFFIC_KERNEL_DIR": str(path.parent / "kernels")}   # not the user's cache
-    p = subprocess.run(PY + list(args), capture_output=True, text=True, timeout=timeout, env=env)
+    p = subprocess.run(PY + list(args), capture_output=True, text=True, timeout=timeout,
+                       env=env_for(path))
     assert p.returncode == 0, p.stderr
     return p
 
@@ -128,10 +136,9 @@ def test_module_name_plugin_evolves_scans_and_validates(site, tmp_path):
     assert all(r["runs"] == 2 and r["v_eff"] > 0.5 for r in scan["rows"])
     prof = tmp_path / "tiny.toml"
     prof.write_text(TINY_PROFILE)
-    env = {**os.environ, "PYTHONPATH": str(src), "UAVTRAFFIC_KERNEL_DIR": str(site.parent / "kernels")}
     p = subprocess.run(PY + ["validate", str(out), "--profile", str(prof), "--workers", "2",
                              "--report", str(tmp_path / "report"), "--json"],
-                       capture_output=True, text=True, timeout=600, env=env)
+                       capture_output=True, text=True, timeout=600, env=env_for(src))
     assert p.returncode in (0, 1), p.stderr
     summ = json.loads((tmp_path / "report" / "summary.json").read_text())
     assert summ["verdict"] in ("PASS", "FAIL", "INCONCLUSIVE")
