@@ -15,7 +15,6 @@ from __future__ import annotations
 import socket
 import subprocess
 import sys
-from pathlib import Path
 from typing import Mapping
 
 import pytest
@@ -175,18 +174,7 @@ TIMEOUTS_S: dict[str, dict[str, float]] = {
 }
 
 
-# The files that take longest in all (a whole-suite run, 2026-12-18) go first: with one file
-# per worker at a time (--dist loadfile), a long file that starts last is the run's tail.
-LONGEST_FIRST = ["test_validate.py", "test_plugin_example.py", "test_evolve.py",
-                 "test_run_job.py", "test_bad_input.py", "test_identity_past_255.py",
-                 "test_live.py", "test_sitl_mission.py", "test_readme_snippet.py",
-                 "test_fastpath.py", "test_sitl_fuzz.py", "test_r_target.py", "test_plugins.py",
-                 "test_run_agreement.py", "test_validate_stats.py", "test_front.py"]
-
-
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    rank = {name: k for k, name in enumerate(LONGEST_FIRST)}
-    items.sort(key=lambda it: rank.get(it.path.name, len(rank)))   # stable: order kept within
     files = {}
     for item in items:
         files.setdefault(item.path.name, item.path)
@@ -201,7 +189,5 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
     stale = [f"{marker}: {file}::{name}" for marker, table in [*MARKS.items(), ("timeout", TIMEOUTS_S)]
              for file, path in files.items() for name in set(table.get(file, ())) - {ALL}
              if f"def {name.split('[')[0]}(" not in path.read_text()]
-    here = Path(__file__).parent
-    stale += [f"LONGEST_FIRST: {f}" for f in LONGEST_FIRST if not (here / f).is_file()]
     if stale:
         raise pytest.UsageError(f"conftest.MARKS names tests that do not exist: {', '.join(stale)}")
