@@ -75,7 +75,7 @@ def test_run_flies_260_vehicles_in_lockstep(tmp_path) -> None:
     system id 1, and group-0 vehicles hear group-1 vehicles on the radio (by uas_id)."""
     log = tmp_path / "big.mcap"
     p = run_on_free_ports(lambda port: UAV + [
-        "run", "--n", str(N), "--mfp", "30", "--duration", "31", "--json",
+        "run", "--n", str(N), "--mfp", "30", "--duration", "31", "--start-s", "8", "--json",
         "--base-port", str(port), "--log", str(log)], n=2 * N, timeout=600)
     assert p.returncode == 0, p.stderr
     out = json.loads(p.stdout.strip().splitlines()[-1])
