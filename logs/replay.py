@@ -4,9 +4,9 @@ Each vehicle's frames leave from its own UDP socket bound to ``host:base_port + 
 (like the live SITL's per-vehicle endpoints) and go to the GCS address, so a ground station
 sees the fleet fly again; past 250 vehicles, port group g goes to the GCS port + g, as live
 (:mod:`logs.identity`).  "sysid" in this module's names is the vehicle number, which is
-the system id up to 250 vehicles.  An ``augment`` may rewrite the stream first: `uavtraffic replay`
-passes the SITL's (``sitl.gcs_replay``), which adds the GCS telemetry a recorded offboard
-link lacks; this package stays free of the SITL.
+the system id up to 250 vehicles.  An ``augment`` may rewrite the stream first:
+`uavtraffic replay` passes the SITL's (``sitl.gcs_replay``), which adds the GCS telemetry a
+recorded offboard link lacks; this package stays free of the SITL.
 """
 from __future__ import annotations
 

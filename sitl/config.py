@@ -111,8 +111,9 @@ class ServerConfig:
                              "--signing-key, or --insecure to accept that")
 
     def _check_layout(self) -> None:
-        """No port the SITL binds is bound twice or is also a port it sends to (two remotes
-        may coincide: PX4's own layout sends vehicle 11's offboard link to 14550)."""
+        """No port the SITL binds is bound twice or, on the same host, is also a port it
+        sends to (two remotes may coincide: PX4's own layout sends vehicle 11's offboard
+        link to 14550)."""
         binds: dict[int, str] = {}
         remotes: dict[int, str] = {}
         for i in range(self.n):
@@ -121,7 +122,9 @@ class ServerConfig:
                     continue
                 (binds if name.endswith("bind") else remotes).setdefault(
                     port, f"vehicle {i + 1}'s {name.replace('_', ' ')}")
-        clash = sorted(set(binds) & set(remotes))
+        same_host = self.bind in ("0.0.0.0", self.remote_host) or (
+            is_loopback(self.bind) and is_loopback(self.remote_host))
+        clash = sorted(set(binds) & set(remotes)) if same_host else []
         if clash or len(binds) < self.n * (2 if self.gcs else 1):
             port = clash[0] if clash else None
             what = f"port {port} is {binds[port]} and {remotes[port]}" if clash else \
