@@ -1,17 +1,22 @@
 """The evolved sets as a Markdown table, from their provenance — this script writes every
-table in docs/ that comes from data (the sets of docs/experiments.md, the flight-profile
-fields of docs/validation.md from traffic_algos.validation.profile), never copied by hand.
+table in docs/ and evolutions*/README.md that comes from data (the sets of
+docs/experiments.md, the flight-profile fields of docs/validation.md from
+traffic_algos.validation.profile, a lineage's progress from its generations.csv), never
+copied by hand.
 
     python scripts/shipped_table.py [DIR]     # print; DIR: another folder of sets (evolutions-spe3)
-    python scripts/shipped_table.py --write   # regenerate every marked table in docs/
+    python scripts/shipped_table.py --write   # regenerate every marked table
     python scripts/shipped_table.py --check   # exit 1 if a committed table is stale
 
 A generated table sits between ``<!-- shipped-table DIR -->`` and ``<!-- /shipped-table -->``
-(DIR relative to the repository), or ``<!-- profile-table -->`` and ``<!-- /profile-table -->``;
+(DIR relative to the repository), ``<!-- progress-table DIR -->`` and ``<!-- /progress-table -->``
+(where a lineage's evolutions stand, in evolutions*/README.md), or ``<!-- profile-table -->``
+and ``<!-- /profile-table -->``;
 tests/test_docs_tables.py runs the check.
 """
 from __future__ import annotations
 
+import csv
 import json
 import re
 import sys
@@ -25,6 +30,8 @@ PARAMSETS = ROOT / "traffic_algos" / "paramsets"
 DOCS = ROOT / "docs"
 SECTION = re.compile(r"(<!-- shipped-table (\S+) -->\n)(.*?)(<!-- /shipped-table -->)", re.S)
 PROFILES = re.compile(r"(<!-- profile-table -->\n)(.*?)(<!-- /profile-table -->)", re.S)
+PROGRESS = re.compile(r"(<!-- progress-table (\S+) -->\n)(.*?)(<!-- /progress-table -->)", re.S)
+RUNS_PER_GENERATION = 20 * 3          # the paper-budget lineage: population 20 × 3 seeds
 
 
 def table(root: Path) -> str:
@@ -76,9 +83,24 @@ def profile_table() -> str:
     return "\n".join(lines) + "\n"
 
 
+def progress_table(root: Path) -> str:
+    """Where each evolution of a lineage stands, from its generations.csv."""
+    lines = ["| set | generations | runs | best-so-far F (one candidate, its 3 seeds) "
+             "| median F, last generation |", "|---|---|---|---|---|"]
+    for d in sorted(p for p in root.iterdir() if (p / "generations.csv").is_file()):
+        with open(d / "generations.csv", newline="") as fh:
+            last = list(csv.DictReader(fh))[-1]
+        g = int(last["generation"])
+        lines.append(f"| {d.name} | {g} | {g * RUNS_PER_GENERATION} | "
+                     f"{float(last['best_so_far']):.3f} | {float(last['median_fitness']):.3f} |")
+    return "\n".join(lines) + "\n"
+
+
 def regenerate(text: str) -> str:
     """``text`` with every marked table replaced by the script's output."""
     text = SECTION.sub(lambda m: m.group(1) + table(ROOT / m.group(2)) + m.group(4), text)
+    text = PROGRESS.sub(lambda m: m.group(1) + progress_table(ROOT / m.group(2)) + m.group(4),
+                        text)
     if PROFILES.search(text):
         text = PROFILES.sub(lambda m: m.group(1) + profile_table() + m.group(3), text)
     return text
@@ -86,7 +108,8 @@ def regenerate(text: str) -> str:
 
 def stale_docs() -> list[Path]:
     """The docs/*.md files whose generated tables differ from what the script prints now."""
-    return [p for p in sorted(DOCS.glob("*.md")) if regenerate(p.read_text()) != p.read_text()]
+    docs = sorted(DOCS.glob("*.md")) + sorted(DOCS.parent.glob("evolutions*/README.md"))
+    return [p for p in docs if regenerate(p.read_text()) != p.read_text()]
 
 
 def main(argv: list[str]) -> int:

@@ -17,6 +17,8 @@ def test_generated_tables_match_their_script():
     assert "| `cv-2d-star` |" in text
     profiles = (ROOT / "docs" / "validation.md").read_text()
     assert "<!-- profile-table -->" in profiles and "| `runs.seeds` |  | 32 | 64 |" in profiles
+    progress = (ROOT / "evolutions-paper" / "README.md").read_text()
+    assert "<!-- progress-table evolutions-paper -->" in progress and "| cv-2d-star |" in progress
 
 
 def test_a_stale_table_is_found(tmp_path, monkeypatch):
