@@ -132,9 +132,12 @@ class Link(Connection):
             self.frames_in += 1
             if msgid == UTM:                     # the many: neighbours' broadcasts
                 f = UTM_STRUCT.unpack_from(payload)
-                who = f[UTM_UAS_ID] if f[UTM_UAS_ID] != NO_UAS_ID else sysid
-                if who != own and (who != sysid or sysid != self.target):
-                    on_utm(who, f)
+                uid = f[UTM_UAS_ID]
+                if uid != NO_UAS_ID:             # radio identity: its uas_id
+                    if uid != own:
+                        on_utm(uid, f)
+                elif sysid != self.target:       # a sender without one: its sysid
+                    on_utm(sysid, f)
             else:
                 self._dispatch(msgid, sysid, compid, WANTED[msgid].unpack_from(payload))
         return scan.tail
