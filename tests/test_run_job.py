@@ -55,6 +55,29 @@ def wait_for(pred, timeout_s: float) -> None:
         time.sleep(0.05)
 
 
+def start_run(extra: tuple[str, ...], log: Path, ready, timeout_s: float,
+              tries: int = 4) -> subprocess.Popen:
+    """`run` with ``extra`` flags on a port layout that was free a moment ago, returned once
+    ``ready()`` holds.  A run that exits first fails the test with its stderr, except for a
+    port another test took between the check and the bind: that is retried on a fresh layout."""
+    for _ in range(tries):
+        job = subprocess.Popen(run_cmd(*extra, port=base_port(), log=log),
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        end = time.monotonic() + timeout_s
+        while job.poll() is None and not ready():
+            if time.monotonic() > end:
+                job.kill()
+                raise AssertionError(f"run not ready in {timeout_s} s: {job.communicate()[1]}")
+            time.sleep(0.05)
+        if job.poll() is None:
+            return job
+        err = job.communicate()[1]
+        if job.returncode != 2 or "already in use" not in err:
+            raise AssertionError(f"run exited {job.returncode} early: {err}")
+        log.unlink(missing_ok=True)
+    raise AssertionError(f"no free port layout in {tries} tries: {err}")
+
+
 def test_run_small_fleet_reports_metrics_and_log(tmp_path):
     log = tmp_path / "run.mcap"
     p = subprocess.run(run_cmd(port=base_port(), log=log), capture_output=True, text=True, timeout=120)
@@ -94,16 +117,13 @@ def test_killed_companion_fails_safe_and_is_reported(tmp_path):
     """SIGKILL one of two companion processes mid-run: its vehicles hold (PX4 offboard-loss
     failsafe), the others fly on, the summary names the lost agents."""
     log = tmp_path / "k.mcap"
-    port = base_port()
     # paced in vehicle time (--speed 4: 22 s start + 60 s scenario ≈ 20 s wall), so the kill
     # lands mid-scenario however fast the machine is; lockstep would race past it
-    job = subprocess.Popen(run_cmd("--companion-procs", "2", "--speed", "4",
-                                   "--duration", "60", port=port, log=log),
-                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    job = start_run(("--companion-procs", "2", "--speed", "4", "--duration", "60"), log,
+                    lambda: (logged_until_s(log) or 0.0) > 5.0, 60)
     try:
         wait_for(lambda: children_of(job.pid, "--agents 1,3"), 30)
-        wait_for(lambda: log.exists(), 30)
-        time.sleep(10.0)                          # ≈ 40 s of vehicle time: mid-scenario
+        wait_for(lambda: (logged_until_s(log) or 0.0) > 40.0, 60)   # mid-scenario                          # ≈ 40 s of vehicle time: mid-scenario
         for pid in children_of(job.pid, "--agents 1,3"):
             os.kill(pid, signal.SIGKILL)
         out, err = job.communicate(timeout=120)
@@ -127,10 +147,9 @@ def test_injected_companion_fault_continues(tmp_path):
 
 def test_killed_sitl_ends_run_with_clear_message_and_keeps_log(tmp_path):
     log = tmp_path / "s.mcap"
-    job = subprocess.Popen(run_cmd("--duration", "600", port=base_port(), log=log),
-                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    job = start_run(("--duration", "600"), log,
+                    lambda: log.exists() and log.stat().st_size > 300_000, 60)
     try:
-        wait_for(lambda: log.exists() and log.stat().st_size > 300_000, 60)
         for pid in children_of(job.pid, " sitl "):
             os.kill(pid, signal.SIGKILL)
         out, err = job.communicate(timeout=60)
@@ -148,11 +167,9 @@ def test_killed_sitl_ends_run_with_clear_message_and_keeps_log(tmp_path):
 @pytest.mark.slow
 def test_ctrl_c_stops_everything(tmp_path):
     log = tmp_path / "c.mcap"
-    job = subprocess.Popen(run_cmd("--duration", "600", port=base_port(), log=log),
-                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    # past take-off (t0 = 22 s) and the 30 s transient, so there are metrics to report
+    job = start_run(("--duration", "600"), log, lambda: (logged_until_s(log) or 0.0) > 60.0, 150)
     try:
-        # past take-off (t0 = 22 s) and the 30 s transient, so there are metrics to report
-        wait_for(lambda: (logged_until_s(log) or 0.0) > 60.0, 150)
         kids = children_of(job.pid, "uavtraffic")
         job.send_signal(signal.SIGINT)
         out, err = job.communicate(timeout=60)
