@@ -28,6 +28,7 @@ from logs.paths import output_file
 from logs.reader import interrupted_text, logged_until_s, read_run
 from sitl.config import MAX_VEHICLES, fleet_remote_base
 from sitl.runspec import RunSpec
+from sitl.shards import shard_ranges
 from traffic_algos.sim.scenarios import TRANSIENT_S
 
 Progress = Callable[[float], None]   # shown the fraction of the run flown
@@ -117,9 +118,10 @@ def sitl_command(td: Path, flown: RunSpec, end_s: float, log: str) -> list[str]:
 
 
 def companion_commands(td: Path, flown: RunSpec) -> list[tuple[list[str], list[int]]]:
-    """One companions process per shard of agents (agent i in shard i mod k)."""
+    """The companions processes: k per SITL shard (agent i of a shard's vehicles in
+    process i mod k), so no process talks to two shards."""
     n, k = flown.world.n, flown.fleet.companion_procs
-    shards = [list(range(j, n, k)) for j in range(k)]
+    shards = [list(r[j::k]) for r in shard_ranges(n, flown.ports.shards) for j in range(k)]
     return [([sys.executable, "-m", "uavtraffic", "companions", "--config", str(td / "run.json"),
               "--agents", ",".join(map(str, agents)),
               "--ready-file", str(td / f"companions{j}.ready"), "--json", "--strict-setup"], agents)
@@ -132,6 +134,7 @@ def prepare(spec: RunSpec) -> tuple[FleetPlan, float, float, str]:
     with usage_errors():
         plan = FleetPlan.from_spec(spec)
         parse_signing_key(spec.fleet.signing_key_hex)
+        shard_ranges(plan.scenario.n, spec.ports.shards)
     sc = plan.scenario
     if sc.n > MAX_VEHICLES:
         raise UsageError(f"--n {sc.n}: one SITL hosts at most {MAX_VEHICLES} vehicles (four "

@@ -20,6 +20,7 @@ from logs.geo import DEFAULT_HOME
 from logs.identity import MAX_VEHICLES, group_of, groups
 from sitl import flavours as fl
 from sitl.radio import RadioParams
+from sitl.shards import parse_address, shard_ranges
 from sitl.world import VehicleParams
 
 GCS_BIND_OFFSET = 3990     # 18570 - 14580
@@ -78,6 +79,10 @@ class ServerConfig:
     gcs: bool = True
     insecure: bool = False             # allow a non-loopback bind without signing
     radio_batch: bool = True           # radio frames share datagrams with other frames
+    shards: int = 1                    # SITL processes the world is split over (sitl.shards)
+    shard: int = 0                     # which of them this process is
+    shard_addresses: tuple = ()        # every shard's TCP listener, "HOST:PORT"
+    shard_timeout_s: float = 10.0      # a shard silent this long has failed
     vehicle: VehicleParams = field(default_factory=VehicleParams)
     radio: RadioParams = field(default_factory=RadioParams)
 
@@ -103,6 +108,7 @@ class ServerConfig:
                              f"{self.base_port}..{self.base_port + self.n - 1} (PX4's layout only "
                              "fits 40 vehicles): give --remote-base")
         self._check_layout()
+        self._check_shards()
         if self.signing_key is not None and len(self.signing_key) != 32:
             raise ValueError("--signing-key must be 32 bytes (64 hex digits)")
         if self.signing_key is None and not self.insecure and not is_loopback(self.bind):
@@ -131,6 +137,30 @@ class ServerConfig:
                 "two links bind one port"
             raise ValueError(f"{what} for n={self.n}, --base-port {self.base_port}: give "
                              "--remote-base / --gcs-remote apart from the binds")
+
+    def _check_shards(self) -> None:
+        shard_ranges(self.n, self.shards)
+        if not 0 <= self.shard < self.shards:
+            raise ValueError(f"--shard {self.shard}: give 0 to {self.shards - 1}")
+        if self.shards > 1 and len(self.shard_addresses) != self.shards:
+            raise ValueError(f"{self.shards} shards need {self.shards} shard addresses, got "
+                             f"{len(self.shard_addresses)}")
+        for a in self.shard_addresses:
+            parse_address(a)
+        if not (math.isfinite(self.shard_timeout_s) and self.shard_timeout_s > 0):
+            raise ValueError("--shard-timeout must be > 0")
+
+    @property
+    def own(self) -> range:
+        """The vehicles this process flies (all of them unless the world is sharded)."""
+        return shard_ranges(self.n, self.shards)[self.shard]
+
+    def world_config(self) -> dict:
+        """What every shard of one world must agree on (sitl.shards' HELLO)."""
+        d = self.log_config()
+        for k in ("shard", "bind", "remote_host", "log", "shard_timeout_s"):
+            d.pop(k, None)
+        return json.loads(json.dumps(d))
 
     @property
     def offboard_remote_base(self) -> int:
@@ -163,5 +193,7 @@ def write_ready_file(path: str, cfg: ServerConfig) -> None:
     tmp = f"{path}.tmp{os.getpid()}"
     with open(tmp, "w") as fh:
         json.dump({"pid": os.getpid(), "n": cfg.n, "flavour": cfg.flavour,
+                   "shard": cfg.shard, "shards": cfg.shards, "bind": cfg.bind,
+                   "vehicles": [cfg.own.start, cfg.own.stop],
                    "ports": [cfg.ports(i) for i in range(cfg.n)]}, fh)
     os.replace(tmp, path)

@@ -12,17 +12,22 @@ import numpy as np
 from sitl.autopilot import G_M_S2
 from sitl import hold
 from sitl.config import ServerConfig
-from sitl.world import gps_step_inplace, vehicle_step_inplace
+from sitl.world import draw_outer_kicks, gps_step_inplace, vehicle_kinematics
 
 
 @numba.njit(cache=True)
 def advance_world(pos, vel, gerr_p, gerr_v, vel_sp, active, falling, v_max, a_max, tau, dt,
                   outer_std, nsteps, rng) -> None:
     """``nsteps`` Euler steps of the fleet with ground clamping at z = 0 (NED); vehicles
-    ``falling`` (motors off) fly ballistically under gravity instead."""
+    ``falling`` (motors off) fly ballistically under gravity instead.  The wind kicks are
+    drawn for every vehicle at every step, flying or not, so the random stream does not
+    depend on which vehicles fly, nor on which shard of a split world flies them."""
+    everyone = np.ones(pos.shape[0], dtype=np.bool_)
+    kick = np.zeros((pos.shape[0], 3))
     for _ in range(nsteps):
-        vehicle_step_inplace(pos, vel, gerr_v, vel_sp, active, v_max, a_max, tau, dt,
-                             outer_std, rng)
+        draw_outer_kicks(kick, everyone, outer_std, rng)
+        vehicle_kinematics(pos, vel, gerr_v, vel_sp, active, v_max, a_max, tau, dt,
+                           outer_std, kick)
         for i in range(pos.shape[0]):
             if falling[i]:
                 pos[i, 0] += vel[i, 0] * dt

@@ -34,19 +34,21 @@ class RadioRelay:
     receivers), when each vehicle's companion last broadcast, the server's own packers,
     the targets each sender announced, and the counters."""
 
-    __slots__ = ("ctx", "budgets", "telemetry", "transport", "rng", "pending", "in_flight",
+    __slots__ = ("ctx", "budgets", "telemetry", "transport", "rngs", "pending", "in_flight",
                  "heard_t", "utm_tx", "targets_last", "targets_next", "next_raw", "relayed",
                  "broadcast")
 
     def __init__(self, ctx: Context, budgets: Budgets, signing: Signing,
                  telemetry: TelemetryStreams, transport: Transport,
-                 rng: np.random.Generator) -> None:
+                 seed: np.random.SeedSequence) -> None:
         n = ctx.cfg.n
         self.ctx = ctx
         self.budgets = budgets
         self.telemetry = telemetry
         self.transport = transport
-        self.rng = rng
+        # each sender draws its losses from a stream of its own, so who hears a frame does
+        # not depend on the other senders, nor on which shard of a split world sends it
+        self.rngs = [np.random.default_rng(s) for s in seed.spawn(n)]
         self.pending: list[tuple[int, bytes]] = []
         self.in_flight: deque = deque()
         self.heard_t = np.full(n, -math.inf)      # vehicle time of a companion's UTM
@@ -97,18 +99,27 @@ class RadioRelay:
             self.pending.append((i, raw))
             self.broadcast += 1
 
-    def send_pending(self) -> None:
-        """The frames heard at this tick go on the air: who receives each is drawn now."""
+    def send_pending(self) -> list[tuple[int, bytes, np.ndarray]]:
+        """The frames heard at this tick go on the air: who receives each is drawn now.
+        Returns (sender, frame, receivers) in sender order, arrival order kept."""
         if not self.pending:
-            return
+            return []
         ctx = self.ctx
-        due = ctx.t + ctx.cfg.radio.t_del_s
         pend = sorted(self.pending, key=lambda p: p[0])   # stable: arrival order kept
-        for sender, raw in pend:
-            rx = receivers_of(sender, ctx.airframes.pos, ctx.cfg.radio, self.rng)
-            if rx.size:
-                self.in_flight.append((due, sender, raw, rx))
         self.pending = []
+        out = []
+        for sender, raw in pend:
+            rx = receivers_of(sender, ctx.airframes.pos, ctx.cfg.radio, self.rngs[sender])
+            if rx.size:
+                out.append((sender, raw, rx))
+        return out
+
+    def launch(self, sent: list[tuple[int, bytes, np.ndarray]]) -> None:
+        """Frames sent at this tick (from every shard of a split world) fly t_del, in
+        sender order as one process would send them."""
+        due = self.ctx.t + self.ctx.cfg.radio.t_del_s
+        for sender, raw, rx in sorted(sent, key=lambda e: e[0]):
+            self.in_flight.append((due, sender, raw, rx))
 
     def deliver(self) -> None:
         """Frames due now join their receivers' offboard links (sent before telemetry)."""

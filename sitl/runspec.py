@@ -116,17 +116,27 @@ class ClockSpec:
 
 @dataclass(frozen=True)
 class PortSpec:
-    """The SITL's UDP base port (the layout rule is :func:`sitl.config.fleet_remote_base`)
-    and the optional Foxglove live view."""
+    """The SITL's UDP base port (the layout rule is :func:`sitl.config.fleet_remote_base`),
+    the optional Foxglove live view, and the SITL's shards: ``shards`` processes, shard k
+    on ``shard_hosts[k]`` (default all on 127.0.0.1) with its TCP link on
+    ``shard_port + k`` (default: the base port's number, over TCP)."""
 
     base_port: int = 14580
     live_port: Optional[int] = None
     live_host: str = "127.0.0.1"
+    shards: int = 1
+    shard_hosts: tuple[str, ...] = ()
+    shard_port: Optional[int] = None
 
     def __post_init__(self) -> None:
-        for key, port in (("ports.base_port", self.base_port), ("ports.live_port", self.live_port)):
+        for key, port in (("ports.base_port", self.base_port), ("ports.live_port", self.live_port),
+                          ("ports.shard_port", self.shard_port)):
             if port is not None and not 0 < port < 65536:
                 raise ValueError(f"{key} must be a port 1 … 65535, got {port}")
+        _at_least("ports.shards", self.shards, 1)
+        if self.shard_hosts and len(self.shard_hosts) != self.shards:
+            raise ValueError(f"ports.shard_hosts names {len(self.shard_hosts)} hosts for "
+                             f"{self.shards} shards")
 
     def remote_base(self, n: int) -> int:
         """The companions' port of vehicle 0."""

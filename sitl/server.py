@@ -53,6 +53,8 @@ from sitl.param_service import ParamService
 from sitl.physics import Airframes, spawn_points
 from sitl.relay import RadioRelay
 from sitl.replies import Replies
+from sitl.shard_sync import ShardSync
+from sitl.shards import ShardMesh, parse_address
 from sitl.signing import Signing
 from sitl.streams import TelemetryStreams
 from sitl.transport import Transport, endpoint_table
@@ -86,7 +88,7 @@ class SitlServer:
     }
     __slots__ = ("cfg", "flavour", "ctx", "stop", "lockstep_timeouts", "overruns", "crashes",
                  "signing", "budgets", "rejections", "transport", "telemetry", "replies",
-                 "offboard", "relay", "commands", "params", "missions", "inbox")
+                 "offboard", "relay", "commands", "params", "missions", "inbox", "own", "sync")
 
     def __init__(self, cfg: ServerConfig, log_writer=None) -> None:
         self.cfg = cfg
@@ -112,7 +114,9 @@ class SitlServer:
         self.replies = Replies(ctx, self.transport, self.budgets, self.telemetry)
         self.offboard = Offboard(ctx, self.rejections, self.replies)
         self.relay = RadioRelay(ctx, self.budgets, self.signing, self.telemetry, self.transport,
-                                np.random.default_rng(s_radio))
+                                s_radio)
+        self.own = [ctx.vehicles[i] for i in cfg.own]   # the vehicles this process flies
+        self.sync: ShardSync | None = None
         self.commands = Commands(ctx, self.replies, self.telemetry)
         self.params = ParamService(ctx, self.replies)
         self.missions = MissionService(ctx, self.replies)
@@ -123,10 +127,27 @@ class SitlServer:
 
     # ------------------------------------------------------------------ sockets
     def open(self) -> None:
-        """Bind every endpoint; a taken port raises :class:`~sitl.config.PortInUseError`."""
+        """Bind every endpoint (a taken port raises :class:`~sitl.config.PortInUseError`)
+        and, in a split world, join the other shards (a ValueError if one does not
+        answer or flies another world)."""
         self.transport.open()
+        cfg = self.cfg
+        if cfg.shards > 1:
+            mesh = ShardMesh(cfg.shard, [parse_address(a) for a in cfg.shard_addresses],
+                             cfg.world_config(), cfg.shard_timeout_s, lambda: self.stop)
+            try:
+                mesh.listen()
+                mesh.connect()
+            except BaseException:
+                mesh.close()
+                self.transport.close()
+                raise
+            self.sync = ShardSync(self.ctx, mesh)
 
     def close_sockets(self) -> None:
+        if self.sync is not None:
+            self.sync.close()
+            self.sync = None
         self.transport.close()
 
     def endpoint_table(self) -> str:
@@ -180,22 +201,37 @@ class SitlServer:
 
     # ------------------------------------------------------------------ tick
     def advance(self) -> None:
-        """Send pending radio frames at t_k, step the world T, then radio and telemetry."""
+        """Send pending radio frames at t_k, step the world T, then radio and telemetry.
+        In a split world a shard first waits for the others to reach t_k and trades its
+        radio frames with them; a shard that stopped on purpose stops this one too."""
         af = self.airframes
+        sync = self.sync
+        if sync is not None and not sync.gather():
+            self.stop = True
+            return
         self.relay.broadcast_autonomous()
-        self.relay.send_pending()
+        sent = self.relay.send_pending()
+        if sync is not None:
+            sent = sync.trade_radio(sent)
+            if sent is None:
+                self.stop = True
+                return
+        self.relay.launch(sent)
         p_est, v_est = af.p_est, af.v_est
         tg = self.tg()
-        for v in self.vehicles:
+        for v in self.own:
             i = v.index
             v.pre_tick(self.t, tg, p_est[i], v_est[i])
             af.vel_sp[i] = v.velocity_setpoint(p_est[i])
             af.falling[i] = v.behaviour == fl.B_FALL
             af.active[i] = v.behaviour not in (fl.B_GROUND, fl.B_FALL)
-        af.step(self.k, None if self.log is None else self._log_state)
+        log_state = self._log_state if self.log is not None or sync is not None else None
+        af.step(self.k, log_state)
         self.ctx.k += 1
+        if sync is not None:
+            sync.publish()
         p_est, v_est = af.p_est, af.v_est
-        for v in self.vehicles:
+        for v in self.own:
             i = v.index
             was_falling = v.behaviour == fl.B_FALL
             v.post_tick(self.t, af.pos[i], p_est[i], v_est[i])
@@ -211,9 +247,13 @@ class SitlServer:
 
     def _log_state(self, t_s: float) -> None:
         modes = np.array([v.behaviour for v in self.vehicles], dtype=np.uint8)
+        tl = np.nan_to_num(self.relay.targets_last)
+        tn = np.nan_to_num(self.relay.targets_next)
+        if self.sync is not None:         # shard 0 writes the whole fleet, a tick later
+            self.sync.sample(t_s, self.airframes.pos, self.airframes.vel, modes, tl, tn)
+            return
         self.log.state(t_s, self.airframes.pos, self.airframes.vel, modes)
-        self.log.targets(t_s, np.nan_to_num(self.relay.targets_last),
-                         np.nan_to_num(self.relay.targets_next))
+        self.log.targets(t_s, tl, tn)
 
     # ------------------------------------------------------------------ loop
     def run(self, ready=None) -> dict:
@@ -227,6 +267,8 @@ class SitlServer:
         self.telemetry.send_tick()
         if cfg.lockstep and cfg.lockstep_wait_all:
             self._hold_until_all_controlled()
+        if self.sync is not None:
+            self.sync.publish()              # t_0: the other shards wait for it
         wall0 = time.monotonic()
         k0 = 0
         end_k = None if cfg.duration_s is None else int(round(cfg.duration_s / self.T))
@@ -274,12 +316,12 @@ class SitlServer:
         wall), so a lockstep run starts identically whatever the clients' start-up timing;
         then tick 0 is asked for afresh (LOCAL_POSITION_NED t=0 again)."""
         last = time.monotonic()
-        while not self.stop and not all(v.under_control(self.t) for v in self.vehicles):
+        while not self.stop and not all(v.under_control(self.t) for v in self.own):
             self.poll(0.05)
             if time.monotonic() - last >= HOLD_RESEND_S:
                 last = time.monotonic()
                 self.telemetry.send_tick(force=(HEARTBEAT,))
-        for v in self.vehicles:         # setpoints streamed before entering control do not
+        for v in self.own:              # setpoints streamed before entering control do not
             v.sp_stamp_ms = -1          # answer tick 0: ask again
         self.telemetry.send_tick()
 

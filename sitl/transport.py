@@ -34,11 +34,13 @@ class UdpLink:
 
 def endpoint_table(c: ServerConfig) -> str:
     """The table ``uavtraffic sitl`` prints at start: every vehicle's endpoints."""
-    rows = [f"uavtraffic sitl: {c.n} x {c.flavour} vehicles, clock "
+    part = (f", shard {c.shard} of {c.shards}: vehicles {c.own.start}..{c.own.stop - 1}"
+            if c.shards > 1 else "")
+    rows = [f"uavtraffic sitl: {c.n} x {c.flavour} vehicles{part}, clock "
             f"{'lockstep' if c.lockstep else 'speed %g' % c.speed}, home {c.home}, "
             f"signing {'on' if c.signing_key else 'off'}",
             f"{'vehicle':>7} {'sysid':>5}  {'offboard bind -> remote':<34} {'gcs bind -> remote'}"]
-    for i in range(c.n):
+    for i in c.own:
         p = c.ports(i)
         off = f"{c.bind}:{p['offboard_bind']} -> {c.remote_host}:{p['offboard_remote']}"
         gcs = (f"{c.bind}:{p['gcs_bind']} -> {c.remote_host}:{p['gcs_remote']}"
@@ -67,9 +69,13 @@ class Transport:
         """Bind every endpoint; a taken port raises :class:`PortInUseError`."""
         cfg = self.ctx.cfg
         try:
+            own = cfg.own
             for i in range(cfg.n):
                 ports = cfg.ports(i)
                 pair = []
+                if i not in own:             # flown by another shard of the world
+                    self.links.append(pair)
+                    continue
                 for li, name in enumerate(LINKS):
                     if name == "gcs" and not cfg.gcs:
                         continue

@@ -44,7 +44,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
     args = build_parser().parse_args(argv)
+    args.cli_argv = argv          # a command that starts copies of itself (`sitl --shards`)
     try:
         return int(args.func(args) or 0)
     except UsageError as exc:

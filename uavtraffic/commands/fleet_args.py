@@ -71,7 +71,8 @@ def spec_from_args(args: argparse.Namespace) -> RunSpec:
     clock = ClockSpec(speed=speed, lockstep_timeout_s=get("lockstep_timeout", 2.0),
                       ready_timeout_s=get("ready_timeout", 60.0))
     ports = PortSpec(base_port=get("base_port", PortSpec.base_port), live_port=get("live"),
-                     live_host=get("live_host", PortSpec.live_host))
+                     live_host=get("live_host", PortSpec.live_host), shards=get("shards", 1),
+                     shard_hosts=tuple(get("shard_hosts") or ()), shard_port=get("shard_port"))
     return RunSpec(world=world, radio=radio, fleet=fleet, clock=clock, ports=ports,
                    algorithm=args.algo, paramset=args.params, log_path=get("log"))
 
@@ -91,7 +92,8 @@ def run_flags(spec: RunSpec) -> dict[str, Any]:
             "base_port": p.base_port, "live": p.live_port, "live_host": p.live_host,
             "companion_procs": f.companion_procs, "radio_batch": r.batch, "t_del": r.t_del_s,
             "r_c": r.r_c_m, "loss_ratio": r.loss_ratio, "loss_distance": r.loss_distance_m,
-            "gps_noise": w.gps_xy_m2_s2, "wind_noise": w.wind_xy_m2_s3}
+            "gps_noise": w.gps_xy_m2_s2, "wind_noise": w.wind_xy_m2_s3, "shards": p.shards,
+            "shard_hosts": list(p.shard_hosts) or None, "shard_port": p.shard_port}
 
 
 def companion_flags(spec: RunSpec, with_ports: bool = True) -> dict[str, Any]:

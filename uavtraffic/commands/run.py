@@ -23,7 +23,7 @@ from uavtraffic.commands.fleet_args import (EXIT_CONTROLLER_FAILED, add_world_ar
                                             plan_from_args, run_flags, spec_from_args)
 from uavtraffic.commands.sim import (add_r_target_arg, add_scenario_args, check_duration,
                                      positive_int, progress_bar)
-from uavtraffic.commands.sitl import allow_negative_values, parse_home
+from uavtraffic.commands.sitl import add_shard_args, allow_negative_values, parse_home
 
 
 def cmd_companions(args: argparse.Namespace) -> int:
@@ -161,7 +161,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="the SITL's --base-port (default 14580)")
     add_live_args(p)
     p.add_argument("--companion-procs", type=int_at_least(1), default=1,
-                   help="split the companions over this many processes (default 1)")
+                   help="companions processes per SITL shard (default 1)")
+    add_shard_args(p, one_shard=False)
     p.add_argument("--radio-batch", action=argparse.BooleanOptionalAction, default=True,
                    help="the SITL packs radio relays with telemetry into shared datagrams "
                         "(default on; our companions parse several frames per datagram)")

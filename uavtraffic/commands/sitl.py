@@ -20,6 +20,7 @@ from sitl.flavours import BEHAVIOUR_NAMES
 from sitl.radio import RadioParams
 from sitl.runspec import RunSpec
 from sitl.server import ServerConfig, SitlServer, write_ready_file
+from sitl.shards import ShardError
 from sitl.world import VehicleParams
 from uavtraffic.commands.argtypes import (UsageError, add_config_arg, add_live_args, int_at_least,
                                           nonneg_float, port_number, positive_float, usage_errors)
@@ -79,7 +80,9 @@ def sitl_flags(spec: RunSpec) -> dict[str, Any]:
             "live": p.live_port, "live_host": p.live_host, "radio_batch": r.batch,
             "t_del": r.t_del_s, "r_c": r.r_c_m, "loss_ratio": r.loss_ratio,
             "loss_distance": r.loss_distance_m, "gps_noise": w.gps_xy_m2_s2,
-            "wind_noise": w.wind_xy_m2_s3, "signing_key": parse_signing_key(key) if key else None}
+            "wind_noise": w.wind_xy_m2_s3, "signing_key": parse_signing_key(key) if key else None,
+            "shards": p.shards, "shard_hosts": list(p.shard_hosts) or None,
+            "shard_port": p.shard_port}
 
 
 def register(subparsers) -> None:
@@ -110,9 +113,9 @@ def register(subparsers) -> None:
                    help="GCS remote port (default P-30)")
     p.add_argument("--home", type=parse_home, default=DEFAULT_HOME, help="LAT,LON,ALT of the NED origin (|LAT| <= 89.9, LON wrapped; "
                    "--home -33.9,151.2,0 and --home=-33.9,151.2,0 both work)")
-    p.add_argument("--bind", default="127.0.0.1",
-                   help="address to bind (default loopback only; any other needs --signing-key "
-                        "or --insecure)")
+    p.add_argument("--bind", default=None,
+                   help="address to bind (default 127.0.0.1, or this shard's --shard-hosts "
+                        "entry; any address off loopback needs --signing-key or --insecure)")
     p.add_argument("--insecure", action="store_true",
                    help="allow a non-loopback --bind without --signing-key (warns every start)")
     p.add_argument("--remote", type=_host, default="127.0.0.1",
@@ -156,8 +159,47 @@ def register(subparsers) -> None:
                    help="JSON object merged into the log's configuration: v0_m_s, mfp_m "
                         "(and t0_s, the scenario start) let `uavtraffic metrics` read the log; "
                         "`uavtraffic run` passes its whole scenario this way")
+    add_shard_args(p)
     add_config_arg(p, sitl_flags)
     p.set_defaults(func=main)
+
+
+def add_shard_args(p: argparse.ArgumentParser, one_shard: bool = True) -> None:
+    """The flags that split the world over SITL processes (sitl.shards)."""
+    p.add_argument("--shards", type=int_at_least(1), default=1,
+                   help="split the fleet over K SITL processes sharing one clock and one "
+                        "radio (default 1)")
+    if one_shard:
+        p.add_argument("--shard", type=int_at_least(0), default=None,
+                       help="run only shard k of --shards (one host of a multi-host world; "
+                            "default: start all K here)")
+    p.add_argument("--shard-hosts", type=_host_list, default=None, metavar="H0,H1,...",
+                   help="address of each shard: its UDP ports and TCP link bind there "
+                        "(default 127.0.0.1 for all)")
+    p.add_argument("--shard-port", type=port_number, default=None,
+                   help="TCP port of shard 0's link to the others; shard k uses +k "
+                        "(default: the --base-port number)")
+    if one_shard:
+        p.add_argument("--shard-timeout", type=positive_float, default=10.0,
+                       help="seconds to wait for another shard to join or answer (default 10)")
+
+
+def _host_list(text: str) -> list[str]:
+    return [_host(h.strip()) for h in text.split(",")]
+
+
+def shard_addresses(n_shards: int, hosts: list[str] | None, port: int | None,
+                    base_port: int) -> tuple[str, ...]:
+    """HOST:PORT of every shard's TCP link."""
+    if n_shards == 1:
+        return ()
+    hosts = hosts or ["127.0.0.1"] * n_shards
+    if len(hosts) != n_shards:
+        raise UsageError(f"--shard-hosts names {len(hosts)} hosts for --shards {n_shards}")
+    first = base_port if port is None else port
+    if first + n_shards - 1 > 65535:
+        raise UsageError(f"--shard-port {first}: shard {n_shards - 1}'s port is beyond 65535")
+    return tuple(f"{h}:{first + k}" for k, h in enumerate(hosts))
 
 
 @usage_errors()
@@ -173,15 +215,19 @@ def build_config(args) -> ServerConfig:
                         loss_distance_m=args.loss_distance, f_s_hz=1.0 / args.period)
     vp = VehicleParams(f_s_hz=1.0 / args.period, sigma_gps_xy_m2_s2=args.gps_noise,
                        sigma_outer_xy_m2_s3=args.wind_noise)
+    addresses = shard_addresses(args.shards, args.shard_hosts, args.shard_port, args.base_port)
+    shard = args.shard or 0
+    bind = args.bind or (addresses[shard].rpartition(":")[0] if addresses else "127.0.0.1")
     return ServerConfig(n=args.n, flavour=args.flavour, speed=args.speed, lockstep=args.lockstep,
                         lockstep_timeout_s=args.lockstep_timeout, period_s=args.period,
                         lockstep_wait_all=args.lockstep_wait_all,
                         base_port=args.base_port, remote_base=args.remote_base,
-                        gcs_remote=args.gcs_remote, bind=args.bind, remote_host=args.remote,
+                        gcs_remote=args.gcs_remote, bind=bind, remote_host=args.remote,
                         home=args.home, signing_key=args.signing_key, log=args.log,
                         seed=args.seed, spawn_ned_m=spawn, spawn_spacing_m=args.spawn_grid, duration_s=args.duration,
                         gcs=not args.no_gcs, insecure=args.insecure, vehicle=vp, radio=radio,
-                        radio_batch=args.radio_batch)
+                        radio_batch=args.radio_batch, shards=args.shards, shard=shard,
+                        shard_addresses=addresses, shard_timeout_s=args.shard_timeout)
 
 
 def open_log(cfg: ServerConfig, run_config: dict | None = None, live=None):
@@ -214,15 +260,19 @@ def main(args) -> int:
                 run_config = dict(json.load(fh))
         except (OSError, TypeError, ValueError) as exc:
             raise UsageError(f"cannot read --run-config {args.run_config}: {exc}") from None
+    if cfg.shards > 1 and args.shard is None:        # start every shard here, then watch them
+        from uavtraffic.commands.sitl_shards import launch
+        return launch(args, cfg)
     if cfg.insecure and cfg.signing_key is None and not is_loopback(cfg.bind):
         print(f"uavtraffic sitl: WARNING: --insecure: unsigned links bound to {cfg.bind}; anyone "
               "who can reach this machine can command the vehicles", file=sys.stderr, flush=True)
     server = SitlServer(cfg)
+    failed = None
     with usage_errors():
         server.open()                       # PortInUseError (ValueError) -> one line, exit 2
     live = None
     try:
-        live = open_live(args.live, args.live_host, "sitl")
+        live = open_live(args.live if cfg.shard == 0 else None, args.live_host, "sitl")
         server.log = open_log(cfg, run_config, live)
         if not args.quiet:
             print(server.endpoint_table(), flush=True)
@@ -237,6 +287,8 @@ def main(args) -> int:
         try:
             ready = (lambda: write_ready_file(args.ready_file, cfg)) if args.ready_file else None
             server.run(ready)
+        except ShardError as exc:             # another shard failed: this one stops cleanly
+            failed = f"uavtraffic sitl: error: shard {cfg.shard}: {exc}"
         finally:
             signal.signal(signal.SIGTERM, old)
             signal.signal(signal.SIGINT, old_int)
@@ -254,4 +306,7 @@ def main(args) -> int:
           f"{sum(tot.values())}; handler errors {summary['handler_errors']}; lockstep "
           f"timeouts {summary['lockstep_timeouts']}; dropped over budget "
           f"{_dropped(summary['dropped_total'])}", file=sys.stderr, flush=True)
+    if failed:
+        print(failed, file=sys.stderr, flush=True)
+        return 1
     return 0

@@ -1,0 +1,301 @@
+"""One world in K SITL processes: the fleet split into shards of consecutive vehicles,
+joined by a TCP mesh that carries the shared clock and the shared radio.
+
+Every shard keeps the whole fleet's arrays but flies only its own vehicles; at each tick
+t_k the shards exchange their vehicles' true positions (``TICK``), so a sender's shard
+draws range and loss on the same positions one process would, and it then sends each
+other shard the frames its vehicles will hear (``RADIO``), due t_del later as at home.
+No shard steps past t_k before every other shard has reached it, so lockstep holds
+across shards.  Noise is drawn per vehicle (sitl.physics, sitl.relay), so a sharded run
+is the unsharded run, bit for bit.  Shard 0 writes the fleet state of the run log: the
+other shards send it their log samples with each ``TICK``.
+
+Wire format (little endian): a 13-byte header (kind u8, shard u32, tick u32, length
+u32) and a body.  HELLO carries the shard's configuration as JSON (shards of one world
+must agree on everything but their own index, address and log); BYE says a shard
+stopped on purpose, so its peers stop at the same tick instead of failing.
+"""
+from __future__ import annotations
+
+import json
+import socket
+import struct
+import time
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+HELLO, TICK, RADIO, BYE = 1, 2, 3, 4
+HEADER = struct.Struct("<BIII")
+U32 = struct.Struct("<I")
+SOCK_BUF = 1 << 22
+POLL_S = 0.2                  # a blocked read wakes this often to honour a stop request
+
+
+class ShardError(RuntimeError):
+    """A peer shard failed while the world was running (not a usage error)."""
+
+
+def shard_ranges(n: int, shards: int) -> list[range]:
+    """The vehicles of each shard: consecutive, sizes differing by at most one."""
+    if not 1 <= shards <= n:
+        raise ValueError(f"--shards {shards}: give 1 to --n ({n}) shards (each needs a vehicle)")
+    return [range(k * n // shards, (k + 1) * n // shards) for k in range(shards)]
+
+
+def parse_address(text: str) -> tuple[str, int]:
+    """HOST:PORT of a shard's TCP listener."""
+    host, sep, port = text.rpartition(":")
+    if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise ValueError(f"shard address {text!r} is not HOST:PORT")
+    return host, int(port)
+
+
+@dataclass(frozen=True)
+class Sample:
+    """One log sample of a shard's own vehicles (rows ``lo:hi`` of the fleet)."""
+
+    t_s: float
+    pos: np.ndarray
+    vel: np.ndarray
+    modes: np.ndarray
+    targets_last: np.ndarray
+    targets_next: np.ndarray
+
+
+def pack_tick(pos_own: np.ndarray, samples: list[Sample]) -> bytes:
+    parts = [U32.pack(len(samples)), np.ascontiguousarray(pos_own, "<f8").tobytes()]
+    for s in samples:
+        parts += [struct.pack("<d", s.t_s)] + [np.ascontiguousarray(a, "<f8").tobytes()
+                                               for a in (s.pos, s.vel, s.targets_last,
+                                                         s.targets_next)]
+        parts.append(np.ascontiguousarray(s.modes, np.uint8).tobytes())
+    return b"".join(parts)
+
+
+def unpack_tick(body: bytes, m: int) -> tuple[np.ndarray, list[Sample]]:
+    """The positions and samples of a peer with ``m`` vehicles."""
+    (count,) = U32.unpack_from(body)
+    off = U32.size
+
+    def rows(width: int = 3) -> np.ndarray:
+        nonlocal off
+        a = np.frombuffer(body, "<f8", m * width, off).reshape(m, width)
+        off += 8 * m * width
+        return a
+
+    pos = rows()
+    samples = []
+    for _ in range(count):
+        (t,) = struct.unpack_from("<d", body, off)
+        off += 8
+        p, v, tl, tn = rows(), rows(), rows(), rows()
+        modes = np.frombuffer(body, np.uint8, m, off)
+        off += m
+        samples.append(Sample(t, p, v, modes, tl, tn))
+    return pos, samples
+
+
+def pack_radio(entries: list[tuple[int, bytes, np.ndarray]]) -> bytes:
+    parts = [U32.pack(len(entries))]
+    for sender, raw, rx in entries:
+        parts += [struct.pack("<III", sender, rx.size, len(raw)),
+                  np.ascontiguousarray(rx, "<u4").tobytes(), raw]
+    return b"".join(parts)
+
+
+def unpack_radio(body: bytes) -> list[tuple[int, bytes, np.ndarray]]:
+    (count,) = U32.unpack_from(body)
+    off = U32.size
+    out = []
+    for _ in range(count):
+        sender, nrx, nraw = struct.unpack_from("<III", body, off)
+        off += 12
+        rx = np.frombuffer(body, "<u4", nrx, off).astype(np.int64)
+        off += 4 * nrx
+        out.append((sender, bytes(body[off:off + nraw]), rx))
+        off += nraw
+    return out
+
+
+def config_difference(mine: dict, theirs: dict) -> str | None:
+    """The first setting two shards of one world disagree on, in words (None: none)."""
+    for key in sorted(set(mine) | set(theirs)):
+        if mine.get(key) != theirs.get(key):
+            return f"{key} is {theirs.get(key)!r} there and {mine.get(key)!r} here"
+    return None
+
+
+class ShardMesh:
+    """TCP links to every other shard of the world; all reads are blocking with a
+    deadline, in the fixed order of the tick protocol (sitl.server)."""
+
+    def __init__(self, shard: int, addresses: list[tuple[str, int]], config: dict,
+                 timeout_s: float, should_stop: Callable[[], bool]) -> None:
+        self.shard = shard
+        self.addresses = addresses
+        self.config = config
+        self.timeout_s = timeout_s
+        self.should_stop = should_stop
+        self.peers: dict[int, socket.socket] = {}
+        self.ended: set[int] = set()          # peers that said BYE
+        self.listener: socket.socket | None = None
+
+    # ------------------------------------------------------------------ set-up
+    def listen(self) -> None:
+        """Bind this shard's TCP listener (a taken port is a usage error)."""
+        host, port = self.addresses[self.shard]
+        s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            s.bind((host, port))
+        except OSError as exc:
+            s.close()
+            raise ValueError(f"shard {self.shard}'s TCP port {host}:{port} cannot be bound "
+                             f"({exc.strerror}; already in use?): give another --shard-port")
+        s.listen(len(self.addresses))
+        self.listener = s
+
+    def connect(self) -> None:
+        """Join the mesh: connect to every lower shard, accept every higher one, trade
+        HELLOs.  A shard that does not answer or disagrees on the world is a usage error."""
+        deadline = time.monotonic() + self.timeout_s
+        for j in range(self.shard):
+            self._add(j, self._dial(j, deadline))
+        self.listener.settimeout(0.2)
+        while len(self.peers) < len(self.addresses) - 1:
+            try:
+                conn, _ = self.listener.accept()
+            except socket.timeout:
+                if time.monotonic() > deadline or self.should_stop():
+                    missing = [j for j in range(len(self.addresses)) if j not in self.peers]
+                    raise ValueError(f"shard {missing[0]} ({self._where(missing[0])}) did not "
+                                     f"join within {self.timeout_s:g} s (--shard-timeout)")
+                continue
+            kind, j, _, body = self._read_from(conn, deadline)
+            if kind != HELLO or not self.shard < j < len(self.addresses) or j in self.peers:
+                conn.close()
+                continue
+            self._add(j, conn, hello=True)       # answer first: both sides see a mismatch
+            self._check(j, body)
+        self.listener.close()
+        self.listener = None
+
+    def _where(self, j: int) -> str:
+        host, port = self.addresses[j]
+        return f"{host}:{port}"
+
+    def _dial(self, j: int, deadline: float) -> socket.socket:
+        while True:
+            try:
+                conn = socket.create_connection(self.addresses[j], timeout=1.0)
+                break
+            except OSError:
+                if time.monotonic() > deadline or self.should_stop():
+                    raise ValueError(f"shard {j} at {self._where(j)} does not answer "
+                                     f"(waited {self.timeout_s:g} s, --shard-timeout)") from None
+                time.sleep(0.1)
+        conn.sendall(self._frame(HELLO, 0, json.dumps(self.config).encode()))
+        kind, jj, _, body = self._read_from(conn, deadline)
+        if kind != HELLO or jj != j:
+            conn.close()
+            raise ValueError(f"shard {j} at {self._where(j)} took the link but did not answer "
+                             f"within {self.timeout_s:g} s (--shard-timeout)")
+        self._check(j, body)
+        return conn
+
+    def _check(self, j: int, body: bytes) -> None:
+        diff = config_difference(self.config, json.loads(body))
+        if diff is not None:
+            raise ValueError(f"shard {j} flies another world than shard {self.shard}: {diff}")
+
+    def _add(self, j: int, conn: socket.socket, hello: bool = False) -> None:
+        conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        conn.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, SOCK_BUF)
+        conn.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, SOCK_BUF)
+        if hello:
+            conn.sendall(self._frame(HELLO, 0, json.dumps(self.config).encode()))
+        conn.settimeout(POLL_S)
+        self.peers[j] = conn
+
+    # ------------------------------------------------------------------ messages
+    def _frame(self, kind: int, tick: int, body: bytes) -> bytes:
+        return HEADER.pack(kind, self.shard, tick, len(body)) + body
+
+    def _read_exact(self, conn: socket.socket, n: int, deadline: float) -> bytes:
+        buf = bytearray()
+        while len(buf) < n:
+            try:
+                chunk = conn.recv(n - len(buf))
+            except socket.timeout:
+                if time.monotonic() > deadline:
+                    raise TimeoutError
+                continue
+            if not chunk:
+                raise ConnectionError
+            buf += chunk
+        return bytes(buf)
+
+    def _read_from(self, conn: socket.socket, deadline: float) -> tuple[int, int, int, bytes]:
+        conn.settimeout(POLL_S)
+        try:
+            kind, j, tick, length = HEADER.unpack(self._read_exact(conn, HEADER.size, deadline))
+            return kind, j, tick, self._read_exact(conn, length, deadline)
+        except (TimeoutError, ConnectionError, OSError):
+            return BYE, -1, 0, b""
+
+    def send(self, j: int, kind: int, tick: int, body: bytes) -> None:
+        try:
+            self.peers[j].sendall(self._frame(kind, tick, body))
+        except OSError:
+            if j not in self.ended:
+                raise ShardError(f"shard {j} ({self._where(j)}) closed its link") from None
+
+    def receive(self, j: int, kind: int, tick: int, t_s: float) -> bytes | None:
+        """The next message of peer ``j``, which must be ``kind`` for ``tick``; None if the
+        peer said BYE (it stopped on purpose).  A peer that goes silent for
+        --shard-timeout or drops its link is a :class:`ShardError`."""
+        if j in self.ended:
+            return None
+        conn = self.peers[j]
+        deadline = time.monotonic() + self.timeout_s
+        try:
+            head = self._read_exact(conn, HEADER.size, deadline)
+            got, _, at, length = HEADER.unpack(head)
+            body = self._read_exact(conn, length, deadline)
+        except TimeoutError:
+            raise ShardError(f"shard {j} ({self._where(j)}) sent nothing for "
+                             f"{self.timeout_s:g} s at t = {t_s:.1f} s") from None
+        except (ConnectionError, OSError):
+            raise ShardError(f"shard {j} ({self._where(j)}) dropped its link at "
+                             f"t = {t_s:.1f} s without stopping") from None
+        if got == BYE:
+            self.ended.add(j)
+            return None
+        if got != kind or at != tick:
+            raise ShardError(f"shard {j} is out of step: sent message {got} for tick {at}, "
+                             f"expected {kind} for tick {tick}")
+        return body
+
+    def close(self, drain: Callable[[int, bytes], None] | None = None, tick: int = 0) -> None:
+        """Say BYE to every peer, then read what each still sends until its BYE (``drain``
+        gets the body of each TICK: shard 0's last log samples)."""
+        for j, conn in self.peers.items():
+            try:
+                conn.sendall(self._frame(BYE, tick, b""))
+            except OSError:
+                pass
+        deadline = time.monotonic() + min(self.timeout_s, 5.0)
+        for j, conn in self.peers.items():
+            while j not in self.ended:
+                kind, _, _, body = self._read_from(conn, deadline)
+                if kind == BYE:
+                    break
+                if kind == TICK and drain is not None:
+                    drain(j, body)
+            conn.close()
+        self.peers = {}
+        if self.listener is not None:
+            self.listener.close()
+            self.listener = None

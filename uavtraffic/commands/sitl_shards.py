@@ -1,0 +1,150 @@
+"""``uavtraffic sitl --shards K``: start the K shards of one world as processes of this
+machine (shard k on its --shard-hosts address), watch them, and end as one SITL would:
+one ready file, one summary, one exit status.  A shard that refuses its input ends the
+launch with its line and status 2; a shard that dies ends it with the tail of its
+stderr and status 1, after the others have closed their logs."""
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import replace
+from pathlib import Path
+
+from logs.paths import output_file
+from sitl.config import ServerConfig, write_ready_file
+
+TAIL_LINES = 6
+
+
+def shard_log(path: str | None, k: int) -> str | None:
+    """Shard k's own log: shard 0 writes the run log (the whole fleet's state and its own
+    vehicles' MAVLink), shard k > 0 its vehicles' MAVLink to ``<log>.shard<k>.mcap``."""
+    if not path or k == 0:
+        return path
+    stem = path[:-5] if path.endswith(".mcap") else path
+    return f"{stem}.shard{k}.mcap"
+
+
+def shard_command(argv: list[str], k: int, log: str | None, td: Path) -> list[str]:
+    extra = ["--shard", str(k), "--ready-file", str(td / f"{k}.ready"),
+             "--summary", str(td / f"{k}.json")]
+    if log:
+        extra += ["--log", log]
+    return [sys.executable, "-m", "uavtraffic", *argv, *extra]
+
+
+def _tail(path: Path, n: int = TAIL_LINES) -> str:
+    try:
+        lines = path.read_text(errors="replace").strip().splitlines()
+    except OSError:
+        return "(no stderr)"
+    return "\n".join("  | " + line for line in lines[-n:]) or "  | (empty)"
+
+
+def _exit_text(rc: int) -> str:
+    if rc < 0:
+        try:
+            return f"signal {signal.Signals(-rc).name}"
+        except ValueError:
+            return f"signal {-rc}"
+    return f"status {rc}"
+
+
+def merge_summaries(parts: list[dict]) -> dict:
+    """The shards' counters as one SITL's: numbers add up (per-vehicle lists element by
+    element), the clock is shard 0's."""
+    out = _merge(parts)
+    out["shards"] = len(parts)
+    return out
+
+
+def _merge(parts: list):
+    first = parts[0]
+    if isinstance(first, dict):
+        keys = dict.fromkeys(k for p in parts for k in p)
+        return {k: (first.get(k) if k in ("t_end_s", "ticks") else
+                    _merge([p[k] for p in parts if k in p])) for k in keys}
+    if isinstance(first, list) and all(isinstance(p, list) and len(p) == len(first) for p in parts):
+        return [_merge(list(col)) for col in zip(*parts)]
+    if all(isinstance(p, (int, float)) and not isinstance(p, bool) for p in parts):
+        return round(sum(parts), 6)
+    return first
+
+
+def launch(args, cfg: ServerConfig) -> int:
+    """Start the shards, forward Ctrl-C/SIGTERM to them, wait; the exit status."""
+    for k in range(cfg.shards):
+        if shard_log(cfg.log, k):
+            output_file(shard_log(cfg.log, k), "--log")
+    td = Path(tempfile.mkdtemp(prefix="uavtraffic-shards-"))
+    argv = list(args.cli_argv)
+    procs: list[subprocess.Popen] = []
+    errs = [td / f"{k}.stderr" for k in range(cfg.shards)]
+    stopping = False
+
+    def forward(signum, frame) -> None:
+        nonlocal stopping
+        stopping = True
+        for p in procs:
+            if p.poll() is None:
+                p.send_signal(signal.SIGINT)
+
+    old = signal.signal(signal.SIGINT, forward), signal.signal(signal.SIGTERM, forward)
+    try:
+        for k in range(cfg.shards):
+            with open(errs[k], "w") as err:
+                procs.append(subprocess.Popen(shard_command(argv, k, shard_log(cfg.log, k), td),
+                                              stderr=err))
+        status = _watch(procs, errs, td, args.ready_file, cfg, lambda: stopping)
+    finally:
+        signal.signal(signal.SIGINT, old[0])
+        signal.signal(signal.SIGTERM, old[1])
+        for p in procs:
+            if p.poll() is None:
+                p.send_signal(signal.SIGINT)
+        for p in procs:
+            try:
+                p.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                p.kill()
+    if status == 0:
+        for e in errs:                          # each shard's closing line
+            sys.stderr.write(e.read_text(errors="replace"))
+        parts = [json.loads((td / f"{k}.json").read_text()) for k in range(cfg.shards)]
+        if args.summary:
+            Path(args.summary).write_text(json.dumps(merge_summaries(parts)))
+    return status
+
+
+def _watch(procs: list, errs: list[Path], td: Path, ready_file: str | None,
+           cfg: ServerConfig, stopping) -> int:
+    """Until every shard has ended: the ready file once all are bound; the first shard
+    that fails decides the status (the others are asked to stop)."""
+    ready = ready_file is None
+    while True:
+        if not ready and all((td / f"{k}.ready").exists() for k in range(len(procs))):
+            write_ready_file(ready_file, replace(cfg, shards=1, shard=0, shard_addresses=()))
+            ready = True
+        codes = [p.poll() for p in procs]
+        bad = [k for k, rc in enumerate(codes) if rc not in (None, 0) and not (stopping() and rc == 1)]
+        if bad:
+            k = min(bad, key=lambda k: codes[k] == 1)   # a death before its peers' exit 1
+            rc = codes[k]
+            for p in procs:
+                if p.poll() is None:
+                    p.send_signal(signal.SIGINT)
+            if rc == 2:                         # the shard's own one-line refusal
+                lines = errs[k].read_text(errors="replace").strip().splitlines()
+                sys.stderr.write((lines[-1] if lines else
+                                  f"uavtraffic sitl: error: shard {k} refused to start") + "\n")
+                return 2
+            sys.stderr.write(f"uavtraffic sitl: error: shard {k} exited unexpectedly "
+                             f"({_exit_text(rc)}); its stderr ends:\n{_tail(errs[k])}\n")
+            return 1
+        if all(rc is not None for rc in codes):
+            return 0
+        time.sleep(0.05)
