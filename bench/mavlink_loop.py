@@ -2,6 +2,7 @@
 (or any N up to 1000).
 
     python bench/mavlink_loop.py [--n 100 200] [--rt-duration 35] [--ls-duration 60] [--profile]
+                                 [--shards K]
 
 Real time (`uavtraffic run --speed 1`): the fraction of companion control ticks answered
 later than one control period after their vehicle time (target < 1 % at 200 vehicles).
@@ -14,7 +15,8 @@ companions process (UAVTRAFFIC_PROFILE) and prints its top entries.
 
 Lockstep runs with the radio relays batched (the default) and with --no-radio-batch: the
 SITL's datagrams per tick (all, and those carrying radio frames), radio frames per tick,
-the real-time factor and the CPU seconds of each process.
+the real-time factor and the CPU seconds of each process.  --shards K splits the SITL
+over K processes (`run --shards K`, one companions process per shard).
 """
 from __future__ import annotations
 
@@ -45,6 +47,7 @@ def main() -> None:
     ap.add_argument("--ls-duration", type=float, default=60.0, help="scenario seconds, lockstep")
     ap.add_argument("--base-port", type=int, default=52000)
     ap.add_argument("--profile", action="store_true")
+    ap.add_argument("--shards", type=int, default=1, help="SITL processes (run --shards)")
     ap.add_argument("--radio-batch-compare", action="store_true",
                     help="lockstep runs with and without --radio-batch (see above)")
     args = ap.parse_args()
@@ -56,12 +59,13 @@ def main() -> None:
             prof = os.path.join(tmp, f"companions{n}.prof")
             if args.profile:
                 env = {**os.environ, "UAVTRAFFIC_PROFILE": prof}
-            rt = job(n, ["--speed", "1", "--duration", f"{args.rt_duration:g}"], args.base_port,
-                     tmp)
-            ls = job(n, ["--duration", f"{args.ls_duration:g}"], args.base_port, tmp, env)
+            shards = ["--shards", str(args.shards)]
+            rt = job(n, ["--speed", "1", "--duration", f"{args.rt_duration:g}", *shards],
+                     args.base_port, tmp)
+            ls = job(n, ["--duration", f"{args.ls_duration:g}", *shards], args.base_port, tmp, env)
             vt = ls["t0_s"] + args.ls_duration
             ticks = max(1, ls["ticks"])
-            print(f"N={n:4d}  real time: {rt['ticks']} ticks, late {100 * rt['late_fraction']:.3f} % "
+            print(f"N={n:4d} shards={args.shards}  real time: {rt['ticks']} ticks, late {100 * rt['late_fraction']:.3f} % "
                   f"(max lateness {rt['max_late_s'] * 1000:.0f} ms)  |  lockstep: {vt:.0f} vehicle-s "
                   f"in {ls['wall_s']:.1f} s wall = {vt / ls['wall_s']:.2f}x real time  |  companion "
                   f"frames/tick in {ls['frames_in'] / ticks:.1f} (UTM {ls['utm_in'] / ticks:.1f}) "

@@ -5,7 +5,6 @@ told apart by their UTM uas_id."""
 from __future__ import annotations
 
 import json
-import subprocess
 import sys
 import time
 from typing import Iterator
@@ -18,8 +17,8 @@ from logs.framescan import Frame, scan_frames
 from logs.identity import uas_id_of
 from logs.info import mavlink_channels
 from logs.tlog import iter_frames
-from test_sitl_util import (GCS_REMOTE_OFFSET, free_base, gcs_listeners, heartbeat_sysids,
-                            run_on_free_ports)
+from test_sitl_util import (GCS_REMOTE_OFFSET, gcs_listeners, heartbeat_sysids,
+                            popen_on_free_ports, run_on_free_ports)
 
 N = 260
 UAS_ID_AT = mav2.MAVLink_utm_global_position_message.unpacker.size - 18 - 2   # uas_id, state, flags
@@ -32,21 +31,16 @@ def _frames(path: str, channels: set[int]) -> Iterator[tuple[int, int, Frame]]:
 
 
 def test_port_groups_and_radio_identity_past_250(tmp_path) -> None:
-    base = free_base(2 * N)              # binds P..P+2N-1 (remotes P+N+i), GCS P+3990+i
+    ready = tmp_path / "ready"                # binds P..P+2N-1 (remotes P+N+i), GCS P+3990+i
+    sitl, base = popen_on_free_ports(lambda p: [
+        sys.executable, "-m", "uavtraffic", "sitl", "--n", str(N), "--base-port", str(p),
+        "--remote-base", str(p + N), "--r-c", "1000", "--quiet", "--ready-file", str(ready)],
+        2 * N, ready)
     remote = base + N
     gcs = gcs_listeners(base + GCS_REMOTE_OFFSET, 2)
-    ready = tmp_path / "ready"
-    sitl = subprocess.Popen([sys.executable, "-m", "uavtraffic", "sitl", "--n", str(N),
-                             "--base-port", str(base), "--remote-base", str(remote),
-                             "--r-c", "1000", "--quiet", "--ready-file", str(ready)],
-                            stderr=subprocess.PIPE, text=True)
     links = [Link(f"udpin:127.0.0.1:{remote + i}", target_sysid=1, uas_id=uas_id_of(i))
              for i in (0, 250)]
     try:
-        t0 = time.monotonic()
-        while not ready.exists():
-            assert sitl.poll() is None and time.monotonic() - t0 < 60, sitl.stderr.read()
-            time.sleep(0.05)
         for ln in links:
             ln.run(ln.connect(20.0))
             assert ln.target == 1                        # both autopilots are system id 1

@@ -12,6 +12,7 @@ import sys
 import tempfile
 import time
 from contextlib import contextmanager
+from pathlib import Path
 from typing import Callable
 
 from pymavlink import mavutil
@@ -54,6 +55,29 @@ def run_on_free_ports(build: Callable[[int], list[str]], n: int, timeout: float 
         if p.returncode != 2 or "already in use" not in p.stderr:
             return p
     return p
+
+
+def popen_on_free_ports(build: Callable[[int], list[str]], n: int, ready: Path,
+                        timeout: float = 60, tries: int = 4) -> tuple[subprocess.Popen, int]:
+    """Start ``build(base_port)`` on a layout for ``n`` vehicles that was free a moment
+    ago and return (process, base port) once it wrote ``ready``; a port another test took
+    between the check and the bind is retried on a fresh layout, any other early exit
+    fails the test with the process's stderr."""
+    for _ in range(tries):
+        base = free_base(n)
+        proc = subprocess.Popen(build(base), stderr=subprocess.PIPE, text=True)
+        end = time.monotonic() + timeout
+        while not ready.exists() and proc.poll() is None:
+            if time.monotonic() > end:
+                proc.kill()
+                raise AssertionError(f"not ready in {timeout} s: {proc.communicate()[1]}")
+            time.sleep(0.05)
+        if proc.poll() is None:
+            return proc, base
+        err = proc.communicate()[1]
+        if proc.returncode != 2 or "already in use" not in err:
+            raise AssertionError(f"exited {proc.returncode} before it was ready: {err}")
+    raise AssertionError(f"no free port layout in {tries} tries: {err}")
 
 
 def gcs_listeners(first_port: int, count: int) -> list[socket.socket]:
