@@ -88,7 +88,7 @@ class SitlServer:
     }
     __slots__ = ("cfg", "flavour", "ctx", "stop", "lockstep_timeouts", "overruns", "crashes",
                  "signing", "budgets", "rejections", "transport", "telemetry", "replies",
-                 "offboard", "relay", "commands", "params", "missions", "inbox", "own", "sync")
+                 "offboard", "relay", "commands", "params", "missions", "inbox", "own", "sync", "_heartbeat_wall")
 
     def __init__(self, cfg: ServerConfig, log_writer=None) -> None:
         self.cfg = cfg
@@ -117,6 +117,7 @@ class SitlServer:
                                 s_radio)
         self.own = [ctx.vehicles[i] for i in cfg.own]   # the vehicles this process flies
         self.sync: ShardSync | None = None
+        self._heartbeat_wall = 0.0
         self.commands = Commands(ctx, self.replies, self.telemetry)
         self.params = ParamService(ctx, self.replies)
         self.missions = MissionService(ctx, self.replies)
@@ -142,7 +143,7 @@ class SitlServer:
                 mesh.close()
                 self.transport.close()
                 raise
-            self.sync = ShardSync(self.ctx, mesh)
+            self.sync = ShardSync(self.ctx, mesh, self._serve_while_waiting)
 
     def close_sockets(self) -> None:
         if self.sync is not None:
@@ -192,8 +193,20 @@ class SitlServer:
         return self.ctx.tg()
 
     def poll(self, timeout: float) -> None:
-        """Wait up to ``timeout`` s for input and handle everything that is ready."""
+        """Wait up to ``timeout`` s for input and handle everything that is ready (in a
+        split world, and tell the other shards this one is alive)."""
         self.transport.poll(timeout, self.inbox.datagram)
+        if self.sync is not None:
+            self.sync.mesh.keepalive()
+
+    def _serve_while_waiting(self) -> None:
+        """Waiting for another shard: answer this shard's links, and send its vehicles'
+        HEARTBEAT once a second so their clients do not count them lost."""
+        self.poll(0.0)
+        now = time.monotonic()
+        if now - self._heartbeat_wall >= 1.0:
+            self._heartbeat_wall = now
+            self.telemetry.send_only(HEARTBEAT)
 
     def waiting_for(self) -> list[int]:
         """Vehicles under control that have not answered the current tick."""

@@ -6,6 +6,8 @@ and log samples.  Shard 0 writes the whole fleet's state to the run log, one tic
 wire format: :mod:`sitl.shards`."""
 from __future__ import annotations
 
+from typing import Callable
+
 import numpy as np
 
 from sitl.context import Context
@@ -19,12 +21,13 @@ class ShardSync:
     """State: the mesh, every shard's vehicles, and this step's log samples (shard 0:
     the whole fleet's, completed from the peers; another shard: its own rows)."""
 
-    __slots__ = ("ctx", "mesh", "ranges", "own", "samples")
+    __slots__ = ("ctx", "mesh", "serve", "ranges", "own", "samples")
 
-    def __init__(self, ctx: Context, mesh: ShardMesh) -> None:
+    def __init__(self, ctx: Context, mesh: ShardMesh, serve: Callable[[], None]) -> None:
         cfg = ctx.cfg
         self.ctx = ctx
         self.mesh = mesh
+        self.serve = serve                     # runs while a peer is waited for
         self.ranges = shard_ranges(cfg.n, cfg.shards)
         self.own = self.ranges[cfg.shard]
         self.samples: list[Sample] = []
@@ -39,7 +42,7 @@ class ShardSync:
         ctx = self.ctx
         pos = ctx.airframes.pos
         for j in self.peers:
-            body = self.mesh.receive(j, TICK, ctx.k, ctx.t)
+            body = self.mesh.receive(j, TICK, ctx.k, ctx.t, self.serve)
             if body is None:
                 return False
             r = self.ranges[j]
@@ -59,7 +62,7 @@ class ShardSync:
             self.mesh.send(j, RADIO, ctx.k, pack_radio([e for e in mine if e[2].size]))
         heard = list(sent)
         for j in self.peers:
-            body = self.mesh.receive(j, RADIO, ctx.k, ctx.t)
+            body = self.mesh.receive(j, RADIO, ctx.k, ctx.t, self.serve)
             if body is None:
                 return None
             heard += unpack_radio(body)

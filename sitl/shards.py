@@ -13,11 +13,13 @@ other shards send it their log samples with each ``TICK``.
 Wire format (little endian): a 13-byte header (kind u8, shard u32, tick u32, length
 u32) and a body.  HELLO carries the shard's configuration as JSON (shards of one world
 must agree on everything but their own index, address and log); BYE says a shard
-stopped on purpose, so its peers stop at the same tick instead of failing.
+stopped on purpose, so its peers stop at the same tick instead of failing; ALIVE, sent
+once a second by a shard that is itself waiting, tells the others it has not failed.
 """
 from __future__ import annotations
 
 import json
+import select
 import socket
 import struct
 import time
@@ -26,11 +28,13 @@ from typing import Callable
 
 import numpy as np
 
-HELLO, TICK, RADIO, BYE = 1, 2, 3, 4
+HELLO, TICK, RADIO, BYE, ALIVE = 1, 2, 3, 4, 5
 HEADER = struct.Struct("<BIII")
 U32 = struct.Struct("<I")
 SOCK_BUF = 1 << 22
 POLL_S = 0.2                  # a blocked read wakes this often to honour a stop request
+WAIT_S = 0.005                # waiting for a peer, the server serves its own links this often
+ALIVE_EVERY_S = 1.0           # a waiting shard says it is alive this often
 
 
 class ShardError(RuntimeError):
@@ -39,8 +43,10 @@ class ShardError(RuntimeError):
 
 def shard_ranges(n: int, shards: int) -> list[range]:
     """The vehicles of each shard: consecutive, sizes differing by at most one."""
-    if not 1 <= shards <= n:
-        raise ValueError(f"--shards {shards}: give 1 to --n ({n}) shards (each needs a vehicle)")
+    if shards < 1:
+        raise ValueError(f"--shards {shards}: give at least 1")
+    if shards > n:
+        raise ValueError(f"--shards {shards} is more than --n {n}: each shard needs a vehicle")
     return [range(k * n // shards, (k + 1) * n // shards) for k in range(shards)]
 
 
@@ -140,6 +146,8 @@ class ShardMesh:
         self.should_stop = should_stop
         self.peers: dict[int, socket.socket] = {}
         self.ended: set[int] = set()          # peers that said BYE
+        self.bufs: dict[int, bytearray] = {}  # bytes read from each peer, not yet taken
+        self.last_sent = 0.0
         self.listener: socket.socket | None = None
 
     # ------------------------------------------------------------------ set-up
@@ -216,8 +224,9 @@ class ShardMesh:
         conn.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, SOCK_BUF)
         if hello:
             conn.sendall(self._frame(HELLO, 0, json.dumps(self.config).encode()))
-        conn.settimeout(POLL_S)
+        conn.settimeout(self.timeout_s)           # for sends; reads wait in select first
         self.peers[j] = conn
+        self.bufs[j] = bytearray()
 
     # ------------------------------------------------------------------ messages
     def _frame(self, kind: int, tick: int, body: bytes) -> bytes:
@@ -251,19 +260,64 @@ class ShardMesh:
         except OSError:
             if j not in self.ended:
                 raise ShardError(f"shard {j} ({self._where(j)}) closed its link") from None
+        self.last_sent = time.monotonic()
 
-    def receive(self, j: int, kind: int, tick: int, t_s: float) -> bytes | None:
+    def keepalive(self) -> None:
+        """While this shard waits (for its companions, or for another shard), tell the
+        others it is alive, so only a silent shard counts as failed."""
+        if time.monotonic() - self.last_sent < ALIVE_EVERY_S:
+            return
+        for j in list(self.peers):
+            if j not in self.ended:
+                self.send(j, ALIVE, 0, b"")
+
+    def _take(self, j: int) -> tuple[int, int, bytes] | None:
+        """A whole message from peer ``j``'s buffer, if one is there."""
+        buf = self.bufs[j]
+        if len(buf) < HEADER.size:
+            return None
+        kind, _, tick, length = HEADER.unpack_from(buf)
+        if len(buf) < HEADER.size + length:
+            return None
+        body = bytes(buf[HEADER.size:HEADER.size + length])
+        del buf[:HEADER.size + length]
+        return kind, tick, body
+
+    def _next(self, j: int, serve: Callable[[], None] | None,
+              silence_s: float) -> tuple[int, int, bytes]:
+        """Peer ``j``'s next message other than ALIVE; ``serve()`` runs while waiting.
+        TimeoutError after ``silence_s`` without a byte, ConnectionError if it hung up."""
+        conn = self.peers[j]
+        quiet_until = time.monotonic() + silence_s
+        while True:
+            msg = self._take(j)
+            if msg is not None:
+                if msg[0] != ALIVE:
+                    return msg
+                quiet_until = time.monotonic() + silence_s
+                continue
+            ready, _, _ = select.select([conn], [], [], WAIT_S)
+            if ready:
+                chunk = conn.recv(1 << 20)
+                if not chunk:
+                    raise ConnectionError
+                self.bufs[j] += chunk
+                quiet_until = time.monotonic() + silence_s
+            elif time.monotonic() > quiet_until:
+                raise TimeoutError
+            elif serve is not None:
+                serve()
+
+    def receive(self, j: int, kind: int, tick: int, t_s: float,
+                serve: Callable[[], None] | None = None) -> bytes | None:
         """The next message of peer ``j``, which must be ``kind`` for ``tick``; None if the
-        peer said BYE (it stopped on purpose).  A peer that goes silent for
-        --shard-timeout or drops its link is a :class:`ShardError`."""
+        peer said BYE (it stopped on purpose).  ``serve()`` runs while waiting (the
+        server answers its own vehicles meanwhile).  A peer silent for --shard-timeout
+        (it sends ALIVE while it waits itself) or that drops its link is a ShardError."""
         if j in self.ended:
             return None
-        conn = self.peers[j]
-        deadline = time.monotonic() + self.timeout_s
         try:
-            head = self._read_exact(conn, HEADER.size, deadline)
-            got, _, at, length = HEADER.unpack(head)
-            body = self._read_exact(conn, length, deadline)
+            got, at, body = self._next(j, serve, self.timeout_s)
         except TimeoutError:
             raise ShardError(f"shard {j} ({self._where(j)}) sent nothing for "
                              f"{self.timeout_s:g} s at t = {t_s:.1f} s") from None
@@ -286,10 +340,12 @@ class ShardMesh:
                 conn.sendall(self._frame(BYE, tick, b""))
             except OSError:
                 pass
-        deadline = time.monotonic() + min(self.timeout_s, 5.0)
         for j, conn in self.peers.items():
             while j not in self.ended:
-                kind, _, _, body = self._read_from(conn, deadline)
+                try:
+                    kind, _, body = self._next(j, None, min(self.timeout_s, 5.0))
+                except (TimeoutError, ConnectionError, OSError):
+                    break
                 if kind == BYE:
                     break
                 if kind == TICK and drain is not None:

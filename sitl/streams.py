@@ -66,6 +66,15 @@ class TelemetryStreams:
                     tr.send(i, link, out)
                     link.out = []
 
+    def send_only(self, msgid: int) -> None:
+        """Just ``msgid`` (e.g. HEARTBEAT) on every link now, outside the tick's streams."""
+        tel = self.refresh()
+        for i, pair in enumerate(self.transport.links):
+            if pair:
+                pl = tel.payload(i, msgid, self.ctx.vehicles[i])
+                for link in pair:
+                    self.transport.send(i, link, [link.tx.frame(msgid, pl)])
+
     def set_interval(self, link: UdpLink, mid: float, us: float) -> int:
         """MAV_CMD_SET_MESSAGE_INTERVAL on ``link``: 0 µs = default, < 0 = off."""
         if not (math.isfinite(mid) and math.isfinite(us)):

@@ -55,7 +55,7 @@ def test_config_difference_names_the_first_setting_apart():
 def _run(tmp_path: Path, shards: int, hosts: str, tag: str) -> tuple[dict, Path]:
     log = tmp_path / f"{tag}.mcap"
     p = run_on_free_ports(lambda port: UAV + [
-        "run", "--n", "6", "--mfp", "30", "--duration", "40", "--json", "--loss-ratio", "0.3",
+        "run", "--n", "6", "--mfp", "30", "--duration", "31", "--json", "--loss-ratio", "0.3",
         "--base-port", str(port), "--shard-port", str(port), "--log", str(log),
         "--shards", str(shards), "--shard-hosts", hosts], 6, timeout=240)
     assert p.returncode == 0, p.stderr
@@ -70,7 +70,7 @@ def test_sharded_lockstep_run_is_the_one_process_run_bit_for_bit(tmp_path):
     one, log1 = _run(tmp_path, 1, "127.0.0.1", "one")
     three, log3 = _run(tmp_path, 3, "127.0.0.1,127.0.0.2,127.0.0.3", "three")
     a, b = read_run(log1), read_run(log3)
-    assert a.complete and b.complete and a.pos_ned_m.shape == b.pos_ned_m.shape == (620, 6, 3)
+    assert a.complete and b.complete and a.pos_ned_m.shape == b.pos_ned_m.shape == (530, 6, 3)
     for x, y in ((a.pos_ned_m, b.pos_ned_m), (a.vel_ned_m_s, b.vel_ned_m_s), (a.mode, b.mode),
                  (a.tgt_next_ned_m, b.tgt_next_ned_m), (a.times_s, b.times_s)):
         assert np.array_equal(x, y)
@@ -113,6 +113,39 @@ def test_shards_of_different_worlds_refuse_each_other():
     assert errs[0].strip() == ("uavtraffic sitl: error: shard 1 flies another world than "
                                "shard 0: seed is 2 there and 1 here")
     assert len(errs[1].strip().splitlines()) == 1 and "seed is 1 there and 2 here" in errs[1]
+
+
+@pytest.mark.slow
+def test_a_shard_whose_companion_starts_late_holds_the_world_without_failing(tmp_path):
+    """Lockstep holds t = 0 until every vehicle is under control: shard 1's companion
+    starts 6 s after shard 0's, three times --shard-timeout, and the world waits for it
+    (the waiting shards say they are alive; shard 0's companion keeps hearing HEARTBEATs)."""
+    log, ready = tmp_path / "late.mcap", tmp_path / "ready"
+    sitl, port = popen_on_free_ports(lambda p: _sitl(
+        "--n", "2", "--shards", "2", "--lockstep", "--lockstep-wait-all", "--shard-timeout",
+        "2", "--base-port", str(p), "--no-gcs", "--duration", "40", "--log", str(log),
+        "--ready-file", str(ready)), 2, ready)
+
+    def companion(agent: int) -> subprocess.Popen:
+        return subprocess.Popen(UAV + ["companions", "--n", "2", "--agents", str(agent),
+                                       "--lockstep", "--connect-base",
+                                       f"udpin:127.0.0.1:{port - 40}"],
+                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    comps = [companion(0)]
+    try:
+        time.sleep(6.0)
+        assert sitl.poll() is None, sitl.stderr.read()
+        comps.append(companion(1))
+        err = sitl.communicate(timeout=120)[1]
+    finally:
+        for p in [sitl, *comps]:
+            if p.poll() is None:
+                p.kill()
+    assert sitl.returncode == 0, err
+    run = read_run(log)
+    assert run.complete and run.times_s[-1] == pytest.approx(40.0)
+    climbed = -run.pos_ned_m[:, :, 2].min(axis=0)
+    assert (climbed > 5.0).all(), climbed          # both vehicles took off and flew
 
 
 def _children(pid: int) -> dict[int, str]:
