@@ -28,7 +28,8 @@ EVERY_FIELD = RunSpec(
     fleet=FleetSpec(flavour="ardupilot", companion_procs=2, faults_agent_t_s=((3, 50.5), (1, 40.0)),
                     signing_key_hex="ab" * 32),
     clock=ClockSpec(speed=2.5, lockstep_timeout_s=0.75, ready_timeout_s=45.0),
-    ports=PortSpec(base_port=24580, live_port=8800, live_host="127.0.0.2"),
+    ports=PortSpec(base_port=24580, live_port=8800, live_host="127.0.0.2", shards=2,
+                   shard_hosts=("127.0.0.1", "127.0.0.2"), shard_port=30000),
     algorithm="fifo", paramset="fifo_default", log_path="runs/x.mcap")
 
 
@@ -47,7 +48,7 @@ def test_json_round_trip_is_exact_and_covers_every_field():
     assert back == EVERY_FIELD and isinstance(back.fleet.faults_agent_t_s[0], tuple)
     default = dict(_leaves(RunSpec()))
     changed = dict(_leaves(EVERY_FIELD))
-    assert set(changed) == set(default) and len(changed) == 29
+    assert set(changed) == set(default) and len(changed) == 32
     data = json.loads(EVERY_FIELD.to_json())
     assert {f"{a}.{b}" if isinstance(v, dict) else a: None for a, v in data.items()
             for b in (v if isinstance(v, dict) else [None])}.keys() == changed.keys()
@@ -75,6 +76,7 @@ def test_flags_to_spec_to_config_file_back_to_the_same_spec(tmp_path):
              "--fault", "3@50.5", "--fault", "1@40", "--signing-key", "ab" * 32,
              "--speed", "2.5", "--lockstep-timeout", "0.75", "--ready-timeout", "45",
              "--base-port", "24580", "--live", "8800", "--live-host", "127.0.0.2",
+             "--shards", "2", "--shard-hosts", "127.0.0.1,127.0.0.2", "--shard-port", "30000",
              "--algo", "fifo", "--params", "fifo_default", "--log", "runs/x.mcap"]
     spec = spec_from_args(build_parser().parse_args(flags))
     assert spec == EVERY_FIELD

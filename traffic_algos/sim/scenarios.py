@@ -161,13 +161,16 @@ class TargetSchedule:
         return self.sc.boundary_point(side, rng)
 
 
-def initial_positions(sc: Scenario, rng: np.random.Generator, max_tries: int = 200_000) -> np.ndarray:
+def initial_positions(sc: Scenario, rng: np.random.Generator, max_tries: int = 200_000,
+                      max_misses: int = 20_000) -> np.ndarray:
     """Random placement, pairwise ≥ 6 m apart; LINE/CROSS within 20 m of their line.
 
     Candidates are drawn and accepted in order (the result depends only on ``rng``); the
     spacing test looks only at the neighbouring cells of a 6 m grid, so 100 000 agents
     take about a second.  More than MAX_AGENTS agents, or more than the arena holds, are
-    refused as the user's mistake (UsageError: the CLI says so in one line, exit 2)."""
+    refused as the user's mistake (UsageError: the CLI says so in one line, exit 2): after
+    ``max_tries`` candidates in all, or ``max_misses`` in a row for one agent (a full
+    arena then refuses in about a second, not after all ``max_tries``)."""
     if sc.n > MAX_AGENTS:
         raise UsageError(f"at most {MAX_AGENTS} agents can be placed, got {sc.n}")
     pos = np.empty((sc.n, 3))
@@ -177,9 +180,11 @@ def initial_positions(sc: Scenario, rng: np.random.Generator, max_tries: int = 2
     tries = 0
     sched = TargetSchedule(sc, 0, agents=[])
     for i in range(sc.n):
+        misses = 0
         while True:
             tries += 1
-            if tries > max_tries:
+            misses += 1
+            if tries > max_tries or misses > max_misses:
                 raise UsageError(f"cannot place {sc.n} agents {MIN_SPACING_M} m apart in this arena; raise mfp")
             p = _candidate(sc, sched.line_of(i), rng)
             cell = tuple(int(c) for c in np.floor(p[:axes] / MIN_SPACING_M))
