@@ -372,8 +372,11 @@ def _cpu(sitl: dict, summaries: list[dict], n: int, vehicle_s: float) -> dict:
     comp = [s.get("cpu_s") for s in summaries]
     parts = [sitl.get("cpu_s"), *comp]
     total = sum(c for c in parts if c is not None)
-    return {"sitl": sitl.get("cpu_s"), "companions": comp, "total": round(total, 3),
-            "per_vehicle_s": round(total / (n * vehicle_s), 6) if n * vehicle_s > 0 else None}
+    out = {"sitl": sitl.get("cpu_s"), "companions": comp, "total": round(total, 3),
+           "per_vehicle_s": round(total / (n * vehicle_s), 6) if n * vehicle_s > 0 else None}
+    if "cpu_s_shards" in sitl:                  # a sharded SITL: each shard's process too
+        out["sitl_shards"] = sitl["cpu_s_shards"]
+    return out
 
 
 def _report(spec: RunSpec, as_json: bool, plan: FleetPlan, log: str, start_s: float,

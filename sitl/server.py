@@ -135,7 +135,8 @@ class SitlServer:
         cfg = self.cfg
         if cfg.shards > 1:
             mesh = ShardMesh(cfg.shard, [parse_address(a) for a in cfg.shard_addresses],
-                             cfg.world_config(), cfg.shard_timeout_s, lambda: self.stop)
+                             cfg.world_config(), cfg.shard_timeout_s, lambda: self.stop,
+                             cfg.signing_key)
             try:
                 mesh.listen()
                 mesh.connect()

@@ -12,13 +12,19 @@ other shards send it their log samples with each ``TICK``.
 
 Wire format (little endian): a 13-byte header (kind u8, shard u32, tick u32, length
 u32) and a body.  HELLO carries the shard's configuration as JSON (shards of one world
-must agree on everything but their own index, address and log); BYE says a shard
+must agree on everything but their own index, address and log) and a nonce; with a
+signing key each side then answers the other's nonce with its HMAC (AUTH), so only key
+holders join the world (without one the mesh is as open as unsigned MAVLink, which is
+why an address off loopback needs the key or --insecure); BYE says a shard
 stopped on purpose, so its peers stop at the same tick instead of failing; ALIVE, sent
 once a second by a shard that is itself waiting, tells the others it has not failed.
 """
 from __future__ import annotations
 
+import hashlib
+import hmac
 import json
+import os
 import select
 import socket
 import struct
@@ -28,7 +34,9 @@ from typing import Callable
 
 import numpy as np
 
-HELLO, TICK, RADIO, BYE, ALIVE = 1, 2, 3, 4, 5
+HELLO, TICK, RADIO, BYE, ALIVE, AUTH = 1, 2, 3, 4, 5, 6
+MAX_HELLO = 1 << 20
+MAX_MESSAGE = 1 << 28
 HEADER = struct.Struct("<BIII")
 U32 = struct.Struct("<I")
 SOCK_BUF = 1 << 22
@@ -138,8 +146,11 @@ class ShardMesh:
     deadline, in the fixed order of the tick protocol (sitl.server)."""
 
     def __init__(self, shard: int, addresses: list[tuple[str, int]], config: dict,
-                 timeout_s: float, should_stop: Callable[[], bool]) -> None:
+                 timeout_s: float, should_stop: Callable[[], bool],
+                 key: bytes | None = None) -> None:
         self.shard = shard
+        self.key = key                        # the MAVLink signing key proves membership
+        self.nonce = os.urandom(16).hex()
         self.addresses = addresses
         self.config = config
         self.timeout_s = timeout_s
@@ -185,8 +196,9 @@ class ShardMesh:
             if kind != HELLO or not self.shard < j < len(self.addresses) or j in self.peers:
                 conn.close()
                 continue
-            self._add(j, conn, hello=True)       # answer first: both sides see a mismatch
-            self._check(j, body)
+            conn.sendall(self._hello())         # answer first: both sides see a mismatch
+            self._check(j, conn, body, deadline)
+            self._add(j, conn)
         self.listener.close()
         self.listener = None
 
@@ -204,26 +216,46 @@ class ShardMesh:
                     raise ValueError(f"shard {j} at {self._where(j)} does not answer "
                                      f"(waited {self.timeout_s:g} s, --shard-timeout)") from None
                 time.sleep(0.1)
-        conn.sendall(self._frame(HELLO, 0, json.dumps(self.config).encode()))
+        conn.sendall(self._hello())
         kind, jj, _, body = self._read_from(conn, deadline)
         if kind != HELLO or jj != j:
             conn.close()
             raise ValueError(f"shard {j} at {self._where(j)} took the link but did not answer "
                              f"within {self.timeout_s:g} s (--shard-timeout)")
-        self._check(j, body)
+        self._check(j, conn, body, deadline)
         return conn
 
-    def _check(self, j: int, body: bytes) -> None:
-        diff = config_difference(self.config, json.loads(body))
+    def _hello(self) -> bytes:
+        return self._frame(HELLO, 0, json.dumps({"config": self.config,
+                                                 "nonce": self.nonce}).encode())
+
+    def _proof(self, nonce: str, shard: int) -> bytes:
+        """HMAC of the other side's nonce: only a holder of the signing key can answer."""
+        if self.key is None:
+            return b""
+        return hmac.new(self.key, f"uavtraffic-shard:{nonce}:{shard}".encode(),
+                        hashlib.sha256).digest()
+
+    def _check(self, j: int, conn: socket.socket, body: bytes, deadline: float) -> None:
+        """Peer ``j``'s HELLO: the same world, and (with a signing key) the key's proof."""
+        try:
+            hello = json.loads(body)
+            theirs, nonce = hello["config"], str(hello["nonce"])
+        except (ValueError, KeyError, TypeError):
+            raise ValueError(f"shard {j} at {self._where(j)} is not a uavtraffic shard") from None
+        diff = config_difference(self.config, theirs)
         if diff is not None:
             raise ValueError(f"shard {j} flies another world than shard {self.shard}: {diff}")
+        conn.sendall(self._frame(AUTH, 0, self._proof(nonce, self.shard)))
+        kind, jj, _, proof = self._read_from(conn, deadline)
+        if kind != AUTH or jj != j or not hmac.compare_digest(proof, self._proof(self.nonce, j)):
+            raise ValueError(f"shard {j} at {self._where(j)} did not prove it holds the "
+                             "signing key")
 
-    def _add(self, j: int, conn: socket.socket, hello: bool = False) -> None:
+    def _add(self, j: int, conn: socket.socket) -> None:
         conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         conn.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, SOCK_BUF)
         conn.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, SOCK_BUF)
-        if hello:
-            conn.sendall(self._frame(HELLO, 0, json.dumps(self.config).encode()))
         conn.settimeout(self.timeout_s)           # for sends; reads wait in select first
         self.peers[j] = conn
         self.bufs[j] = bytearray()
@@ -247,9 +279,12 @@ class ShardMesh:
         return bytes(buf)
 
     def _read_from(self, conn: socket.socket, deadline: float) -> tuple[int, int, int, bytes]:
+        """One hand-shake message (at most MAX_HELLO bytes), or BYE if none came."""
         conn.settimeout(POLL_S)
         try:
             kind, j, tick, length = HEADER.unpack(self._read_exact(conn, HEADER.size, deadline))
+            if length > MAX_HELLO:
+                return BYE, -1, 0, b""
             return kind, j, tick, self._read_exact(conn, length, deadline)
         except (TimeoutError, ConnectionError, OSError):
             return BYE, -1, 0, b""
@@ -277,6 +312,8 @@ class ShardMesh:
         if len(buf) < HEADER.size:
             return None
         kind, _, tick, length = HEADER.unpack_from(buf)
+        if length > MAX_MESSAGE:
+            raise ConnectionError
         if len(buf) < HEADER.size + length:
             return None
         body = bytes(buf[HEADER.size:HEADER.size + length])

@@ -77,6 +77,8 @@ def test_sharded_lockstep_run_is_the_one_process_run_bit_for_bit(tmp_path):
     assert one["sitl"]["radio_relayed"] == three["sitl"]["radio_relayed"] > 1000
     assert (one["v_eff"], one["collisions"]) == (three["v_eff"], three["collisions"])
     assert len(three["cpu_s"]["companions"]) == 3          # one companions process per shard
+    shard_cpu = three["cpu_s"]["sitl_shards"]
+    assert len(shard_cpu) == 3 and three["cpu_s"]["sitl"] == pytest.approx(sum(shard_cpu))
     for k in (1, 2):                  # the other shards log their own vehicles' MAVLink
         assert (tmp_path / f"three.shard{k}.mcap").stat().st_size > 10_000
 
@@ -113,6 +115,22 @@ def test_shards_of_different_worlds_refuse_each_other():
     assert errs[0].strip() == ("uavtraffic sitl: error: shard 1 flies another world than "
                                "shard 0: seed is 2 there and 1 here")
     assert len(errs[1].strip().splitlines()) == 1 and "seed is 1 there and 2 here" in errs[1]
+
+
+def test_a_shard_without_the_signing_key_cannot_join():
+    """With --signing-key the mesh is authenticated too: a shard holding another key is
+    refused by both sides (HMAC of each other's nonce)."""
+    port = free_base(4)
+    procs = [subprocess.Popen(_sitl("--n", "4", "--shards", "2", "--shard", str(k),
+                                    "--signing-key", ("ab" if k == 0 else "cd") * 32,
+                                    "--base-port", str(port), "--duration", "5"),
+                              stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+             for k in (0, 1)]
+    errs = [p.communicate(timeout=60)[1] for p in procs]
+    assert [p.returncode for p in procs] == [2, 2], errs
+    assert errs[0].strip() == (f"uavtraffic sitl: error: shard 1 at 127.0.0.1:{port + 1} did "
+                               "not prove it holds the signing key")
+    assert "shard 0 at" in errs[1] and "did not prove it holds the signing key" in errs[1]
 
 
 @pytest.mark.slow

@@ -59,6 +59,7 @@ def merge_summaries(parts: list[dict]) -> dict:
     element), the clock is shard 0's."""
     out = _merge(parts)
     out["shards"] = len(parts)
+    out["cpu_s_shards"] = [p.get("cpu_s") for p in parts]
     return out
 
 
