@@ -111,6 +111,11 @@ MARKS: dict[str, dict[str, set[str]]] = {
         "test_radio_batch.py": {"test_batched_radio_parsed_by_pymavlink_and_flight_unchanged"},
         "test_run_loop_report.py": {"test_run_json_reports_late_share_cpu_and_radio_packing"},
         "test_run_trajectory.py": {"test_noise_free_lockstep_run_tracks_fast_path"},
+        "test_shards.py": {
+            "test_a_shard_that_dies_ends_the_world_with_its_stderr_and_the_log_is_kept",
+            "test_a_shard_whose_companion_starts_late_holds_the_world_without_failing",
+            "test_sharded_lockstep_run_is_the_one_process_run_bit_for_bit",
+        },
         "test_sitl_ardupilot.py": {"test_pymavlink_flies_ardupilot_guided_and_timeout_stops_one"},
         "test_sitl_clock.py": {"test_lockstep_deterministic_radio_relayed_unchanged_after_t_del"},
         "test_sitl_faults.py": {

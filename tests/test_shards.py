@@ -62,7 +62,6 @@ def _run(tmp_path: Path, shards: int, hosts: str, tag: str) -> tuple[dict, Path]
     return json.loads(p.stdout.strip().splitlines()[-1]), log
 
 
-@pytest.mark.slow
 def test_sharded_lockstep_run_is_the_one_process_run_bit_for_bit(tmp_path):
     """Vehicles in different shards hear each other as in one process (same delay, range
     and loss draws): every logged state, mode and target, and every radio counter, is
@@ -133,7 +132,6 @@ def test_a_shard_without_the_signing_key_cannot_join():
     assert "shard 0 at" in errs[1] and "did not prove it holds the signing key" in errs[1]
 
 
-@pytest.mark.slow
 def test_a_shard_whose_companion_starts_late_holds_the_world_without_failing(tmp_path):
     """Lockstep holds t = 0 until every vehicle is under control: shard 1's companion
     starts 6 s after shard 0's, three times --shard-timeout, and the world waits for it
@@ -179,7 +177,6 @@ def _children(pid: int) -> dict[int, str]:
     return out
 
 
-@pytest.mark.slow
 def test_a_shard_that_dies_ends_the_world_with_its_stderr_and_the_log_is_kept(tmp_path):
     log = tmp_path / "k.mcap"
     job, _ = popen_on_free_ports(lambda port: _sitl(
