@@ -9,6 +9,7 @@ companions and the SITL in order (the SITL closes its log) and exits 130.
 from __future__ import annotations
 
 import json
+import os
 import resource
 import signal
 import subprocess
@@ -28,7 +29,7 @@ from logs.paths import output_file
 from logs.reader import interrupted_text, logged_until_s, read_run
 from sitl.config import MAX_VEHICLES, fleet_remote_base
 from sitl.runspec import RunSpec
-from sitl.shards import shard_ranges
+from sitl.shard_wire import shard_ranges
 from traffic_algos.sim.scenarios import TRANSIENT_S
 
 Progress = Callable[[float], None]   # shown the fraction of the run flown
@@ -48,13 +49,18 @@ def _proc(cmd: list[str], **kw) -> subprocess.Popen:
 
 
 def _stop(p: subprocess.Popen | None, sig: int = signal.SIGINT, wait_s: float = 10.0) -> None:
+    """Signal ``p`` and wait; if it does not end, kill its whole process group (each child
+    is a session leader: a sharded SITL's shards go with it, and hold no ports after)."""
     if p is None or p.poll() is not None:
         return
     try:
         p.send_signal(sig)
         p.wait(wait_s)
     except subprocess.TimeoutExpired:
-        p.kill()
+        try:
+            os.killpg(p.pid, signal.SIGKILL)
+        except OSError:
+            p.kill()
         p.wait(5)
     except ProcessLookupError:
         pass

@@ -9,6 +9,7 @@ P−30+g, so each ground-station port hears 250 distinct system ids at most.
 """
 from __future__ import annotations
 
+import hashlib
 import ipaddress
 import json
 import os
@@ -20,7 +21,7 @@ from logs.geo import DEFAULT_HOME
 from logs.identity import MAX_VEHICLES, group_of, groups
 from sitl import flavours as fl
 from sitl.radio import RadioParams
-from sitl.shards import parse_address, shard_ranges
+from sitl.shard_wire import parse_address, shard_ranges
 from sitl.world import VehicleParams
 
 GCS_BIND_OFFSET = 3990     # 18570 - 14580
@@ -146,7 +147,11 @@ class ServerConfig:
             raise ValueError(f"{self.shards} shards need {self.shards} shard addresses, got "
                              f"{len(self.shard_addresses)}")
         for a in self.shard_addresses:
-            parse_address(a)
+            host = parse_address(a)[0]
+            if self.signing_key is None and not self.insecure and not is_loopback(host):
+                raise ValueError(f"shard address {a} is reachable from other machines and the "
+                                 "shards' links are unsigned (anyone could join the world): "
+                                 "give --signing-key, or --insecure to accept that")
         if not (math.isfinite(self.shard_timeout_s) and self.shard_timeout_s > 0):
             raise ValueError("--shard-timeout must be > 0")
 
@@ -160,6 +165,8 @@ class ServerConfig:
         d = self.log_config()
         for k in ("shard", "bind", "remote_host", "log", "shard_timeout_s"):
             d.pop(k, None)
+        spawn = json.dumps(self.spawn_ned_m).encode()
+        d["spawn_sha256"] = hashlib.sha256(spawn).hexdigest()[:16]
         return json.loads(json.dumps(d))
 
     @property
@@ -194,6 +201,7 @@ def write_ready_file(path: str, cfg: ServerConfig) -> None:
     with open(tmp, "w") as fh:
         json.dump({"pid": os.getpid(), "n": cfg.n, "flavour": cfg.flavour,
                    "shard": cfg.shard, "shards": cfg.shards, "bind": cfg.bind,
+                   "shard_addresses": list(cfg.shard_addresses),
                    "vehicles": [cfg.own.start, cfg.own.stop],
                    "ports": [cfg.ports(i) for i in range(cfg.n)]}, fh)
     os.replace(tmp, path)

@@ -54,13 +54,15 @@ from sitl.physics import Airframes, spawn_points
 from sitl.relay import RadioRelay
 from sitl.replies import Replies
 from sitl.shard_sync import ShardSync
-from sitl.shards import ShardMesh, parse_address
+from sitl.shard_wire import parse_address
+from sitl.shards import ShardMesh
 from sitl.signing import Signing
 from sitl.streams import TelemetryStreams
 from sitl.transport import Transport, endpoint_table
 
 HEARTBEAT = M.MAVLINK_MSG_ID_HEARTBEAT
 HOLD_RESEND_S = 0.5             # telemetry re-sent this often while tick 0 is held
+SERVE_AFTER_S = 0.5             # a shard waiting this long for the others serves its links
 
 
 class SitlServer:
@@ -129,28 +131,34 @@ class SitlServer:
     # ------------------------------------------------------------------ sockets
     def open(self) -> None:
         """Bind every endpoint (a taken port raises :class:`~sitl.config.PortInUseError`)
-        and, in a split world, join the other shards (a ValueError if one does not
-        answer or flies another world)."""
+        and, in a split world, load the kernels and join the other shards (a ValueError
+        if one does not answer, holds another key or flies another world)."""
         self.transport.open()
         cfg = self.cfg
-        if cfg.shards > 1:
-            mesh = ShardMesh(cfg.shard, [parse_address(a) for a in cfg.shard_addresses],
-                             cfg.world_config(), cfg.shard_timeout_s, lambda: self.stop,
-                             cfg.signing_key)
-            try:
-                mesh.listen()
-                mesh.connect()
-            except BaseException:
-                mesh.close()
-                self.transport.close()
-                raise
-            self.sync = ShardSync(self.ctx, mesh, self._serve_while_waiting)
+        if cfg.shards == 1:
+            return
+        self.airframes.warm_up()             # before joining: the others wait from then on
+        mesh = ShardMesh(cfg.shard, [parse_address(a) for a in cfg.shard_addresses],
+                         cfg.world_config(), cfg.shard_timeout_s, lambda: self.stop,
+                         cfg.signing_key)
+        try:
+            mesh.listen()
+            mesh.connect()
+        except BaseException:
+            mesh.abort()
+            self.transport.close()
+            raise
+        self.sync = ShardSync(self.ctx, mesh, self._serve_while_waiting)
 
-    def close_sockets(self) -> None:
-        if self.sync is not None:
-            self.sync.close()
+    def close_sockets(self, failure: str | None = None) -> None:
+        """Close the links; in a split world first the last word to the other shards
+        (FAIL with ``failure`` if this shard is ending on an error)."""
+        try:
+            if self.sync is not None:
+                self.sync.close(failure)
+        finally:
             self.sync = None
-        self.transport.close()
+            self.transport.close()
 
     def endpoint_table(self) -> str:
         return endpoint_table(self.cfg)
@@ -195,17 +203,25 @@ class SitlServer:
 
     def poll(self, timeout: float) -> None:
         """Wait up to ``timeout`` s for input and handle everything that is ready (in a
-        split world, and tell the other shards this one is alive)."""
+        split world, also tell the other shards this one is alive, and stop if one of
+        them stopped)."""
         self.transport.poll(timeout, self.inbox.datagram)
         if self.sync is not None:
             self.sync.mesh.keepalive()
+            if self.sync.mesh.peer_stopped():
+                self.stop = True
 
-    def _serve_while_waiting(self) -> None:
-        """Waiting for another shard: answer this shard's links, and send its vehicles'
-        HEARTBEAT once a second so their clients do not count them lost."""
+    def _serve_while_waiting(self, waited_s: float) -> None:
+        """Waiting for the other shards to reach this tick: after SERVE_AFTER_S (a peer
+        holding for its companions, or slow) answer this shard's links, and once a
+        second send its vehicles' HEARTBEAT so their clients do not count them lost.
+        Short waits serve nothing, so a split world reads its input when one process
+        would."""
+        if waited_s < SERVE_AFTER_S:
+            return
         self.poll(0.0)
         now = time.monotonic()
-        if now - self._heartbeat_wall >= 1.0:
+        if waited_s >= 1.0 and now - self._heartbeat_wall >= 1.0:
             self._heartbeat_wall = now
             self.telemetry.send_only(HEARTBEAT)
 
@@ -352,10 +368,14 @@ class SitlServer:
                 "utm_broadcast": rl.broadcast, "crashes": self.crashes,
                 **self.budgets.summary()}
 
-    def close(self) -> dict:
+    def close(self, failure: str | None = None) -> dict:
+        """Close the links and the log; the summary.  ``failure``: this shard is ending
+        on an error, which the other shards of a split world are told."""
         s = self.summary()
-        self.close_sockets()
-        if self.log is not None:
-            self.log.close(s)
-            self.log = None
+        try:
+            self.close_sockets(failure)
+        finally:
+            if self.log is not None:
+                self.log.close(s)
+                self.log = None
         return s

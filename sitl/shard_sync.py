@@ -11,8 +11,9 @@ from typing import Callable
 import numpy as np
 
 from sitl.context import Context
-from sitl.shards import RADIO, TICK, Sample, ShardError, ShardMesh, pack_radio, pack_tick, \
-    shard_ranges, unpack_radio, unpack_tick
+from sitl.shard_wire import (Sample, ShardError, pack_radio, pack_tick, shard_ranges,
+                             unpack_radio, unpack_tick)
+from sitl.shards import RADIO, TICK, ShardMesh
 
 Sent = list[tuple[int, bytes, np.ndarray]]
 
@@ -23,11 +24,11 @@ class ShardSync:
 
     __slots__ = ("ctx", "mesh", "serve", "ranges", "own", "samples")
 
-    def __init__(self, ctx: Context, mesh: ShardMesh, serve: Callable[[], None]) -> None:
+    def __init__(self, ctx: Context, mesh: ShardMesh, serve: Callable[[float], None]) -> None:
         cfg = ctx.cfg
         self.ctx = ctx
         self.mesh = mesh
-        self.serve = serve                     # runs while a peer is waited for
+        self.serve = serve                     # serve(waited_s) while the peers are awaited
         self.ranges = shard_ranges(cfg.n, cfg.shards)
         self.own = self.ranges[cfg.shard]
         self.samples: list[Sample] = []
@@ -61,11 +62,11 @@ class ShardSync:
             mine = [(s, raw, rx[(rx >= r.start) & (rx < r.stop)]) for s, raw, rx in sent]
             self.mesh.send(j, RADIO, ctx.k, pack_radio([e for e in mine if e[2].size]))
         heard = list(sent)
-        for j in self.peers:
-            body = self.mesh.receive(j, RADIO, ctx.k, ctx.t, self.serve)
+        for j in self.peers:             # no UDP served here: one process reads none either
+            body = self.mesh.receive(j, RADIO, ctx.k, ctx.t)
             if body is None:
                 return None
-            heard += unpack_radio(body)
+            heard += unpack_radio(body, self.own)
         return heard
 
     def publish(self) -> None:
@@ -113,20 +114,21 @@ class ShardSync:
             ctx.log.state(s.t_s, s.pos, s.vel, s.modes)
             ctx.log.targets(s.t_s, s.targets_last, s.targets_next)
 
-    def close(self) -> None:
-        """Goodbye to the peers; shard 0 first takes in the last step's samples, and
-        writes them only if every peer sent its part."""
+    def close(self, failure: str | None = None) -> None:
+        """The last word to the peers (BYE, or FAIL with ``failure``); on a clean stop
+        shard 0 first takes in the last step's samples, and writes them only if every
+        peer sent its part."""
         drained: set[int] = set()
 
         def drain(j: int, body: bytes) -> None:
             try:
                 self._merge(j, unpack_tick(body, len(self.ranges[j]))[1])
                 drained.add(j)
-            except (ShardError, ValueError):
+            except ShardError:
                 pass
 
-        pending = self.ctx.cfg.shard == 0 and bool(self.samples)
-        self.mesh.close(drain if pending else None, self.ctx.k)
+        pending = failure is None and self.ctx.cfg.shard == 0 and bool(self.samples)
+        self.mesh.close(failure, self.ctx.k, drain if pending else None)
         if pending and drained == set(range(1, self.ctx.cfg.shards)):
             self._write_samples()
         self.samples = []

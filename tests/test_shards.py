@@ -9,6 +9,7 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -17,8 +18,9 @@ import pytest
 
 from conftest import UAV
 from logs.reader import logged_until_s, read_run
-from sitl.shards import (Sample, config_difference, pack_radio, pack_tick, shard_ranges,
-                         unpack_radio, unpack_tick)
+from sitl.shard_wire import (Sample, ShardError, config_difference, pack_radio, pack_tick,
+                             shard_ranges, unpack_radio, unpack_tick)
+from sitl.shards import RADIO, TICK, ShardMesh
 from test_sitl_util import free_base, popen_on_free_ports, run_on_free_ports
 
 
@@ -42,14 +44,96 @@ def test_tick_and_radio_messages_round_trip():
                  (got.targets_last, s.targets_last), (got.targets_next, s.targets_next)):
         assert np.array_equal(a, b)
     entries = [(3, b"\xfd\x01frame", np.array([7, 9])), (4, b"x" * 300, np.array([8]))]
-    back = unpack_radio(pack_radio(entries))
+    body = pack_radio(entries)
+    back = unpack_radio(body, range(7, 10))
     assert [(s, raw, rx.tolist()) for s, raw, rx in back] == \
         [(s, raw, rx.tolist()) for s, raw, rx in entries]
+    with pytest.raises(ShardError, match="outside 8..9"):      # not this shard's vehicles
+        unpack_radio(body, range(8, 10))
+    with pytest.raises(ShardError, match="does not parse"):
+        unpack_radio(body[:-10], range(7, 10))
+    with pytest.raises(ShardError, match="does not parse"):
+        unpack_tick(pack_tick(pos, [s])[:-3], m)
 
 
 def test_config_difference_names_the_first_setting_apart():
     assert config_difference({"a": 1, "seed": 0}, {"a": 1, "seed": 0}) is None
     assert config_difference({"seed": 0}, {"seed": 3}) == "seed is 3 there and 0 here"
+
+
+def _mesh_pair(key: bytes | None = None, timeout_s: float = 5.0) -> list[ShardMesh]:
+    """Two joined meshes on 127.0.0.1 (real TCP), shard 1 joining from a thread."""
+    base = free_base(2)
+    addrs = [("127.0.0.1", base), ("127.0.0.1", base + 1)]
+    meshes = [ShardMesh(k, addrs, {"n": 4}, timeout_s, lambda: False, key) for k in (0, 1)]
+    for m in meshes:
+        m.listen()
+    t = threading.Thread(target=meshes[1].connect)
+    t.start()
+    meshes[0].connect()
+    t.join(10)
+    assert set(meshes[0].peers) == {1} and set(meshes[1].peers) == {0}
+    return meshes
+
+
+def test_mesh_large_messages_both_ways_at_once_do_not_block():
+    """Each side sends 8 MB before reading (more than any socket buffer): the sends read
+    the other side meanwhile, so neither blocks the other."""
+    a, b = _mesh_pair()
+    big = [bytes([k]) * (8 << 20) for k in (1, 2)]
+    got: dict[int, bytes | None] = {}
+
+    def side(m: ShardMesh, k: int) -> None:
+        m.send(1 - k, RADIO, 7, big[k])
+        got[k] = m.receive(1 - k, RADIO, 7, 1.4)
+
+    threads = [threading.Thread(target=side, args=(m, k)) for k, m in enumerate((a, b))]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(30)
+    assert got == {0: big[1], 1: big[0]}
+    a.abort()
+    b.abort()
+
+
+def test_mesh_last_words_bye_fail_silence_and_a_stray_connection():
+    a, b = _mesh_pair(key=b"k" * 32, timeout_s=1.0)
+    a.close()                                          # stopped on purpose: BYE
+    assert b.receive(0, TICK, 3, 0.6) is None and 0 in b.ended
+    b.abort()
+    a, b = _mesh_pair(timeout_s=1.0)
+    a.close("RuntimeError: disk full")                 # failed: FAIL with the reason
+    with pytest.raises(ShardError, match="shard 0 failed at t = 0.6 s: RuntimeError: disk full"):
+        b.receive(0, TICK, 3, 0.6)
+    b.abort()
+    a, b = _mesh_pair(timeout_s=1.0)
+    with pytest.raises(ShardError, match="sent nothing for 1 s"):
+        b.receive(0, TICK, 3, 0.6)                     # alive but silent: a failure
+    a.abort()
+    with pytest.raises(ShardError, match="dropped its link"):
+        b.receive(0, TICK, 3, 0.6)                     # gone without a word
+    b.abort()
+    # a stray connection that says nothing, then one that is no shard: dropped, the join
+    # goes on and the real shard gets in
+    base = free_base(2)
+    addrs = [("127.0.0.1", base), ("127.0.0.1", base + 1)]
+    m0 = ShardMesh(0, addrs, {"n": 4}, 10.0, lambda: False)
+    m0.listen()
+    silent = socket.create_connection(addrs[0])
+    junk = socket.create_connection(addrs[0])
+    junk.sendall(b"GET / HTTP/1.1\r\n\r\n")
+    m1 = ShardMesh(1, addrs, {"n": 4}, 10.0, lambda: False)
+    m1.listen()
+    t = threading.Thread(target=m1.connect)
+    t.start()
+    m0.connect()
+    t.join(10)
+    assert set(m0.peers) == {1}
+    for c in (silent, junk):
+        c.close()
+    m0.abort()
+    m1.abort()
 
 
 def _run(tmp_path: Path, shards: int, hosts: str, tag: str) -> tuple[dict, Path]:
@@ -117,19 +201,32 @@ def test_shards_of_different_worlds_refuse_each_other():
 
 
 def test_a_shard_without_the_signing_key_cannot_join():
-    """With --signing-key the mesh is authenticated too: a shard holding another key is
-    refused by both sides (HMAC of each other's nonce)."""
+    """With --signing-key the mesh is authenticated too (HMAC of both nonces): a shard
+    holding another key is refused, and the shard it dialled waits on for a real one."""
     port = free_base(4)
     procs = [subprocess.Popen(_sitl("--n", "4", "--shards", "2", "--shard", str(k),
                                     "--signing-key", ("ab" if k == 0 else "cd") * 32,
-                                    "--base-port", str(port), "--duration", "5"),
+                                    "--base-port", str(port), "--duration", "5",
+                                    "--shard-timeout", "3"),
                               stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
              for k in (0, 1)]
     errs = [p.communicate(timeout=60)[1] for p in procs]
     assert [p.returncode for p in procs] == [2, 2], errs
-    assert errs[0].strip() == (f"uavtraffic sitl: error: shard 1 at 127.0.0.1:{port + 1} did "
+    assert errs[1].strip() == (f"uavtraffic sitl: error: shard 0 at 127.0.0.1:{port}: it did "
                                "not prove it holds the signing key")
-    assert "shard 0 at" in errs[1] and "did not prove it holds the signing key" in errs[1]
+    assert errs[0].strip() == (f"uavtraffic sitl: error: shard 1 (127.0.0.1:{port + 1}) did "
+                               "not join within 3 s (--shard-timeout); a connection from "
+                               "127.0.0.1 was refused: it did not prove it holds the signing key")
+
+
+def test_a_shard_address_off_loopback_needs_the_key():
+    p = subprocess.run(_sitl("--n", "2", "--shards", "2", "--shard-hosts", "127.0.0.1,10.9.8.7"),
+                       capture_output=True, text=True, timeout=60)
+    assert p.returncode == 2
+    assert p.stderr.strip() == (
+        "uavtraffic sitl: error: shard address 10.9.8.7:14581 is reachable from other machines "
+        "and the shards' links are unsigned (anyone could join the world): give "
+        "--signing-key, or --insecure to accept that")
 
 
 def test_a_shard_whose_companion_starts_late_holds_the_world_without_failing(tmp_path):

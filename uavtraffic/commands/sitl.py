@@ -20,7 +20,7 @@ from sitl.flavours import BEHAVIOUR_NAMES
 from sitl.radio import RadioParams
 from sitl.runspec import RunSpec
 from sitl.server import ServerConfig, SitlServer, write_ready_file
-from sitl.shards import ShardError
+from sitl.shard_wire import ShardError, shard_log
 from sitl.world import VehicleParams
 from uavtraffic.commands.argtypes import (UsageError, add_config_arg, add_live_args, int_at_least,
                                           nonneg_float, port_number, positive_float, usage_errors)
@@ -223,7 +223,8 @@ def build_config(args) -> ServerConfig:
                         lockstep_wait_all=args.lockstep_wait_all,
                         base_port=args.base_port, remote_base=args.remote_base,
                         gcs_remote=args.gcs_remote, bind=bind, remote_host=args.remote,
-                        home=args.home, signing_key=args.signing_key, log=args.log,
+                        home=args.home, signing_key=args.signing_key,
+                        log=shard_log(args.log, shard),
                         seed=args.seed, spawn_ned_m=spawn, spawn_spacing_m=args.spawn_grid, duration_s=args.duration,
                         gcs=not args.no_gcs, insecure=args.insecure, vehicle=vp, radio=radio,
                         radio_batch=args.radio_batch, shards=args.shards, shard=shard,
@@ -253,6 +254,8 @@ def main(args) -> int:
         if path:
             output_file(path, flag)          # one rule for every output path (logs.paths)
     cfg = build_config(args)
+    if cfg.log and cfg.log != args.log:      # shard k > 0 started by hand: its own file
+        output_file(cfg.log, "--log")
     run_config = None
     if args.run_config:
         try:
@@ -267,10 +270,26 @@ def main(args) -> int:
         print(f"uavtraffic sitl: WARNING: --insecure: unsigned links bound to {cfg.bind}; anyone "
               "who can reach this machine can command the vehicles", file=sys.stderr, flush=True)
     server = SitlServer(cfg)
-    failed = None
+
+    def _stop(signum, frame):
+        server.stop = True
+    # installed before joining the other shards and kept until the log is closed: Ctrl-C
+    # (or the launcher's SIGINT) ends the run cleanly at any point
+    old = signal.signal(signal.SIGTERM, _stop), signal.signal(signal.SIGINT, _stop)
+    try:
+        return _serve(server, cfg, args, run_config)
+    finally:
+        signal.signal(signal.SIGTERM, old[0])
+        signal.signal(signal.SIGINT, old[1])
+
+
+def _serve(server: SitlServer, cfg: ServerConfig, args, run_config: dict | None) -> int:
+    """Open, run and close one SITL process (one shard of a split world); the status."""
     with usage_errors():
         server.open()                       # PortInUseError (ValueError) -> one line, exit 2
     live = None
+    failed = None                           # a peer shard's failure: this one ends with it
+    crash = None                            # this shard's own: the peers are told
     try:
         live = open_live(args.live if cfg.shard == 0 else None, args.live_host, "sitl")
         server.log = open_log(cfg, run_config, live)
@@ -279,21 +298,15 @@ def main(args) -> int:
         if cfg.n > 10 and cfg.gcs and cfg.gcs_remote is None and cfg.remote_base is None:
             print(f"uavtraffic sitl: note: the GCS port {cfg.ports(0)['gcs_remote']} is also vehicle "
                   "11's offboard remote (as in PX4); use --gcs-remote or --no-gcs", file=sys.stderr)
-
-        def _stop(signum, frame):
-            server.stop = True
-        old = signal.signal(signal.SIGTERM, _stop)
-        old_int = signal.signal(signal.SIGINT, _stop)
-        try:
-            ready = (lambda: write_ready_file(args.ready_file, cfg)) if args.ready_file else None
-            server.run(ready)
-        except ShardError as exc:             # another shard failed: this one stops cleanly
-            failed = f"uavtraffic sitl: error: shard {cfg.shard}: {exc}"
-        finally:
-            signal.signal(signal.SIGTERM, old)
-            signal.signal(signal.SIGINT, old_int)
+        ready = (lambda: write_ready_file(args.ready_file, cfg)) if args.ready_file else None
+        server.run(ready)
+    except ShardError as exc:
+        failed = f"uavtraffic sitl: error: shard {cfg.shard}: {exc}"
+    except BaseException as exc:
+        crash = f"{type(exc).__name__}: {exc}"
+        raise
     finally:
-        summary = server.close()
+        summary = server.close(failed or crash)
         if live is not None:
             live.close()
     summary["cpu_s"] = round(time.process_time(), 3)    # this process, start-up included
