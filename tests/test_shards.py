@@ -275,10 +275,12 @@ def _children(pid: int) -> dict[int, str]:
 
 
 def test_a_shard_that_dies_ends_the_world_with_its_stderr_and_the_log_is_kept(tmp_path):
+    """Three shards; the middle one is killed: the other two fail with it (each tells the
+    other), the launcher names the dead one, and shard 0's log is closed, whole."""
     log = tmp_path / "k.mcap"
     job, _ = popen_on_free_ports(lambda port: _sitl(
-        "--n", "4", "--shards", "2", "--speed", "5", "--duration", "600", "--base-port",
-        str(port), "--log", str(log), "--ready-file", str(tmp_path / "ready")), 4,
+        "--n", "6", "--shards", "3", "--speed", "5", "--duration", "600", "--base-port",
+        str(port), "--log", str(log), "--ready-file", str(tmp_path / "ready")), 6,
         tmp_path / "ready")
     try:
         end = time.monotonic() + 60
@@ -298,9 +300,27 @@ def test_a_shard_that_dies_ends_the_world_with_its_stderr_and_the_log_is_kept(tm
     run = read_run(log)              # shard 0 closed the log: the whole fleet until then
     assert not run.truncated and not run.complete and run.times_s[-1] >= 10.0
     assert run.interrupted_at_s == pytest.approx(run.times_s[-1], abs=0.2)
-    assert len(kids) == 2 and all(not Path(f"/proc/{k}").exists()
+    assert len(kids) == 3 and all(not Path(f"/proc/{k}").exists()
                                   or "zombie" in Path(f"/proc/{k}/status").read_text()
-                                  for k in kids)     # shard 0 stopped too
+                                  for k in kids)     # shards 0 and 2 stopped too
+
+
+def test_ctrl_c_stops_every_shard_while_they_hold_t0(tmp_path):
+    """Lockstep holds t = 0 until every vehicle is under control; nobody flies, so the
+    world holds; Ctrl-C to `sitl --shards 2` stops both shards there, cleanly."""
+    ready = tmp_path / "ready"
+    job, _ = popen_on_free_ports(lambda port: _sitl(
+        "--n", "4", "--shards", "2", "--lockstep", "--lockstep-wait-all", "--base-port",
+        str(port), "--log", str(tmp_path / "h.mcap"), "--ready-file", str(ready)), 4, ready)
+    time.sleep(1.0)
+    kids = _children(job.pid)
+    job.send_signal(signal.SIGINT)
+    err = job.communicate(timeout=60)[1]
+    assert job.returncode == 0, err
+    assert err.count("uavtraffic sitl: stopped at t=0.0 s") == 2, err
+    assert len(kids) == 2 and not any(Path(f"/proc/{k}").exists() and "zombie" not in
+                                      Path(f"/proc/{k}/status").read_text() for k in kids)
+    assert (tmp_path / "h.mcap").read_bytes().endswith(b"\x89MCAP0\r\n")   # closed, whole
 
 
 def test_a_ground_station_hears_each_shard_from_its_own_address(tmp_path):
