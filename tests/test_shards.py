@@ -171,7 +171,8 @@ def _sitl(*args: str) -> list[str]:
 
 
 def test_more_shards_than_vehicles_is_refused():
-    for cmd in (_sitl("--n", "2", "--shards", "3"), UAV + ["run", "--n", "2", "--shards", "3"]):
+    for cmd in (_sitl("--n", "2", "--shards", "3"), UAV + ["run", "--n", "2", "--shards", "3"],
+                UAV + ["companions", "--n", "2", "--shards", "3", "--shard", "0"]):
         p = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
         assert p.returncode == 2
         assert p.stderr.strip().endswith("--shards 3 is more than --n 2: each shard needs a "
@@ -240,7 +241,8 @@ def test_a_shard_whose_companion_starts_late_holds_the_world_without_failing(tmp
         "--ready-file", str(ready)), 2, ready)
 
     def companion(agent: int) -> subprocess.Popen:
-        return subprocess.Popen(UAV + ["companions", "--n", "2", "--agents", str(agent),
+        return subprocess.Popen(UAV + ["companions", "--n", "2", "--shards", "2", "--shard",
+                                       str(agent),
                                        "--lockstep", "--connect-base",
                                        f"udpin:127.0.0.1:{port - 40}"],
                                 stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)

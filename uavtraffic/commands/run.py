@@ -15,6 +15,7 @@ from logs.geo import DEFAULT_HOME
 from logs.paths import output_file
 from logs.mavframe import parse_signing_key
 from traffic_algos.sim.scenarios import SCENARIOS
+from sitl.shard_wire import shard_ranges
 from uavtraffic.commands.algorithms import add_algo_arg
 from uavtraffic.commands.argtypes import (UsageError, add_config_arg, add_live_args, int_at_least,
                                           nonneg_float, port_number, positive_float, usage_errors)
@@ -31,6 +32,14 @@ def cmd_companions(args: argparse.Namespace) -> int:
         raise UsageError("the following arguments are required: --n")
     plan = plan_from_args(args)
     agents = parse_agents(args.agents, plan.scenario.n)
+    if args.shard is not None:               # the agents of one SITL shard's vehicles
+        if args.agents is not None:
+            raise UsageError("give --agents or --shard, not both")
+        with usage_errors():
+            ranges = shard_ranges(plan.scenario.n, args.shards)
+        if args.shard >= args.shards:
+            raise UsageError(f"--shard {args.shard}: give 0 to {args.shards - 1}")
+        agents = list(ranges[args.shard])
     end_s = None if args.duration is None else plan.start_time_s() + args.duration
     with usage_errors():                      # a bad key or connection string
         comps = build_companions(plan, agents, args.connect_base, end_s=end_s,
@@ -123,6 +132,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "set, else the hand-tuned default)")
     add_r_target_arg(p)
     p.add_argument("--agents", default=None, help="which agents to host, e.g. 0-9,12 (default all)")
+    p.add_argument("--shards", type=int_at_least(1), default=1,
+                   help="with --shard: the SITL's --shards (default 1)")
+    p.add_argument("--shard", type=int_at_least(0), default=None,
+                   help="host the agents of SITL shard k's vehicles (as `run --shards` does)")
     p.add_argument("--connect-base", default="udpin:127.0.0.1:14540",
                    help="connection string of agent 0; agent i uses port + i (default "
                         "udpin:127.0.0.1:14540)")
