@@ -27,7 +27,7 @@ from logs.mavframe import parse_signing_key
 from logs.metrics import R_COLL_M, factor_text, format_table
 from logs.paths import output_file
 from logs.reader import interrupted_text, logged_until_s, read_run
-from sitl.config import MAX_VEHICLES, fleet_remote_base
+from sitl.config import MAX_VEHICLES, fleet_remote_base, is_loopback
 from sitl.runspec import RunSpec
 from sitl.shard_wire import shard_ranges
 from traffic_algos.sim.scenarios import TRANSIENT_S
@@ -146,6 +146,11 @@ def prepare(spec: RunSpec) -> tuple[FleetPlan, float, float, str]:
         raise UsageError(f"--n {sc.n}: one SITL hosts at most {MAX_VEHICLES} vehicles (four "
                          "port groups of 250 MAVLink system ids); use `uavtraffic sim` for "
                          "larger fleets")
+    away = [h for h in spec.ports.shard_hosts if not is_loopback(h)]
+    if away:
+        raise UsageError(f"--shard-hosts {away[0]}: `run` starts every shard on this machine, "
+                         "so give loopback addresses (127.x.y.z); for shards on other hosts "
+                         "start `uavtraffic sitl --shard k` there (docs/mavlink.md, Shards)")
     duration = spec.world.duration_s or sc.duration_s(plan.params.v0_m_s)
     log = output_file(spec.log_path or default_log_path(sc.name), "--log")
     check_capacity(sc.n, spec.ports.base_port)

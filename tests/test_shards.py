@@ -179,6 +179,19 @@ def test_more_shards_than_vehicles_is_refused():
                                          "vehicle") and len(p.stderr.strip().splitlines()) == 1
 
 
+@pytest.mark.parametrize("cmd, says", [
+    (["sitl", "--n", "4", "--shard", "1"], "--shard 1 needs --shards K (the SITL's shard count)"),
+    (["companions", "--n", "4", "--shard", "1"], "--shard 1 needs --shards K"),
+    (["sitl", "--n", "4", "--shards", "2", "--shard", "3"], "--shard 3: give 0 to 1 (--shards 2)"),
+    (["run", "--n", "4", "--shards", "2", "--shard-hosts", "127.0.0.1,10.9.8.7"],
+     "--shard-hosts 10.9.8.7: `run` starts every shard on this machine"),
+])
+def test_shard_flags_that_cannot_work_are_refused(cmd, says):
+    p = subprocess.run(UAV + cmd, capture_output=True, text=True, timeout=60)
+    assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1, p.stderr
+    assert says in p.stderr
+
+
 def test_a_shard_that_does_not_answer_is_refused():
     port = free_base(4)
     p = subprocess.run(_sitl("--n", "4", "--shards", "2", "--shard", "1", "--shard-timeout", "1",

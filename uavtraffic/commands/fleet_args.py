@@ -106,7 +106,8 @@ def companion_flags(spec: RunSpec, with_ports: bool = True) -> dict[str, Any]:
            "fault": [f"{a}@{t!r}" for a, t in spec.fleet.faults_agent_t_s] or None,
            "signing_key": spec.fleet.signing_key_hex}
     if with_ports:
-        out.update(connect_base=f"udpin:127.0.0.1:{spec.ports.remote_base(w.n)}",
+        out.update(shards=spec.ports.shards,
+                   connect_base=f"udpin:127.0.0.1:{spec.ports.remote_base(w.n)}",
                    connect_timeout=c.ready_timeout_s, lockstep=c.lockstep, speed=c.speed or 1.0)
     return out
 

@@ -24,7 +24,8 @@ from uavtraffic.commands.fleet_args import (EXIT_CONTROLLER_FAILED, add_world_ar
                                             plan_from_args, run_flags, spec_from_args)
 from uavtraffic.commands.sim import (add_r_target_arg, add_scenario_args, check_duration,
                                      positive_int, progress_bar)
-from uavtraffic.commands.sitl import add_shard_args, allow_negative_values, parse_home
+from uavtraffic.commands.sitl import (add_shard_args, allow_negative_values, check_shard,
+                                      parse_home)
 
 
 def cmd_companions(args: argparse.Namespace) -> int:
@@ -37,9 +38,7 @@ def cmd_companions(args: argparse.Namespace) -> int:
             raise UsageError("give --agents or --shard, not both")
         with usage_errors():
             ranges = shard_ranges(plan.scenario.n, args.shards)
-        if args.shard >= args.shards:
-            raise UsageError(f"--shard {args.shard}: give 0 to {args.shards - 1}")
-        agents = list(ranges[args.shard])
+        agents = list(ranges[check_shard(args.shard, args.shards)])
     end_s = None if args.duration is None else plan.start_time_s() + args.duration
     with usage_errors():                      # a bad key or connection string
         comps = build_companions(plan, agents, args.connect_base, end_s=end_s,

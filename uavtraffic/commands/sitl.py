@@ -184,6 +184,17 @@ def add_shard_args(p: argparse.ArgumentParser, one_shard: bool = True) -> None:
                        help="seconds to wait for another shard to join or answer (default 10)")
 
 
+def check_shard(shard: int | None, shards: int) -> int:
+    """``--shard k`` of ``--shards K`` (0 when not given): one line if it is not one."""
+    if shard is None:
+        return 0
+    if shards == 1:
+        raise UsageError(f"--shard {shard} needs --shards K (the SITL's shard count)")
+    if shard >= shards:
+        raise UsageError(f"--shard {shard}: give 0 to {shards - 1} (--shards {shards})")
+    return shard
+
+
 def _host_list(text: str) -> list[str]:
     return [_host(h.strip()) for h in text.split(",")]
 
@@ -216,7 +227,7 @@ def build_config(args) -> ServerConfig:
     vp = VehicleParams(f_s_hz=1.0 / args.period, sigma_gps_xy_m2_s2=args.gps_noise,
                        sigma_outer_xy_m2_s3=args.wind_noise)
     addresses = shard_addresses(args.shards, args.shard_hosts, args.shard_port, args.base_port)
-    shard = args.shard or 0
+    shard = check_shard(args.shard, args.shards)
     bind = args.bind or (addresses[shard].rpartition(":")[0] if addresses else "127.0.0.1")
     return ServerConfig(n=args.n, flavour=args.flavour, speed=args.speed, lockstep=args.lockstep,
                         lockstep_timeout_s=args.lockstep_timeout, period_s=args.period,
