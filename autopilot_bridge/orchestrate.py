@@ -66,8 +66,14 @@ def _stop(p: subprocess.Popen | None, sig: int = signal.SIGINT, wait_s: float = 
         pass
 
 
-def _exit_text(rc: int) -> str:
-    return f"signal {signal.Signals(-rc).name}" if rc < 0 else f"status {rc}"
+def exit_text(rc: int) -> str:
+    """A child's exit status in words: ``status 1``, ``signal SIGKILL``."""
+    if rc >= 0:
+        return f"status {rc}"
+    try:
+        return f"signal {signal.Signals(-rc).name}"
+    except ValueError:
+        return f"signal {-rc}"
 
 
 def default_log_path(scenario: str) -> str:
@@ -253,14 +259,14 @@ def _watch(sitl: subprocess.Popen, procs: list, comp_errs: list, sitl_err, log: 
             raise JobError(f"{_controller_failure(broken[0])}; log kept: {log}")
         if all(p.poll() is not None for p, _ in procs):      # every companion gone
             raise JobError("all companions exited early: "
-                           + "; ".join(_exit_text(p.returncode) for p, _ in procs)
+                           + "; ".join(exit_text(p.returncode) for p, _ in procs)
                            + _tail(comp_errs[0], "companion stderr"))
     if interrupted():
         raise KeyboardInterrupt
     if progress is not None and sitl.returncode == 0:
         progress(1.0)
     if sitl.returncode != 0:
-        raise JobError(f"SITL exited unexpectedly ({_exit_text(sitl.returncode)}); "
+        raise JobError(f"SITL exited unexpectedly ({exit_text(sitl.returncode)}); "
                        f"log kept: {log}{_tail(sitl_err, 'SITL stderr')}")
 
 
@@ -314,7 +320,7 @@ def _wait_files(paths: list, procs: list, timeout_s: float, what: str, interrupt
             if pr.poll() is not None:
                 if pr.returncode == 2:          # it refused its input: its one line, exit 2
                     raise JobError(f"{what} refused to start: {_last_line(errfiles[k])}", 2)
-                raise JobError(f"{what} failed to start ({_exit_text(pr.returncode)})"
+                raise JobError(f"{what} failed to start ({exit_text(pr.returncode)})"
                                + _tail(errfiles[k], f"{what} stderr"))
         if interrupted():
             raise KeyboardInterrupt
@@ -369,7 +375,7 @@ def _collect(procs: list) -> tuple[list[dict], list[dict]]:
                 except ValueError:
                     pass
         if s is None:
-            lost.append({"agents": agents, "why": f"companion process died ({_exit_text(p.returncode)})"})
+            lost.append({"agents": agents, "why": f"companion process died ({exit_text(p.returncode)})"})
             continue
         summaries.append(s)
         for f in s["failed"]:

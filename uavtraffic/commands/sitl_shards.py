@@ -15,6 +15,7 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
+from autopilot_bridge.orchestrate import exit_text
 from logs.paths import output_file
 from sitl.config import ServerConfig, write_ready_file
 from sitl.shard_wire import shard_log
@@ -37,15 +38,6 @@ def _tail(path: Path, n: int = TAIL_LINES) -> str:
     except OSError:
         return "(no stderr)"
     return "\n".join("  | " + line for line in lines[-n:]) or "  | (empty)"
-
-
-def _exit_text(rc: int) -> str:
-    if rc < 0:
-        try:
-            return f"signal {signal.Signals(-rc).name}"
-        except ValueError:
-            return f"signal {-rc}"
-    return f"status {rc}"
 
 
 def merge_summaries(parts: list[dict]) -> dict:
@@ -157,7 +149,7 @@ def _watch(procs: list, errs: list[Path], td: Path, ready_file: str | None,
                                   f"uavtraffic sitl: error: shard {k} refused to start") + "\n")
                 return 2
             sys.stderr.write(f"uavtraffic sitl: error: shard {k} exited unexpectedly "
-                             f"({_exit_text(rc)}); its stderr ends:\n{_tail(errs[k])}\n")
+                             f"({exit_text(rc)}); its stderr ends:\n{_tail(errs[k])}\n")
             return 1
         if all(rc is not None for rc in codes):
             return 130 if stopping() and any(rc == 130 for rc in codes) else 0
