@@ -30,6 +30,10 @@ try:                                   # since the fast-path work; absent in old
     from sitl.world import draw_outer_kicks, vehicle_kinematics  # noqa: E402
 except ImportError:                    # (run this script with PYTHONPATH=<old checkout>)
     draw_outer_kicks = vehicle_kinematics = None
+try:                                   # since the closed-form segments
+    from sitl.world import fleet_segment  # noqa: E402
+except ImportError:
+    fleet_segment = None
 from traffic_algos.algorithms.params import default_params  # noqa: E402
 from traffic_algos.algorithms.registry import algorithm_of  # noqa: E402
 from traffic_algos.sim.fastpath import FleetSim, SimConfig, run_sim, warm_up  # noqa: E402
@@ -54,6 +58,14 @@ def _vehicle(reps, pos, vel, gerr_v, vsp, active, veh, outer_std, kick):
 def _kicks(reps, kick, active, outer_std, rng):
     for _ in range(reps):
         draw_outer_kicks(kick, active, outer_std, rng)
+
+
+@numba.njit(error_model="numpy")
+def _segments(reps, pos, vel, gerr_v, vsp, active, veh, outer_std, m, coef, margin, noise):
+    """``reps`` steps of every vehicle in segments of m."""
+    for _ in range(reps // m):
+        fleet_segment(pos, vel, gerr_v, vsp, active, veh[0], veh[1], veh[2], veh[3],
+                      outer_std, m, coef, margin, noise)
 
 
 @numba.njit(error_model="numpy")
@@ -147,7 +159,12 @@ def profile(algo: str, n: int, mfp: float, reps: int) -> None:
     rng = np.random.default_rng(7)
     rows = []
     p, v = sim.pos.copy(), sim.vel.copy()
-    if draw_outer_kicks is None:
+    if fleet_segment is not None:
+        mdl = sim.model
+        t = _timed(_segments, reps, p, v, sim.gerr_v, sim.vsp, sim.active, sim.veh, sim.outer_std,
+                   every, mdl.seg_coef, mdl.seg_margin, sim.noise.copy())
+        rows.append((f"vehicles incl. outer noise (segments of {every} steps)", t * per_step))
+    elif draw_outer_kicks is None:
         t = _timed(_step, reps, p, v, sim.gerr_v, sim.vsp, sim.active, sim.veh, sim.outer_std, rng)
         rows.append(("vehicle step with its outer noise (every dt)", t * per_step))
     else:

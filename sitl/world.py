@@ -15,6 +15,8 @@ from dataclasses import dataclass, field, replace
 import numba
 import numpy as np
 
+from sitl.normal import standard_normal
+
 GPS_LAMBDA_1_S = 0.1  # damping of the GPS noise oscillator (robotsim)
 
 
@@ -120,50 +122,57 @@ def draw_outer_kicks(kick, active, outer_std, rng) -> None:
 
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
+def clamped_setpoint(vel_sp, i, v_max) -> tuple:
+    """Vehicle i's velocity setpoint, scaled to v_max if it is longer."""
+    s0, s1, s2 = vel_sp[i, 0], vel_sp[i, 1], vel_sp[i, 2]
+    n2 = s0 * s0 + s1 * s1 + s2 * s2
+    if n2 > v_max * v_max:
+        k = v_max / np.sqrt(n2)
+        return s0 * k, s1 * k, s2 * k
+    return s0, s1, s2
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def euler_step(pos, vel, gps_err_vel, i, s0, s1, s2, gain, dv_max2, dt, k0, k1, k2) -> None:
+    """One Euler step of vehicle i (robotsim order) towards the clamped setpoint (s0, s1,
+    s2) with outer-noise kicks (k0, k1, k2): x += v·dt, then the tracking change
+    gain·(v_sp − v̂) capped at a_max·dt (``dv_max2`` = (a_max·dt)²), then the kick."""
+    v0, v1, v2 = vel[i, 0], vel[i, 1], vel[i, 2]
+    pos[i, 0] += v0 * dt
+    pos[i, 1] += v1 * dt
+    pos[i, 2] += v2 * dt
+    d0 = gain * (s0 - (v0 + gps_err_vel[i, 0]))
+    d1 = gain * (s1 - (v1 + gps_err_vel[i, 1]))
+    d2 = gain * (s2 - (v2 + gps_err_vel[i, 2]))
+    n2 = d0 * d0 + d1 * d1 + d2 * d2
+    if n2 > dv_max2:
+        k = np.sqrt(dv_max2 / n2)
+        d0, d1, d2 = d0 * k, d1 * k, d2 * k
+    vel[i, 0] = v0 + d0 + k0
+    vel[i, 1] = v1 + d1 + k1
+    vel[i, 2] = v2 + d2 + k2
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
 def vehicle_kinematics(pos, vel, gps_err_vel, vel_sp, active, v_max, a_max, tau, dt,
                        outer_std, kick) -> None:
     """One Euler step of every active vehicle (robotsim order), in place, with the outer
     noise ``kick`` of :func:`draw_outer_kicks` (read only on axes with outer_std > 0).
 
     ``vel_sp`` is clamped to v_max before use; the tracking change is capped at a_max·dt.
-    Inactive vehicles do not move.  Scalar code, no allocation, no calls: this is the
-    innermost loop of every simulation.
+    Inactive vehicles do not move.  Scalar code, no allocation: this is the innermost loop
+    of the SITL's simulation.
     """
     dv_max2 = (a_max * dt) ** 2
     gain = dt / tau
-    v_max2 = v_max * v_max
     n0, n1, n2_ = outer_std[0] > 0.0, outer_std[1] > 0.0, outer_std[2] > 0.0
     for i in range(pos.shape[0]):
         if not active[i]:
             continue
-        v0, v1, v2 = vel[i, 0], vel[i, 1], vel[i, 2]
-        pos[i, 0] += v0 * dt
-        pos[i, 1] += v1 * dt
-        pos[i, 2] += v2 * dt
-        s0, s1, s2 = vel_sp[i, 0], vel_sp[i, 1], vel_sp[i, 2]
-        n2 = s0 * s0 + s1 * s1 + s2 * s2
-        if n2 > v_max2:
-            k = v_max / np.sqrt(n2)
-            s0, s1, s2 = s0 * k, s1 * k, s2 * k
-        d0 = gain * (s0 - (v0 + gps_err_vel[i, 0]))
-        d1 = gain * (s1 - (v1 + gps_err_vel[i, 1]))
-        d2 = gain * (s2 - (v2 + gps_err_vel[i, 2]))
-        n2 = d0 * d0 + d1 * d1 + d2 * d2
-        if n2 > dv_max2:
-            k = np.sqrt(dv_max2 / n2)
-            d0, d1, d2 = d0 * k, d1 * k, d2 * k
-        v0 += d0
-        v1 += d1
-        v2 += d2
-        if n0:
-            v0 += kick[i, 0]
-        if n1:
-            v1 += kick[i, 1]
-        if n2_:
-            v2 += kick[i, 2]
-        vel[i, 0] = v0
-        vel[i, 1] = v1
-        vel[i, 2] = v2
+        s0, s1, s2 = clamped_setpoint(vel_sp, i, v_max)
+        euler_step(pos, vel, gps_err_vel, i, s0, s1, s2, gain, dv_max2, dt,
+                   kick[i, 0] if n0 else 0.0, kick[i, 1] if n1 else 0.0,
+                   kick[i, 2] if n2_ else 0.0)
 
 
 @numba.njit(cache=True, error_model="numpy")
@@ -196,6 +205,96 @@ def gps_step_inplace(gps_err_pos, gps_err_vel, sigma, period, rng) -> None:
             u = u + kick * rng.standard_normal() - spring * period * n - lam * period * u
             gps_err_vel[i, k] = u
             gps_err_pos[i, k] = n + u * period
+
+
+# A segment of m Euler steps under one setpoint is integrated in closed form when the
+# tracking change cannot reach its a_max cap: the fast path's vehicles (fleet_segment).
+SEGMENT_MARGIN_SD = 10.0     # noise allowance, in standard deviations of the velocity noise
+SEG_RHO, SEG_SUM, SEG_L11, SEG_L21, SEG_L22 = range(5)
+
+
+def segment_coefficients(tau_s: float, dt_s: float, outer_std: np.ndarray,
+                         max_steps: int) -> tuple[np.ndarray, np.ndarray]:
+    """Coefficients of m Euler steps under a constant setpoint, m = 0 … max_steps.
+
+    Per axis, with u = v̂ − v_sp (velocity error), ρ = 1 − dt/τ and kicks σ·ξ_k, m
+    uncapped steps give exactly u_m = ρ^m·u_0 + U and x_m = x_0 + m·dt·(v_sp − e_v) +
+    dt·Σ_{k<m} ρ^k·u_0 + X, where (U, X) is a Gaussian pair: U = σ·Σ ρ^(m−1−k)·ξ_k, X =
+    σ·dt·Σ (1 − ρ^(m−1−k))/(1 − ρ)·ξ_k.  Returns ``coef[m, axis]`` = (ρ^m, Σ ρ^k, and
+    the Cholesky factor L11, L21, L22 of (U, X)'s covariance) and ``margin[m]``, the
+    allowance for U: SEGMENT_MARGIN_SD standard deviations of |U_m|."""
+    rho = 1.0 - dt_s / tau_s
+    coef = np.zeros((max_steps + 1, 3, 5))
+    margin = np.zeros(max_steps + 1)
+    for m in range(max_steps + 1):
+        j = np.arange(m)[::-1]                       # m − 1 − k for k = 0 … m − 1
+        a = rho ** j
+        b = (1.0 - rho ** j) / (1.0 - rho) * dt_s if rho < 1.0 else j * dt_s
+        var_u = 0.0
+        for c in range(3):
+            sd = float(outer_std[c])
+            vu, vx, cv = sd * sd * a @ a, sd * sd * b @ b, sd * sd * a @ b
+            l11 = np.sqrt(vu)
+            l21 = cv / l11 if l11 > 0.0 else 0.0
+            l22 = np.sqrt(max(vx - l21 * l21, 0.0))
+            coef[m, c] = (rho ** m, a.sum(), l11, l21, l22)
+            var_u += vu
+        margin[m] = SEGMENT_MARGIN_SD * np.sqrt(var_u)
+    return coef, margin
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def _segment_axis(pos, vel, i, c, u, v_track, m, dt, coef, noisy, noise) -> None:
+    """One axis of an uncapped segment (:func:`segment_coefficients`): velocity error u,
+    tracked velocity v_track = v_sp − e_v; two normals if the axis is noisy."""
+    big_u = big_x = 0.0
+    if noisy:
+        z1 = standard_normal(noise)
+        z2 = standard_normal(noise)
+        big_u = coef[m, c, SEG_L11] * z1
+        big_x = coef[m, c, SEG_L21] * z1 + coef[m, c, SEG_L22] * z2
+    pos[i, c] += m * dt * v_track + dt * coef[m, c, SEG_SUM] * u + big_x
+    vel[i, c] = v_track + coef[m, c, SEG_RHO] * u + big_u
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def fleet_segment(pos, vel, gps_err_vel, vel_sp, active, v_max, a_max, tau, dt, outer_std,
+                  m, coef, margin, noise) -> None:
+    """Advance every active vehicle by m Euler steps under its (held) setpoint, in place,
+    with standard normals from the generator state ``noise`` (:mod:`sitl.normal`).
+
+    A vehicle whose velocity error |v̂ − v_sp| is below a_max·τ by more than ``margin[m]``
+    cannot reach the a_max cap within the segment (unless the wind noise alone moves its
+    velocity by SEGMENT_MARGIN_SD standard deviations in m steps: probability < 1e-20),
+    so its m steps are linear and are taken at once (:func:`segment_coefficients`: the
+    same distribution at the segment's end, two normals per noisy axis instead of m).
+    The others take the m Euler steps one by one (:func:`euler_step`, one normal per noisy
+    axis and step).  Used by the fast path, whose samples are taken at segment ends."""
+    dv_max2 = (a_max * dt) ** 2
+    gain = dt / tau
+    lim = a_max * tau - margin[m]
+    n0, n1, n2_ = outer_std[0] > 0.0, outer_std[1] > 0.0, outer_std[2] > 0.0
+    for i in range(pos.shape[0]):
+        if not active[i]:
+            continue
+        s0, s1, s2 = clamped_setpoint(vel_sp, i, v_max)
+        u0 = vel[i, 0] + gps_err_vel[i, 0] - s0
+        u1 = vel[i, 1] + gps_err_vel[i, 1] - s1
+        u2 = vel[i, 2] + gps_err_vel[i, 2] - s2
+        if lim > 0.0 and u0 * u0 + u1 * u1 + u2 * u2 < lim * lim:
+            _segment_axis(pos, vel, i, 0, u0, s0 - gps_err_vel[i, 0], m, dt, coef, n0, noise)
+            _segment_axis(pos, vel, i, 1, u1, s1 - gps_err_vel[i, 1], m, dt, coef, n1, noise)
+            _segment_axis(pos, vel, i, 2, u2, s2 - gps_err_vel[i, 2], m, dt, coef, n2_, noise)
+            continue
+        for _ in range(m):
+            k0 = k1 = k2 = 0.0
+            if n0:
+                k0 = outer_std[0] * standard_normal(noise)
+            if n1:
+                k1 = outer_std[1] * standard_normal(noise)
+            if n2_:
+                k2 = outer_std[2] * standard_normal(noise)
+            euler_step(pos, vel, gps_err_vel, i, s0, s1, s2, gain, dv_max2, dt, k0, k1, k2)
 
 
 def step_vehicles(state: FleetState, vel_sp_ned_m_s: np.ndarray, prm: VehicleParams,

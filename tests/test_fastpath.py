@@ -43,8 +43,12 @@ def test_agents_reach_targets_and_respect_v_max():
     s = sim.advance(600)
     assert sim.tgt_idx.min() >= 2                      # everyone reached a target
     assert np.linalg.norm(s.vel_ned_m_s, axis=-1).max() < sim.cfg.vehicle.v_max_m_s + 1.0
-    moved = np.linalg.norm(s.pos_ned_m[-1] - s.pos_ned_m[0], axis=-1)
-    assert moved.min() > 10.0
+    # flew, not drifted: a path of v0·t at least in part (hovering in the noise covers
+    # ≈ 0.45 m/s·t at most), and a net displacement that is not wind alone
+    path = np.linalg.norm(np.diff(s.pos_ned_m, axis=0), axis=-1).sum(axis=0)
+    assert path.min() > 0.5 * sim.cfg.params.v0_m_s * 120.0
+    moved = np.linalg.norm(s.pos_ned_m - s.pos_ned_m[0], axis=-1).max(axis=0)
+    assert moved.min() > 30.0
 
 
 def test_radio_capacity_never_changes_the_result():

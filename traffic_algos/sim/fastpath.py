@@ -19,8 +19,9 @@ from typing import Callable
 import numpy as np
 
 from logs.metrics import R_COLL_M, Metrics, MetricsAccumulator
+from sitl.normal import normal_state
 from sitl.radio import RadioParams, RadioRing
-from sitl.world import VehicleParams
+from sitl.world import VehicleParams, segment_coefficients
 from traffic_algos.algorithms.params import default_params
 from traffic_algos.algorithms.paramset import ParamSet
 from traffic_algos.algorithms.registry import BUILTINS, Algorithm, algorithm_of, get_algorithm
@@ -31,6 +32,7 @@ from traffic_algos.sim.tickloop import (CTRL_RAISED, NEED_RADIO, NEED_TARGETS, F
 
 TARGET_BLOCK = 16     # targets drawn at once for an agent about to run out
 FIRST_TARGETS = 3     # table entries per agent at the start: last, first, next
+NOISE_STREAM = 1      # the outer noise's state is drawn from default_rng([seed, NOISE_STREAM])
 
 
 @dataclass(frozen=True)
@@ -145,6 +147,7 @@ class FleetSim:
         self.nb = [np.zeros((n, 3)) for _ in range(2)]
         self.veh = np.array([veh.v_max_m_s, veh.a_max_m_s2, veh.tau_s, veh.dt_s, 1.0 / veh.f_s_hz])
         self.outer_std = np.sqrt(2.0 * veh.sigma_outer() * veh.dt_s)
+        self.noise = normal_state(np.random.default_rng([cfg.seed, NOISE_STREAM]))
         self.radio = np.array([rad.r_c_m, rad.loss_ratio, rad.loss_distance_m])
         self.prm = cfg.params.to_vector()
         self.algorithm = algorithm_of(cfg.params)
@@ -155,7 +158,9 @@ class FleetSim:
         self.world = World(self.pos, self.vel, self.gerr_p, self.gerr_v, self.vsp, self.active)
         self.model = Model(self.prm, self.veh, self.outer_std, veh.sigma_gps(),
                            int(self.steps_per_tick), int(self.sample_every),
-                           float(sc.r_target_m), sc.dim == 2, float(sc.floor_z_ned_m))
+                           float(sc.r_target_m), sc.dim == 2, float(sc.floor_z_ned_m),
+                           *segment_coefficients(veh.tau_s, veh.dt_s, self.outer_std,
+                                                 int(self.steps_per_tick)))
         self.faults = None if faults is None else Faults(
             self.fail_tick, self.hold_tick, self.silent_tick, self.straight, self.hold_pt,
             float(faults.extra_loss))
@@ -208,7 +213,7 @@ class FleetSim:
                 Targets(self.tgt_table, self.tgt_idx, self.tgt_fill), self._ring(),
                 SampleBuf(*(a[o:] for a in (buf.times_s, buf.pos_ned_m, buf.vel_ned_m_s,
                                             buf.tgt_last_ned_m, buf.tgt_next_ned_m))),
-                self.faults, self.rng)
+                self.faults, self.noise, self.rng)
             self.tick, written = k, written + ns
             if status == NEED_TARGETS:
                 self._extend_targets()

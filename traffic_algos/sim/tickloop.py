@@ -46,7 +46,7 @@ import numba
 import numpy as np
 
 from sitl.radio import build_rx_lists, gather_neighbours
-from sitl.world import draw_outer_kicks, gps_step_inplace, vehicle_kinematics
+from sitl.world import fleet_segment, gps_step_inplace
 from traffic_algos.algorithms.controllers import agent_setpoint, altitude_rule
 from traffic_algos.sim.faults import fault_setpoint, filter_receptions
 
@@ -76,6 +76,8 @@ class Model(NamedTuple):
     r_target: float        # m, capture radius (own estimate)
     hold_alt: bool         # 2D: the setpoint's vertical part is 0
     floor_z: float         # m, NED, the 3D arena's floor
+    seg_coef: np.ndarray   # (steps_per_tick + 1, 3, 5) segment coefficients (sitl.world)
+    seg_margin: np.ndarray  # (steps_per_tick + 1,) m/s
 
 
 class Targets(NamedTuple):
@@ -123,7 +125,7 @@ class Faults(NamedTuple):
 
 
 @numba.njit(error_model="numpy", inline="always")
-def tick_loop(ctrl, k0, k1, w, mdl, tg, ring, smp, faults, rng):
+def tick_loop(ctrl, k0, k1, w, mdl, tg, ring, smp, faults, noise, rng):
     """Advance ticks k0..k1−1 in place; returns (next tick, samples written, status, aux,
     n_nb).  A tick that needs more targets or radio room returns before it changes
     anything (aux = radio capacity needed), so Python can make room and resume at the same
@@ -145,13 +147,13 @@ def tick_loop(ctrl, k0, k1, w, mdl, tg, ring, smp, faults, rng):
     if faults is not None:
         fail_tick, hold_tick, silent_tick = faults.fail_tick, faults.hold_tick, faults.silent_tick
         straight, hold_pt, extra_loss = faults.straight, faults.hold_pt, faults.extra_loss
+    seg_coef, seg_margin = mdl.seg_coef, mdl.seg_margin
     n = pos.shape[0]
     v_max, a_max, tau, dt, period = veh[0], veh[1], veh[2], veh[3], veh[4]
     r2 = mdl.r_target * mdl.r_target
     est_p = np.empty(3)
     est_v = np.empty(3)
     out = np.empty(3)
-    kick = np.zeros((n, 3))
     ns = 0
     slots = snap.shape[0]
     for k in range(k0, k1):
@@ -197,16 +199,19 @@ def tick_loop(ctrl, k0, k1, w, mdl, tg, ring, smp, faults, rng):
                     ok = agent_setpoint(ctrl, prm, est_p, est_v, tgt_table[i, tgt_idx[i]],
                                         nb_pos, nb_vel, n_nb, hold_alt, 0.0, floor_z, out)
                 except Exception:
-                    return k, ns, CTRL_RAISED, i, n_nb
+                        return k, ns, CTRL_RAISED, i, n_nb
                 if not ok:
-                    return k, ns, CTRL_NONFINITE, i, n_nb
+                        return k, ns, CTRL_NONFINITE, i, n_nb
             for c in range(3):
                 vsp[i, c] = out[c]
-        for st in range(steps_per_tick):
-            draw_outer_kicks(kick, active, outer_std, rng)
-            vehicle_kinematics(pos, vel, gerr_v, vsp, active, v_max, a_max, tau, dt,
-                               outer_std, kick)
-            g = k * steps_per_tick + st + 1
+        st = 0                                  # segments of steps between samples
+        while st < steps_per_tick:
+            g = k * steps_per_tick + st
+            m = min(steps_per_tick - st, sample_every - g % sample_every)
+            fleet_segment(pos, vel, gerr_v, vsp, active, v_max, a_max, tau, dt, outer_std, m,
+                          seg_coef, seg_margin, noise)
+            st += m
+            g += m
             if g % sample_every == 0:
                 s_t[ns] = g * dt
                 for i in range(n):
@@ -225,7 +230,7 @@ _LOOPS: dict[int, Callable] = {}
 
 def loop_for(ctrl: Callable) -> Callable:
     """The tick loop for ``ctrl``, called as ``loop(k0, k1, world, model, targets, ring,
-    samples, faults, rng)``."""
+    samples, faults, noise, rng)``."""
     loop = _LOOPS.get(id(ctrl))
     if loop is None:
         from numba.core.dispatcher import Dispatcher
@@ -286,8 +291,9 @@ def _source(mod: str, name: str) -> str:
             f"from {tick_loop.py_func.__module__} import tick_loop\n"
             f"from {mod} import {name} as ctrl\n\n\n"
             "@numba.njit(cache=True, error_model=\"numpy\")\n"
-            "def run_ticks(k0, k1, world, model, targets, ring, samples, faults, rng):\n"
-            "    return tick_loop(ctrl, k0, k1, world, model, targets, ring, samples, faults, rng)\n")
+            "def run_ticks(k0, k1, world, model, targets, ring, samples, faults, noise, rng):\n"
+            "    return tick_loop(ctrl, k0, k1, world, model, targets, ring, samples, faults, noise,\n"
+            "                     rng)\n")
 
 
 def _fingerprint(src: str, mod: str) -> str:
@@ -352,12 +358,12 @@ class CompileOnce:
         self.lock = lock
         self.warm: set[bool] = set()
 
-    def __call__(self, k0, k1, world, model, targets, ring, samples, faults, rng):
+    def __call__(self, k0, k1, world, model, targets, ring, samples, faults, noise, rng):
         variant = faults is None
         if variant in self.warm:
-            return self.fn(k0, k1, world, model, targets, ring, samples, faults, rng)
+            return self.fn(k0, k1, world, model, targets, ring, samples, faults, noise, rng)
         with _exclusive(self.lock):
-            out = self.fn(k0, k1, world, model, targets, ring, samples, faults, rng)
+            out = self.fn(k0, k1, world, model, targets, ring, samples, faults, noise, rng)
         self.warm.add(variant)
         return out
 
