@@ -55,13 +55,17 @@ def test_log_records_collision_events(tmp_path):
     f = tmp_path / "dense.mcap"
     import traffic_algos
 
-    hand_tuned = str(Path(traffic_algos.__file__).parent / "paramsets" / "cv_default.json")
+    # the hand-tuned set with its repulsion cut to 0.5 m/s: collisions by the hundred on any
+    # seed (with full repulsion they are rare here: 0 or 1 per run)
+    weak = json.loads((Path(traffic_algos.__file__).parent / "paramsets" / "cv_default.json").read_text())
+    weak["v_rep_m_s"] = 0.5
+    (tmp_path / "weak.json").write_text(json.dumps(weak))
     r = uav("sim", "--n", "30", "--mfp", "10", "--duration", "100", "--seed", "0", "--json", "--r-target", "5",
-            "--params", hand_tuned, "--log", str(f))
+            "--params", str(tmp_path / "weak.json"), "--log", str(f))
     assert r.returncode == 0, r.stderr
     printed = json.loads(r.stdout)
     events = [e for e in read_run(f).events if e["kind"] == "collision"]
-    assert printed["collisions"] >= 1 and len(events) == printed["collisions"]
+    assert printed["collisions"] >= 20 and len(events) == printed["collisions"]
     assert all(e["t_s"] >= 30.0 for e in events)
 
 

@@ -105,3 +105,18 @@ def test_initial_placement(name, dim):
 def test_bad_scenarios(kw):
     with pytest.raises(ValueError):
         Scenario(**kw)
+
+
+@pytest.mark.parametrize("name", SCENARIOS)
+@pytest.mark.parametrize("dim", [2, 3])
+def test_targets_drawn_in_blocks_are_the_targets_drawn_one_by_one(name, dim):
+    """The fast path draws 16 targets at a time (one uniform array in RANDOM): the same
+    numbers, bit for bit, as the companions' one-at-a-time draws."""
+    sc = Scenario(name=name, dim=dim, n=6, mfp_m=30.0)
+    one, block = TargetSchedule(sc, 9), TargetSchedule(sc, 9)
+    for i in range(sc.n):
+        assert np.array_equal(one.first(i), block.first(i))
+        singles = np.array([one.after(i) for _ in range(21)])
+        many = np.concatenate([block.after_many(i, 16), block.after_many(i, 5)])
+        assert np.array_equal(singles, many)
+        assert np.array_equal(one.after(i), block.after(i))

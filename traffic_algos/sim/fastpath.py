@@ -195,8 +195,7 @@ class FleetSim:
             self.tgt_table = grown
         for i in need.tolist():
             f = int(self.tgt_fill[i])
-            for k in range(f, f + TARGET_BLOCK):
-                self.tgt_table[i, k] = self.schedule.after(i)
+            self.tgt_table[i, f: f + TARGET_BLOCK] = self.schedule.after_many(i, TARGET_BLOCK)
             self.tgt_fill[i] = f + TARGET_BLOCK
 
     def advance(self, n_ticks: int) -> Samples:

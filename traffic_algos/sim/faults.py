@@ -134,6 +134,11 @@ class StraightLineSchedule:
         self._k[agent] += 1
         return self.ends[agent][self._k[agent] % 2].copy()
 
+    def after_many(self, agent: int, count: int) -> np.ndarray:
+        if agent not in self.ends:
+            return self.inner.after_many(agent, count)
+        return np.array([self.after(agent) for _ in range(count)]).reshape(count, 3)
+
 
 @numba.njit(cache=True, error_model="numpy")
 def filter_receptions(k, silent_tick, extra_loss, rng, ptr, idx) -> None:

@@ -144,6 +144,19 @@ class TargetSchedule:
         self._last[agent] = target
         return target
 
+    def after_many(self, agent: int, count: int) -> np.ndarray:
+        """The next ``count`` targets at once, (count, 3): what ``count`` calls of
+        :meth:`after` return, drawn in one call where the scenario allows (RANDOM: one
+        uniform array is the same stream as the points one by one)."""
+        if self.sc.name != "random" or count < 1:
+            return np.array([self.after(agent) for _ in range(count)]).reshape(count, 3)
+        half = self.sc.arena_m / 2
+        block = np.tile(self.sc.centre_ned_m(), (count, 1))
+        block[:, : self.sc.dim] += self._rng[agent].uniform(-half, half, (count, self.sc.dim))
+        self._k[agent] += count
+        self._last[agent] = block[-1].copy()
+        return block
+
     def _draw(self, agent: int, rng: np.random.Generator) -> np.ndarray:
         name, k = self.sc.name, self._k[agent]
         if name == "random":

@@ -32,7 +32,6 @@ import functools
 import hashlib
 import importlib
 import importlib.util
-import math
 import os
 import re
 import sys
@@ -153,6 +152,7 @@ def tick_loop(ctrl, k0, k1, w, mdl, tg, ring, smp, faults, noise, rng):
     r2 = mdl.r_target * mdl.r_target
     est_p = np.empty(3)
     est_v = np.empty(3)
+    tgt = np.empty(3)       # a copy, not a view of the table: a view costs reference counts
     out = np.empty(3)
     ns = 0
     slots = snap.shape[0]
@@ -186,18 +186,19 @@ def tick_loop(ctrl, k0, k1, w, mdl, tg, ring, smp, faults, noise, rng):
             for c in range(3):
                 est_p[c] = snap[s, i, c]
                 est_v[c] = snap[s, i, 3 + c]
+                tgt[c] = snap[s, i, 6 + c]
             role = 0
             if faults is not None:
                 role = fault_setpoint(i, k, fail_tick, hold_tick, straight, hold_pt, est_p,
-                                      est_v, tgt_table[i, tgt_idx[i]], prm[0], tau, out)
+                                      est_v, tgt, prm[0], tau, out)
                 if role == 2:
                     continue
                 if role == 1:
                     altitude_rule(out, est_p, hold_alt, 0.0, floor_z)
             if role == 0:
                 try:
-                    ok = agent_setpoint(ctrl, prm, est_p, est_v, tgt_table[i, tgt_idx[i]],
-                                        nb_pos, nb_vel, n_nb, hold_alt, 0.0, floor_z, out)
+                    ok = agent_setpoint(ctrl, prm, est_p, est_v, tgt, nb_pos, nb_vel, n_nb,
+                                        hold_alt, 0.0, floor_z, out)
                 except Exception:
                         return k, ns, CTRL_RAISED, i, n_nb
                 if not ok:
