@@ -79,15 +79,22 @@ def _cell_sort(pos, cell):
     for i in range(n):
         order[fill[cid[i]]] = i
         fill[cid[i]] += 1
-    return order, start, cid, nx, ny, cell
+    return order, start, cid, nx, ny, cell, x0, y0
+
+
+RX_CELLS_PER_RANGE = 2     # grid cells per r_c: a finer grid scans less area than 3×3 r_c cells
 
 
 @numba.njit(cache=True, error_model="numpy")
 def _rx_scan(pos, r_c, loss_ratio, loss_distance, rng, ptr, idx, fill) -> int:
-    """Pairs within r_c on an xy grid of side r_c (O(N·neighbours)).  With ``fill``, draw
-    the losses and write the CSR lists; without, only count the in-range pairs."""
+    """Pairs within r_c on an xy grid of side r_c/RX_CELLS_PER_RANGE (O(N·neighbours)):
+    per receiver, the cells of the block around its own whose rectangle comes within r_c
+    of it (≈ 1.7 π r_c² of area instead of the 9 r_c² of a 3×3 block of r_c cells).  With
+    ``fill``, draw the losses and write the CSR lists; without, only count the in-range
+    pairs."""
     n = pos.shape[0]
-    order, start, cid, nx, ny, _ = _cell_sort(pos, r_c)
+    order, start, cid, nx, ny, cell, x0, y0 = _cell_sort(pos, r_c / RX_CELLS_PER_RANGE)
+    reach = int(math.ceil(r_c / cell))
     spos = np.empty((n, 3))                  # positions in cell order: a cell block's
     for s in range(n):                       # candidates are read in sequence (large fleets
         for k in range(3):                   # missed the cache on every candidate)
@@ -102,8 +109,14 @@ def _rx_scan(pos, r_c, loss_ratio, loss_distance, rng, ptr, idx, fill) -> int:
         cx = cid[i] // ny
         cy = cid[i] % ny
         p0, p1, p2 = pos[i, 0], pos[i, 1], pos[i, 2]
-        for gx in range(max(cx - 1, 0), min(cx + 2, nx)):
-            for gy in range(max(cy - 1, 0), min(cy + 2, ny)):
+        for gx in range(max(cx - reach, 0), min(cx + reach + 1, nx)):
+            lo = x0 + gx * cell                  # the cell's x-distance from the receiver
+            ex = lo - p0 if p0 < lo else (p0 - lo - cell if p0 > lo + cell else 0.0)
+            for gy in range(max(cy - reach, 0), min(cy + reach + 1, ny)):
+                lo_y = y0 + gy * cell
+                ey = lo_y - p1 if p1 < lo_y else (p1 - lo_y - cell if p1 > lo_y + cell else 0.0)
+                if ex * ex + ey * ey > r2:
+                    continue
                 c = gx * ny + gy
                 for s in range(start[c], start[c + 1]):
                     j = order[s]
@@ -116,8 +129,8 @@ def _rx_scan(pos, r_c, loss_ratio, loss_distance, rng, ptr, idx, fill) -> int:
                     d2 += dd * dd
                     dd = p2 - spos[s, 2]
                     d2 += dd * dd
-                    if lossless:             # no branch on the distance: half the pairs
-                        if m < cap:          # of a cell block are out of range, unpredictably
+                    if lossless:             # no branch on the distance: many pairs of
+                        if m < cap:          # a cell block are out of range, unpredictably
                             idx[m] = j
                         m += d2 <= r2
                         continue

@@ -27,8 +27,9 @@ from traffic_algos.algorithms.paramset import ParamSet
 from traffic_algos.algorithms.registry import BUILTINS, Algorithm, algorithm_of, get_algorithm
 from traffic_algos.sim.faults import FleetFaults, StraightLineSchedule
 from traffic_algos.sim.scenarios import TRANSIENT_S, Scenario, TargetSchedule, initial_positions
-from traffic_algos.sim.tickloop import (CTRL_RAISED, NEED_RADIO, NEED_TARGETS, Faults, Model,
-                                        Ring, SampleBuf, Targets, World, loop_for)
+from sitl.radio import gather_neighbours
+from traffic_algos.sim.tickloop import (NEED_RADIO, NEED_TARGETS, Faults, Model, Ring, SampleBuf,
+                                        Targets, World, loop_for)
 
 TARGET_BLOCK = 16     # targets drawn at once for an agent about to run out
 FIRST_TARGETS = 3     # table entries per agent at the start: last, first, next
@@ -155,7 +156,8 @@ class FleetSim:
         self.tick = 0
         self.n_ticks = int(round(cfg.length_s * veh.f_s_hz))
         self.failure: ControllerError | None = None
-        self.world = World(self.pos, self.vel, self.gerr_p, self.gerr_v, self.vsp, self.active)
+        self.world = World(self.pos, self.vel, self.gerr_p, self.gerr_v, self.vsp, self.active,
+                           np.zeros(2, dtype=np.int64))
         self.model = Model(self.prm, self.veh, self.outer_std, veh.sigma_gps(),
                            int(self.steps_per_tick), int(self.sample_every),
                            float(sc.r_target_m), sc.dim == 2, float(sc.floor_z_ned_m),
@@ -207,28 +209,60 @@ class FleetSim:
         written = 0
         while self.tick < k1 and self.failure is None:
             o = written
-            k, ns, status, need, n_nb = self.loop(
-                self.tick, k1, self.world, self.model,
-                Targets(self.tgt_table, self.tgt_idx, self.tgt_fill), self._ring(),
-                SampleBuf(*(a[o:] for a in (buf.times_s, buf.pos_ned_m, buf.vel_ned_m_s,
-                                            buf.tgt_last_ned_m, buf.tgt_next_ned_m))),
-                self.faults, self.noise, self.rng)
+            try:
+                k, ns, status, need, n_nb = self.loop(
+                    self.tick, k1, self.world, self.model,
+                    Targets(self.tgt_table, self.tgt_idx, self.tgt_fill), self._ring(),
+                    SampleBuf(*(a[o:] for a in (buf.times_s, buf.pos_ned_m, buf.vel_ned_m_s,
+                                                buf.tgt_last_ned_m, buf.tgt_next_ned_m))),
+                    self.faults, self.noise, self.rng)
+            except Exception as exc:
+                k, ns = (int(x) for x in self.world.progress)
+                self.tick, written = k, written + ns
+                self.failure = self._raised(k, exc)
+                break
             self.tick, written = k, written + ns
             if status == NEED_TARGETS:
                 self._extend_targets()
             elif status == NEED_RADIO:
                 self.ring.grow(need)
             elif status:
-                self.failure = self._failure(k, need, n_nb, status == CTRL_RAISED)
+                self.failure = self._failure(k, need, n_nb, raised=False)
         return Samples(*(a[:written] for a in (buf.times_s, buf.pos_ned_m, buf.vel_ned_m_s,
                                                buf.tgt_last_ned_m, buf.tgt_next_ned_m)))
 
-    def _failure(self, k: int, agent: int, n_nb: int, raised: bool) -> ControllerError:
-        """Describe a controller failure; a raise is repeated from Python for its message."""
+    def _raised(self, k: int, exc: Exception) -> ControllerError:
+        """The agent whose controller raised ``exc`` at tick k, found by running tick k's
+        controllers again from Python in the loop's order (the loop stopped mid-tick; its
+        inputs for tick k are in place).  An exception no controller repeats is not a
+        controller's: it is raised again."""
+        ring, rad, n = self.ring, self.cfg.radio, self.cfg.scenario.n
+        s = k % ring.snap.shape[0]
+        stamp = np.zeros(n, dtype=np.int64)
+        nb_pos, nb_vel, out = np.zeros((n, 3)), np.zeros((n, 3)), np.zeros(3)
+        for i in range(n):
+            if not self.active[i] or (self.faults is not None and (
+                    k >= self.hold_tick[i] or k >= self.fail_tick[i] or self.straight[i])):
+                continue
+            n_nb = gather_neighbours(i, k, rad.delay_periods(), rad.timeout_periods, ring.snap,
+                                     ring.ptr, ring.idx, ring.valid, stamp, i + 1, nb_pos, nb_vel)
+            snap = ring.snap[s, i]
+            try:
+                self.algorithm.controller(self.prm, snap[0:3].copy(), snap[3:6].copy(),
+                                          snap[6:9].copy(), nb_pos, nb_vel, n_nb, out)
+            except Exception:
+                return self._failure(k, i, n_nb, raised=True, nb=(nb_pos, nb_vel))
+        raise exc
+
+    def _failure(self, k: int, agent: int, n_nb: int, raised: bool,
+                 nb: tuple[np.ndarray, np.ndarray] | None = None) -> ControllerError:
+        """Describe a controller failure; a raise is repeated from Python for its message
+        (``nb``: the agent's neighbour table, default the loop's)."""
         s = k % self.ring.snap.shape[0]
+        nb = nb or (self.nb[0], self.nb[1])
         args = (self.prm.copy(), self.ring.snap[s, agent, 0:3].copy(),
                 self.ring.snap[s, agent, 3:6].copy(), self.tgt_table[agent, self.tgt_idx[agent]].copy(),
-                self.nb[0].copy(), self.nb[1].copy(), n_nb, np.zeros(3))
+                nb[0].copy(), nb[1].copy(), n_nb, np.zeros(3))
         detail = "controller returned a non-finite velocity"
         try:
             self.algorithm.controller(*args)
@@ -266,9 +300,21 @@ def warm_up(algorithm: Algorithm | None = None) -> float:
     return time.perf_counter() - t
 
 
+SAMPLE_CHUNK_BYTES = 4 << 20   # samples handed over per chunk: stay in cache, not in RAM
+
+
+def default_chunk_s(cfg: SimConfig) -> float:
+    """Simulated seconds per chunk: 10 s, shorter for large fleets so that one chunk's
+    samples (4 arrays of 3 floats per agent and sample) fit in SAMPLE_CHUNK_BYTES (at
+    N = 5000 a 10 s chunk held 48 MB of samples, written and read back from memory)."""
+    per_s = cfg.scenario.n * 4 * 3 * 8 * cfg.sample_rate_hz
+    return min(10.0, max(1.0 / cfg.vehicle.f_s_hz, SAMPLE_CHUNK_BYTES / per_s))
+
+
 def run_sim(cfg: SimConfig,
             on_samples: Callable[[Samples, list[tuple[float, int, int]]], None] | None = None,
-            progress: Callable[[float], None] | None = None, chunk_s: float = 10.0) -> SimResult:
+            progress: Callable[[float], None] | None = None,
+            chunk_s: float | None = None) -> SimResult:
     """Run the whole scenario; ``on_samples`` sees every chunk and the collision events
     (t_s, i, j) counted in it (e.g. a log writer) — also the last one before a
     :class:`ControllerError`, which ends the run."""
@@ -277,6 +323,8 @@ def run_sim(cfg: SimConfig,
     sim = FleetSim(cfg)
     acc = MetricsAccumulator(cfg.scenario.n, v0_m_s=cfg.params.v0_m_s, mfp_m=cfg.scenario.mfp_m,
                              r_coll_m=cfg.r_coll_m, transient_s=cfg.transient_s)
+    if chunk_s is None:
+        chunk_s = default_chunk_s(cfg)
     chunk = max(1, int(round(chunk_s * cfg.vehicle.f_s_hz)))
     while not sim.done:
         samples = sim.advance(chunk)

@@ -49,7 +49,7 @@ from sitl.world import fleet_segment, gps_step_inplace
 from traffic_algos.algorithms.controllers import agent_setpoint, altitude_rule
 from traffic_algos.sim.faults import fault_setpoint, filter_receptions
 
-NEED_TARGETS, NEED_RADIO, CTRL_RAISED, CTRL_NONFINITE = 1, 2, 3, 4
+NEED_TARGETS, NEED_RADIO, CTRL_NONFINITE = 1, 2, 4
 
 
 class World(NamedTuple):
@@ -61,6 +61,7 @@ class World(NamedTuple):
     gerr_v: np.ndarray     # (n, 3) m/s
     vsp: np.ndarray        # (n, 3) m/s, the setpoints held for a tick
     active: np.ndarray     # (n,) bool
+    progress: np.ndarray   # (2,) int: the tick in progress, samples written before it
 
 
 class Model(NamedTuple):
@@ -128,8 +129,10 @@ def tick_loop(ctrl, k0, k1, w, mdl, tg, ring, smp, faults, noise, rng):
     """Advance ticks k0..k1−1 in place; returns (next tick, samples written, status, aux,
     n_nb).  A tick that needs more targets or radio room returns before it changes
     anything (aux = radio capacity needed), so Python can make room and resume at the same
-    tick.  A controller that raises or writes a non-finite velocity stops the loop at once
-    (aux = the agent, n_nb its neighbour count; its inputs are still in place).  With
+    tick.  A controller that writes a non-finite velocity stops the loop at once (aux = the
+    agent, n_nb its neighbour count; its inputs are still in place); one that raises
+    propagates its exception, with ``w.progress`` telling the tick and the samples written
+    (a try block around the inlined controller cost 5–8 % of FIFO's and MVP's runs).  With
     ``faults`` (not None), the fault roles of :mod:`traffic_algos.sim.faults` apply (silent
     vehicles, extra loss, failed / holding / non-cooperative agents)."""
     # Every field in a local first: a named tuple's array read inside a loop is a reference
@@ -156,7 +159,10 @@ def tick_loop(ctrl, k0, k1, w, mdl, tg, ring, smp, faults, noise, rng):
     out = np.empty(3)
     ns = 0
     slots = snap.shape[0]
+    progress = w.progress
     for k in range(k0, k1):
+        progress[0] = k                         # where a raising controller stopped us
+        progress[1] = ns
         for i in range(n):                      # targets: never run out mid-tick
             if tgt_idx[i] + 1 >= tgt_fill[i]:
                 return k, ns, NEED_TARGETS, 0, 0
@@ -196,11 +202,8 @@ def tick_loop(ctrl, k0, k1, w, mdl, tg, ring, smp, faults, noise, rng):
                 if role == 1:
                     altitude_rule(out, est_p, hold_alt, 0.0, floor_z)
             if role == 0:
-                try:
-                    ok = agent_setpoint(ctrl, prm, est_p, est_v, tgt, nb_pos, nb_vel, n_nb,
-                                        hold_alt, 0.0, floor_z, out)
-                except Exception:
-                        return k, ns, CTRL_RAISED, i, n_nb
+                ok = agent_setpoint(ctrl, prm, est_p, est_v, tgt, nb_pos, nb_vel, n_nb, hold_alt,
+                                    0.0, floor_z, out)
                 if not ok:
                         return k, ns, CTRL_NONFINITE, i, n_nb
             for c in range(3):
