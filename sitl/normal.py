@@ -2,7 +2,9 @@
 
 numpy's ``Generator.standard_normal`` costs 10–12 ns per draw on this project's machines,
 called from numba or filling an array from Python, and the fast path draws the wind-like
-noise of every vehicle every segment.  Inlined here, a draw is a few ns.  The state is four
+noise of every vehicle every segment.  Compiled here, a draw is ≈ 5 ns.  (It is called, not
+inlined: inlined at its nine call sites it doubled the tick loop's first compile, 12 → 26 s,
+for no measurable speed.)  The state is four
 ``uint64`` words in an array, seeded explicitly from a ``numpy.random.Generator``
 (:func:`normal_state`), so every number is still reproducible from the run's seed.
 
@@ -99,7 +101,7 @@ def _normal_slow(state, idx, x, sign):
     return math.nan                 # rejected: the caller draws again
 
 
-@numba.njit(cache=True, error_model="numpy", inline="always")
+@numba.njit(cache=True, error_model="numpy")
 def standard_normal(state):
     """One standard normal draw (ziggurat; ≈ 99 % of draws take one word and no call).
     The sign is applied by a multiplication: a branch on a random bit mispredicts half the
