@@ -257,7 +257,7 @@ def _segment_axis(pos, vel, i, c, u, v_track, m, dt, coef, noisy, noise) -> None
     vel[i, c] = v_track + coef[m, c, SEG_RHO] * u + big_u
 
 
-@numba.njit(cache=True, error_model="numpy", inline="always")
+@numba.njit(cache=True, error_model="numpy")
 def fleet_segment(pos, vel, gps_err_vel, vel_sp, active, v_max, a_max, tau, dt, outer_std,
                   m, coef, margin, noise) -> None:
     """Advance every active vehicle by m Euler steps under its (held) setpoint, in place,

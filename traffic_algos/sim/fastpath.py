@@ -20,14 +20,13 @@ import numpy as np
 
 from logs.metrics import R_COLL_M, Metrics, MetricsAccumulator
 from sitl.normal import normal_state
-from sitl.radio import RadioParams, RadioRing
+from sitl.radio import RadioParams, RadioRing, gather_neighbours
 from sitl.world import VehicleParams, segment_coefficients
 from traffic_algos.algorithms.params import default_params
 from traffic_algos.algorithms.paramset import ParamSet
 from traffic_algos.algorithms.registry import BUILTINS, Algorithm, algorithm_of, get_algorithm
 from traffic_algos.sim.faults import FleetFaults, StraightLineSchedule
 from traffic_algos.sim.scenarios import TRANSIENT_S, Scenario, TargetSchedule, initial_positions
-from sitl.radio import gather_neighbours
 from traffic_algos.sim.tickloop import (NEED_RADIO, NEED_TARGETS, Faults, Model, Ring, SampleBuf,
                                         Targets, World, loop_for)
 

@@ -49,7 +49,7 @@ from sitl.world import fleet_segment, gps_step_inplace
 from traffic_algos.algorithms.controllers import agent_setpoint, altitude_rule
 from traffic_algos.sim.faults import fault_setpoint, filter_receptions
 
-NEED_TARGETS, NEED_RADIO, CTRL_NONFINITE = 1, 2, 4
+NEED_TARGETS, NEED_RADIO, CTRL_NONFINITE = 1, 2, 3
 
 
 class World(NamedTuple):
@@ -134,7 +134,9 @@ def tick_loop(ctrl, k0, k1, w, mdl, tg, ring, smp, faults, noise, rng):
     propagates its exception, with ``w.progress`` telling the tick and the samples written
     (a try block around the inlined controller cost 5–8 % of FIFO's and MVP's runs).  With
     ``faults`` (not None), the fault roles of :mod:`traffic_algos.sim.faults` apply (silent
-    vehicles, extra loss, failed / holding / non-cooperative agents)."""
+    vehicles, extra loss, failed / holding / non-cooperative agents).  ``noise`` is the
+    wind noise's generator state (:mod:`sitl.normal`), ``rng`` numpy's generator for the
+    GPS noise and the radio's losses."""
     # Every field in a local first: a named tuple's array read inside a loop is a reference
     # count increment and decrement (atomic) per read.
     pos, vel, gerr_p, gerr_v, vsp, active = w.pos, w.vel, w.gerr_p, w.gerr_v, w.vsp, w.active
@@ -205,7 +207,7 @@ def tick_loop(ctrl, k0, k1, w, mdl, tg, ring, smp, faults, noise, rng):
                 ok = agent_setpoint(ctrl, prm, est_p, est_v, tgt, nb_pos, nb_vel, n_nb, hold_alt,
                                     0.0, floor_z, out)
                 if not ok:
-                        return k, ns, CTRL_NONFINITE, i, n_nb
+                    return k, ns, CTRL_NONFINITE, i, n_nb
             for c in range(3):
                 vsp[i, c] = out[c]
         st = 0                                  # segments of steps between samples
