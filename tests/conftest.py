@@ -68,7 +68,8 @@ MARKS: dict[str, dict[str, set[str]]] = {
         "test_compile_once.py": {ALL},
         "test_constrained.py": {"test_constrained_resume_continues_bit_for_bit"},
         "test_fastpath.py": {"test_removing_delay_lowers_collisions_and_raises_v_eff"},
-        "test_front.py": {"test_one_constrained_evolution_per_cap"},
+        "test_front.py": {"test_one_constrained_evolution_per_cap", "test_front_of_every_candidate_flown"},
+        "test_r_target.py": {"test_evolution_records_it_in_set_and_provenance_and_resume_keeps_it"},
         "test_live.py": {
             "test_a_stalled_viewer_does_not_stall_the_sim",
             "test_replay_foxglove_serves_a_recorded_log",
