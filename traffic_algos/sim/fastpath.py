@@ -4,7 +4,8 @@ and the same controllers, no sockets.
 Per control tick k (period T = 1/f_s): targets reached within r_target (own estimate) are
 replaced → every agent broadcasts its estimate and target → each controller runs on its
 delayed neighbour table → the setpoints are held for T while the vehicle model steps at
-dt → the GPS noise advances one period.  The whole tick loop runs in numba; Python only
+dt (between two samples in closed form where the a_max cap cannot bind:
+:func:`sitl.world.fleet_segment`) → the GPS noise advances one period.  The whole tick loop runs in numba; Python only
 hands over chunks (for targets, radio capacity, progress and logging).  The loop is
 compiled once per controller (:mod:`traffic_algos.sim.tickloop`), so every registered
 algorithm runs the same loop; a controller that raises or returns a non-finite velocity
