@@ -4,11 +4,12 @@
 
 Timing a stage alone (bench/fast_path_profile.py) flatters it: its data stay in cache and
 its branches repeat.  Here the real tick loop is compiled in variants in which one stage —
-the controllers, the neighbour tables, the radio reception lists or the vehicle segments —
-runs a second time on the same data (the second result is the one used, so the flight is
-the same); the extra time is that stage's cost inside the loop.  Loop time only (no Python
+the controllers, the neighbour tables or the radio reception lists — runs a second time on
+the same data (the second result is the one used, so the flight is the same; the runs are
+lossless, so the radio's second pass draws no random number); the extra time is that
+stage's cost inside the loop.  Loop time only (no Python
 chunk hand-over, no metrics), CPU time, best of 3 seeds (1 above N = 100), ns per
-agent-step (dt = 0.01 s); "loop" is the plain loop, "other" what the four stages leave.
+agent-step (dt = 0.01 s); "loop" is the plain loop, "other" what the three stages leave.
 """
 from __future__ import annotations
 

@@ -210,6 +210,7 @@ class MetricsAccumulator:
         if pos.ndim != 3 or pos.shape[1:] != (self.n, 3) or pos.shape[0] != times.shape[0]:
             raise ValueError(f"positions must be shaped (T, {self.n}, 3) matching times, got {pos.shape}")
         if times.shape[0] == 0:
+            self.last_events = []              # a chunk without samples has no events
             return
         close, new, dmin, self._prev, ev = _collision_series(
             pos, self.r_coll, max(4.0 * self.r_coll, 10.0), self._prev)

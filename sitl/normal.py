@@ -10,7 +10,8 @@ for no measurable speed.)  The state is four
 
 xoshiro256++ (Blackman and Vigna, "Scrambled linear pseudorandom number generators",
 2021) and the ziggurat of Marsaglia and Tsang ("The ziggurat method for generating random
-variables", 2000) in the 256-layer, 52-bit form numpy uses; the tables are built below.
+variables", 2000) in the 256-layer, 52-bit form numpy uses; the tables are built below from
+the rounded constants (within ≈ 1e-10 of numpy's own, a negligible difference).
 """
 from __future__ import annotations
 

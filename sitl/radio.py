@@ -100,6 +100,7 @@ def _rx_scan(pos, r_c, loss_ratio, loss_distance, rng, ptr, idx, fill) -> int:
         for k in range(3):                   # missed the cache on every candidate)
             spos[s, k] = pos[order[s], k]
     r2 = r_c * r_c
+    r2_prune = r2 * (1.0 + 1e-9) + 1e-9
     m = 0
     cap = idx.shape[0] if fill else 0
     lossless = not loss_ratio > 0.0
@@ -115,8 +116,8 @@ def _rx_scan(pos, r_c, loss_ratio, loss_distance, rng, ptr, idx, fill) -> int:
             for gy in range(max(cy - reach, 0), min(cy + reach + 1, ny)):
                 lo_y = y0 + gy * cell
                 ey = lo_y - p1 if p1 < lo_y else (p1 - lo_y - cell if p1 > lo_y + cell else 0.0)
-                if ex * ex + ey * ey > r2:
-                    continue
+                if ex * ex + ey * ey > r2_prune:     # with a hair of slack: the cell's
+                    continue                         # bounds and cid round differently
                 c = gx * ny + gy
                 for s in range(start[c], start[c + 1]):
                     j = order[s]

@@ -107,3 +107,19 @@ def test_3d_flight_stays_above_the_floor(name):
     while not sim.done:
         alt.append(float((-sim.advance(100).pos_ned_m[..., 2]).min()))
     assert min(alt) > -sc.floor_z_ned_m - 1.5
+
+
+def test_an_error_before_any_tick_is_not_blamed_on_a_controller():
+    """A controller that raises mid-tick ends the run with a ControllerError naming the
+    agent (tests/test_plugins.py); an exception from the loop before it began a tick (a
+    compile error, say) is raised as itself."""
+    sim = FleetSim(_cfg(n=6, duration=10.0))
+    sim.advance(3)
+
+    def broken(*args):
+        raise RuntimeError("no such kernel")
+
+    sim.loop = broken
+    with pytest.raises(RuntimeError, match="no such kernel"):
+        sim.advance(3)
+    assert sim.failure is None and sim.tick == 3

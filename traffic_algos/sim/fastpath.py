@@ -209,6 +209,7 @@ class FleetSim:
         written = 0
         while self.tick < k1 and self.failure is None:
             o = written
+            self.world.progress[:] = (-1, 0)        # no tick begun yet (e.g. a compile error)
             try:
                 k, ns, status, need, n_nb = self.loop(
                     self.tick, k1, self.world, self.model,
@@ -218,6 +219,8 @@ class FleetSim:
                     self.faults, self.noise, self.rng)
             except Exception as exc:
                 k, ns = (int(x) for x in self.world.progress)
+                if k < self.tick:                    # not raised inside a tick
+                    raise
                 self.tick, written = k, written + ns
                 self.failure = self._raised(k, exc)
                 break

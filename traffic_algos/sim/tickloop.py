@@ -44,6 +44,7 @@ from typing import Callable, NamedTuple
 import numba
 import numpy as np
 
+from logs.grid import grid_layout
 from sitl.radio import build_rx_lists, gather_neighbours
 from sitl.world import fleet_segment, gps_step_inplace
 from traffic_algos.algorithms.controllers import agent_setpoint, altitude_rule
@@ -304,12 +305,13 @@ def _source(mod: str, name: str) -> str:
 
 def _fingerprint(src: str, mod: str) -> str:
     """Hash of the generated source, numba/Python versions and every source file the
-    compiled loop may inline: the whole packages of the controller, of this module and of
-    the SITL's kernels (numba's cache of the generated module checks only that module)."""
+    compiled loop may inline: the whole packages of the controller, of this module, of
+    the SITL's kernels and of the grid they share (numba's cache of the generated module
+    checks only that module)."""
     h = hashlib.sha256(src.encode())
     h.update(f"{numba.__version__} {sys.version}".encode())
     files: set[Path] = set()
-    for m in {__name__, build_rx_lists.py_func.__module__, mod}:
+    for m in {__name__, build_rx_lists.py_func.__module__, grid_layout.py_func.__module__, mod}:
         files |= _package_files(m)
     for f in sorted(files):
         h.update(f.name.encode())
