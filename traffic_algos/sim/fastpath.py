@@ -26,7 +26,7 @@ from sitl.world import VehicleParams, segment_coefficients
 from traffic_algos.algorithms.params import default_params
 from traffic_algos.algorithms.paramset import ParamSet
 from traffic_algos.algorithms.registry import BUILTINS, Algorithm, algorithm_of, get_algorithm
-from traffic_algos.sim.faults import FleetFaults, StraightLineSchedule
+from traffic_algos.sim.faults import FleetFaults, StraightLineSchedule, fault_setpoint
 from traffic_algos.sim.scenarios import TRANSIENT_S, Scenario, TargetSchedule, initial_positions
 from traffic_algos.sim.tickloop import (NEED_RADIO, NEED_TARGETS, Faults, Model, Ring, SampleBuf,
                                         Targets, World, loop_for)
@@ -240,32 +240,37 @@ class FleetSim:
         inputs for tick k are in place).  An exception no controller repeats is not a
         controller's: it is raised again."""
         ring, rad, n = self.ring, self.cfg.radio, self.cfg.scenario.n
-        s = k % ring.snap.shape[0]
         stamp = np.zeros(n, dtype=np.int64)
-        nb_pos, nb_vel, out = np.zeros((n, 3)), np.zeros((n, 3)), np.zeros(3)
+        nb_pos, nb_vel = np.zeros((n, 3)), np.zeros((n, 3))
         for i in range(n):
-            if not self.active[i] or (self.faults is not None and (
-                    k >= self.hold_tick[i] or k >= self.fail_tick[i] or self.straight[i])):
+            if not self.active[i]:
                 continue
+            args = self._agent_inputs(k, i, nb_pos, nb_vel, 0)
+            if self.faults is not None and fault_setpoint(
+                    i, k, self.fail_tick, self.hold_tick, self.straight, self.hold_pt.copy(),
+                    *args[1:4], self.prm[0], self.cfg.vehicle.tau_s, np.zeros(3)) != 0:
+                continue                             # a fault role: no controller ran
             n_nb = gather_neighbours(i, k, rad.delay_periods(), rad.timeout_periods, ring.snap,
                                      ring.ptr, ring.idx, ring.valid, stamp, i + 1, nb_pos, nb_vel)
-            snap = ring.snap[s, i]
             try:
-                self.algorithm.controller(self.prm, snap[0:3].copy(), snap[3:6].copy(),
-                                          snap[6:9].copy(), nb_pos, nb_vel, n_nb, out)
+                self.algorithm.controller(*self._agent_inputs(k, i, nb_pos, nb_vel, n_nb))
             except Exception:
                 return self._failure(k, i, n_nb, raised=True, nb=(nb_pos, nb_vel))
         raise exc
+
+    def _agent_inputs(self, k: int, agent: int, nb_pos: np.ndarray, nb_vel: np.ndarray,
+                      n_nb: int) -> tuple:
+        """The controller's arguments for ``agent`` at tick k, as copies: parameters, own
+        estimate and target as broadcast, the neighbour table, a fresh output."""
+        snap = self.ring.snap[k % self.ring.snap.shape[0], agent]
+        return (self.prm.copy(), snap[0:3].copy(), snap[3:6].copy(), snap[6:9].copy(),
+                nb_pos.copy(), nb_vel.copy(), n_nb, np.zeros(3))
 
     def _failure(self, k: int, agent: int, n_nb: int, raised: bool,
                  nb: tuple[np.ndarray, np.ndarray] | None = None) -> ControllerError:
         """Describe a controller failure; a raise is repeated from Python for its message
         (``nb``: the agent's neighbour table, default the loop's)."""
-        s = k % self.ring.snap.shape[0]
-        nb = nb or (self.nb[0], self.nb[1])
-        args = (self.prm.copy(), self.ring.snap[s, agent, 0:3].copy(),
-                self.ring.snap[s, agent, 3:6].copy(), self.tgt_table[agent, self.tgt_idx[agent]].copy(),
-                nb[0].copy(), nb[1].copy(), n_nb, np.zeros(3))
+        args = self._agent_inputs(k, agent, *(nb or self.nb), n_nb)
         detail = "controller returned a non-finite velocity"
         try:
             self.algorithm.controller(*args)

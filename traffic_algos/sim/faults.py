@@ -31,7 +31,7 @@ import numba
 import numpy as np
 
 from sitl.hold import OFFBOARD_LOSS_S, hold_point, hold_velocity
-from traffic_algos.sim.scenarios import Scenario
+from traffic_algos.sim.scenarios import Scenario, one_by_one
 
 NEVER = np.iinfo(np.int64).max // 4   # a tick no run reaches
 
@@ -137,7 +137,7 @@ class StraightLineSchedule:
     def after_many(self, agent: int, count: int) -> np.ndarray:
         if agent not in self.ends:
             return self.inner.after_many(agent, count)
-        return np.array([self.after(agent) for _ in range(count)]).reshape(count, 3)
+        return one_by_one(self.after, agent, count)
 
 
 @numba.njit(cache=True, error_model="numpy")

@@ -88,13 +88,15 @@ class Scenario:
 
     def uniform_point(self, rng: np.random.Generator) -> np.ndarray:
         """A point uniform in the arena square (2D, at flight altitude) or cube (3D)."""
+        return self.uniform_points(rng, 1)[0]
+
+    def uniform_points(self, rng: np.random.Generator, count: int) -> np.ndarray:
+        """``count`` such points, (count, 3), from one uniform array: the same numbers as
+        ``count`` calls of :meth:`uniform_point` (the draws come in the same order)."""
         half = self.arena_m / 2
-        c = self.centre_ned_m()
-        p = c.copy()
-        p[:2] += rng.uniform(-half, half, 2)
-        if self.dim == 3:
-            p[2] += rng.uniform(-half, half)
-        return p
+        points = np.tile(self.centre_ned_m(), (count, 1))
+        points[:, : self.dim] += rng.uniform(-half, half, (count, self.dim))
+        return points
 
     def boundary_point(self, side: int, rng: np.random.Generator) -> np.ndarray:
         """A uniform point on edge ``side`` (2D: 0..3) or face ``side`` (3D: 0..5)."""
@@ -149,10 +151,8 @@ class TargetSchedule:
         :meth:`after` return, drawn in one call where the scenario allows (RANDOM: one
         uniform array is the same stream as the points one by one)."""
         if self.sc.name != "random" or count < 1:
-            return np.array([self.after(agent) for _ in range(count)]).reshape(count, 3)
-        half = self.sc.arena_m / 2
-        block = np.tile(self.sc.centre_ned_m(), (count, 1))
-        block[:, : self.sc.dim] += self._rng[agent].uniform(-half, half, (count, self.sc.dim))
+            return one_by_one(self.after, agent, count)
+        block = self.sc.uniform_points(self._rng[agent], count)
         self._k[agent] += count
         self._last[agent] = block[-1].copy()
         return block
@@ -172,6 +172,11 @@ class TargetSchedule:
         else:
             side = (self.sc.side_of(prev) + 1 + int(rng.integers(sides - 1))) % sides
         return self.sc.boundary_point(side, rng)
+
+
+def one_by_one(after, agent: int, count: int) -> np.ndarray:
+    """``count`` targets of ``agent`` from ``after(agent)`` calls, (count, 3)."""
+    return np.array([after(agent) for _ in range(count)]).reshape(count, 3)
 
 
 def initial_positions(sc: Scenario, rng: np.random.Generator, max_tries: int = 200_000,
