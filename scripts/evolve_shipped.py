@@ -33,7 +33,7 @@ import json
 import shutil
 import subprocess
 import sys
-from datetime import datetime, timezone
+from datetime import datetime, timedelta, timezone
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -76,12 +76,22 @@ def generations_done(out: Path) -> int:
     return max(0, len(csv.read_text().splitlines()) - 1) if csv.exists() else 0
 
 
-def past(until: str | None) -> bool:
+def deadline(until: str | None, now: datetime | None = None) -> datetime | None:
+    """The next time of day ``until`` (HH:MM UTC) after ``now``: 00:15 said at 21:55 means
+    tomorrow's 00:15, not a time already past (which made a round over midnight a no-op)."""
     if not until:
-        return False
-    now = datetime.now(timezone.utc)
-    hh, mm = (int(x) for x in until.split(":"))
-    return (now.hour, now.minute) >= (hh, mm)
+        return None
+    now = now or datetime.now(timezone.utc)
+    try:
+        hh, mm = (int(x) for x in until.split(":"))
+        at = now.replace(hour=hh, minute=mm, second=0, microsecond=0)
+    except ValueError:
+        raise SystemExit(f"evolve_shipped.py: error: --until wants HH:MM (UTC), got {until!r}")
+    return at if at > now else at + timedelta(days=1)
+
+
+def past(at: datetime | None) -> bool:
+    return at is not None and datetime.now(timezone.utc) >= at
 
 
 def evolve_round(args: argparse.Namespace, target: int) -> None:
@@ -192,6 +202,7 @@ def main() -> None:
     if args.ship:
         ship(args.dir, args.tableii)
         return
+    args.until = deadline(args.until)
     target = args.step
     while target <= args.max_generations and not past(args.until):
         evolve_round(args, target)

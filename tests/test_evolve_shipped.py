@@ -32,3 +32,11 @@ def test_shipping_compares_by_the_constrained_rule(tmp_path):
     assert key["slow_feasible"] > key["fast_infeasible"]
     assert key["faster_feasible"] > key["slow_feasible"]
     assert es.chosen_key(tmp_path / "missing") is None
+
+
+def test_until_past_midnight_is_tomorrow_not_already_past():
+    from datetime import datetime, timezone
+    evening = datetime(2026, 12, 23, 21, 55, tzinfo=timezone.utc)
+    assert es.deadline("00:15", evening) == datetime(2026, 12, 24, 0, 15, tzinfo=timezone.utc)
+    assert es.deadline("23:00", evening) == datetime(2026, 12, 23, 23, 0, tzinfo=timezone.utc)
+    assert es.deadline(None, evening) is None and not es.past(None)

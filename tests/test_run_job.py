@@ -229,7 +229,9 @@ def test_companion_on_silent_port_gives_up_with_one_line():
 def test_companions_exit_when_sitl_dies(tmp_path):
     port = base_port()
     ready = tmp_path / "ready"
+    sitl_ready = tmp_path / "sitl.json"
     comp = subprocess.Popen(PY + ["companions", "--n", "2", "--lockstep", "--link-timeout", "1",
+                                  "--connect-timeout", "60",   # a busy machine's SITL start-up
                                   "--connect-base", f"udpin:127.0.0.1:{port - 40}",
                                   "--ready-file", str(ready)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -237,8 +239,10 @@ def test_companions_exit_when_sitl_dies(tmp_path):
     try:
         wait_for(ready.exists, 30)
         sitl = subprocess.Popen(PY + ["sitl", "--n", "2", "--lockstep", "--base-port", str(port),
-                                      "--no-gcs", "--quiet"], stderr=subprocess.DEVNULL)
-        time.sleep(4)
+                                      "--no-gcs", "--quiet", "--ready-file", str(sitl_ready)],
+                                stderr=subprocess.DEVNULL)
+        wait_for(sitl_ready.exists, 60)
+        time.sleep(3)                 # heartbeats (1 Hz) reach both companions, then it dies
         sitl.kill()
         out, err = comp.communicate(timeout=30)
     finally:
