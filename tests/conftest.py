@@ -12,9 +12,11 @@ matches no test is an error (a renamed test would otherwise silently leave its t
 """
 from __future__ import annotations
 
+import os
 import socket
 import subprocess
 import sys
+from pathlib import Path
 from typing import Mapping
 
 import pytest
@@ -178,6 +180,16 @@ TIMEOUTS_S: dict[str, dict[str, float]] = {
     "test_validate.py": {"test_validate_end_to_end_with_a_companion_really_lost": 900},
     "test_study.py": {ALL: 900},
 }
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    """The suite's compiled tick loops (test plugins' included) live in a directory of their
+    own, shared by every worker and subprocess (xdist's workers inherit the controller's
+    environment) and kept between runs: not in the user's cache, and no test compiles a loop
+    another already compiled.  $UAVTRAFFIC_KERNEL_DIR, when set, wins."""
+    if not hasattr(config, "workerinput"):
+        cache = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache"))
+        os.environ.setdefault("UAVTRAFFIC_KERNEL_DIR", str(cache / "uavtraffic" / "kernels-tests"))
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:

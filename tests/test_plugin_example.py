@@ -19,13 +19,11 @@ from test_sitl_util import free_base
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLE = ROOT / "examples" / "plugin_algorithm"
 PY = UAV
-KERNELS: list[Path] = []          # set by the `site` fixture, which every test here uses
 
 
 @pytest.fixture(scope="module")
 def site(tmp_path_factory) -> Path:
     tmp = tmp_path_factory.mktemp("example")
-    KERNELS[:] = [tmp / "kernels"]
     src = tmp / "src"
     shutil.copytree(EXAMPLE, src)                 # pip's build leaves files in the source tree
     target = tmp / "site"
@@ -38,10 +36,10 @@ def site(tmp_path_factory) -> Path:
 
 
 def env_for(path: Path) -> dict:
-    """The example importable from ``path``; compiled loops in one directory per module
-    run, not the user's cache (the example's package is the same wherever it is imported
-    from, so its loop compiles once for every test here)."""
-    return {**os.environ, "PYTHONPATH": str(path), "UAVTRAFFIC_KERNEL_DIR": str(KERNELS[0])}
+    """The example importable from ``path`` (its loop compiles once for every test here: the
+    example's package is the same wherever it is imported from; the suite's conftest keeps
+    compiled loops out of the user's cache)."""
+    return {**os.environ, "PYTHONPATH": str(path)}
 
 
 def uavtraffic(path: Path, *args: str, timeout: float = 300) -> subprocess.CompletedProcess:

@@ -69,8 +69,7 @@ def plugdir(tmp_path_factory) -> Path:
 
 
 def uavtraffic(plugdir: Path, *args: str, timeout: float = 300) -> subprocess.CompletedProcess:
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(plugdir), os.environ.get("PYTHONPATH", "")]),
-           "UAVTRAFFIC_KERNEL_DIR": str(plugdir / "kernels")}   # test plugins' loops: not in ~/.cache
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(plugdir), os.environ.get("PYTHONPATH", "")])}
     return subprocess.run(PY + list(args), capture_output=True, text=True, timeout=timeout, env=env)
 
 
