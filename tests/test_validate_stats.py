@@ -147,3 +147,17 @@ def test_separation_is_judged_on_its_tail_not_its_mean():
     assert clean.verdict == vd.PASS and clean.observed == 0.0
     few = vd.separation_tail(np.array([6.0] * 4), 1.0, 0.1, 0.95)
     assert few.verdict == vd.INCONCLUSIVE and few.seeds_needed == 29   # 1 − 0.05^(1/29) ≤ 0.1
+
+
+def test_quantiles_are_scipy_stats_ppf_bit_for_bit():
+    """verdict computes its quantiles from scipy.special (scipy.stats costs 0.7 s to import):
+    the same numbers as scipy.stats' ppf over the confidences and sizes validation uses."""
+    from scipy import stats
+    qs = (0.005, 0.05, 0.1, 0.5, 0.8, 0.9, 0.95, 0.99, 0.995)
+    for q in qs:
+        assert vd.norm_ppf(q) == stats.norm.ppf(q)
+        for n in (1, 2, 3, 7, 30, 99, 1000, 10_001):
+            assert vd.t_ppf(q, n) == stats.t.ppf(q, n)
+            assert vd.chi2_ppf(q, n) == stats.chi2.ppf(q, n)
+            for a in (1, 2, 5, 40, 999):
+                assert vd.beta_ppf(q, a, n) == stats.beta.ppf(q, a, n)

@@ -22,7 +22,6 @@ from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
-from scipy import stats
 
 from traffic_algos.algorithms.params import (AlgoParams, default_params, param_class,
                                              params_from_vector)
@@ -80,7 +79,7 @@ def safe_bounds(flights: list[Flight], profile: Profile) -> dict[str, float]:
     below = sum(f.min_separation_m < profile.min_separation_m for f in flights)
     return {"collision_rate": vd.poisson_bounds(sum(f.collisions for f in flights), conf)[1] / hours,
             "close_pass_share": vd._cp(below, k, conf)[1],
-            "v_eff": float(v.mean()) - (float(stats.t.ppf(conf, k - 1)) * sd / math.sqrt(k) if sd > 0 else 0.0),
+            "v_eff": float(v.mean()) - (vd.t_ppf(conf, k - 1) * sd / math.sqrt(k) if sd > 0 else 0.0),
             "jammed_share": vd._cp(sum(f.jammed for f in flights), sum(f.cooperative for f in flights), conf)[1]}
 
 

@@ -21,10 +21,32 @@ import math
 from dataclasses import dataclass, replace
 
 import numpy as np
-from scipy import stats
+from scipy import special
 
 PASS, FAIL, INCONCLUSIVE = "PASS", "FAIL", "INCONCLUSIVE"
 MAX_SEEDS = 1_000_000
+
+
+# Quantiles (0 < q < 1), computed as scipy.stats' ppf methods compute them, bit for bit, from
+# scipy.special alone: importing scipy.stats takes 0.7 s, paid by every validation process.
+def t_ppf(q: float, df: float) -> float:
+    """Student's t quantile."""
+    return float(special.stdtrit(df, q))
+
+
+def chi2_ppf(q: float, df: float) -> float:
+    """χ² quantile."""
+    return float(2 * special.gammaincinv(df / 2, q))
+
+
+def beta_ppf(q: float, a: float, b: float) -> float:
+    """Beta quantile."""
+    return float(special.betaincinv(a, b, q))
+
+
+def norm_ppf(q: float) -> float:
+    """Standard normal quantile."""
+    return float(special.ndtri(q))
 
 
 @dataclass(frozen=True)
@@ -54,8 +76,8 @@ class Criterion:
 
 def poisson_bounds(k: int, conf: float) -> tuple[float, float]:
     """Exact one-sided (lower, upper) bounds of a Poisson mean from k events."""
-    lower = 0.0 if k == 0 else float(stats.chi2.ppf(1.0 - conf, 2 * k) / 2.0)
-    return lower, float(stats.chi2.ppf(conf, 2 * k + 2) / 2.0)
+    lower = 0.0 if k == 0 else chi2_ppf(1.0 - conf, 2 * k) / 2.0
+    return lower, chi2_ppf(conf, 2 * k + 2) / 2.0
 
 
 def _search(decides) -> int | None:
@@ -110,7 +132,7 @@ def mean_at_least(values: np.ndarray, threshold: float, conf: float, name: str, 
     if sd == 0.0:
         lo = up = m
     else:
-        half = float(stats.t.ppf(conf, k - 1)) * sd / math.sqrt(k)
+        half = t_ppf(conf, k - 1) * sd / math.sqrt(k)
         lo, up = m - half, m + half
     if lo >= threshold:
         verdict, bound, needed = PASS, lo, None
@@ -120,14 +142,14 @@ def mean_at_least(values: np.ndarray, threshold: float, conf: float, name: str, 
         verdict, bound = INCONCLUSIVE, lo
         gap = abs(m - threshold)
         needed = None if gap == 0 else _search(
-            lambda n: n >= 2 and float(stats.t.ppf(conf, n - 1)) * sd / math.sqrt(n) < gap)
+            lambda n: n >= 2 and t_ppf(conf, n - 1) * sd / math.sqrt(n) < gap)
     return Criterion(name, verdict, m, bound, threshold, bound - threshold, unit, detail, needed)
 
 
 def _cp(j: int, m: int, conf: float) -> tuple[float, float]:
     """Clopper–Pearson one-sided (lower, upper) bounds of a proportion j/m."""
-    lower = 0.0 if j == 0 else float(stats.beta.ppf(1.0 - conf, j, m - j + 1))
-    upper = 1.0 if j == m else float(stats.beta.ppf(conf, j + 1, m - j))
+    lower = 0.0 if j == 0 else beta_ppf(1.0 - conf, j, m - j + 1)
+    upper = 1.0 if j == m else beta_ppf(conf, j + 1, m - j)
     return lower, upper
 
 
@@ -179,11 +201,11 @@ def equivalence(diffs: np.ndarray, margin: float, conf: float, name: str, unit: 
     m = float(d.mean())
     if k >= 2:
         sd = float(d.std(ddof=1))
-        quant = lambda n: float(stats.t.ppf(conf, n - 1)) if n >= 2 else math.inf   # noqa: E731
+        quant = lambda n: t_ppf(conf, n - 1) if n >= 2 else math.inf   # noqa: E731
         detail = f"mean difference {m:+.3f} ± sd {sd:.3f} {unit} over {k} seeds"
     else:
         sd = math.nan if sd_one is None else float(sd_one)
-        quant = lambda n: float(stats.t.ppf(conf, n - 1)) if n >= 2 else float(stats.norm.ppf(conf))  # noqa: E731
+        quant = lambda n: t_ppf(conf, n - 1) if n >= 2 else norm_ppf(conf)  # noqa: E731
         detail = (f"difference {m:+.3f} {unit} from 1 seed (one flight's spread "
                   f"{sd:.3f} {unit}, from the fast path)")
     if not math.isfinite(sd):
@@ -202,7 +224,7 @@ def equivalence(diffs: np.ndarray, margin: float, conf: float, name: str, unit: 
         verdict, bound = INCONCLUSIVE, far
         gap = abs(abs(m) - margin)
         needed = None if gap == 0 or sd == 0 else _search(
-            lambda n: n >= 2 and float(stats.t.ppf(conf, n - 1)) * sd / math.sqrt(n) < gap)
+            lambda n: n >= 2 and t_ppf(conf, n - 1) * sd / math.sqrt(n) < gap)
     return Criterion(name, verdict, m, bound, margin, margin - bound, unit,
                      detail + f"; equivalence margin ±{margin:g} {unit}", needed)
 
@@ -216,7 +238,7 @@ def rate_equivalence(a: int, b: int, exposure_h: float, seeds: int, margin_per_h
     total = a + b
     diff = (b - a) / exposure_h
     var_events = phi * poisson_bounds(total, conf)[1] if total < 20 else phi * total
-    z = float(stats.norm.ppf(conf))
+    z = norm_ppf(conf)
     half = z * math.sqrt(var_events) / exposure_h
     lo, up = diff - half, diff + half
     far = max(abs(lo), abs(up))
