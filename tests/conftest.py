@@ -182,6 +182,22 @@ TIMEOUTS_S: dict[str, dict[str, float]] = {
 }
 
 
+# The heaviest files, by their measured wall time in a whole-suite run (seconds, four workers
+# on the 2-core machine).  Workers take a file at a time (--dist loadfile), so the suite runs
+# these first, longest first: a long file started last would leave the other workers idle
+# while it finishes.  A file missing here only runs later; nothing else depends on the list.
+FILE_SECONDS = {
+    "test_validate.py": 380, "test_evolve.py": 166, "test_bad_input.py": 138,
+    "test_run_job.py": 122, "test_shards.py": 120, "test_r_target.py": 115,
+    "test_fastpath.py": 98, "test_plugin_example.py": 87, "test_front.py": 87,
+    "test_live.py": 83, "test_validate_stats.py": 82, "test_plugins.py": 80,
+    "test_physics_equivalence.py": 76, "test_sitl_mission.py": 61,
+    "test_readme_snippet.py": 59, "test_sitl_fuzz.py": 52, "test_sitl_faults.py": 52,
+    "test_run_agreement.py": 51, "test_new_user.py": 49, "test_constrained.py": 46,
+    "test_identity_past_255.py": 46,
+}
+
+
 def pytest_configure(config: pytest.Config) -> None:
     """The suite's compiled tick loops (test plugins' included) live in a directory of their
     own, shared by every worker and subprocess (xdist's workers inherit the controller's
@@ -190,9 +206,12 @@ def pytest_configure(config: pytest.Config) -> None:
     if not hasattr(config, "workerinput"):
         cache = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache"))
         os.environ.setdefault("UAVTRAFFIC_KERNEL_DIR", str(cache / "uavtraffic" / "kernels-tests"))
+    if hasattr(config.option, "loadscopereorder"):    # xdist: keep FILE_SECONDS' order, not
+        config.option.loadscopereorder = False        # its own (by the number of tests)
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    items.sort(key=lambda item: -FILE_SECONDS.get(item.path.name, 0))     # stable: order kept within
     files = {}
     for item in items:
         files.setdefault(item.path.name, item.path)
