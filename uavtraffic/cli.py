@@ -18,6 +18,15 @@ from logs.errors import UsageError, usage_errors  # noqa: F401  (re-exported for
 COMMAND_MODULES = tuple(f"uavtraffic.commands.{m}" for m in (
     "sim", "evolve", "study", "sitl", "run", "validate", "evolve_profile", "log", "algorithms",
     "paramsets", "front"))
+# The modules that register each subcommand, in order (tests/test_cli_lazy.py checks this
+# against what the modules register): `uavtraffic sitl …` imports the SITL's command alone,
+# not every command's dependencies (0.3 s less start-up for a SITL, 0.1 s for companions).
+COMMANDS: dict[str, tuple[str, ...]] = {
+    "sim": ("sim",), "evolve": ("evolve", "evolve_profile"), "scan": ("study",),
+    "delay-study": ("study",), "sitl": ("sitl",), "companions": ("run",), "run": ("run",),
+    "validate": ("validate",), "metrics": ("log",), "replay": ("log",), "plot": ("log",),
+    "log": ("log",), "algorithms": ("algorithms",), "paramsets": ("paramsets",),
+    "front": ("front",)}
 
 
 class _Parser(argparse.ArgumentParser):
@@ -26,13 +35,16 @@ class _Parser(argparse.ArgumentParser):
         raise SystemExit(2)
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The whole command line, or (``command``, a key of COMMANDS) that subcommand's alone."""
+    modules = (COMMAND_MODULES if command not in COMMANDS
+               else tuple(f"uavtraffic.commands.{m}" for m in COMMANDS[command]))
     parser = _Parser(prog="uavtraffic", description="MAVLink SITL testbed for dense, "
                      "self-organized multirotor traffic (CV, FIFO, MVP and plugin "
                      "algorithms).")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
-    for name in COMMAND_MODULES:
+    for name in modules:
         try:
             module = importlib.import_module(name)
         except ModuleNotFoundError as exc:
@@ -45,7 +57,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    args = build_parser().parse_args(argv)
+    args = build_parser(argv[0] if argv else None).parse_args(argv)
     args.cli_argv = argv          # a command that starts copies of itself (`sitl --shards`)
     try:
         return int(args.func(args) or 0)

@@ -1,0 +1,41 @@
+"""`uavtraffic CMD` builds CMD's parser alone (cli.COMMANDS): the table must name, for every
+subcommand the command modules register, the module that registers it, and the one-command
+parser must read a command line exactly as the whole parser does."""
+from __future__ import annotations
+
+import argparse
+import importlib
+
+import pytest
+
+from uavtraffic import cli
+
+
+def _owners() -> dict[str, str]:
+    """Subcommand -> the command module (short name) that added it."""
+    sub = argparse.ArgumentParser().add_subparsers(dest="command")
+    owners: dict[str, str] = {}
+    for name in cli.COMMAND_MODULES:
+        importlib.import_module(name).register(sub)
+        owners.update({c: name.rsplit(".", 1)[1] for c in sub.choices if c not in owners})
+    return owners
+
+
+def _read(parser: argparse.ArgumentParser, argv: list[str]) -> dict:
+    args = vars(parser.parse_args(argv))
+    return {**args, "func": args["func"].__qualname__}
+
+
+def test_every_subcommand_is_in_the_table_with_the_module_that_registers_it():
+    owners = _owners()
+    assert set(cli.COMMANDS) == set(owners)
+    assert {cmd: modules[0] for cmd, modules in cli.COMMANDS.items()} == owners
+
+
+@pytest.mark.parametrize("argv", [
+    ["evolve", "--profile", "default", "--generations", "2", "--seed", "4"],   # evolve_profile's flag
+    ["evolve", "--algo", "fifo", "--objective", "v_eff", "--max-collisions", "2"],
+    ["sitl", "--n", "3", "--flavour", "ardupilot"], ["companions", "--n", "2"], ["plot", "x.mcap"],
+    ["log", "info", "x.mcap"], ["sim", "--n", "20"], ["delay-study"], ["validate", "cv"]])
+def test_one_command_parser_reads_as_the_whole_parser(argv):
+    assert _read(cli.build_parser(argv[0]), argv) == _read(cli.build_parser(), argv)
