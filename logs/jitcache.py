@@ -5,7 +5,7 @@ with ``cache=True`` calls :func:`refresh_stale_caches` from its ``__init__``: wh
 sources of the package and of the packages below it have changed since the caches were
 written, its cached machine code is deleted and numba compiles again.
 
-An installed, unedited package pays one hash of its sources per process (a few ms).
+A process pays one look at its sources' sizes and times (about 5 ms).
 """
 from __future__ import annotations
 
@@ -18,10 +18,12 @@ STAMP = "numba-sources.sha256"
 
 @functools.lru_cache(maxsize=None)
 def _digest(package_dir: Path) -> str:
+    """Names, sizes and modification times of the package's sources (what numba itself
+    checks of a function's own file; a checkout or an edit changes them)."""
     h = hashlib.sha256()
     for f in sorted(package_dir.rglob("*.py")):
-        h.update(str(f.relative_to(package_dir)).encode())
-        h.update(f.read_bytes())
+        st = f.stat()
+        h.update(f"{f.relative_to(package_dir)} {st.st_size} {st.st_mtime_ns}\n".encode())
     return h.hexdigest()
 
 
