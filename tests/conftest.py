@@ -6,9 +6,9 @@ The SITL's port layout helpers (free_base, Sitl, sitl) stay in test_sitl_util.
 
 Tiers: tests that take more than about 10 s on a busy 2-core machine are marked ``slow``
 (``python -m pytest -m "not slow" -n 4 --dist loadfile`` is the fast tier); tests that start
-SITL processes and companions over loopback are marked ``loop``.  The marks are listed here, by file and test
-name (MARKS), so that they are in one place; a name listed for a collected file that
-matches no test is an error (a renamed test would otherwise silently leave its tier).
+SITL processes and companions over loopback are marked ``loop``.  The marks are listed here,
+by file and test name (MARKS), so that they are in one place; a name listed for a collected
+file that matches no test is an error (a renamed test would otherwise silently leave its tier).
 """
 from __future__ import annotations
 
