@@ -211,7 +211,7 @@ def pytest_configure(config: pytest.Config) -> None:
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    items.sort(key=lambda item: -FILE_SECONDS.get(item.path.name, 0))     # stable: order kept within
+    items.sort(key=lambda item: -FILE_SECONDS.get(item.path.name, 0))   # stable within a file
     files = {}
     for item in items:
         files.setdefault(item.path.name, item.path)

@@ -33,7 +33,7 @@ def test_every_subcommand_is_in_the_table_with_the_module_that_registers_it():
 
 
 @pytest.mark.parametrize("argv", [
-    ["evolve", "--profile", "default", "--generations", "2", "--seed", "4"],   # evolve_profile's flag
+    ["evolve", "--profile", "default", "--generations", "2", "--seed", "4"],  # evolve_profile
     ["evolve", "--algo", "fifo", "--objective", "v_eff", "--max-collisions", "2"],
     ["sitl", "--n", "3", "--flavour", "ardupilot"], ["companions", "--n", "2"], ["plot", "x.mcap"],
     ["log", "info", "x.mcap"], ["sim", "--n", "20"], ["delay-study"], ["validate", "cv"]])
