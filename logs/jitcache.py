@@ -5,12 +5,15 @@ with ``cache=True`` calls :func:`refresh_stale_caches` from its ``__init__``: wh
 sources of the package and of the packages below it have changed since the caches were
 written, its cached machine code is deleted and numba compiles again.
 
-A process pays one look at its sources' sizes and times (about 5 ms).
+A process pays one look at its sources' sizes and times (about 10 ms).  A process that
+imported the old code before an edit and compiles after it can still write a stale cache
+once another process has stamped the new sources: restart long-running processes after edits.
 """
 from __future__ import annotations
 
 import functools
 import hashlib
+import os
 from pathlib import Path
 
 STAMP = "numba-sources.sha256"
@@ -22,7 +25,10 @@ def _digest(package_dir: Path) -> str:
     checks of a function's own file; a checkout or an edit changes them)."""
     h = hashlib.sha256()
     for f in sorted(package_dir.rglob("*.py")):
-        st = f.stat()
+        try:
+            st = f.stat()
+        except OSError:           # an editor's lock link (.#name.py), a file just deleted
+            continue
         h.update(f"{f.relative_to(package_dir)} {st.st_size} {st.st_mtime_ns}\n".encode())
     return h.hexdigest()
 
@@ -45,7 +51,9 @@ def refresh_stale_caches(init_file: str, *below: str) -> bool:
         for f in [*pkg.rglob("__pycache__/*.nbi"), *pkg.rglob("__pycache__/*.nbc")]:
             f.unlink(missing_ok=True)
         stamp.parent.mkdir(exist_ok=True)
-        stamp.write_text(digest)
+        tmp = stamp.with_name(f"{STAMP}.{os.getpid()}")
+        tmp.write_text(digest)
+        os.replace(tmp, stamp)    # whole: a process starting beside this one reads old or new
     except OSError:
         return False
     return True

@@ -183,7 +183,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--step", type=int, default=5)
     ap.add_argument("--max-generations", type=int, default=60)
-    ap.add_argument("--until", default=None, help="stop starting work after HH:MM UTC")
+    ap.add_argument("--until", default=None,
+                    help="stop starting work at the next HH:MM UTC (00:15 said at 21:55: tomorrow)")
     ap.add_argument("--popsize", type=int, default=12)
     ap.add_argument("--seeds-per-eval", type=int, default=1)
     ap.add_argument("--dir", type=Path, default=EVOLUTIONS, help="where the evolutions live")
@@ -203,6 +204,8 @@ def main() -> None:
         ship(args.dir, args.tableii)
         return
     args.until = deadline(args.until)
+    if args.until is not None:
+        print(f"evolve_shipped: starting no work after {args.until:%Y-%m-%d %H:%M} UTC", flush=True)
     target = args.step
     while target <= args.max_generations and not past(args.until):
         evolve_round(args, target)

@@ -200,14 +200,17 @@ FILE_SECONDS = {
 
 def pytest_configure(config: pytest.Config) -> None:
     """The suite's compiled tick loops (test plugins' included) live in a directory of their
-    own, shared by every worker and subprocess (xdist's workers inherit the controller's
-    environment) and kept between runs: not in the user's cache, and no test compiles a loop
-    another already compiled.  $UAVTRAFFIC_KERNEL_DIR, when set, wins."""
+    own, ``kernels-tests`` beside the product's ``kernels`` in the user's cache, shared by
+    every worker and subprocess (xdist starts its workers after this hook, with this
+    environment) and kept between runs: no test compiles a loop another already compiled,
+    and test plugins stay out of the product's cache.  $UAVTRAFFIC_KERNEL_DIR, when set, wins.
+    xdist's own order of files (by their number of tests, xdist >= 3.8) is switched off,
+    even if asked for, so that FILE_SECONDS decides."""
     if not hasattr(config, "workerinput"):
         cache = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache"))
         os.environ.setdefault("UAVTRAFFIC_KERNEL_DIR", str(cache / "uavtraffic" / "kernels-tests"))
-    if hasattr(config.option, "loadscopereorder"):    # xdist: keep FILE_SECONDS' order, not
-        config.option.loadscopereorder = False        # its own (by the number of tests)
+    if hasattr(config.option, "loadscopereorder"):
+        config.option.loadscopereorder = False
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:

@@ -26,10 +26,35 @@ def _read(parser: argparse.ArgumentParser, argv: list[str]) -> dict:
     return {**args, "func": args["func"].__qualname__}
 
 
+def _flags(parser: argparse.ArgumentParser) -> list:
+    """Every argument of a parser and of its subcommands, as comparable data."""
+    out = []
+    for a in parser._actions:
+        if isinstance(a, argparse._SubParsersAction):
+            out += [(name, _flags(p)) for name, p in a.choices.items()]
+        else:
+            out.append((a.option_strings, a.dest, repr(a.default), a.nargs,
+                        None if a.choices is None else list(a.choices)))
+    return out
+
+
 def test_every_subcommand_is_in_the_table_with_the_module_that_registers_it():
     owners = _owners()
     assert set(cli.COMMANDS) == set(owners)
     assert {cmd: modules[0] for cmd, modules in cli.COMMANDS.items()} == owners
+
+
+def test_each_subcommand_alone_has_every_flag_of_the_whole_parser():
+    """A module that extends another's command (evolve_profile adds evolve --profile) must
+    be in the table too: the one-command parser is compared flag by flag."""
+    whole = {name: flags for name, flags in _subcommands(cli.build_parser())}
+    for cmd in cli.COMMANDS:
+        assert dict(_subcommands(cli.build_parser(cmd)))[cmd] == whole[cmd], cmd
+
+
+def _subcommands(parser: argparse.ArgumentParser) -> list:
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    return [(name, _flags(p)) for name, p in sub.choices.items()]
 
 
 @pytest.mark.parametrize("argv", [

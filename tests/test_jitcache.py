@@ -66,3 +66,10 @@ def test_unchanged_sources_keep_the_caches_and_the_products_packages_are_guarded
     assert list((tmp_path / "pkg" / "__pycache__").glob("*.nbc"))
     for pkg in (logs, sitl, traffic_algos):
         assert (Path(pkg.__file__).parent / "__pycache__" / STAMP).is_file()
+
+
+def test_a_dangling_link_among_the_sources_is_no_crash(tmp_path):
+    """Emacs keeps a lock link ``.#name.py`` to nowhere while a buffer has unsaved edits."""
+    _package(tmp_path, guarded=True)
+    (tmp_path / "pkg" / ".#callee.py").symlink_to("user@host.1234:1700000000")
+    assert _f(tmp_path) == 2

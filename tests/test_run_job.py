@@ -226,12 +226,37 @@ def test_companion_on_silent_port_gives_up_with_one_line():
     assert time.monotonic() - t < 20
 
 
+PX4_OFFBOARD = 6 << 16        # HEARTBEAT.custom_mode: PX4's main mode OFFBOARD
+ARMED = 128                   # MAV_MODE_FLAG_SAFETY_ARMED
+
+
+def _wait_flying(gcs: socket.socket, sysids: set[int], timeout_s: float) -> None:
+    """Until the GCS stream's HEARTBEATs show every vehicle in ``sysids`` armed in OFFBOARD:
+    their companions have finished setting up and fly."""
+    from pymavlink.dialects.v20 import common as mavlink2
+    mav, flying, t_end = mavlink2.MAVLink(None), set(), time.monotonic() + timeout_s
+    mav.robust_parsing = True
+    while flying != sysids:
+        if time.monotonic() > t_end:
+            raise AssertionError(f"only {sorted(flying)} of {sorted(sysids)} flew within {timeout_s} s")
+        try:
+            data = gcs.recv(65535)
+        except socket.timeout:
+            continue
+        for m in mav.parse_buffer(data) or []:
+            if (m.get_type() == "HEARTBEAT" and m.base_mode & ARMED
+                    and m.custom_mode & 0xFF0000 == PX4_OFFBOARD):
+                flying.add(m.get_srcSystem())
+
+
 def test_companions_exit_when_sitl_dies(tmp_path):
     port = base_port()
     ready = tmp_path / "ready"
-    sitl_ready = tmp_path / "sitl.json"
+    gcs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    gcs.bind(("127.0.0.1", 0))
+    gcs.settimeout(0.5)
     comp = subprocess.Popen(PY + ["companions", "--n", "2", "--lockstep", "--link-timeout", "1",
-                                  "--connect-timeout", "60",   # a busy machine's SITL start-up
+                                  "--connect-timeout", "120",   # a busy machine's SITL start-up
                                   "--connect-base", f"udpin:127.0.0.1:{port - 40}",
                                   "--ready-file", str(ready)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -239,18 +264,18 @@ def test_companions_exit_when_sitl_dies(tmp_path):
     try:
         wait_for(ready.exists, 30)
         sitl = subprocess.Popen(PY + ["sitl", "--n", "2", "--lockstep", "--base-port", str(port),
-                                      "--no-gcs", "--quiet", "--ready-file", str(sitl_ready)],
+                                      "--gcs-remote", str(gcs.getsockname()[1]), "--quiet"],
                                 stderr=subprocess.DEVNULL)
-        wait_for(sitl_ready.exists, 60)
-        time.sleep(3)                 # heartbeats (1 Hz) reach both companions, then it dies
+        _wait_flying(gcs, {1, 2}, 90)          # both companions through their set-up
         sitl.kill()
-        out, err = comp.communicate(timeout=30)
+        out, err = comp.communicate(timeout=60)
     finally:
+        gcs.close()
         for p in (comp, sitl):
             if p is not None and p.poll() is None:
                 p.kill()
     assert comp.returncode == 1
-    assert err.count("silent for 1 s") == 2
+    assert err.count("silent for 1 s") == 2, err
 
 
 def test_lockstep_run_is_deterministic(tmp_path):

@@ -149,15 +149,16 @@ def test_separation_is_judged_on_its_tail_not_its_mean():
     assert few.verdict == vd.INCONCLUSIVE and few.seeds_needed == 29   # 1 − 0.05^(1/29) ≤ 0.1
 
 
-def test_quantiles_are_scipy_stats_ppf_bit_for_bit():
+def test_quantiles_are_scipy_stats_ppf():
     """verdict computes its quantiles from scipy.special (scipy.stats costs 0.7 s to import):
-    the same numbers as scipy.stats' ppf over the confidences and sizes validation uses."""
+    the numbers of scipy.stats' ppf over the confidences and sizes validation uses (bit for
+    bit on scipy 1.17; a last-digit tolerance for other versions' beta quantile)."""
     from scipy import stats
     qs = (0.005, 0.05, 0.1, 0.5, 0.8, 0.9, 0.95, 0.99, 0.995)
     for q in qs:
-        assert vd.norm_ppf(q) == stats.norm.ppf(q)
+        assert vd.norm_ppf(q) == pytest.approx(stats.norm.ppf(q), rel=1e-14)
         for n in (1, 2, 3, 7, 30, 99, 1000, 10_001):
-            assert vd.t_ppf(q, n) == stats.t.ppf(q, n)
-            assert vd.chi2_ppf(q, n) == stats.chi2.ppf(q, n)
+            assert vd.t_ppf(q, n) == pytest.approx(stats.t.ppf(q, n), rel=1e-14)
+            assert vd.chi2_ppf(q, n) == pytest.approx(stats.chi2.ppf(q, n), rel=1e-14)
             for a in (1, 2, 5, 40, 999):
-                assert vd.beta_ppf(q, a, n) == stats.beta.ppf(q, a, n)
+                assert vd.beta_ppf(q, a, n) == pytest.approx(stats.beta.ppf(q, a, n), rel=1e-14)

@@ -27,8 +27,9 @@ PASS, FAIL, INCONCLUSIVE = "PASS", "FAIL", "INCONCLUSIVE"
 MAX_SEEDS = 1_000_000
 
 
-# Quantiles (0 < q < 1), computed as scipy.stats' ppf methods compute them, bit for bit, from
-# scipy.special alone: importing scipy.stats takes 0.7 s, paid by every validation process.
+# Quantiles (0 < q < 1) from scipy.special alone, the functions scipy.stats' ppf methods call
+# (bit for bit the same numbers on scipy 1.17; beta's goes through Boost either way): importing
+# scipy.stats takes 0.7 s, paid by every validation process.
 def t_ppf(q: float, df: float) -> float:
     """Student's t quantile."""
     return float(special.stdtrit(df, q))
