@@ -228,8 +228,10 @@ def segment_coefficients(tau_s: float, dt_s: float, outer_std: np.ndarray,
     margin = np.zeros(max_steps + 1)
     for m in range(max_steps + 1):
         j = np.arange(m)[::-1]                       # m − 1 − k for k = 0 … m − 1
-        a = rho ** j
-        b = (1.0 - rho ** j) / (1.0 - rho) * dt_s if rho < 1.0 else j * dt_s
+        # libm's pow per element, not numpy's array power: on AVX-512 numpy switches to
+        # its own vectorised pow, whose last bits differ, and every run with them.
+        a = np.array([rho ** float(e) for e in j])
+        b = (1.0 - a) / (1.0 - rho) * dt_s if rho < 1.0 else j * dt_s
         var_u = 0.0
         for c in range(3):
             sd = float(outer_std[c])
