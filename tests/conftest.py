@@ -79,6 +79,7 @@ MARKS: dict[str, dict[str, set[str]]] = {
             "test_sim_live_advertises_the_log_channels_and_streams_decodable_messages",
         },
         "test_identity_past_255.py": {"test_run_flies_260_vehicles_in_lockstep"},
+        "test_physics_equivalence.py": {"test_renumbering_large_fleets_changes_no_statistic"},
         "test_live_decimation.py": {"test_live_view_of_1000_vehicles_stays_under_its_byte_rate"},
         "test_logs_plot.py": {"test_plot_cli_png_and_gif"},
         "test_mvp.py": {"test_mvp_is_validated_like_cv_and_fifo"},

@@ -56,3 +56,20 @@ def test_metrics_agree_with_the_baseline(case):
         bad, p_t, p_u = differs(ref[key], now)
         assert not bad, (f"{case} {key}: baseline mean {np.mean(ref[key]):.4g}, now "
                          f"{np.mean(now):.4g} (p = {p_t:.2g} t-test, {p_u:.2g} Mann-Whitney)")
+
+
+@pytest.mark.parametrize("case", ["cv-random", "fifo-star"])
+def test_renumbering_large_fleets_changes_no_statistic(case, monkeypatch):
+    """Large fleets are renumbered in spatial order (memory locality); agents are
+    exchangeable, so forced on at N = 100 the same cases must agree with the baseline."""
+    import traffic_algos.sim.scenarios as scenarios
+
+    monkeypatch.setattr(scenarios, "LOCALITY_MIN_AGENTS", 2)
+    algo, scenario = case.split("-")
+    rows = [gen.case_metrics(algo, scenario, s) for s in SEEDS]
+    ref = BASE["cases"][case]
+    for key in ("v_eff", "psi", "collisions"):
+        now = [r[key] for r in rows]
+        bad, p_t, p_u = differs(ref[key], now)
+        assert not bad, (f"{case} {key}: baseline mean {np.mean(ref[key]):.4g}, renumbered "
+                         f"{np.mean(now):.4g} (p = {p_t:.2g} t-test, {p_u:.2g} Mann-Whitney)")

@@ -120,3 +120,33 @@ def test_targets_drawn_in_blocks_are_the_targets_drawn_one_by_one(name, dim):
         many = np.concatenate([block.after_many(i, 16), block.after_many(i, 5)])
         assert np.array_equal(singles, many)
         assert np.array_equal(one.after(i), block.after(i))
+
+
+@pytest.mark.parametrize("name", ["random", "cross", "star"])
+def test_large_fleets_are_numbered_in_spatial_order(name):
+    """From LOCALITY_MIN_AGENTS on, agents near in space are near in index (radio
+    neighbours' rows close in memory); CROSS agents stay on their own line; it is a
+    renumbering of the same placement, and smaller fleets keep theirs."""
+    from traffic_algos.sim.scenarios import LOCALITY_MIN_AGENTS, spatial_order
+
+    sc = Scenario(name, dim=2, n=LOCALITY_MIN_AGENTS, mfp_m=110.0 if name == "cross" else 25.0)
+    pos = initial_positions(sc, np.random.default_rng(4))
+    order = spatial_order(sc, pos)
+    assert sorted(order.tolist()) == list(range(sc.n))
+    small = Scenario(name, dim=2, n=200, mfp_m=25.0)
+    assert spatial_order(small, initial_positions(small, np.random.default_rng(4))).tolist() == list(range(200))
+
+    def index_gap(p):           # median |i - j| over pairs within 80 m (radio range)
+        i, j = np.triu_indices(len(p), 1)
+        near = np.sum((p[i, :2] - p[j, :2]) ** 2, axis=1) < 80.0 ** 2
+        return float(np.median(np.abs(i[near] - j[near])))
+
+    sub = slice(0, None, 4)     # every fourth agent: 1250² pairs, quick
+    assert index_gap(pos[sub]) > sc.n / 20
+    assert index_gap(pos[order][sub]) < sc.n / 50
+    if name == "cross":
+        sched = TargetSchedule(sc, 0, agents=[])
+        placed = pos[order]
+        for i in range(sc.n):   # within the lane of its own line (line 0 runs north)
+            off = placed[i, 1] if sched.line_of(i) == 0 else placed[i, 0]
+            assert abs(off) <= LANE_HALF_WIDTH_M + 1e-9

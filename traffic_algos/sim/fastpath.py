@@ -27,7 +27,8 @@ from traffic_algos.algorithms.params import default_params
 from traffic_algos.algorithms.paramset import ParamSet
 from traffic_algos.algorithms.registry import BUILTINS, Algorithm, algorithm_of, get_algorithm
 from traffic_algos.sim.faults import FleetFaults, StraightLineSchedule, fault_setpoint
-from traffic_algos.sim.scenarios import TRANSIENT_S, Scenario, TargetSchedule, initial_positions
+from traffic_algos.sim.scenarios import (TRANSIENT_S, Scenario, TargetSchedule, initial_positions,
+                                         spatial_order)
 from traffic_algos.sim.tickloop import (NEED_RADIO, NEED_TARGETS, Faults, Model, Ring, SampleBuf,
                                         Targets, World, loop_for)
 
@@ -126,6 +127,8 @@ class FleetSim:
         n = sc.n
         self.rng = np.random.default_rng(cfg.seed)
         self.pos = initial_positions(sc, self.rng)
+        if cfg.faults is None:        # faults name agents: keep their numbering
+            self.pos = np.ascontiguousarray(self.pos[spatial_order(sc, self.pos)])
         self.vel = np.zeros((n, 3))
         self.gerr_p = np.zeros((n, 3))
         self.gerr_v = np.zeros((n, 3))

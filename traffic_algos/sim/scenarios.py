@@ -213,6 +213,38 @@ def initial_positions(sc: Scenario, rng: np.random.Generator, max_tries: int = 2
     return pos
 
 
+LOCALITY_MIN_AGENTS = 5000   # fleets from this size are numbered in spatial order
+LOCALITY_STRIP_M = 40.0      # width of the strips of that order
+
+
+def spatial_order(sc: Scenario, pos: np.ndarray) -> np.ndarray:
+    """A renumbering of a placement that puts agents near in space near in index: strips
+    of LOCALITY_STRIP_M along north, walked east and west in turn (a snake).
+
+    Agents are exchangeable (each agent's targets come from its own generator, drawn
+    independently of where it starts), so renumbering a random placement changes no
+    statistic, only memory locality: in a large fleet a neighbour's broadcast is then
+    read from a row near the agent's own instead of anywhere in the arrays (N = 100 000:
+    one miss per neighbour and slot).  CROSS keeps each agent on its own line: the
+    renumbering stays within each line's agents.  Returns indices into ``pos``; below
+    LOCALITY_MIN_AGENTS the identity (small fleets fit in cache either way)."""
+    n = pos.shape[0]
+    if n < LOCALITY_MIN_AGENTS:
+        return np.arange(n)
+    strip = np.floor(pos[:, 0] / LOCALITY_STRIP_M)
+    along = np.where(strip % 2 == 0, pos[:, 1], -pos[:, 1])
+    order = np.lexsort((along, strip))
+    if sc.name != "cross":
+        return order
+    sched = TargetSchedule(sc, 0, agents=[])
+    out = np.empty(n, dtype=np.int64)
+    line = np.array([sched.line_of(i) for i in range(n)])
+    for ln in (0, 1):
+        slots = np.flatnonzero(line == ln)
+        out[slots] = order[line[order] == ln]
+    return out
+
+
 def _clear(pos: np.ndarray, grid: dict, cell: tuple[int, ...], offsets: list, p: np.ndarray) -> bool:
     """No placed agent closer than MIN_SPACING_M to ``p`` (only neighbouring cells can be)."""
     for off in offsets:
