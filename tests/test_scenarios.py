@@ -150,3 +150,41 @@ def test_large_fleets_are_numbered_in_spatial_order(name):
         for i in range(sc.n):   # within the lane of its own line (line 0 runs north)
             off = placed[i, 1] if sched.line_of(i) == 0 else placed[i, 0]
             assert abs(off) <= LANE_HALF_WIDTH_M + 1e-9
+
+
+def _placement_oracle(sc: Scenario, rng: np.random.Generator) -> np.ndarray:
+    """The placement rule in plain Python, every placed agent checked (no grid)."""
+    half, centre = sc.arena_m / 2, sc.centre_ned_m()
+    sched = TargetSchedule(sc, 0, agents=[])
+    pos = np.empty((0, 3))
+    for i in range(sc.n):
+        while True:
+            p = centre.copy()
+            if sc.name in ("line", "cross"):
+                line = sched.line_of(i)
+                p[line] += -half + 2 * half * rng.uniform()
+                while True:
+                    off = rng.uniform(-LANE_HALF_WIDTH_M, LANE_HALF_WIDTH_M, 2)
+                    off[1] = off[1] if sc.dim == 3 else 0.0
+                    if off[0] ** 2 + off[1] ** 2 <= LANE_HALF_WIDTH_M ** 2:
+                        break
+                across = [ax for ax in range(sc.dim if sc.dim == 3 else 2) if ax != line]
+                p[across] += off[: len(across)]
+            else:
+                p[: sc.dim] += rng.uniform(-half, half, sc.dim)
+            if not len(pos) or np.min(np.sum((pos - p) ** 2, axis=1)) >= 36.0:
+                pos = np.vstack([pos, p])
+                break
+    return pos
+
+
+@pytest.mark.parametrize("name", SCENARIOS)
+@pytest.mark.parametrize("dim", [2, 3])
+def test_compiled_placement_is_the_placement_rule(name, dim):
+    """The compiled placement draws and accepts exactly as the rule says (same draws in
+    the same order, ≥ 6 m from every agent placed before): positions equal to 1e-9 m."""
+    for n, mfp in ((60, 25.0), (150, 12.0)):
+        sc = Scenario(name, dim=dim, n=n, mfp_m=mfp if name not in ("line", "cross") else 4 * mfp)
+        got = initial_positions(sc, np.random.default_rng(n))
+        want = _placement_oracle(sc, np.random.default_rng(n))
+        np.testing.assert_allclose(got, want, rtol=0, atol=1e-9)

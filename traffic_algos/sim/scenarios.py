@@ -7,10 +7,10 @@ companion of the same agent draw the same sequence.
 """
 from __future__ import annotations
 
-import itertools
 import math
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from logs.errors import UsageError
@@ -183,34 +183,126 @@ def initial_positions(sc: Scenario, rng: np.random.Generator, max_tries: int = 2
                       max_misses: int = 20_000) -> np.ndarray:
     """Random placement, pairwise ≥ 6 m apart; LINE/CROSS within 20 m of their line.
 
-    Candidates are drawn and accepted in order (the result depends only on ``rng``); the
-    spacing test looks only at the neighbouring cells of a 6 m grid, so 100 000 agents
-    take about a second.  More than MAX_AGENTS agents, or more than the arena holds, are
-    refused as the user's mistake (UsageError: the CLI says so in one line, exit 2): after
-    ``max_tries`` candidates in all, or ``max_misses`` in a row for one agent (a full
-    arena then refuses in about a second, not after all ``max_tries``)."""
+    Candidates are drawn and accepted in order (the result depends only on ``rng``), in
+    compiled code (:func:`_place`: 100 000 agents in a fraction of a second).  More than
+    MAX_AGENTS agents, or more than the arena holds, are refused as the user's mistake
+    (UsageError: the CLI says so in one line, exit 2): after ``max_tries`` candidates in
+    all, or ``max_misses`` in a row for one agent (a full arena then refuses in about a
+    second, not after all ``max_tries``)."""
     if sc.n > MAX_AGENTS:
         raise UsageError(f"at most {MAX_AGENTS} agents can be placed, got {sc.n}")
-    pos = np.empty((sc.n, 3))
-    axes = 3 if sc.dim == 3 else 2          # 2D placements share one altitude
-    grid: dict[tuple[int, ...], list[int]] = {}
-    offsets = list(itertools.product((-1, 0, 1), repeat=axes))
-    tries = 0
     sched = TargetSchedule(sc, 0, agents=[])
-    for i in range(sc.n):
+    lines = np.array([sched.line_of(i) for i in range(sc.n)], dtype=np.int64)
+    half = sc.arena_m / 2
+    centre = sc.centre_ned_m()
+    axes = 3 if sc.dim == 3 else 2          # 2D placements share one altitude
+    reach = half + 2 * LANE_HALF_WIDTH_M    # every candidate lies within this of the centre
+    cell = max(MIN_SPACING_M, 2 * reach / PLACEMENT_CELLS_PER_AXIS[axes])
+    pos = np.empty((sc.n, 3))
+    ok = _place(pos, lines, sc.name in ("line", "cross"), sc.dim, axes, centre, half,
+                LANE_HALF_WIDTH_M, MIN_SPACING_M, cell, centre - reach, max_tries, max_misses, rng)
+    if not ok:
+        raise UsageError(f"cannot place {sc.n} agents {MIN_SPACING_M} m apart in this arena; raise mfp")
+    return pos
+
+
+# The placement's spacing grid: cells of at least MIN_SPACING_M, at most this many per
+# axis (2D 4M cells, 3D 2M: 34 MB at most; the check does not depend on the cell size).
+PLACEMENT_CELLS_PER_AXIS = {2: 2048, 3: 128}
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _place(pos, lines, on_lines, dim, axes, centre, half, lane, spacing, cell, lo, max_tries,
+           max_misses, rng) -> bool:
+    """Fill ``pos`` in order: each agent draws candidates (uniform in the arena, or on its
+    line within ``lane``) until one is ≥ ``spacing`` from every agent placed before it; the
+    draws are those of numpy's Generator one by one.  Placed agents are chained per cell
+    of a grid (side ``cell`` ≥ ``spacing``, origin ``lo``): only the 3^axes cells around a
+    candidate can hold one too close.  False when the tries run out."""
+    n = pos.shape[0]
+    size = np.empty(3, dtype=np.int64)
+    for k in range(3):
+        size[k] = int((2.0 * (centre[k] - lo[k])) / cell) + 1 if k < axes else 1
+    head = np.full(size[0] * size[1] * size[2], -1, dtype=np.int64)
+    chain = np.empty(n, dtype=np.int64)
+    p = np.empty(3)
+    c = np.zeros(3, dtype=np.int64)
+    s2 = spacing * spacing
+    tries = 0
+    for i in range(n):
         misses = 0
         while True:
             tries += 1
             misses += 1
             if tries > max_tries or misses > max_misses:
-                raise UsageError(f"cannot place {sc.n} agents {MIN_SPACING_M} m apart in this arena; raise mfp")
-            p = _candidate(sc, sched.line_of(i), rng)
-            cell = tuple(int(c) for c in np.floor(p[:axes] / MIN_SPACING_M))
-            if _clear(pos, grid, cell, offsets, p):
-                pos[i] = p
-                grid.setdefault(cell, []).append(i)
+                return False
+            _draw_candidate(p, lines[i], on_lines, dim, centre, half, lane, rng)
+            for k in range(axes):
+                c[k] = min(max(int(math.floor((p[k] - lo[k]) / cell)), 0), size[k] - 1)
+            if _spaced(pos, head, chain, p, c, size, axes, s2):
+                pos[i, 0], pos[i, 1], pos[i, 2] = p[0], p[1], p[2]
+                key = (c[0] * size[1] + c[1]) * size[2] + c[2]
+                chain[i] = head[key]
+                head[key] = i
                 break
-    return pos
+    return True
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def _draw_candidate(p, line, on_lines, dim, centre, half, lane, rng) -> None:
+    """One candidate into ``p``: uniform in the square (2D, at the flight altitude) or
+    cube; LINE/CROSS uniform along the agent's line, then uniform in the disc (2D: strip;
+    3D: cylinder) of radius ``lane`` around it."""
+    if not on_lines:
+        for k in range(3):
+            p[k] = centre[k]
+        for k in range(dim):
+            p[k] = centre[k] + rng.uniform(-half, half)
+        return
+    u = rng.uniform()
+    for k in range(3):
+        a = centre[k] - (half if k == line else 0.0)
+        b = centre[k] + (half if k == line else 0.0)
+        p[k] = a + (b - a) * u
+    while True:
+        o0 = rng.uniform(-lane, lane)
+        o1 = rng.uniform(-lane, lane)
+        if dim == 2:
+            o1 = 0.0
+        if o0 * o0 + o1 * o1 <= lane * lane:
+            break
+    first = True                            # the axes across the line, in order
+    for ax in range(3):
+        if ax == line or (dim == 2 and ax == 2):
+            continue
+        p[ax] += o0 if first else o1
+        first = False
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def _spaced(pos, head, chain, p, c, size, axes, s2) -> bool:
+    """No placed agent within sqrt(s2) of ``p`` (in cell ``c``'s block)."""
+    for dx in range(-1, 2):
+        x = c[0] + dx
+        if x < 0 or x >= size[0]:
+            continue
+        for dy in range(-1, 2):
+            y = c[1] + dy
+            if y < 0 or y >= size[1]:
+                continue
+            for dz in range(-1, 2) if axes == 3 else range(0, 1):
+                z = c[2] + dz
+                if z < 0 or z >= size[2]:
+                    continue
+                j = head[(x * size[1] + y) * size[2] + z]
+                while j >= 0:
+                    d0 = pos[j, 0] - p[0]
+                    d1 = pos[j, 1] - p[1]
+                    d2 = pos[j, 2] - p[2]
+                    if d0 * d0 + d1 * d1 + d2 * d2 < s2:
+                        return False
+                    j = chain[j]
+    return True
 
 
 LOCALITY_MIN_AGENTS = 5000   # fleets from this size are numbered in spatial order
@@ -243,32 +335,6 @@ def spatial_order(sc: Scenario, pos: np.ndarray) -> np.ndarray:
         slots = np.flatnonzero(line == ln)
         out[slots] = order[line[order] == ln]
     return out
-
-
-def _clear(pos: np.ndarray, grid: dict, cell: tuple[int, ...], offsets: list, p: np.ndarray) -> bool:
-    """No placed agent closer than MIN_SPACING_M to ``p`` (only neighbouring cells can be)."""
-    for off in offsets:
-        near = grid.get(tuple(c + o for c, o in zip(cell, off)))
-        if near and np.min(np.sum((pos[near] - p) ** 2, axis=1)) < MIN_SPACING_M ** 2:
-            return False
-    return True
-
-
-def _candidate(sc: Scenario, line: int, rng: np.random.Generator) -> np.ndarray:
-    if sc.name not in ("line", "cross"):
-        return sc.uniform_point(rng)
-    a, b = sc.line_ends(line)
-    p = a + (b - a) * rng.uniform()
-    while True:   # uniform in the disc (2D: strip; 3D: cylinder) of radius 20 m
-        off = rng.uniform(-LANE_HALF_WIDTH_M, LANE_HALF_WIDTH_M, 2)
-        if sc.dim == 2:
-            off[1] = 0.0
-        if off @ off <= LANE_HALF_WIDTH_M ** 2:
-            break
-    perp = [ax for ax in range(3) if ax != line and (sc.dim == 3 or ax != 2)]
-    for ax, o in zip(perp, off):
-        p[ax] += o
-    return p
 
 
 def default_start_s(sc: Scenario, v0_m_s: float, f_s_hz: float = 5.0) -> float:
