@@ -147,10 +147,55 @@ def _rx_scan(pos, r_c, loss_ratio, loss_distance, rng, ptr, idx, fill) -> int:
     return m
 
 
+RX_ALL_PAIRS_MAX = 400     # up to this many every pair is tested (the ring then holds them all)
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _rx_all_pairs(pos, r_c, loss_ratio, loss_distance, rng, ptr, idx) -> int:
+    """Every pair (a small fleet): per receiver the distances to all vehicles in one
+    vectorised pass over coordinate columns, then the senders within r_c written
+    branch-free.  Loss draws as in :func:`_rx_scan`.  ``idx`` must hold n·(n − 1) + 1."""
+    n = pos.shape[0]
+    x = np.empty(n)
+    y = np.empty(n)
+    z = np.empty(n)
+    for j in range(n):
+        x[j] = pos[j, 0]
+        y[j] = pos[j, 1]
+        z[j] = pos[j, 2]
+    d2 = np.empty(n)
+    r2 = r_c * r_c
+    lossless = not loss_ratio > 0.0
+    m = 0
+    for i in range(n):
+        ptr[i] = m
+        p0, p1, p2 = x[i], y[i], z[i]
+        for j in range(n):
+            a = p0 - x[j]
+            b = p1 - y[j]
+            c = p2 - z[j]
+            d2[j] = a * a + b * b + c * c
+        d2[i] = np.inf
+        if lossless:
+            for j in range(n):
+                idx[m] = j
+                m += d2[j] <= r2
+            continue
+        for j in range(n):
+            if d2[j] <= r2 and not rng.random() < loss_probability(d2[j], loss_ratio,
+                                                                    loss_distance):
+                idx[m] = j
+                m += 1
+    ptr[n] = m
+    return m
+
+
 @numba.njit(cache=True, error_model="numpy")
 def build_rx_lists(pos, r_c, loss_ratio, loss_distance, rng, ptr, idx) -> int:
     """Fill CSR lists: ``idx[ptr[i]:ptr[i+1]]`` are the senders whose packet i receives.
 
+    Up to RX_ALL_PAIRS_MAX vehicles every pair is tested (:func:`_rx_all_pairs`: senders
+    in ascending order), beyond that on the grid (:func:`_rx_scan`: in cell order).
     Returns the number of entries, or −needed if ``idx`` was too small; then no random
     number was drawn (the lists may be partly written), so the caller grows ``idx`` and
     calls again with the same result as if it had been big enough.  Without loss there are
@@ -158,6 +203,8 @@ def build_rx_lists(pos, r_c, loss_ratio, loss_distance, rng, ptr, idx) -> int:
     scanned twice every tick: once to count, once to fill).
     """
     n = pos.shape[0]
+    if n <= RX_ALL_PAIRS_MAX and idx.shape[0] > n * (n - 1):
+        return _rx_all_pairs(pos, r_c, loss_ratio, loss_distance, rng, ptr, idx)
     if n * (n - 1) > idx.shape[0]:
         if not loss_ratio > 0.0:
             m = _rx_scan(pos, r_c, loss_ratio, loss_distance, rng, ptr, idx, True)

@@ -110,3 +110,23 @@ def test_lists_too_small_are_grown_with_the_same_result(loss):
     small = np.zeros(-need, dtype=np.int64)
     assert build_rx_lists(pos, 80.0, loss, 80.0, draws, ptr, small) == m_big   # no draw lost
     assert [small[ptr[i]:ptr[i + 1]].tolist() for i in range(500)] == want
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_small_fleets_test_every_pair_and_agree_with_the_grid(dim):
+    """Up to RX_ALL_PAIRS_MAX vehicles every pair is tested; each receiver hears the same
+    senders as through the grid, in ascending order."""
+    from sitl.radio import RX_ALL_PAIRS_MAX, _rx_scan, build_rx_lists
+
+    n = RX_ALL_PAIRS_MAX
+    rng = np.random.default_rng(dim)
+    pos = np.zeros((n, 3))
+    pos[:, :dim] = rng.uniform(0, 300, (n, dim))
+    ptr, idx = np.zeros(n + 1, dtype=np.int64), np.zeros(n * (n - 1) + 1, dtype=np.int64)
+    gptr, gidx = ptr.copy(), idx.copy()
+    m = build_rx_lists(pos, 80.0, 0.0, 80.0, rng, ptr, idx)
+    assert m == _rx_scan(pos, 80.0, 0.0, 80.0, rng, gptr, gidx, True) > 0
+    for i in range(n):
+        mine = idx[ptr[i]:ptr[i + 1]].tolist()
+        assert mine == sorted(gidx[gptr[i]:gptr[i + 1]].tolist())
+        assert i not in mine
