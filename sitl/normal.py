@@ -67,9 +67,11 @@ def _rotl(x, k):
 
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
-def next_u64(state):
-    """xoshiro256++: the next 64-bit word; advances ``state`` in place."""
-    s0, s1, s2, s3 = state[0], state[1], state[2], state[3]
+def xoshiro(s0, s1, s2, s3):
+    """xoshiro256++ on a state held in values: (the next 64-bit word, the new state).
+    Kept in values, not in an array, the state stays in registers through a loop of
+    draws: a state array is written back and read again around every call (≈ 10 ns a
+    normal draw instead of ≈ 1.5)."""
     result = _rotl(s0 + s3, 23) + s0
     t = s1 << np.uint64(17)
     s2 ^= s0
@@ -78,44 +80,71 @@ def next_u64(state):
     s0 ^= s3
     s2 ^= t
     s3 = _rotl(s3, 45)
-    state[0], state[1], state[2], state[3] = s0, s1, s2, s3
+    return result, s0, s1, s2, s3
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def next_u64(state):
+    """xoshiro256++: the next 64-bit word; advances ``state`` in place."""
+    result, state[0], state[1], state[2], state[3] = xoshiro(state[0], state[1], state[2],
+                                                             state[3])
     return result
 
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
-def next_double(state):
-    """A uniform double in [0, 1) (53 bits)."""
-    return float(next_u64(state) >> np.uint64(11)) * (1.0 / 9007199254740992.0)
+def _double(s0, s1, s2, s3):
+    """A uniform double in [0, 1) (53 bits), and the new state."""
+    r, s0, s1, s2, s3 = xoshiro(s0, s1, s2, s3)
+    return float(r >> np.uint64(11)) * (1.0 / 9007199254740992.0), s0, s1, s2, s3
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def _layer(s0, s1, s2, s3):
+    """One ziggurat try: (x, accepted without further test, layer, |x| as bits, sign,
+    new state)."""
+    w, s0, s1, s2, s3 = xoshiro(s0, s1, s2, s3)
+    r = np.int64(w >> np.uint64(1))                    # 63 bits: signed arithmetic below
+    idx = r & 0xFF
+    rabs = (r >> 9) & _MASK52
+    sign = 1.0 - 2.0 * float((r >> 8) & 1)
+    return float(rabs) * ZIG_WI[idx] * sign, rabs < ZIG_KI[idx], idx, sign, s0, s1, s2, s3
 
 
 @numba.njit(cache=True, error_model="numpy")
-def _normal_slow(state, idx, x, sign):
-    """The ziggurat's rare branches: the tail beyond ZIG_R (layer 0) or a wedge test."""
-    if idx == 0:
-        while True:
-            xx = -math.log1p(-next_double(state)) / ZIG_R
-            yy = -math.log1p(-next_double(state))
-            if yy + yy > xx * xx:
-                return sign * (ZIG_R + xx)
-    if (ZIG_FI[idx - 1] - ZIG_FI[idx]) * next_double(state) + ZIG_FI[idx] < math.exp(-0.5 * x * x):
-        return x
-    return math.nan                 # rejected: the caller draws again
+def _normal_rare(x, idx, sign, s0, s1, s2, s3):
+    """The ziggurat's rare branches (≈ 1 % of draws), until a draw is accepted: the tail
+    beyond ZIG_R (layer 0), a wedge test, or a fresh try after a rejection."""
+    while True:
+        if idx == 0:
+            while True:
+                u, s0, s1, s2, s3 = _double(s0, s1, s2, s3)
+                xx = -math.log1p(-u) / ZIG_R
+                u, s0, s1, s2, s3 = _double(s0, s1, s2, s3)
+                yy = -math.log1p(-u)
+                if yy + yy > xx * xx:
+                    return sign * (ZIG_R + xx), s0, s1, s2, s3
+        u, s0, s1, s2, s3 = _double(s0, s1, s2, s3)
+        if (ZIG_FI[idx - 1] - ZIG_FI[idx]) * u + ZIG_FI[idx] < math.exp(-0.5 * x * x):
+            return x, s0, s1, s2, s3
+        x, ok, idx, sign, s0, s1, s2, s3 = _layer(s0, s1, s2, s3)
+        if ok:
+            return x, s0, s1, s2, s3
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def normal(s0, s1, s2, s3):
+    """One standard normal draw (ziggurat) on a state held in values: (x, new state).
+    ≈ 99 % of draws take one word and no call.  The sign is applied by a multiplication:
+    a branch on a random bit mispredicts half the time and cost more than the rest."""
+    x, ok, idx, sign, s0, s1, s2, s3 = _layer(s0, s1, s2, s3)
+    if ok:
+        return x, s0, s1, s2, s3
+    return _normal_rare(x, idx, sign, s0, s1, s2, s3)
 
 
 @numba.njit(cache=True, error_model="numpy")
 def standard_normal(state):
-    """One standard normal draw (ziggurat; ≈ 99 % of draws take one word and no call).
-    The sign is applied by a multiplication: a branch on a random bit mispredicts half the
-    time and cost more than the rest of the draw."""
-    while True:
-        r = np.int64(next_u64(state) >> np.uint64(1))     # 63 bits: signed arithmetic below
-        idx = r & 0xFF
-        rabs = (r >> 9) & _MASK52
-        sign = 1.0 - 2.0 * float((r >> 8) & 1)
-        x = float(rabs) * ZIG_WI[idx] * sign
-        if rabs < ZIG_KI[idx]:
-            break
-        x = _normal_slow(state, idx, x, sign)
-        if x == x:                  # not the NaN of a rejection
-            break
+    """One standard normal draw from the state array ``state`` (advanced in place): the
+    same numbers as :func:`normal`."""
+    x, state[0], state[1], state[2], state[3] = normal(state[0], state[1], state[2], state[3])
     return x

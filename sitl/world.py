@@ -15,7 +15,7 @@ from dataclasses import dataclass, field, replace
 import numba
 import numpy as np
 
-from sitl.normal import standard_normal
+from sitl.normal import normal
 
 GPS_LAMBDA_1_S = 0.1  # damping of the GPS noise oscillator (robotsim)
 
@@ -246,17 +246,19 @@ def segment_coefficients(tau_s: float, dt_s: float, outer_std: np.ndarray,
 
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
-def _segment_axis(pos, vel, i, c, u, v_track, m, dt, coef, noisy, noise) -> None:
+def _segment_axis(pos, vel, i, c, u, v_track, m, dt, coef, noisy, w0, w1, w2, w3) -> tuple:
     """One axis of an uncapped segment (:func:`segment_coefficients`): velocity error u,
-    tracked velocity v_track = v_sp − e_v; two normals if the axis is noisy."""
+    tracked velocity v_track = v_sp − e_v; two normals if the axis is noisy, from the
+    generator state (w0 … w3, :func:`sitl.normal.normal`), which is returned."""
     big_u = big_x = 0.0
     if noisy:
-        z1 = standard_normal(noise)
-        z2 = standard_normal(noise)
+        z1, w0, w1, w2, w3 = normal(w0, w1, w2, w3)
+        z2, w0, w1, w2, w3 = normal(w0, w1, w2, w3)
         big_u = coef[m, c, SEG_L11] * z1
         big_x = coef[m, c, SEG_L21] * z1 + coef[m, c, SEG_L22] * z2
     pos[i, c] += m * dt * v_track + dt * coef[m, c, SEG_SUM] * u + big_x
     vel[i, c] = v_track + coef[m, c, SEG_RHO] * u + big_u
+    return w0, w1, w2, w3
 
 
 @numba.njit(cache=True, error_model="numpy")
@@ -276,6 +278,7 @@ def fleet_segment(pos, vel, gps_err_vel, vel_sp, active, v_max, a_max, tau, dt, 
     gain = dt / tau
     lim = a_max * tau - margin[m]
     n0, n1, n2_ = outer_std[0] > 0.0, outer_std[1] > 0.0, outer_std[2] > 0.0
+    w0, w1, w2, w3 = noise[0], noise[1], noise[2], noise[3]    # in registers (see normal)
     for i in range(pos.shape[0]):
         if not active[i]:
             continue
@@ -284,19 +287,26 @@ def fleet_segment(pos, vel, gps_err_vel, vel_sp, active, v_max, a_max, tau, dt, 
         u1 = vel[i, 1] + gps_err_vel[i, 1] - s1
         u2 = vel[i, 2] + gps_err_vel[i, 2] - s2
         if lim > 0.0 and u0 * u0 + u1 * u1 + u2 * u2 < lim * lim:
-            _segment_axis(pos, vel, i, 0, u0, s0 - gps_err_vel[i, 0], m, dt, coef, n0, noise)
-            _segment_axis(pos, vel, i, 1, u1, s1 - gps_err_vel[i, 1], m, dt, coef, n1, noise)
-            _segment_axis(pos, vel, i, 2, u2, s2 - gps_err_vel[i, 2], m, dt, coef, n2_, noise)
+            w0, w1, w2, w3 = _segment_axis(pos, vel, i, 0, u0, s0 - gps_err_vel[i, 0], m, dt,
+                                           coef, n0, w0, w1, w2, w3)
+            w0, w1, w2, w3 = _segment_axis(pos, vel, i, 1, u1, s1 - gps_err_vel[i, 1], m, dt,
+                                           coef, n1, w0, w1, w2, w3)
+            w0, w1, w2, w3 = _segment_axis(pos, vel, i, 2, u2, s2 - gps_err_vel[i, 2], m, dt,
+                                           coef, n2_, w0, w1, w2, w3)
             continue
         for _ in range(m):
             k0 = k1 = k2 = 0.0
             if n0:
-                k0 = outer_std[0] * standard_normal(noise)
+                k0, w0, w1, w2, w3 = normal(w0, w1, w2, w3)
+                k0 *= outer_std[0]
             if n1:
-                k1 = outer_std[1] * standard_normal(noise)
+                k1, w0, w1, w2, w3 = normal(w0, w1, w2, w3)
+                k1 *= outer_std[1]
             if n2_:
-                k2 = outer_std[2] * standard_normal(noise)
+                k2, w0, w1, w2, w3 = normal(w0, w1, w2, w3)
+                k2 *= outer_std[2]
             euler_step(pos, vel, gps_err_vel, i, s0, s1, s2, gain, dv_max2, dt, k0, k1, k2)
+    noise[0], noise[1], noise[2], noise[3] = w0, w1, w2, w3
 
 
 def step_vehicles(state: FleetState, vel_sp_ned_m_s: np.ndarray, prm: VehicleParams,
