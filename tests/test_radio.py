@@ -130,3 +130,30 @@ def test_small_fleets_test_every_pair_and_agree_with_the_grid(dim):
         mine = idx[ptr[i]:ptr[i + 1]].tolist()
         assert mine == sorted(gidx[gptr[i]:gptr[i + 1]].tolist())
         assert i not in mine
+
+
+@pytest.mark.parametrize("n", [60, 450])
+def test_neighbour_table_takes_each_sender_from_its_newest_delivered_packet(n):
+    """Per sender heard within the timeout, the packet of the newest slot that delivered
+    it (with loss, older slots fill in), for every-pair and grid lists alike."""
+    prm = RadioParams(t_del_s=0.4, loss_ratio=0.6, timeout_periods=3)
+    ring = RadioRing(n, prm)
+    rng = np.random.default_rng(n)
+    for k in range(9):
+        pos = np.zeros((n, 3))
+        pos[:, :2] = rng.uniform(0, 250, (n, 2))
+        ring.broadcast(k, rng.normal(size=(n, 9)), pos, rng)
+    tick, d, slots = 8, prm.delay_periods(), ring.slots
+    stamp = np.zeros(n, dtype=np.int64)
+    for i in (0, n // 2, n - 1):
+        nb_pos, nb_vel = np.zeros((n, 3)), np.zeros((n, 3))
+        m = gather_neighbours(i, tick, d, 3, ring.snap, ring.ptr, ring.idx, ring.valid, stamp,
+                              i + 1, nb_pos, nb_vel)
+        want = {}
+        for age in range(3):                          # newest first: keep the first seen
+            s = (tick - d - age) % slots
+            for j in ring.idx[s, ring.ptr[s, i]:ring.ptr[s, i + 1]]:
+                want.setdefault(int(j), tuple(ring.snap[s, j, :6]))
+        got = sorted(tuple(np.r_[nb_pos[q], nb_vel[q]]) for q in range(m))
+        assert m == len(want) > 0
+        assert got == sorted(want.values())
