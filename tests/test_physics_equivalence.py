@@ -48,13 +48,18 @@ def test_the_check_notices_a_changed_model():
 @pytest.mark.slow
 @pytest.mark.parametrize("case", list(BASE["cases"]))
 def test_metrics_agree_with_the_baseline(case):
+    assert_flies_like_the_baseline(case, "now")
+
+
+def assert_flies_like_the_baseline(case: str, label: str) -> None:
+    """The case flown on SEEDS: every metric's distribution agrees with the baseline's."""
     algo, scenario = case.split("-")
     rows = [gen.case_metrics(algo, scenario, s) for s in SEEDS]
     ref = BASE["cases"][case]
     for key in ("v_eff", "psi", "collisions"):
         now = [r[key] for r in rows]
         bad, p_t, p_u = differs(ref[key], now)
-        assert not bad, (f"{case} {key}: baseline mean {np.mean(ref[key]):.4g}, now "
+        assert not bad, (f"{case} {key}: baseline mean {np.mean(ref[key]):.4g}, {label} "
                          f"{np.mean(now):.4g} (p = {p_t:.2g} t-test, {p_u:.2g} Mann-Whitney)")
 
 
@@ -65,11 +70,4 @@ def test_renumbering_large_fleets_changes_no_statistic(case, monkeypatch):
     import traffic_algos.sim.scenarios as scenarios
 
     monkeypatch.setattr(scenarios, "LOCALITY_MIN_AGENTS", 2)
-    algo, scenario = case.split("-")
-    rows = [gen.case_metrics(algo, scenario, s) for s in SEEDS]
-    ref = BASE["cases"][case]
-    for key in ("v_eff", "psi", "collisions"):
-        now = [r[key] for r in rows]
-        bad, p_t, p_u = differs(ref[key], now)
-        assert not bad, (f"{case} {key}: baseline mean {np.mean(ref[key]):.4g}, renumbered "
-                         f"{np.mean(now):.4g} (p = {p_t:.2g} t-test, {p_u:.2g} Mann-Whitney)")
+    assert_flies_like_the_baseline(case, "renumbered")
