@@ -52,7 +52,9 @@ class FleetPlan:
             self.scenario, self.params.v0_m_s)
 
     def initial_positions(self) -> np.ndarray:
-        """The fast path's initial positions for this seed (same generator, same draws)."""
+        """The placement of this seed (same generator, same draws as the fast path's; the
+        fast path numbers fleets of LOCALITY_MIN_AGENTS and more in spatial order, a size
+        MAVLink runs do not reach)."""
         return initial_positions(self.scenario, np.random.default_rng(self.seed))
 
 

@@ -2,11 +2,12 @@
 
 numpy's ``Generator.standard_normal`` costs 10–12 ns per draw on this project's machines,
 called from numba or filling an array from Python, and the fast path draws the wind-like
-noise of every vehicle every segment.  Compiled here, a draw is ≈ 5 ns.  (It is called, not
-inlined: inlined at its nine call sites it doubled the tick loop's first compile, 12 → 26 s,
-for no measurable speed.)  The state is four
-``uint64`` words in an array, seeded explicitly from a ``numpy.random.Generator``
-(:func:`normal_state`), so every number is still reproducible from the run's seed.
+noise of every vehicle every segment.  Here a draw is ≈ 1.5 ns when its state is held in
+values (:func:`normal`: the loop keeps the four ``uint64`` words in registers; the common
+branch is inlined, the rare ones are a call) and ≈ 10 ns through a state array
+(:func:`standard_normal`, written back and read again around every draw).  The state is
+seeded explicitly from a ``numpy.random.Generator`` (:func:`normal_state`), so every number
+is still reproducible from the run's seed.
 
 xoshiro256++ (Blackman and Vigna, "Scrambled linear pseudorandom number generators",
 2021) and the ziggurat of Marsaglia and Tsang ("The ziggurat method for generating random

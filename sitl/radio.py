@@ -175,7 +175,7 @@ def _rx_all_pairs(pos, r_c, loss_ratio, loss_distance, rng, ptr, idx) -> int:
             b = p1 - y[j]
             c = p2 - z[j]
             d2[j] = a * a + b * b + c * c
-        d2[i] = np.inf
+        d2[i] = np.nan                       # never in range, whatever r_c
         if lossless:
             for j in range(n):
                 idx[m] = j
@@ -195,7 +195,8 @@ def build_rx_lists(pos, r_c, loss_ratio, loss_distance, rng, ptr, idx) -> int:
     """Fill CSR lists: ``idx[ptr[i]:ptr[i+1]]`` are the senders whose packet i receives.
 
     Up to RX_ALL_PAIRS_MAX vehicles every pair is tested (:func:`_rx_all_pairs`: senders
-    in ascending order), beyond that on the grid (:func:`_rx_scan`: in cell order).
+    in ascending order; ``idx`` must then hold every pair), beyond that on the grid
+    (:func:`_rx_scan`: in cell order).
     Returns the number of entries, or −needed if ``idx`` was too small; then no random
     number was drawn (the lists may be partly written), so the caller grows ``idx`` and
     calls again with the same result as if it had been big enough.  Without loss there are
@@ -203,7 +204,9 @@ def build_rx_lists(pos, r_c, loss_ratio, loss_distance, rng, ptr, idx) -> int:
     scanned twice every tick: once to count, once to fill).
     """
     n = pos.shape[0]
-    if n <= RX_ALL_PAIRS_MAX and idx.shape[0] > n * (n - 1):
+    if n <= RX_ALL_PAIRS_MAX:         # always every pair: the lists do not depend on idx's size
+        if idx.shape[0] <= n * (n - 1):
+            return -(n * (n - 1) + 1)
         return _rx_all_pairs(pos, r_c, loss_ratio, loss_distance, rng, ptr, idx)
     if n * (n - 1) > idx.shape[0]:
         if not loss_ratio > 0.0:
@@ -242,7 +245,8 @@ class RadioRing:
         self.slots = prm.ring_slots()
         self.snap = np.zeros((self.slots, n, SNAP_WIDTH))
         self.ptr = np.zeros((self.slots, n + 1), dtype=np.int64)
-        self.idx = np.zeros((self.slots, n * (n - 1) + 1 if n <= 400 else 64 * n), dtype=np.int64)
+        width = n * (n - 1) + 1 if n <= RX_ALL_PAIRS_MAX else 64 * n    # small: every pair
+        self.idx = np.zeros((self.slots, width), dtype=np.int64)
         self.valid = np.zeros(self.slots, dtype=np.bool_)
 
     def grow(self, needed: int) -> None:

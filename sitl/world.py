@@ -10,6 +10,8 @@ their hot paths; :func:`step_vehicles` and :func:`step_gps` are pure wrappers.
 """
 from __future__ import annotations
 
+import math
+
 from dataclasses import dataclass, field, replace
 
 import numba
@@ -228,20 +230,23 @@ def segment_coefficients(tau_s: float, dt_s: float, outer_std: np.ndarray,
     margin = np.zeros(max_steps + 1)
     for m in range(max_steps + 1):
         j = np.arange(m)[::-1]                       # m − 1 − k for k = 0 … m − 1
-        # libm's pow per element, not numpy's array power: on AVX-512 numpy switches to
-        # its own vectorised pow, whose last bits differ, and every run with them.
+        # The same bits on every CPU: libm's pow per element (on AVX-512 numpy's array
+        # power is its own vectorised code) and exactly rounded sums (math.fsum; a dot
+        # product is BLAS's, whose kernel and summation order depend on the CPU).
         a = np.array([rho ** float(e) for e in j])
         b = (1.0 - a) / (1.0 - rho) * dt_s if rho < 1.0 else j * dt_s
         var_u = 0.0
         for c in range(3):
             sd = float(outer_std[c])
-            vu, vx, cv = sd * sd * a @ a, sd * sd * b @ b, sd * sd * a @ b
-            l11 = np.sqrt(vu)
+            sd2 = sd * sd
+            vu, vx, cv = (sd2 * math.fsum(a * a), sd2 * math.fsum(b * b),
+                          sd2 * math.fsum(a * b))
+            l11 = math.sqrt(vu)
             l21 = cv / l11 if l11 > 0.0 else 0.0
-            l22 = np.sqrt(max(vx - l21 * l21, 0.0))
-            coef[m, c] = (rho ** m, a.sum(), l11, l21, l22)
+            l22 = math.sqrt(max(vx - l21 * l21, 0.0))
+            coef[m, c] = (rho ** m, math.fsum(a), l11, l21, l22)
             var_u += vu
-        margin[m] = SEGMENT_MARGIN_SD * np.sqrt(var_u)
+        margin[m] = SEGMENT_MARGIN_SD * math.sqrt(var_u)
     return coef, margin
 
 

@@ -1,11 +1,12 @@
-"""A run's bits must not depend on which SIMD code numpy picks for this CPU.
+"""A run's bits must not depend on which SIMD code numpy or OpenBLAS picks for this CPU.
 
 numpy dispatches some array functions to AVX-512 code whose last bits differ from the
-scalar ones (its vectorised ``power`` did: the closed-form segment coefficients, and with
-them every run, came out different on AVX-512 machines, so goldens and evolutions recorded
-on one machine did not reproduce on another).  The same short run is flown in two fresh
-processes, one with numpy limited to its baseline SIMD, and must agree bit for bit.  On a
-CPU without AVX-512 both processes take the same code and the test passes trivially.
+scalar ones (its vectorised ``power`` did), and OpenBLAS picks a dot-product kernel per CPU,
+each summing in its own order: the closed-form segment coefficients, and with them every
+run, came out different from one machine to another, so goldens and evolutions recorded on
+one machine did not reproduce on the next.  The same short run is flown in fresh processes:
+as this CPU runs it, with numpy limited to its baseline SIMD, and with OpenBLAS's oldest
+x86-64 kernels (Prescott, which every x86-64 CPU runs); all must agree bit for bit.
 """
 from __future__ import annotations
 
@@ -47,7 +48,7 @@ def _digest(extra_env: dict[str, str]) -> str:
 
 @pytest.mark.skipif(platform.machine() not in ("x86_64", "AMD64"),
                     reason="numpy's x86 SIMD dispatch names")
-def test_runs_do_not_depend_on_numpys_simd_dispatch():
+def test_runs_do_not_depend_on_the_cpus_simd_kernels():
     native = _digest({})
-    baseline = _digest({"NPY_DISABLE_CPU_FEATURES": BASELINE_ONLY})
-    assert native == baseline
+    assert _digest({"NPY_DISABLE_CPU_FEATURES": BASELINE_ONLY}) == native
+    assert _digest({"OPENBLAS_CORETYPE": "Prescott"}) == native

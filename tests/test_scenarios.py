@@ -188,3 +188,20 @@ def test_compiled_placement_is_the_placement_rule(name, dim):
         got = initial_positions(sc, np.random.default_rng(n))
         want = _placement_oracle(sc, np.random.default_rng(n))
         np.testing.assert_allclose(got, want, rtol=0, atol=1e-9)
+
+
+def test_the_fast_path_flies_large_fleets_renumbered_and_faulty_ones_as_placed():
+    """FleetSim starts a large fleet in spatial order; with faults (which name agents) the
+    placement keeps its numbering."""
+    from traffic_algos.sim.fastpath import FleetSim, SimConfig
+    from traffic_algos.sim.faults import FleetFaults
+    from traffic_algos.sim.scenarios import LOCALITY_MIN_AGENTS, spatial_order
+
+    sc = Scenario("random", dim=2, n=LOCALITY_MIN_AGENTS, mfp_m=25.0)
+    placed = initial_positions(sc, np.random.default_rng(3))
+    sim = FleetSim(SimConfig(scenario=sc, seed=3, duration_s=40.0))
+    assert not np.array_equal(sim.pos, placed)
+    np.testing.assert_array_equal(sim.pos, placed[spatial_order(sc, placed)])
+    faulty = FleetSim(SimConfig(scenario=sc, seed=3, duration_s=40.0,
+                                faults=FleetFaults(non_cooperative=(7,))))
+    np.testing.assert_array_equal(faulty.pos, placed)
