@@ -86,7 +86,8 @@ def deadline(until: str | None, now: datetime | None = None) -> datetime | None:
         hh, mm = (int(x) for x in until.split(":"))
         at = now.replace(hour=hh, minute=mm, second=0, microsecond=0)
     except ValueError:
-        raise SystemExit(f"evolve_shipped.py: error: --until wants HH:MM (UTC), got {until!r}")
+        sys.stderr.write(f"evolve_shipped.py: error: --until wants HH:MM (UTC), got {until!r}\n")
+        raise SystemExit(2)
     return at if at > now else at + timedelta(days=1)
 
 

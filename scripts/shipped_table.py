@@ -84,14 +84,35 @@ def profile_table() -> str:
 
 
 def progress_table(root: Path) -> str:
-    """Where each evolution of a lineage stands, from its generations.csv."""
-    lines = ["| set | generations | runs | best-so-far F (one candidate, its 3 seeds) "
-             "| median F, last generation |", "|---|---|---|---|---|"]
+    """Where each evolution of a lineage stands, from its generations.csv (constrained
+    evolutions, objective v_eff: the best feasible v_eff so far and its collisions)."""
+    lasts = {}
     for d in sorted(p for p in root.iterdir() if (p / "generations.csv").is_file()):
         with open(d / "generations.csv", newline="") as fh:
-            last = list(csv.DictReader(fh))[-1]
+            lasts[d.name] = list(csv.DictReader(fh))[-1]
+    if any(last.get("objective") == "v_eff" for last in lasts.values()):
+        from traffic_algos.experiments.study import PAPER_COLUMNS, PAPER_TABLE_II
+
+        v_col, c_col = PAPER_COLUMNS.index("v_eff_1"), PAPER_COLUMNS.index("coll_1")
+        lines = ["| set | generations | runs | best-so-far v_eff (m/s, its 3 seeds) | its "
+                 "collisions per run | feasible | feasible candidates, last generation | "
+                 "paper (t_del 1 s): v_eff at collisions |", "|---|---|---|---|---|---|---|---|"]
+        for name, last in lasts.items():
+            g = int(last["generation"])
+            algo, _, scenario = name.split("-")[:3]
+            row = PAPER_TABLE_II.get((algo, scenario))
+            paper = f"{row[v_col]:g} at {row[c_col]:g}" if row else ""
+            lines.append(f"| {name} | {g} | {g * RUNS_PER_GENERATION} | "
+                         f"{float(last['best_so_far_v_eff']):.3f} | "
+                         f"{float(last['best_so_far_collisions']):.2f} | "
+                         f"{last['best_so_far_feasible'].lower()} | {last['feasible_candidates']} "
+                         f"| {paper} |")
+        return "\n".join(lines) + "\n"
+    lines = ["| set | generations | runs | best-so-far F (one candidate, its 3 seeds) "
+             "| median F, last generation |", "|---|---|---|---|---|"]
+    for name, last in lasts.items():
         g = int(last["generation"])
-        lines.append(f"| {d.name} | {g} | {g * RUNS_PER_GENERATION} | "
+        lines.append(f"| {name} | {g} | {g * RUNS_PER_GENERATION} | "
                      f"{float(last['best_so_far']):.3f} | {float(last['median_fitness']):.3f} |")
     return "\n".join(lines) + "\n"
 

@@ -40,3 +40,12 @@ def test_until_past_midnight_is_tomorrow_not_already_past():
     assert es.deadline("00:15", evening) == datetime(2026, 12, 24, 0, 15, tzinfo=timezone.utc)
     assert es.deadline("23:00", evening) == datetime(2026, 12, 23, 23, 0, tzinfo=timezone.utc)
     assert es.deadline(None, evening) is None and not es.past(None)
+
+
+def test_a_malformed_until_is_one_line_and_exit_2():
+    import subprocess
+    import sys
+    r = subprocess.run([sys.executable, str(ROOT / "scripts" / "evolve_shipped.py"), "--until", "25h",
+                        "--only", "none"], capture_output=True, text=True, timeout=60)
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert r.returncode == 2 and len(lines) == 1 and "--until wants HH:MM" in lines[0], r.stderr
