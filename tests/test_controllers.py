@@ -161,3 +161,28 @@ def test_floor_guard_limits_descent_and_lifts_from_below():
     out = np.array([0.0, 0.0, -3.0])
     floor_guard(out, np.array([0.0, 0.0, -30.0]), floor)   # climbing is never limited
     np.testing.assert_allclose(out, [0.0, 0.0, -3.0])
+
+
+def test_branch_free_yield_rule_is_the_encounter_rule():
+    """fifo_yields evaluates the pair tests branch-free; on random neighbourhoods (head-on,
+    crossing, near-parallel, slow and hovering neighbours) it decides as fifo_encounter."""
+    from traffic_algos.algorithms.controllers import fifo_yields
+    from traffic_algos.algorithms.params import IDX_R_FIFO, IDX_TAU_FIFO, default_params
+
+    prm = default_params("fifo").to_vector()
+    r_fifo, tau = prm[IDX_R_FIFO], prm[IDX_TAU_FIFO]
+    rng = np.random.default_rng(12)
+    decided = []
+    for _ in range(400):
+        pos, vel = rng.uniform(-60, 60, 3) * [1, 1, 0], rng.normal(0, 3, 3) * [1, 1, 0]
+        k = int(rng.integers(1, 30))
+        nb_pos = rng.uniform(-80, 80, (k, 3)) * [1, 1, 0]
+        nb_vel = rng.normal(0, 3, (k, 3)) * [1, 1, 0] * rng.choice([0.0, 0.2, 1.0], (k, 1))
+        nb_vel[: k // 4] = vel * rng.uniform(0.5, 1.5)           # parallel to i
+        want = False
+        for j in range(k):
+            ok, tin_i, _, tin_j, tout_j, _ = fifo_encounter(pos, vel, nb_pos[j], nb_vel[j], r_fifo, tau)
+            want |= bool(ok and tin_j <= tin_i <= tout_j)
+        assert bool(fifo_yields(prm, pos, vel, nb_pos, nb_vel, k)) == want
+        decided.append(want)
+    assert 20 < sum(decided) < 380        # both outcomes are exercised

@@ -67,50 +67,86 @@ def cv_control(prm, pos, vel, target, nb_pos, nb_vel, n_nb, out) -> None:
 
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
-def _encounter(x0, x1, x2, v0, v1, v2, y0, y1, y2, u0, u1, u2, r_fifo, tau_fifo):
-    """FIFO geometry of agent i (x, v) against j (y, u); see :func:`fifo_encounter`.
-
-    Scalars only (array arguments would cost reference counting per call): this runs for
-    every neighbour of every agent."""
-    nothing = (False, 0.0, 0.0, 0.0, 0.0, 0.0)
-    a = v0 * v0 + v1 * v1 + v2 * v2
+def _pair(x0, x1, x2, v0, v1, v2, a, y0, y1, y2, u0, u1, u2) -> tuple:
+    """What FIFO's tests of agent i (x, v; a = |v|²) against j (y, u) share: c = |u|²,
+    b = v·u, denom = |v × u|², w = x − y and the numerators of the closest points' times
+    (i reaches its closest point at s = s_num/denom, j at t = t_num/denom)."""
     c = u0 * u0 + u1 * u1 + u2 * u2
     b = v0 * u0 + v1 * u1 + v2 * u2
-    denom = a * c - b * b                     # = |v_i × v_j|²
-    if a <= 0.0 or c < V_MIN_M_S * V_MIN_M_S or denom < PARALLEL_SIN * PARALLEL_SIN * a * c:
-        return nothing
+    denom = a * c - b * b
     w0 = x0 - y0
     w1 = x1 - y1
     w2 = x2 - y2
     dd = v0 * w0 + v1 * w1 + v2 * w2
     e = u0 * w0 + u1 * w1 + u2 * w2
-    s_num = b * e - c * dd                    # i reaches its closest point at s = s_num/denom,
-    t_num = a * e - b * dd                    # j at t = t_num/denom
-    # Cheap rejection first (most neighbours), undivided: the half-widths in time are at
-    # most hi² ≤ r_fifo²·c/denom and hj² ≤ r_fifo²·a/denom (d = 0), so a pair whose zone
-    # lies wholly behind or beyond τ_fifo even at that width is out without sqrt or division.
+    return c, denom, w0, w1, w2, b * e - c * dd, a * e - b * dd
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def _crossing(a, c, denom) -> bool:
+    """Both move (i at all, j faster than V_MIN_M_S) and not closer to parallel than
+    PARALLEL_DEG."""
+    return (a > 0.0) & (c >= V_MIN_M_S * V_MIN_M_S) & (denom >= PARALLEL_SIN * PARALLEL_SIN * a * c)
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def _beyond_window(s_num, t_num, a, c, denom, r_fifo, tau_fifo) -> bool:
+    """The cheap rejection, undivided: the half-widths in time are at most hi² ≤
+    r_fifo²·c/denom and hj² ≤ r_fifo²·a/denom (d = 0), so a pair whose zone lies wholly
+    behind or beyond τ_fifo even at that width is out without sqrt or division."""
     r2d = r_fifo * r_fifo * denom
     lim = tau_fifo * denom
-    if ((s_num < 0.0 and s_num * s_num > r2d * c) or (t_num < 0.0 and t_num * t_num > r2d * a)
-            or (s_num > lim and (s_num - lim) * (s_num - lim) > r2d * c)
-            or (t_num > lim and (t_num - lim) * (t_num - lim) > r2d * a)):
-        return nothing
+    return (((s_num < 0.0) & (s_num * s_num > r2d * c)) | ((t_num < 0.0) & (t_num * t_num > r2d * a))
+            | ((s_num > lim) & ((s_num - lim) * (s_num - lim) > r2d * c))
+            | ((t_num > lim) & ((t_num - lim) * (t_num - lim) > r2d * a)))
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def _zone(w0, w1, w2, v0, v1, v2, a, u0, u1, u2, c, s_num, t_num, denom, r_fifo) -> tuple:
+    """(s, t, d², hi, hj): the closest points' times, their squared distance, and the
+    half-widths in time of the impact zone, r_zone = sqrt(r² − d²)/sin α along each path."""
     s = s_num / denom
     t = t_num / denom
     g0 = w0 + s * v0 - t * u0
     g1 = w1 + s * v1 - t * u1
     g2 = w2 + s * v2 - t * u2
     d2 = g0 * g0 + g1 * g1 + g2 * g2
+    r_zone = math.sqrt(max((r_fifo * r_fifo - d2) * a * c / denom, 0.0))
+    return s, t, d2, r_zone / math.sqrt(a), r_zone / math.sqrt(c)
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def _encounter(x0, x1, x2, v0, v1, v2, y0, y1, y2, u0, u1, u2, r_fifo, tau_fifo):
+    """FIFO geometry of agent i (x, v) against j (y, u); see :func:`fifo_encounter`.
+
+    Scalars only (array arguments would cost reference counting per call)."""
+    nothing = (False, 0.0, 0.0, 0.0, 0.0, 0.0)
+    a = v0 * v0 + v1 * v1 + v2 * v2
+    c, denom, w0, w1, w2, s_num, t_num = _pair(x0, x1, x2, v0, v1, v2, a, y0, y1, y2, u0, u1, u2)
+    if not _crossing(a, c, denom) or _beyond_window(s_num, t_num, a, c, denom, r_fifo, tau_fifo):
+        return nothing
+    s, t, d2, hi, hj = _zone(w0, w1, w2, v0, v1, v2, a, u0, u1, u2, c, s_num, t_num, denom, r_fifo)
     if d2 > r_fifo * r_fifo:
         return (False, 0.0, 0.0, 0.0, 0.0, math.sqrt(d2))
-    r_zone = math.sqrt((r_fifo * r_fifo - d2) * a * c / denom)   # sqrt(r² − d²)/sin α
-    hi = r_zone / math.sqrt(a)
-    hj = r_zone / math.sqrt(c)
     # The pair counts while both are still before their exit (an agent inside the zone
     # keeps its claim until it leaves) and both reach the zone within τ_fifo.
-    if s + hi < 0.0 or t + hj < 0.0 or s - hi > tau_fifo or t - hj > tau_fifo:
-        return (False, s - hi, s + hi, t - hj, t + hj, math.sqrt(d2))
-    return (True, s - hi, s + hi, t - hj, t + hj, math.sqrt(d2))
+    ok = not (s + hi < 0.0 or t + hj < 0.0 or s - hi > tau_fifo or t - hj > tau_fifo)
+    return (ok, s - hi, s + hi, t - hj, t + hj, math.sqrt(d2))
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def _yields_to(x0, x1, x2, v0, v1, v2, a, y0, y1, y2, u0, u1, u2, r_fifo, tau_fifo) -> bool:
+    """:func:`_encounter`'s verdict for one neighbour and whether i yields to it (τ_in_i ∈
+    [τ_in_j, τ_out_j]), without branching: the same operations, every test evaluated and
+    joined with &.  A neighbour that fails a test gets NaN or infinite values further on,
+    whose comparisons are discarded with it.  FIFO's rejections are unpredictable branches:
+    evaluated branch-free the whole run is 3–4 % faster."""
+    c, denom, w0, w1, w2, s_num, t_num = _pair(x0, x1, x2, v0, v1, v2, a, y0, y1, y2, u0, u1, u2)
+    ok = _crossing(a, c, denom) & (not _beyond_window(s_num, t_num, a, c, denom, r_fifo, tau_fifo))
+    s, t, d2, hi, hj = _zone(w0, w1, w2, v0, v1, v2, a, u0, u1, u2, c, s_num, t_num, denom, r_fifo)
+    ok &= d2 <= r_fifo * r_fifo
+    ok &= not ((s + hi < 0.0) | (t + hj < 0.0) | (s - hi > tau_fifo) | (t - hj > tau_fifo))
+    return ok & (t - hj <= s - hi) & (s - hi <= t + hj)
 
 
 def fifo_encounter(xi, vi, xj, vj, r_fifo: float, tau_fifo: float) -> tuple:
@@ -128,16 +164,17 @@ def fifo_encounter(xi, vi, xj, vj, r_fifo: float, tau_fifo: float) -> tuple:
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
 def fifo_yields(prm, pos, vel, nb_pos, nb_vel, n_nb) -> bool:
-    """True if some neighbour j is in the impact zone first: τ_in_i ∈ [τ_in_j, τ_out_j]."""
+    """True if some neighbour j is in the impact zone first: τ_in_i ∈ [τ_in_j, τ_out_j]
+    (:func:`_encounter`'s rule, evaluated branch-free by :func:`_yields_to`)."""
     r_fifo = prm[IDX_R_FIFO]
     tau = prm[IDX_TAU_FIFO]
+    a = vel[0] * vel[0] + vel[1] * vel[1] + vel[2] * vel[2]
+    yields = False
     for j in range(n_nb):
-        ok, tin_i, tout_i, tin_j, tout_j, d = _encounter(
-            pos[0], pos[1], pos[2], vel[0], vel[1], vel[2], nb_pos[j, 0], nb_pos[j, 1],
-            nb_pos[j, 2], nb_vel[j, 0], nb_vel[j, 1], nb_vel[j, 2], r_fifo, tau)
-        if ok and tin_j <= tin_i <= tout_j:
-            return True
-    return False
+        yields |= _yields_to(pos[0], pos[1], pos[2], vel[0], vel[1], vel[2], a, nb_pos[j, 0],
+                             nb_pos[j, 1], nb_pos[j, 2], nb_vel[j, 0], nb_vel[j, 1],
+                             nb_vel[j, 2], r_fifo, tau)
+    return yields
 
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
