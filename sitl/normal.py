@@ -101,8 +101,7 @@ def _double(s0, s1, s2, s3):
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
 def _layer(s0, s1, s2, s3):
-    """One ziggurat try: (x, accepted without further test, layer, |x| as bits, sign,
-    new state)."""
+    """One ziggurat try: (x, accepted without further test, layer, sign, new state)."""
     w, s0, s1, s2, s3 = xoshiro(s0, s1, s2, s3)
     r = np.int64(w >> np.uint64(1))                    # 63 bits: signed arithmetic below
     idx = r & 0xFF

@@ -11,7 +11,6 @@ their hot paths; :func:`step_vehicles` and :func:`step_gps` are pure wrappers.
 from __future__ import annotations
 
 import math
-
 from dataclasses import dataclass, field, replace
 
 import numba
