@@ -19,6 +19,8 @@ def test_generated_tables_match_their_script():
     assert "<!-- profile-table -->" in profiles and "| `runs.seeds` |  | 32 | 64 |" in profiles
     progress = (ROOT / "evolutions-paper" / "README.md").read_text()
     assert "<!-- progress-table evolutions-paper -->" in progress and "| cv-2d-star |" in progress
+    tableii = (ROOT / "evolutions-tableii" / "README.md").read_text()     # constrained: v_eff
+    assert "best-so-far v_eff" in tableii and "| fifo-2d-random-tableii |" in tableii
 
 
 def test_a_stale_table_is_found(tmp_path, monkeypatch):
