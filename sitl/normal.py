@@ -85,14 +85,6 @@ def xoshiro(s0, s1, s2, s3):
 
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
-def next_u64(state):
-    """xoshiro256++: the next 64-bit word; advances ``state`` in place."""
-    result, state[0], state[1], state[2], state[3] = xoshiro(state[0], state[1], state[2],
-                                                             state[3])
-    return result
-
-
-@numba.njit(cache=True, error_model="numpy", inline="always")
 def _double(s0, s1, s2, s3):
     """A uniform double in [0, 1) (53 bits), and the new state."""
     r, s0, s1, s2, s3 = xoshiro(s0, s1, s2, s3)

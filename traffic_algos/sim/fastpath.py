@@ -128,7 +128,7 @@ class FleetSim:
         self.rng = np.random.default_rng(cfg.seed)
         self.pos = initial_positions(sc, self.rng)
         if cfg.faults is None:        # faults name agents: keep their numbering
-            self.pos = np.ascontiguousarray(self.pos[spatial_order(sc, self.pos)])
+            self.pos = self.pos[spatial_order(sc, self.pos)]
         self.vel = np.zeros((n, 3))
         self.gerr_p = np.zeros((n, 3))
         self.gerr_v = np.zeros((n, 3))

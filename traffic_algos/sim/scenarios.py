@@ -179,6 +179,12 @@ def one_by_one(after, agent: int, count: int) -> np.ndarray:
     return np.array([after(agent) for _ in range(count)]).reshape(count, 3)
 
 
+def agent_lines(sc: Scenario) -> np.ndarray:
+    """Every agent's line (:meth:`TargetSchedule.line_of`), as an array."""
+    sched = TargetSchedule(sc, 0, agents=[])
+    return np.array([sched.line_of(i) for i in range(sc.n)], dtype=np.int64)
+
+
 def initial_positions(sc: Scenario, rng: np.random.Generator, max_tries: int = 200_000,
                       max_misses: int = 20_000) -> np.ndarray:
     """Random placement, pairwise ≥ 6 m apart; LINE/CROSS within 20 m of their line.
@@ -191,8 +197,7 @@ def initial_positions(sc: Scenario, rng: np.random.Generator, max_tries: int = 2
     second, not after all ``max_tries``)."""
     if sc.n > MAX_AGENTS:
         raise UsageError(f"at most {MAX_AGENTS} agents can be placed, got {sc.n}")
-    sched = TargetSchedule(sc, 0, agents=[])
-    lines = np.array([sched.line_of(i) for i in range(sc.n)], dtype=np.int64)
+    lines = agent_lines(sc)
     half = sc.arena_m / 2
     centre = sc.centre_ned_m()
     axes = 3 if sc.dim == 3 else 2          # 2D placements share one altitude
@@ -328,9 +333,8 @@ def spatial_order(sc: Scenario, pos: np.ndarray) -> np.ndarray:
     order = np.lexsort((along, strip))
     if sc.name != "cross":
         return order
-    sched = TargetSchedule(sc, 0, agents=[])
     out = np.empty(n, dtype=np.int64)
-    line = np.array([sched.line_of(i) for i in range(n)])
+    line = agent_lines(sc)
     for ln in (0, 1):
         slots = np.flatnonzero(line == ln)
         out[slots] = order[line[order] == ln]
