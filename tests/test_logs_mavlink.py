@@ -12,6 +12,7 @@ from conftest import free_udp_port as _free_port
 from logs.replay import parse_udp, parse_vehicles, replay
 from logs.synth import synth_config, synth_fleet, write_synth_log
 from logs.tlog import iter_frames, select_channels
+from test_sitl_util import free_base
 from uavtraffic.cli import main
 
 RATES = {("gcs", "out"): {"HEARTBEAT": 1, "GLOBAL_POSITION_INT": 5},
@@ -48,7 +49,7 @@ def test_export_tlog_read_by_mavutil(mav_log, tmp_path, capsys):
 
 def test_replay_reaches_pymavlink_listener_with_timing(mav_log):
     port = _free_port()
-    base = _free_port() + 100 if port < 60000 else 30000
+    base = free_base(3)
     listener = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255)
     got: list[tuple[float, int, str]] = []
     t0 = [0.0]
@@ -100,7 +101,7 @@ def test_replay_refuses_a_vehicle_the_log_does_not_have(mav_log, capsys):
         rx.bind(("127.0.0.1", port))
         rx.settimeout(0.5)
         assert main(["replay", mav_log, "--vehicles", "1,9", "--speed", "50",
-                     "--gcs", f"udp:127.0.0.1:{port}", "--base-port", str(_free_port())]) == 2
+                     "--gcs", f"udp:127.0.0.1:{port}", "--base-port", str(free_base(3))]) == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and "vehicle 9" in err[0] and "Traceback" not in err[0], err
         with pytest.raises(socket.timeout):

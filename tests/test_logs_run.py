@@ -3,7 +3,6 @@ metrics from the log equal what the run printed; every recorded frame is valid M
 from __future__ import annotations
 
 import json
-import random
 import subprocess
 import sys
 
@@ -12,13 +11,14 @@ from mcap.reader import make_reader
 from pymavlink.dialects.v20 import common as mav
 
 from logs.tlog import iter_frames, select_channels
+from test_sitl_util import free_base
 
 
 @pytest.fixture(scope="module")
 def mavlink_run(tmp_path_factory):
     path = str(tmp_path_factory.mktemp("run") / "run.mcap")
     for _ in range(4):                      # retry on a port clash with other tests
-        base = random.randrange(21000, 60000, 100)
+        base = free_base(5)
         p = subprocess.run([sys.executable, "-m", "uavtraffic", "run", "--n", "5", "--duration",
                             "35", "--seed", "3", "--json", "--log", path, "--base-port",
                             str(base)], capture_output=True, text=True, timeout=180)

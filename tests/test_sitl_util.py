@@ -32,12 +32,43 @@ def _free(port: int) -> bool:
         s.close()
 
 
+def _ephemeral_low() -> int:
+    """Where the kernel starts handing out ephemeral ports (Linux default 32768)."""
+    try:
+        with open("/proc/sys/net/ipv4/ip_local_port_range") as fh:
+            return int(fh.read().split()[0])
+    except (OSError, ValueError, IndexError):
+        return 32768
+
+
+def _worker_slot(span: int) -> tuple[int, int]:
+    """The range of base ports this pytest-xdist worker draws from.  Layouts stay below
+    the ephemeral range (no client socket can hold one of their ports) and every worker
+    has its own slot, so two tests running at once can never share a port: a shared
+    remote port lets one test's SITL talk to another test's client (pymavlink binds with
+    SO_REUSEADDR), which then sends its commands to the wrong SITL."""
+    lo, hi = 10000 - REMOTE_OFFSET, _ephemeral_low()
+    name = os.environ.get("PYTEST_XDIST_WORKER", "")
+    count = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1") or 1)
+    if name.startswith("gw") and name[2:].isdigit() and count > 1:
+        width = (hi - lo) // count
+        if width > span + 100:
+            k = int(name[2:]) % count
+            return lo + k * width, lo + k * width + width - span
+    if hi - lo < span + 100:                     # an unusual ephemeral range: old behaviour
+        lo, hi = 20000 - REMOTE_OFFSET, 60000
+    return lo, hi - span
+
+
 def free_base(n: int, tries: int = 200) -> int:
-    """A random base port whose whole layout (binds and remotes) is currently free."""
+    """A random base port whose whole layout (binds and remotes) is currently free, drawn
+    from this worker's own slot (:func:`_worker_slot`)."""
     rng = random.Random(os.getpid() ^ time.time_ns())
+    lo, hi = _worker_slot(GCS_BIND_OFFSET + n - REMOTE_OFFSET)
     for _ in range(tries):
-        p = rng.randrange(20000, 60000 - GCS_BIND_OFFSET - n)
+        p = rng.randrange(lo, hi)
         ports = [p + i for i in range(n)] + [p + REMOTE_OFFSET + i for i in range(n)]
+        ports += [p + n + i for i in range(n)] if n > -REMOTE_OFFSET else []   # run's remotes
         ports += [p + GCS_BIND_OFFSET + i for i in range(n)] + [p + GCS_REMOTE_OFFSET]
         if all(_free(q) for q in ports):
             return p
@@ -180,7 +211,7 @@ def ack(m, command: int, timeout: float = 5.0) -> int:
         a = m.recv_match(type="COMMAND_ACK", blocking=True, timeout=0.2)
         if a is not None and a.command == command:
             return a.result
-    raise AssertionError(f"no COMMAND_ACK for {command}")
+    raise AssertionError(f"no COMMAND_ACK for {command} (asked system {m.target_system})")
 
 
 def command(m, cmd: int, *params: float) -> int:
