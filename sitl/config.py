@@ -19,7 +19,6 @@ from dataclasses import asdict, dataclass, field
 
 from logs.geo import DEFAULT_HOME
 from logs.identity import MAX_VEHICLES, group_of, groups
-from sitl import flavours as fl
 from sitl.radio import RadioParams
 from sitl.shard_wire import parse_address, shard_ranges
 from sitl.world import VehicleParams
@@ -93,7 +92,8 @@ class ServerConfig:
         if self.n > MAX_VEHICLES:
             raise ValueError(f"--n {self.n}: one SITL hosts at most {MAX_VEHICLES} vehicles "
                              "(four port groups of 250 MAVLink system ids)")
-        if self.flavour not in fl.FLAVOURS:
+        from sitl.flavours import FLAVOURS     # here: `sim` imports this module without pymavlink
+        if self.flavour not in FLAVOURS:
             raise ValueError(f"unknown flavour {self.flavour!r} (px4|ardupilot)")
         if not (math.isfinite(self.speed) and self.speed > 0):
             raise ValueError("--speed must be > 0")

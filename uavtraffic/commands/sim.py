@@ -9,12 +9,9 @@ import time
 from dataclasses import replace
 from typing import Callable
 
-from logs.live import open_live
-from logs.mcap_log import RunLogWriter
 from logs.metrics import TRANSIENT_S, factor_text, format_table
 from logs.paths import output_file
-from logs.reader import logged_until_s
-from sitl.config import MAX_VEHICLES   # one SITL: 8-bit system ids
+from logs.identity import MAX_VEHICLES   # one SITL: 8-bit system ids
 from sitl.radio import RadioParams
 from traffic_algos.algorithms.params import flown_params
 from traffic_algos.algorithms.paramset import ParamSet
@@ -142,7 +139,8 @@ def cmd_sim(args: argparse.Namespace) -> int:
     if args.log:
         output_file(args.log, "--log")
     if args.log or args.live is not None:
-
+        from logs.live import open_live         # here: a run without a log skips their imports
+        from logs.mcap_log import RunLogWriter
         live = open_live(args.live, args.live_host, "sim")
         writer = RunLogWriter(args.log, cfg.to_dict(), cfg.scenario.n, "sim", live=live)
     result = None
@@ -245,7 +243,7 @@ def _interrupted_text(log: str | None) -> str:
     """The line a Ctrl-C'd `sim` ends with: how far it flew, and where its log is kept."""
     if not log:
         return "interrupted (no --log: nothing recorded)"
-
+    from logs.reader import logged_until_s
     t = logged_until_s(log)
     at = f" at t = {t:.1f} s" if t is not None else ""
     return f"interrupted{at}; log kept: {log} (closed; `uavtraffic log info` reads it)"
