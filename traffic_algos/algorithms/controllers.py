@@ -104,15 +104,19 @@ def _beyond_window(s_num, t_num, a, c, denom, r_fifo, tau_fifo) -> bool:
 @numba.njit(cache=True, error_model="numpy", inline="always")
 def _zone(w0, w1, w2, v0, v1, v2, a, u0, u1, u2, c, s_num, t_num, denom, r_fifo) -> tuple:
     """(s, t, d², hi, hj): the closest points' times, their squared distance, and the
-    half-widths in time of the impact zone, r_zone = sqrt(r² − d²)/sin α along each path."""
-    s = s_num / denom
-    t = t_num / denom
+    half-widths in time of the impact zone.  Along each path the zone is r_zone =
+    sqrt(r² − d²)/sin α long, sin² α = denom/(a·c), so i crosses half of it in
+    hi = r_zone/|v| = sqrt((r² − d²)·c/denom) and j in hj = sqrt((r² − d²)·a/denom): one
+    division and two square roots per pair."""
+    inv = 1.0 / denom
+    s = s_num * inv
+    t = t_num * inv
     g0 = w0 + s * v0 - t * u0
     g1 = w1 + s * v1 - t * u1
     g2 = w2 + s * v2 - t * u2
     d2 = g0 * g0 + g1 * g1 + g2 * g2
-    r_zone = math.sqrt(max((r_fifo * r_fifo - d2) * a * c / denom, 0.0))
-    return s, t, d2, r_zone / math.sqrt(a), r_zone / math.sqrt(c)
+    q = max(r_fifo * r_fifo - d2, 0.0) * inv
+    return s, t, d2, math.sqrt(q * c), math.sqrt(q * a)
 
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
@@ -140,9 +144,11 @@ def _yields_to(x0, x1, x2, v0, v1, v2, a, y0, y1, y2, u0, u1, u2, r_fifo, tau_fi
     [τ_in_j, τ_out_j]), without branching: the same operations, every test evaluated and
     joined with &.  A neighbour that fails a test gets NaN or infinite values further on,
     whose comparisons are discarded with it.  FIFO's rejections are unpredictable branches:
-    evaluated branch-free the whole run is 3–4 % faster."""
+    evaluated branch-free the whole run is 3–4 % faster.  :func:`_beyond_window` is left
+    out: it only rejects zones whose widest extent is outside [0, τ_fifo], which the zone
+    test rejects too."""
     c, denom, w0, w1, w2, s_num, t_num = _pair(x0, x1, x2, v0, v1, v2, a, y0, y1, y2, u0, u1, u2)
-    ok = _crossing(a, c, denom) & (not _beyond_window(s_num, t_num, a, c, denom, r_fifo, tau_fifo))
+    ok = _crossing(a, c, denom)
     s, t, d2, hi, hj = _zone(w0, w1, w2, v0, v1, v2, a, u0, u1, u2, c, s_num, t_num, denom, r_fifo)
     ok &= d2 <= r_fifo * r_fifo
     ok &= not ((s + hi < 0.0) | (t + hj < 0.0) | (s - hi > tau_fifo) | (t - hj > tau_fifo))
