@@ -107,3 +107,46 @@ def test_grid_pairs_match_brute_force():
     assert m.min_separation == pytest.approx(d[:, iu[0], iu[1]].min())
     entered = close[0].sum() + (close[1:] & ~close[:-1]).sum()
     assert m.collisions == entered
+
+
+def test_sweep_and_grid_find_the_same_close_pairs():
+    """Small fleets take the sweep along x, large ones the grid: on spread, clustered and
+    stacked fleets both give the same sorted keys, count and minimum distance (inf when
+    no pair is within the cell), and the sweep leaves its order sorted by x."""
+    from logs.metrics import SWEEP_MAX_N, close_pairs, close_pairs_sweep
+    rng = np.random.default_rng(12)
+    for trial in range(200):
+        n = int(rng.integers(2, 260))
+        pos = rng.uniform(0, float(rng.choice([4.0, 30.0, 250.0, 3000.0])), (n, 3))
+        pos[:, 2] *= float(rng.choice([0.0, 0.1, 1.0]))
+        if trial % 3 == 0:                                  # half the fleet in one cluster
+            pos[: n // 2] = pos[0] + rng.normal(0, 1.0, (n // 2, 3))
+        side = int(2 * np.sqrt(n) + 3)
+        k_grid, k_sweep = np.empty(n * n, np.int64), np.empty(n * n, np.int64)
+        m_g, d_g = close_pairs(pos, 3.0, 12.0, k_grid, np.empty(side * side, np.int64),
+                               np.empty(n, np.int64), np.empty(n, np.int64))
+        order = rng.permutation(n)
+        m_s, d_s = close_pairs_sweep(pos, 3.0, 12.0, k_sweep, order)
+        assert (m_s, d_s) == (m_g, d_g), trial
+        assert (k_sweep[:m_s] == k_grid[:m_g]).all(), trial
+        assert (np.diff(pos[order, 0]) >= 0).all() and sorted(order) == list(range(n))
+    assert 100 <= SWEEP_MAX_N < 1000
+
+
+@pytest.mark.parametrize("n", [60, 450])
+def test_collision_series_is_brute_force_on_both_sides_of_the_sweep_bound(n):
+    """The series (close pairs, entering pairs, minimum distance) of a dense random walk,
+    with more close pairs than the first key buffer holds, against all pairs by numpy."""
+    from logs.metrics import SWEEP_MAX_N, _collision_series
+    assert 60 <= SWEEP_MAX_N < 450                     # one case on each side
+    rng = np.random.default_rng(n)
+    t_n = 40
+    pos = np.cumsum(rng.normal(0, 0.5, (t_n, n, 3)), axis=0) + rng.uniform(0, 1.2 * np.sqrt(n), (1, n, 3))
+    pos[..., 2] = 0
+    close, new, dmin, _, _ = _collision_series(pos, 3.0, 12.0, np.empty(0, np.int64))
+    d = np.linalg.norm(pos[:, :, None] - pos[:, None], axis=-1)[:, *np.triu_indices(n, 1)]
+    near = d < 3.0
+    assert close.tolist() == near.sum(axis=1).tolist() and close.max() > 4 * n + 16
+    assert new.tolist() == [int(near[0].sum())] + (near[1:] & ~near[:-1]).sum(axis=1).tolist()
+    want = np.where(d.min(axis=1) < 12.0, d.min(axis=1), np.inf)
+    assert np.allclose(dmin, want, rtol=0, atol=1e-12)

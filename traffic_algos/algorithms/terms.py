@@ -125,16 +125,20 @@ def repulsion_friction(pos, vel, nb_pos, nb_vel, n_nb, v_rep, r0, gamma_rep, v_r
         q = d0 * d0 + d1 * d1 + d2 * d2
         if q >= reach2:
             continue
-        w = repulsion_weight(q, v_rep, r0, gamma_rep)
-        if w != 0.0:
-            a0 += w * d0
-            a1 += w * d1
-            a2 += w * d2
+        dist = math.sqrt(q)                 # once for both terms (the same value each took)
+        if 0.0 < q < r0_2:
+            w = v_rep * sigmoid(dist, r0, gamma_rep) / dist      # repulsion_weight
+            if w != 0.0:
+                a0 += w * d0
+                a1 += w * d1
+                a2 += w * d2
         if q < rf_2:
             u0 = nb_vel[j, 0] - vel[0]
             u1 = nb_vel[j, 1] - vel[1]
             u2 = nb_vel[j, 2] - vel[2]
-            w = friction_weight(q, u0, u1, u2, c_frict, r_frict, gamma_frict, alpha_frict, v_ref)
+            w = c_frict * sigmoid(dist, r_frict, gamma_frict)       # friction_weight
+            if alpha_frict != 0.0:
+                w *= (math.sqrt(u0 * u0 + u1 * u1 + u2 * u2) / v_ref) ** alpha_frict
             b0 += w * u0
             b1 += w * u1
             b2 += w * u2
