@@ -48,21 +48,21 @@ def cap3(x: float, y: float, z: float, limit: float) -> tuple:
 
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
-def repulsion_weight(q, v_rep, r0, gamma_rep):
-    """Eq. 1 for one neighbour at squared distance q: the factor w of w·(x_i − x_j)."""
+def repulsion_weight(q, dist, v_rep, r0, gamma_rep):
+    """Eq. 1 for one neighbour at squared distance q (dist = sqrt(q)): the factor w of
+    w·(x_i − x_j)."""
     if q <= 0.0 or q >= r0 * r0:
         return 0.0
-    dist = math.sqrt(q)
     return v_rep * sigmoid(dist, r0, gamma_rep) / dist
 
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
-def friction_weight(q, u0, u1, u2, c_frict, r_frict, gamma_frict, alpha_frict, v_ref):
-    """Eq. 3 for one neighbour at squared distance q with velocity difference u: the factor
-    w of w·u."""
+def friction_weight(q, dist, u0, u1, u2, c_frict, r_frict, gamma_frict, alpha_frict, v_ref):
+    """Eq. 3 for one neighbour at squared distance q (dist = sqrt(q)) with velocity
+    difference u: the factor w of w·u."""
     if q >= r_frict * r_frict:
         return 0.0
-    w = c_frict * sigmoid(math.sqrt(q), r_frict, gamma_frict)
+    w = c_frict * sigmoid(dist, r_frict, gamma_frict)
     if alpha_frict != 0.0:
         w *= (math.sqrt(u0 * u0 + u1 * u1 + u2 * u2) / v_ref) ** alpha_frict
     return w
@@ -76,7 +76,8 @@ def repulsion(pos, nb_pos, n_nb, v_rep, r0, gamma_rep, v_rep_max) -> tuple:
         d0 = pos[0] - nb_pos[j, 0]
         d1 = pos[1] - nb_pos[j, 1]
         d2 = pos[2] - nb_pos[j, 2]
-        w = repulsion_weight(d0 * d0 + d1 * d1 + d2 * d2, v_rep, r0, gamma_rep)
+        q = d0 * d0 + d1 * d1 + d2 * d2
+        w = repulsion_weight(q, math.sqrt(q), v_rep, r0, gamma_rep)
         if w != 0.0:
             o0 += w * d0
             o1 += w * d1
@@ -98,8 +99,9 @@ def friction(pos, vel, nb_pos, nb_vel, n_nb, c_frict, r_frict, gamma_frict, alph
         u0 = nb_vel[j, 0] - vel[0]
         u1 = nb_vel[j, 1] - vel[1]
         u2 = nb_vel[j, 2] - vel[2]
-        w = friction_weight(d0 * d0 + d1 * d1 + d2 * d2, u0, u1, u2, c_frict, r_frict,
-                            gamma_frict, alpha_frict, v_ref)
+        q = d0 * d0 + d1 * d1 + d2 * d2
+        w = friction_weight(q, math.sqrt(q), u0, u1, u2, c_frict, r_frict, gamma_frict,
+                            alpha_frict, v_ref)
         if w != 0.0:
             o0 += w * u0
             o1 += w * u1
@@ -125,20 +127,18 @@ def repulsion_friction(pos, vel, nb_pos, nb_vel, n_nb, v_rep, r0, gamma_rep, v_r
         q = d0 * d0 + d1 * d1 + d2 * d2
         if q >= reach2:
             continue
-        dist = math.sqrt(q)                 # once for both terms (the same value each took)
-        if 0.0 < q < r0_2:
-            w = v_rep * sigmoid(dist, r0, gamma_rep) / dist      # repulsion_weight
-            if w != 0.0:
-                a0 += w * d0
-                a1 += w * d1
-                a2 += w * d2
+        dist = math.sqrt(q)                 # once for both terms
+        w = repulsion_weight(q, dist, v_rep, r0, gamma_rep)
+        if w != 0.0:
+            a0 += w * d0
+            a1 += w * d1
+            a2 += w * d2
         if q < rf_2:
             u0 = nb_vel[j, 0] - vel[0]
             u1 = nb_vel[j, 1] - vel[1]
             u2 = nb_vel[j, 2] - vel[2]
-            w = c_frict * sigmoid(dist, r_frict, gamma_frict)       # friction_weight
-            if alpha_frict != 0.0:
-                w *= (math.sqrt(u0 * u0 + u1 * u1 + u2 * u2) / v_ref) ** alpha_frict
+            w = friction_weight(q, dist, u0, u1, u2, c_frict, r_frict, gamma_frict, alpha_frict,
+                                v_ref)
             b0 += w * u0
             b1 += w * u1
             b2 += w * u2
