@@ -15,6 +15,7 @@ import sys
 from typing import Sequence
 
 from logs.errors import UsageError, usage_errors  # noqa: F401  (re-exported for handlers)
+from logs.startup import quiet_gc
 
 # Every process computes on one thread (evolutions run processes, not threads), so the
 # numeric libraries' thread pools would only cost start-up: OpenBLAS's took 0.2 s of CPU
@@ -64,7 +65,8 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    args = build_parser(argv[0] if argv else None).parse_args(argv)
+    with quiet_gc():              # the command's imports: see logs.startup
+        args = build_parser(argv[0] if argv else None).parse_args(argv)
     args.cli_argv = argv          # a command that starts copies of itself (`sitl --shards`)
     try:
         return int(args.func(args) or 0)

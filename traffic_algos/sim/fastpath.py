@@ -20,6 +20,7 @@ from typing import Callable
 import numpy as np
 
 from logs.metrics import R_COLL_M, Metrics, MetricsAccumulator
+from logs.startup import quiet_gc
 from sitl.normal import normal_state
 from sitl.radio import RadioParams, RadioRing, gather_neighbours
 from sitl.world import VehicleParams, segment_coefficients
@@ -300,14 +301,16 @@ def warm_up(algorithm: Algorithm | None = None) -> float:
     if not todo:
         return 0.0
     t = time.perf_counter()
-    for alg in todo:
-        _WARM.add(alg.name)
-        cfg = SimConfig(scenario=Scenario(n=4, mfp_m=30.0), params=alg.defaults(),
-                        duration_s=0.4)
-        sim = FleetSim(cfg)
-        smp = sim.advance(10)
-        MetricsAccumulator(4, v0_m_s=4.0, mfp_m=30.0, transient_s=0.0).add(
-            smp.times_s, smp.pos_ned_m, smp.vel_ned_m_s, smp.tgt_last_ned_m, smp.tgt_next_ned_m)
+    with quiet_gc():                  # numba's registries and kernels: see logs.startup
+        for alg in todo:
+            _WARM.add(alg.name)
+            cfg = SimConfig(scenario=Scenario(n=4, mfp_m=30.0), params=alg.defaults(),
+                            duration_s=0.4)
+            sim = FleetSim(cfg)
+            smp = sim.advance(10)
+            MetricsAccumulator(4, v0_m_s=4.0, mfp_m=30.0, transient_s=0.0).add(
+                smp.times_s, smp.pos_ned_m, smp.vel_ned_m_s, smp.tgt_last_ned_m,
+                smp.tgt_next_ned_m)
     return time.perf_counter() - t
 
 
