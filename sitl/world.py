@@ -250,19 +250,22 @@ def segment_coefficients(tau_s: float, dt_s: float, outer_std: np.ndarray,
 
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
-def _segment_axis(pos, vel, i, c, u, v_track, m, dt, coef, noisy, w0, w1, w2, w3) -> tuple:
-    """One axis of an uncapped segment (:func:`segment_coefficients`): velocity error u,
-    tracked velocity v_track = v_sp − e_v; two normals if the axis is noisy, from the
-    generator state (w0 … w3, :func:`sitl.normal.normal`), which is returned."""
+def _segment_axis(x, u, v_track, m, dt, k_sum, k_rho, l11, l21, l22, noisy,
+                  w0, w1, w2, w3) -> tuple:
+    """One axis of an uncapped segment (:func:`segment_coefficients`, this axis's row
+    k_sum, k_rho, l11, l21, l22): position x, velocity error u, tracked velocity
+    v_track = v_sp − e_v; two normals if the axis is noisy, from the generator state
+    (w0 … w3, :func:`sitl.normal.normal`).  Returns (x, v) at the segment's end and the
+    state.  Scalars only: an array argument of an inlined function costs two atomic
+    reference-count updates per call, here three per vehicle and segment."""
     big_u = big_x = 0.0
     if noisy:
         z1, w0, w1, w2, w3 = normal(w0, w1, w2, w3)
         z2, w0, w1, w2, w3 = normal(w0, w1, w2, w3)
-        big_u = coef[m, c, SEG_L11] * z1
-        big_x = coef[m, c, SEG_L21] * z1 + coef[m, c, SEG_L22] * z2
-    pos[i, c] += m * dt * v_track + dt * coef[m, c, SEG_SUM] * u + big_x
-    vel[i, c] = v_track + coef[m, c, SEG_RHO] * u + big_u
-    return w0, w1, w2, w3
+        big_u = l11 * z1
+        big_x = l21 * z1 + l22 * z2
+    return (x + (m * dt * v_track + dt * k_sum * u + big_x), v_track + k_rho * u + big_u,
+            w0, w1, w2, w3)
 
 
 @numba.njit(cache=True, error_model="numpy")
@@ -291,12 +294,11 @@ def fleet_segment(pos, vel, gps_err_vel, vel_sp, active, v_max, a_max, tau, dt, 
         u1 = vel[i, 1] + gps_err_vel[i, 1] - s1
         u2 = vel[i, 2] + gps_err_vel[i, 2] - s2
         if lim > 0.0 and u0 * u0 + u1 * u1 + u2 * u2 < lim * lim:
-            w0, w1, w2, w3 = _segment_axis(pos, vel, i, 0, u0, s0 - gps_err_vel[i, 0], m, dt,
-                                           coef, n0, w0, w1, w2, w3)
-            w0, w1, w2, w3 = _segment_axis(pos, vel, i, 1, u1, s1 - gps_err_vel[i, 1], m, dt,
-                                           coef, n1, w0, w1, w2, w3)
-            w0, w1, w2, w3 = _segment_axis(pos, vel, i, 2, u2, s2 - gps_err_vel[i, 2], m, dt,
-                                           coef, n2_, w0, w1, w2, w3)
+            for c, u, s, noisy in ((0, u0, s0, n0), (1, u1, s1, n1), (2, u2, s2, n2_)):
+                pos[i, c], vel[i, c], w0, w1, w2, w3 = _segment_axis(
+                    pos[i, c], u, s - gps_err_vel[i, c], m, dt, coef[m, c, SEG_SUM],
+                    coef[m, c, SEG_RHO], coef[m, c, SEG_L11], coef[m, c, SEG_L21],
+                    coef[m, c, SEG_L22], noisy, w0, w1, w2, w3)
             continue
         for _ in range(m):
             k0 = k1 = k2 = 0.0
