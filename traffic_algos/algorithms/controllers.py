@@ -55,7 +55,7 @@ def cv_control(prm, pos, vel, target, nb_pos, nb_vel, n_nb, out) -> None:
     """CV (eq. 7): v0 · unit(v_rep + v_frict + v0·unit(x_t − x)); zero if they cancel."""
     v0 = prm[IDX_V0]
     x, y, z = _interaction(prm, pos, vel, nb_pos, nb_vel, n_nb)
-    _, t0, t1, t2 = target_direction(pos, target)
+    _, t0, t1, t2 = target_direction(pos[0], pos[1], pos[2], target[0], target[1], target[2])
     x += v0 * t0
     y += v0 * t1
     z += v0 * t2
@@ -189,7 +189,8 @@ def fifo_control(prm, pos, vel, target, nb_pos, nb_vel, n_nb, out) -> None:
     when yielding.  The braked term is D(|x_t − x|, a, p, v0)·unit(x_t − x) (eq. 6 as printed
     multiplies by v0 twice)."""
     x, y, z = _interaction(prm, pos, vel, nb_pos, nb_vel, n_nb)
-    dist, t0, t1, t2 = target_direction(pos, target)
+    dist, t0, t1, t2 = target_direction(pos[0], pos[1], pos[2], target[0], target[1],
+                                        target[2])
     speed = braking(dist, prm[IDX_A_PREF], prm[IDX_P_BRAKE], prm[IDX_V0])
     if fifo_yields(prm, pos, vel, nb_pos, nb_vel, n_nb):
         speed *= prm[IDX_ALPHA_FIFO]
@@ -202,23 +203,33 @@ FLOOR_GAIN_1_S = 0.5   # descent limit per metre above the 3D arena's floor
 
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
+def floor_limit(vz, pz, floor_z_ned_m) -> float:
+    """3D arenas have a floor: the vertical setpoint ``vz`` (NED) of a vehicle at ``pz``
+    descends no faster than FLOOR_GAIN·(height above it) and climbs back when below."""
+    lim = FLOOR_GAIN_1_S * (floor_z_ned_m - pz)
+    return lim if vz > lim else vz
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def vertical_setpoint(vz, pz, hold_alt, vz_hold, floor_z_ned_m) -> float:
+    """The vertical part of a setpoint: in 2D ``vz_hold`` (the fast path's model keeps
+    its altitude with 0, a real vehicle needs the companion's altitude hold), in 3D
+    :func:`floor_limit`.  Scalars: the tick loop calls it per agent, and every array
+    argument of an inlined function costs an atomic incref/decref pair."""
+    return vz_hold if hold_alt else floor_limit(vz, pz, floor_z_ned_m)
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
 def floor_guard(out, pos, floor_z_ned_m) -> None:
-    """3D arenas have a floor: descend no faster than FLOOR_GAIN·(height above it), climb
-    back when below.  Applied to every 3D setpoint, in the fast path and the companions."""
-    lim = FLOOR_GAIN_1_S * (floor_z_ned_m - pos[2])
-    if out[2] > lim:
-        out[2] = lim
+    """:func:`floor_limit` applied to the setpoint ``out`` in place; applied to every 3D
+    setpoint, in the fast path and the companions."""
+    out[2] = floor_limit(out[2], pos[2], floor_z_ned_m)
 
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
 def altitude_rule(out, pos, hold_alt, vz_hold, floor_z_ned_m) -> None:
-    """The vertical part of a setpoint: in 2D ``vz_hold`` (the fast path's model keeps
-    its altitude with 0, a real vehicle needs the companion's altitude hold), in 3D the
-    :func:`floor_guard`."""
-    if hold_alt:
-        out[2] = vz_hold
-    else:
-        floor_guard(out, pos, floor_z_ned_m)
+    """:func:`vertical_setpoint` applied to the setpoint ``out`` in place."""
+    out[2] = vertical_setpoint(out[2], pos[2], hold_alt, vz_hold, floor_z_ned_m)
 
 
 @numba.njit(error_model="numpy", inline="always")
@@ -232,7 +243,7 @@ def agent_setpoint(ctrl, prm, pos, vel, target, nb_pos, nb_vel, n_nb, hold_alt, 
     ctrl(prm, pos, vel, target, nb_pos, nb_vel, n_nb, out)
     if not (math.isfinite(out[0]) and math.isfinite(out[1]) and math.isfinite(out[2])):
         return False
-    altitude_rule(out, pos, hold_alt, vz_hold, floor_z_ned_m)
+    out[2] = vertical_setpoint(out[2], pos[2], hold_alt, vz_hold, floor_z_ned_m)
     return True
 
 

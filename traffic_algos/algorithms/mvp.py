@@ -123,7 +123,7 @@ def mvp_control(prm, pos, vel, target, nb_pos, nb_vel, n_nb, out) -> None:
         out[1] = vel[1] + ay
         out[2] = vel[2] + az
         return
-    _, t0, t1, t2 = target_direction(pos, target)
+    _, t0, t1, t2 = target_direction(pos[0], pos[1], pos[2], target[0], target[1], target[2])
     ux, uy, uz = v0 * t0, v0 * t1, v0 * t2
     _, _, _, n_direct = mvp_resolution(pos[0], pos[1], pos[2], ux, uy, uz, nb_pos, nb_vel, n_nb,
                                        r_pz, t_look, reso, t_ex)

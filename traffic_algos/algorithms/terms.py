@@ -150,11 +150,13 @@ def repulsion_friction(pos, vel, nb_pos, nb_vel, n_nb, v_rep, r0, gamma_rep, v_r
 
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
-def target_direction(pos, target) -> tuple:
-    """(distance, unit vector x, y, z) from pos to target; a zero vector at the target."""
-    t0 = target[0] - pos[0]
-    t1 = target[1] - pos[1]
-    t2 = target[2] - pos[2]
+def target_direction(px, py, pz, tx, ty, tz) -> tuple:
+    """(distance, unit vector x, y, z) from p to the target t; a zero vector at the target.
+    Scalars: an array argument of an inlined function costs an atomic incref/decref pair
+    per call, and the controllers call this per agent and tick."""
+    t0 = tx - px
+    t1 = ty - py
+    t2 = tz - pz
     dist = math.sqrt(t0 * t0 + t1 * t1 + t2 * t2)
     if dist > 0.0:
         return dist, t0 / dist, t1 / dist, t2 / dist
