@@ -274,23 +274,24 @@ def gather_neighbours(i, tick, delay, timeout, snap, ptr, idx, valid, stamp, sta
     ``stamp`` (N ints) marks senders already taken; ``stamp_val`` must be unique per call.
     Writes the senders' positions and velocities to rows of ``nb_pos``/``nb_vel`` (what
     the controllers use; the broadcast target stays in ``snap``) and returns their count.
+
+    Inlined per agent into the tick loop, a loop here with ``break`` or ``continue`` kept
+    numba from pruning the reference counts of the seven array arguments: an atomic
+    incref/decref pair per array, agent and tick (12 % of a CV run).  So the loops use
+    nested ``if``s (tests/test_refcounts.py checks the compiled loop).
     """
     slots = snap.shape[0]
     m = 0
-    for age in range(timeout):
+    for age in range(timeout):       # no break/continue: see the note above
         t = tick - delay - age
-        if t < 0:
-            break
         s = t % slots
-        if not valid[s]:
-            continue
-        for q in range(ptr[s, i], ptr[s, i + 1]):
-            j = idx[s, q]
-            if stamp[j] == stamp_val:
-                continue
-            stamp[j] = stamp_val
-            for k in range(3):
-                nb_pos[m, k] = snap[s, j, k]
-                nb_vel[m, k] = snap[s, j, 3 + k]
-            m += 1
+        if t >= 0 and valid[s]:
+            for q in range(ptr[s, i], ptr[s, i + 1]):
+                j = idx[s, q]
+                if stamp[j] != stamp_val:
+                    stamp[j] = stamp_val
+                    for k in range(3):
+                        nb_pos[m, k] = snap[s, j, k]
+                        nb_vel[m, k] = snap[s, j, 3 + k]
+                    m += 1
     return m

@@ -62,6 +62,41 @@ V_HEADING_MIN_M_S = 0.1  # below this speed the velocity estimate gives no headi
 
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
+def _mvp_push(dx, dy, dz, wx, wy, wz, r2, rr, r_pz, t_look) -> tuple:
+    """One intruder at d with relative velocity w: (conflict?, the velocity change to
+    subtract).  A function of scalars, so that the loop over neighbours needs no
+    ``continue``: inlined per agent, a loop with one kept numba from pruning the array
+    arguments' reference counts (:func:`sitl.radio.gather_neighbours`)."""
+    w2 = max(wx * wx + wy * wy + wz * wz, V_REL_MIN2)
+    tcpa = -(dx * wx + dy * wy + dz * wz) / w2
+    cx = dx + wx * tcpa                     # intruder relative to own at CPA
+    cy = dy + wy * tcpa
+    cz = dz + wz * tcpa
+    c2 = cx * cx + cy * cy + cz * cz
+    if c2 >= r2:
+        return False, 0.0, 0.0, 0.0
+    half = math.sqrt((r2 - c2) / w2)        # time spent inside the zone, halved
+    if tcpa + half <= 0.0 or tcpa - half >= t_look:
+        return False, 0.0, 0.0, 0.0
+    dist = math.sqrt(dx * dx + dy * dy + dz * dz)
+    dabs = math.sqrt(c2)
+    if dabs < HEAD_ON_FRAC * r_pz:         # head-on: perpendicular, both turn right
+        dh = math.sqrt(dx * dx + dy * dy)
+        dabs = HEAD_ON_FRAC * r_pz
+        if dh > 0.0:
+            cx, cy, cz = dy / dh * dabs, -dx / dh * dabs, 0.0
+        else:
+            cx, cy, cz = 0.0, 0.0, dabs
+    t = max(abs(tcpa), T_CPA_MIN_S)
+    if rr < dist and dabs < dist:          # outside the zone: tangent, not grazing
+        err = math.cos(math.asin(rr / dist) - math.asin(dabs / dist))
+        k = (rr / err - dabs) / (t * dabs)
+    else:
+        k = (rr - dabs) / (t * dabs)
+    return True, k * cx, k * cy, k * cz
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
 def mvp_resolution(px, py, pz, ux, uy, uz, nb_pos, nb_vel, n_nb, r_pz, t_look, reso, t_extrap):
     """Summed MVP velocity change (x, y, z) and the number of conflicts of an agent at p
     with velocity u; scalars in, scalars out (this runs for every neighbour of every agent)."""
@@ -76,36 +111,12 @@ def mvp_resolution(px, py, pz, ux, uy, uz, nb_pos, nb_vel, n_nb, r_pz, t_look, r
         wx = nb_vel[j, 0] - ux                  # relative velocity
         wy = nb_vel[j, 1] - uy
         wz = nb_vel[j, 2] - uz
-        w2 = max(wx * wx + wy * wy + wz * wz, V_REL_MIN2)
-        tcpa = -(dx * wx + dy * wy + dz * wz) / w2
-        cx = dx + wx * tcpa                     # intruder relative to own at CPA
-        cy = dy + wy * tcpa
-        cz = dz + wz * tcpa
-        c2 = cx * cx + cy * cy + cz * cz
-        if c2 >= r2:
-            continue
-        half = math.sqrt((r2 - c2) / w2)        # time spent inside the zone, halved
-        if tcpa + half <= 0.0 or tcpa - half >= t_look:
-            continue
-        dist = math.sqrt(dx * dx + dy * dy + dz * dz)
-        dabs = math.sqrt(c2)
-        if dabs < HEAD_ON_FRAC * r_pz:         # head-on: perpendicular, both turn right
-            dh = math.sqrt(dx * dx + dy * dy)
-            dabs = HEAD_ON_FRAC * r_pz
-            if dh > 0.0:
-                cx, cy, cz = dy / dh * dabs, -dx / dh * dabs, 0.0
-            else:
-                cx, cy, cz = 0.0, 0.0, dabs
-        nc += 1
-        t = max(abs(tcpa), T_CPA_MIN_S)
-        if rr < dist and dabs < dist:          # outside the zone: tangent, not grazing
-            err = math.cos(math.asin(rr / dist) - math.asin(dabs / dist))
-            k = (rr / err - dabs) / (t * dabs)
-        else:
-            k = (rr - dabs) / (t * dabs)
-        ax -= k * cx
-        ay -= k * cy
-        az -= k * cz
+        hit, kx, ky, kz = _mvp_push(dx, dy, dz, wx, wy, wz, r2, rr, r_pz, t_look)
+        if hit:                                 # no `continue` here: see _mvp_push
+            nc += 1
+            ax -= kx
+            ay -= ky
+            az -= kz
     return ax, ay, az, nc
 
 

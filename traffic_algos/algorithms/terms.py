@@ -114,7 +114,9 @@ def repulsion_friction(pos, vel, nb_pos, nb_vel, n_nb, v_rep, r0, gamma_rep, v_r
                        c_frict, r_frict, gamma_frict, alpha_frict, v_ref, v_frict_max) -> tuple:
     """:func:`repulsion` + :func:`friction` (each capped) in one pass over the neighbours,
     as (x, y, z): the same sums in the same order, one distance per neighbour, and
-    neighbours beyond both ranges skipped at once (most of a radio neighbourhood)."""
+    neighbours beyond both ranges skipped at once (most of a radio neighbourhood).  The
+    loop has no ``continue``: inlined per agent, that kept numba from pruning the array
+    arguments' reference counts (:func:`sitl.radio.gather_neighbours`)."""
     r0_2 = r0 * r0
     rf_2 = r_frict * r_frict if c_frict != 0.0 else 0.0
     reach2 = max(r0_2, rf_2)
@@ -125,23 +127,22 @@ def repulsion_friction(pos, vel, nb_pos, nb_vel, n_nb, v_rep, r0, gamma_rep, v_r
         d1 = pos[1] - nb_pos[j, 1]
         d2 = pos[2] - nb_pos[j, 2]
         q = d0 * d0 + d1 * d1 + d2 * d2
-        if q >= reach2:
-            continue
-        dist = math.sqrt(q)                 # once for both terms
-        w = repulsion_weight(q, dist, v_rep, r0, gamma_rep)
-        if w != 0.0:
-            a0 += w * d0
-            a1 += w * d1
-            a2 += w * d2
-        if q < rf_2:
-            u0 = nb_vel[j, 0] - vel[0]
-            u1 = nb_vel[j, 1] - vel[1]
-            u2 = nb_vel[j, 2] - vel[2]
-            w = friction_weight(q, dist, u0, u1, u2, c_frict, r_frict, gamma_frict, alpha_frict,
-                                v_ref)
-            b0 += w * u0
-            b1 += w * u1
-            b2 += w * u2
+        if q < reach2:                      # no `continue`: see the docstring
+            dist = math.sqrt(q)             # once for both terms
+            w = repulsion_weight(q, dist, v_rep, r0, gamma_rep)
+            if w != 0.0:
+                a0 += w * d0
+                a1 += w * d1
+                a2 += w * d2
+            if q < rf_2:
+                u0 = nb_vel[j, 0] - vel[0]
+                u1 = nb_vel[j, 1] - vel[1]
+                u2 = nb_vel[j, 2] - vel[2]
+                w = friction_weight(q, dist, u0, u1, u2, c_frict, r_frict, gamma_frict,
+                                    alpha_frict, v_ref)
+                b0 += w * u0
+                b1 += w * u1
+                b2 += w * u2
     r0_, r1_, r2_ = cap3(a0, a1, a2, v_rep_max)
     f0 = f1 = f2 = 0.0
     if c_frict != 0.0:
