@@ -192,8 +192,8 @@ def fifo_control(prm, pos, vel, target, nb_pos, nb_vel, n_nb, out) -> None:
     dist, t0, t1, t2 = target_direction(pos[0], pos[1], pos[2], target[0], target[1],
                                         target[2])
     speed = braking(dist, prm[IDX_A_PREF], prm[IDX_P_BRAKE], prm[IDX_V0])
-    if fifo_yields(prm, pos, vel, nb_pos, nb_vel, n_nb):
-        speed *= prm[IDX_ALPHA_FIFO]
+    yields = fifo_yields(prm, pos, vel, nb_pos, nb_vel, n_nb)   # not in an `if`: numba
+    speed *= prm[IDX_ALPHA_FIFO] if yields else 1.0   # then kept five reference-count pairs
     out[0] = x + speed * t0
     out[1] = y + speed * t1
     out[2] = z + speed * t2

@@ -129,21 +129,23 @@ def mvp_control(prm, pos, vel, target, nb_pos, nb_vel, n_nb, out) -> None:
     r_pz, t_look, reso, t_ex = prm[IDX_R_PZ], prm[IDX_T_LOOK], prm[IDX_RESO], prm[IDX_T_EXTRAP]
     ax, ay, az, n_conf = mvp_resolution(pos[0], pos[1], pos[2], vel[0], vel[1], vel[2], nb_pos,
                                         nb_vel, n_nb, r_pz, t_look, reso, t_ex)
-    if n_conf > 0:
-        out[0] = vel[0] + ax
-        out[1] = vel[1] + ay
-        out[2] = vel[2] + az
-        return
     _, t0, t1, t2 = target_direction(pos[0], pos[1], pos[2], target[0], target[1], target[2])
     ux, uy, uz = v0 * t0, v0 * t1, v0 * t2
-    _, _, _, n_direct = mvp_resolution(pos[0], pos[1], pos[2], ux, uy, uz, nb_pos, nb_vel, n_nb,
-                                       r_pz, t_look, reso, t_ex)
+    # Whether the straight course is clear matters only without a conflict; in one it
+    # looks at no neighbour.  Called either way: inside an `if`, or after an early return,
+    # the inlined call kept numba from pruning the neighbour arrays' reference counts.
+    _, _, _, n_direct = mvp_resolution(pos[0], pos[1], pos[2], ux, uy, uz, nb_pos, nb_vel,
+                                       n_nb if n_conf == 0 else 0, r_pz, t_look, reso, t_ex)
     speed = math.sqrt(vel[0] * vel[0] + vel[1] * vel[1] + vel[2] * vel[2])
-    if n_direct > 0 and speed > V_HEADING_MIN_M_S:
+    w0, w1, w2 = vel[0], vel[1], vel[2]
+    if n_conf > 0:
+        ox, oy, oz = w0 + ax, w1 + ay, w2 + az
+    elif n_direct > 0 and speed > V_HEADING_MIN_M_S:
         k = v0 / speed
-        out[0], out[1], out[2] = vel[0] * k, vel[1] * k, vel[2] * k
+        ox, oy, oz = w0 * k, w1 * k, w2 * k
     else:                          # clear, or too slow for a heading: back to the target
-        out[0], out[1], out[2] = ux, uy, uz
+        ox, oy, oz = ux, uy, uz
+    out[0], out[1], out[2] = ox, oy, oz      # one write, after the branches (same reason)
 
 
 MVP = Algorithm("mvp", MVPParams, mvp_control,
