@@ -78,6 +78,7 @@ def test_resume_continues_bit_for_bit(reference, tmp_path):
     _same_evolution(reference, out)
     prov = json.loads((out / "provenance.json").read_text())
     assert [s["from_generation"] for s in prov["sessions"]] == [0, 1]
+    assert all(s["commit"] == prov["commit"] for s in prov["sessions"])   # each session's code
 
 
 def _default_sigint() -> None:

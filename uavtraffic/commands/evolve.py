@@ -9,6 +9,7 @@ from dataclasses import asdict
 from pathlib import Path
 
 from logs.paths import output_dir
+from traffic_algos.experiments.provenance import git_commit
 from traffic_algos.sim.scenarios import R_TARGET_M, SCENARIOS
 from uavtraffic.commands.algorithms import add_algo_arg
 from uavtraffic.commands.argtypes import (UsageError, cluster_address, int_at_least, nonneg_float,
@@ -119,6 +120,7 @@ def cmd_evolve(args: argparse.Namespace) -> int:
     with usage_errors():                          # an unreachable cluster
         evaluator = make_evaluator(args.workers, args.cluster)
     session = {"started_utc": _utc(), "from_generation": state.generation,
+               "commit": git_commit(),            # a resumed evolution may run newer code
                "workers": evaluator.workers, "cluster": bool(args.cluster)}
     state.sessions.append(session)
     t_start = time.perf_counter()
