@@ -13,8 +13,9 @@ import argparse
 import os
 import time
 
-for _var in ("NUMBA_NUM_THREADS", "OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS"):
-    os.environ.setdefault(_var, "1")
+from logs.startup import one_thread_per_library
+
+one_thread_per_library()   # before numpy is imported
 
 from traffic_algos.experiments.evaluate import LocalEvaluator  # noqa: E402
 from traffic_algos.experiments.evolve import EvolveConfig, new_state, run_generation  # noqa: E402

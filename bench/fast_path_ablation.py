@@ -19,8 +19,9 @@ import inspect
 import os
 import time
 
-for _var in ("NUMBA_NUM_THREADS", "OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS"):
-    os.environ.setdefault(_var, "1")
+from logs.startup import one_thread_per_library
+
+one_thread_per_library()   # before numpy is imported
 
 import numba  # noqa: E402
 

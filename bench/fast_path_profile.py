@@ -13,11 +13,11 @@ agent-step (dt = 0.01 s) beside the whole run's figure; the rest is Python's sha
 from __future__ import annotations
 
 import argparse
-import os
 import time
 
-for _var in ("NUMBA_NUM_THREADS", "OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS"):
-    os.environ.setdefault(_var, "1")
+from logs.startup import one_thread_per_library
+
+one_thread_per_library()   # before numpy is imported
 
 import numba  # noqa: E402
 import numpy as np  # noqa: E402

@@ -91,10 +91,11 @@ def close_pairs(pos, r, cell, keys, head, nxt, cid) -> tuple:
 # Up to this many agents the close pairs of a sample come from a sweep along x (agents
 # kept sorted by x from one sample to the next: an insertion sort of a nearly sorted
 # order), beyond it from the cell grid.  With a strip of one cell's width holding
-# ≈ N·cell/L agents the sweep grows as N^1.5 and the grid as N.  Measured (random walks
-# at the paper's density, one core): N = 100 sweep 1.85 µs per sample, grid 2.61 (it
-# visits 9 mostly empty cells per agent); N = 1000 35.8 against 28.7.
-SWEEP_MAX_N = 400
+# ≈ N·cell/L agents the sweep grows as N^1.5 and the grid as N.  Per sample, on the
+# trajectories of real runs (N = 100, 200 s): sweep 1.5–1.8 µs against the grid's
+# 2.1–3.0 in all five scenarios; at N = 400 they are even (9.8–13.9 against 9.5–18.0), and
+# a fleet packed into one lane along y makes the sweep 5× slower there.
+SWEEP_MAX_N = 200
 
 
 @numba.njit(cache=True)
@@ -193,10 +194,18 @@ def _collision_series(pos_t, r_coll, cell, prev):
     return close, new, dmin, prev, ev[:n_ev]
 
 
+def _finite(pos: np.ndarray) -> np.ndarray:
+    """``pos`` if every coordinate is finite; the pair searches cannot place NaN or inf
+    (the grid would index outside its cells, the sweep could not keep its order)."""
+    if not np.isfinite(pos).all():
+        raise ValueError("positions must be finite (NaN or inf in the samples)")
+    return pos
+
+
 def separation_series(pos_ned_m: np.ndarray, r_coll_m: float = R_COLL_M) -> tuple[np.ndarray, np.ndarray]:
     """Per sample of (T, N, 3) positions: ψ(t) (eq. 13) and the minimum separation
     (NaN where no pair is within max(4·r_coll, 10 m))."""
-    pos = np.ascontiguousarray(pos_ned_m, dtype=np.float64)
+    pos = _finite(np.ascontiguousarray(pos_ned_m, dtype=np.float64))
     n = pos.shape[1]
     close, _, dmin, _, _ = _collision_series(pos, r_coll_m, max(4.0 * r_coll_m, 10.0),
                                              np.empty(0, dtype=np.int64))
@@ -274,6 +283,7 @@ class MetricsAccumulator:
         if times.shape[0] == 0:
             self.last_events = []              # a chunk without samples has no events
             return
+        _finite(pos)
         close, new, dmin, self._prev, ev = _collision_series(
             pos, self.r_coll, max(4.0 * self.r_coll, 10.0), self._prev)
         w = times >= self.t_start

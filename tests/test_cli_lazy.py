@@ -64,3 +64,15 @@ def _subcommands(parser: argparse.ArgumentParser) -> list:
     ["log", "info", "x.mcap"], ["sim", "--n", "20"], ["delay-study"], ["validate", "cv"]])
 def test_one_command_parser_reads_as_the_whole_parser(argv):
     assert _read(cli.build_parser(argv[0]), argv) == _read(cli.build_parser(), argv)
+
+
+def test_sim_without_a_log_imports_neither_pymavlink_nor_the_mcap_writer():
+    """`sim` starts faster without them (≈ 50 ms of a 0.6 s run); `--log` brings them in."""
+    import subprocess
+    import sys
+    probe = ("import sys; from uavtraffic.cli import main; rc = main(sys.argv[1:]); "
+             "print(rc, 'pymavlink' in sys.modules, 'logs.mcap_log' in sys.modules)")
+    args = ["sim", "--n", "4", "--mfp", "30", "--duration", "31", "--json"]
+    r = subprocess.run([sys.executable, "-c", probe, *args], capture_output=True, text=True,
+                       timeout=240)
+    assert r.stdout.strip().splitlines()[-1] == "0 False False", (r.stdout, r.stderr)

@@ -133,18 +133,32 @@ def test_sweep_and_grid_find_the_same_close_pairs():
     assert 100 <= SWEEP_MAX_N < 1000
 
 
-@pytest.mark.parametrize("n", [60, 450])
+def test_non_finite_positions_are_refused():
+    z = np.zeros((3, 4, 3))
+    bad = z.copy()
+    bad[1, 2, 0] = np.nan
+    acc = MetricsAccumulator(4, v0_m_s=4, mfp_m=10, transient_s=0)
+    with pytest.raises(ValueError, match="finite"):
+        acc.add(np.arange(3.0), bad, z, z, z + 1)
+    bad[1, 2, 0] = np.inf
+    from logs.metrics import separation_series
+    with pytest.raises(ValueError, match="finite"):
+        separation_series(bad)
+
+
+@pytest.mark.parametrize("n", [60, 300])
 def test_collision_series_is_brute_force_on_both_sides_of_the_sweep_bound(n):
     """The series (close pairs, entering pairs, minimum distance) of a dense random walk,
     with more close pairs than the first key buffer holds, against all pairs by numpy."""
     from logs.metrics import SWEEP_MAX_N, _collision_series
-    assert 60 <= SWEEP_MAX_N < 450                     # one case on each side
+    assert 60 <= SWEEP_MAX_N < 300                     # one case on each side
     rng = np.random.default_rng(n)
     t_n = 40
     pos = np.cumsum(rng.normal(0, 0.5, (t_n, n, 3)), axis=0) + rng.uniform(0, 1.2 * np.sqrt(n), (1, n, 3))
     pos[..., 2] = 0
     close, new, dmin, _, _ = _collision_series(pos, 3.0, 12.0, np.empty(0, np.int64))
-    d = np.linalg.norm(pos[:, :, None] - pos[:, None], axis=-1)[:, *np.triu_indices(n, 1)]
+    iu = np.triu_indices(n, 1)
+    d = np.linalg.norm(pos[:, :, None] - pos[:, None], axis=-1)[:, iu[0], iu[1]]
     near = d < 3.0
     assert close.tolist() == near.sum(axis=1).tolist() and close.max() > 4 * n + 16
     assert new.tolist() == [int(near[0].sum())] + (near[1:] & ~near[:-1]).sum(axis=1).tolist()

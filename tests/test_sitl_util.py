@@ -43,10 +43,13 @@ def _ephemeral_low() -> int:
 
 def _worker_slot(span: int) -> tuple[int, int]:
     """The range of base ports this pytest-xdist worker draws from.  Layouts stay below
-    the ephemeral range (no client socket can hold one of their ports) and every worker
-    has its own slot, so two tests running at once can never share a port: a shared
-    remote port lets one test's SITL talk to another test's client (pymavlink binds with
-    SO_REUSEADDR), which then sends its commands to the wrong SITL."""
+    the ephemeral range (no client socket can hold one of their ports) and each worker has
+    its own slot, so two tests running at once do not share a port: a shared remote port
+    lets one test's SITL talk to another test's client (pymavlink binds with SO_REUSEADDR),
+    which then sends its commands to the wrong SITL.  With CI's four workers a slot holds
+    layouts of up to ≈ 1500 vehicles; where slots cannot hold ``span`` (six or more
+    workers, or bigger layouts) every worker draws from the whole range, as before, and a
+    replacement worker (gwK, K ≥ count) shares the slot of gw(K mod count)."""
     lo, hi = 10000 - REMOTE_OFFSET, _ephemeral_low()
     name = os.environ.get("PYTEST_XDIST_WORKER", "")
     count = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1") or 1)

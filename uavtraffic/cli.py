@@ -10,18 +10,13 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import os
 import sys
 from typing import Sequence
 
 from logs.errors import UsageError, usage_errors  # noqa: F401  (re-exported for handlers)
-from logs.startup import quiet_gc
+from logs.startup import one_thread_per_library, quiet_gc
 
-# Every process computes on one thread (evolutions run processes, not threads), so the
-# numeric libraries' thread pools would only cost start-up: OpenBLAS's took 0.2 s of CPU
-# of a 0.8 s `sim --n 100`.  Set before any command imports numpy; the user's value wins.
-for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "NUMBA_NUM_THREADS"):
-    os.environ.setdefault(_var, "1")
+one_thread_per_library()          # before any command imports numpy
 
 COMMAND_MODULES = tuple(f"uavtraffic.commands.{m}" for m in (
     "sim", "evolve", "study", "sitl", "run", "validate", "evolve_profile", "log", "algorithms",

@@ -90,18 +90,6 @@ def _crossing(a, c, denom) -> bool:
 
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
-def _beyond_window(s_num, t_num, a, c, denom, r_fifo, tau_fifo) -> bool:
-    """The cheap rejection, undivided: the half-widths in time are at most hi² ≤
-    r_fifo²·c/denom and hj² ≤ r_fifo²·a/denom (d = 0), so a pair whose zone lies wholly
-    behind or beyond τ_fifo even at that width is out without sqrt or division."""
-    r2d = r_fifo * r_fifo * denom
-    lim = tau_fifo * denom
-    return (((s_num < 0.0) & (s_num * s_num > r2d * c)) | ((t_num < 0.0) & (t_num * t_num > r2d * a))
-            | ((s_num > lim) & ((s_num - lim) * (s_num - lim) > r2d * c))
-            | ((t_num > lim) & ((t_num - lim) * (t_num - lim) > r2d * a)))
-
-
-@numba.njit(cache=True, error_model="numpy", inline="always")
 def _zone(w0, w1, w2, v0, v1, v2, a, u0, u1, u2, c, s_num, t_num, denom, r_fifo) -> tuple:
     """(s, t, d², hi, hj): the closest points' times, their squared distance, and the
     half-widths in time of the impact zone.  Along each path the zone is r_zone =
@@ -127,7 +115,7 @@ def _encounter(x0, x1, x2, v0, v1, v2, y0, y1, y2, u0, u1, u2, r_fifo, tau_fifo)
     nothing = (False, 0.0, 0.0, 0.0, 0.0, 0.0)
     a = v0 * v0 + v1 * v1 + v2 * v2
     c, denom, w0, w1, w2, s_num, t_num = _pair(x0, x1, x2, v0, v1, v2, a, y0, y1, y2, u0, u1, u2)
-    if not _crossing(a, c, denom) or _beyond_window(s_num, t_num, a, c, denom, r_fifo, tau_fifo):
+    if not _crossing(a, c, denom):
         return nothing
     s, t, d2, hi, hj = _zone(w0, w1, w2, v0, v1, v2, a, u0, u1, u2, c, s_num, t_num, denom, r_fifo)
     if d2 > r_fifo * r_fifo:
@@ -144,9 +132,7 @@ def _yields_to(x0, x1, x2, v0, v1, v2, a, y0, y1, y2, u0, u1, u2, r_fifo, tau_fi
     [τ_in_j, τ_out_j]), without branching: the same operations, every test evaluated and
     joined with &.  A neighbour that fails a test gets NaN or infinite values further on,
     whose comparisons are discarded with it.  FIFO's rejections are unpredictable branches:
-    evaluated branch-free the whole run is 3–4 % faster.  :func:`_beyond_window` is left
-    out: it only rejects zones whose widest extent is outside [0, τ_fifo], which the zone
-    test rejects too."""
+    evaluated branch-free the whole run is 3–4 % faster."""
     c, denom, w0, w1, w2, s_num, t_num = _pair(x0, x1, x2, v0, v1, v2, a, y0, y1, y2, u0, u1, u2)
     ok = _crossing(a, c, denom)
     s, t, d2, hi, hj = _zone(w0, w1, w2, v0, v1, v2, a, u0, u1, u2, c, s_num, t_num, denom, r_fifo)
@@ -221,8 +207,8 @@ def vertical_setpoint(vz, pz, hold_alt, vz_hold, floor_z_ned_m) -> float:
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
 def floor_guard(out, pos, floor_z_ned_m) -> None:
-    """:func:`floor_limit` applied to the setpoint ``out`` in place; applied to every 3D
-    setpoint, in the fast path and the companions."""
+    """:func:`floor_limit` applied to the setpoint ``out`` in place (the array form of
+    what :func:`vertical_setpoint` does in 3D)."""
     out[2] = floor_limit(out[2], pos[2], floor_z_ned_m)
 
 
@@ -236,7 +222,7 @@ def altitude_rule(out, pos, hold_alt, vz_hold, floor_z_ned_m) -> None:
 def agent_setpoint(ctrl, prm, pos, vel, target, nb_pos, nb_vel, n_nb, hold_alt, vz_hold,
                    floor_z_ned_m, out) -> bool:
     """One agent's control step, the same in the fast path's tick loop and in a companion:
-    the controller's velocity into ``out``, then :func:`altitude_rule`; False (and ``out``
+    the controller's velocity into ``out``, then :func:`vertical_setpoint`; False (and ``out``
     as the controller left it) if the velocity is not finite.  A controller's exception
     propagates (the caller names it).  Compiled inline into the tick loop; a companion
     calls ``agent_setpoint.py_func``."""

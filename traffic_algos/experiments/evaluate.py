@@ -18,6 +18,7 @@ from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from typing import Callable, Protocol, Sequence
 
+from logs.startup import one_thread_per_library
 from traffic_algos.sim.fastpath import SimConfig, run_sim, warm_up
 
 MAX_RESTARTS = 3   # a local pool that loses a worker is rebuilt this many times per map
@@ -69,8 +70,7 @@ def _exit_with_parent(parent_pid: int) -> None:
 def _init_dask_worker() -> None:
     """One thread per numeric library and warm numba caches (a Dask worker is no child of
     ours and outlives the client, so it does not watch our pid)."""
-    for var in ("NUMBA_NUM_THREADS", "OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS"):
-        os.environ.setdefault(var, "1")
+    one_thread_per_library()
     warm_up()
 
 

@@ -9,9 +9,10 @@ import time
 from dataclasses import replace
 from typing import Callable
 
+from logs.identity import MAX_VEHICLES   # one SITL: 8-bit system ids
+from logs.live import open_live
 from logs.metrics import TRANSIENT_S, factor_text, format_table
 from logs.paths import output_file
-from logs.identity import MAX_VEHICLES   # one SITL: 8-bit system ids
 from sitl.radio import RadioParams
 from traffic_algos.algorithms.params import flown_params
 from traffic_algos.algorithms.paramset import ParamSet
@@ -139,8 +140,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
     if args.log:
         output_file(args.log, "--log")
     if args.log or args.live is not None:
-        from logs.live import open_live         # here: a run without a log skips their imports
-        from logs.mcap_log import RunLogWriter
+        from logs.mcap_log import RunLogWriter  # here: a run without a log skips its imports
         live = open_live(args.live, args.live_host, "sim")
         writer = RunLogWriter(args.log, cfg.to_dict(), cfg.scenario.n, "sim", live=live)
     result = None
