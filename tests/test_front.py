@@ -111,12 +111,17 @@ def test_delay_study_sets_tableii(tmp_path, monkeypatch, capsys):
     import traffic_algos.algorithms.params as params_mod
     from uavtraffic.cli import main
 
-    r = _ut("delay-study", "--sets", "tableii", "--n", "10", check=False)
-    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1
-    assert "no shipped set cv-2d-random-tableii" in r.stderr and "fifo-2d-line-tableii" in r.stderr
+    real = params_mod.PARAMSETS_DIR
+    empty = tmp_path / "none"
+    empty.mkdir()
+    monkeypatch.setattr(params_mod, "PARAMSETS_DIR", empty)
+    assert main(["delay-study", "--sets", "tableii", "--n", "10"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "no shipped set cv-2d-random-tableii" in err[0]
+    assert "fifo-2d-line-tableii" in err[0]
     fake = tmp_path / "paramsets"
     for sc in ("random", "star", "edge", "cross", "line"):     # CV's five rows only
-        shutil.copytree(params_mod.PARAMSETS_DIR / f"cv-2d-{sc}", fake / f"cv-2d-{sc}-tableii")
+        shutil.copytree(real / f"cv-2d-{sc}-tableii", fake / f"cv-2d-{sc}-tableii")
     monkeypatch.setattr(params_mod, "PARAMSETS_DIR", fake)
     assert main(["delay-study", "--sets", "tableii", "--algos", "cv", "--n", "10", "--seeds", "1",
                  "--duration", "40", "--workers", "1", "--json"]) == 0
