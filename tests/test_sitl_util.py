@@ -65,17 +65,23 @@ def _worker_slot(span: int) -> tuple[int, int]:
 
 def free_base(n: int, tries: int = 200) -> int:
     """A random base port whose whole layout (binds and remotes) is currently free, drawn
-    from this worker's own slot (:func:`_worker_slot`)."""
+    from this worker's own slot (:func:`_worker_slot`); if the slot has none (a big layout
+    in a slot where an earlier test's processes still hold ports), from the whole range."""
     rng = random.Random(os.getpid() ^ time.time_ns())
-    lo, hi = _worker_slot(GCS_BIND_OFFSET + n - REMOTE_OFFSET)
-    for _ in range(tries):
-        p = rng.randrange(lo, hi)
-        ports = [p + i for i in range(n)] + [p + REMOTE_OFFSET + i for i in range(n)]
-        ports += [p + n + i for i in range(n)] if n > -REMOTE_OFFSET else []   # run's remotes
-        ports += [p + GCS_BIND_OFFSET + i for i in range(n)] + [p + GCS_REMOTE_OFFSET]
-        if all(_free(q) for q in ports):
-            return p
+    span = GCS_BIND_OFFSET + n - REMOTE_OFFSET
+    for lo, hi in (_worker_slot(span), (10000 - REMOTE_OFFSET, 60000 - span)):
+        for _ in range(tries):
+            p = rng.randrange(lo, hi)
+            if all(_free(q) for q in _layout(p, n)):
+                return p
     raise RuntimeError("no free port range")
+
+
+def _layout(p: int, n: int) -> list[int]:
+    """Every port a layout based at ``p`` binds or sends to."""
+    ports = [p + i for i in range(n)] + [p + REMOTE_OFFSET + i for i in range(n)]
+    ports += [p + n + i for i in range(n)] if n > -REMOTE_OFFSET else []   # run's remotes
+    return ports + [p + GCS_BIND_OFFSET + i for i in range(n)] + [p + GCS_REMOTE_OFFSET]
 
 
 def run_on_free_ports(build: Callable[[int], list[str]], n: int, timeout: float = 300,
