@@ -115,8 +115,9 @@ def repulsion_friction(pos, vel, nb_pos, nb_vel, n_nb, v_rep, r0, gamma_rep, v_r
     """:func:`repulsion` + :func:`friction` (each capped) in one pass over the neighbours,
     as (x, y, z): the same sums in the same order, one distance per neighbour, and
     neighbours beyond both ranges skipped at once (most of a radio neighbourhood).  The
-    loop has no ``continue``: inlined per agent, that kept numba from pruning the array
-    arguments' reference counts (:func:`sitl.radio.gather_neighbours`)."""
+    loop is written without ``continue``, as the other per-agent loops are
+    (:func:`sitl.radio.gather_neighbours`); here numba pruned the array arguments' reference
+    counts either way (tests/test_refcounts.py), so this is for uniformity, not speed."""
     r0_2 = r0 * r0
     rf_2 = r_frict * r_frict if c_frict != 0.0 else 0.0
     reach2 = max(r0_2, rf_2)
@@ -127,7 +128,7 @@ def repulsion_friction(pos, vel, nb_pos, nb_vel, n_nb, v_rep, r0, gamma_rep, v_r
         d1 = pos[1] - nb_pos[j, 1]
         d2 = pos[2] - nb_pos[j, 2]
         q = d0 * d0 + d1 * d1 + d2 * d2
-        if q < reach2:                      # no `continue`: see the docstring
+        if q < reach2:                      # beyond both ranges: nothing to add
             dist = math.sqrt(q)             # once for both terms
             w = repulsion_weight(q, dist, v_rep, r0, gamma_rep)
             if w != 0.0:
