@@ -81,6 +81,35 @@ def test_resume_continues_bit_for_bit(reference, tmp_path):
     assert all(s["commit"] == prov["commit"] for s in prov["sessions"])   # each session's code
 
 
+def _rewrite_as_before_the_split(out: Path) -> None:
+    """Re-pickle ``out``'s checkpoint the way the flat ``traffic_algos/`` of before the package
+    split wrote it: its classes under the module ``traffic_algos.evolve``."""
+    import pickle
+    from traffic_algos.experiments import evolve as ev
+    with open(out / CHECKPOINT, "rb") as fh:
+        state = pickle.load(fh)
+    classes = (ev.EvolveState, ev.EvolveConfig)
+    sys.modules["traffic_algos.evolve"] = ev
+    try:
+        for cls in classes:
+            cls.__module__ = "traffic_algos.evolve"
+        data = pickle.dumps(state, protocol=pickle.HIGHEST_PROTOCOL)
+    finally:
+        for cls in classes:
+            cls.__module__ = ev.__name__
+        del sys.modules["traffic_algos.evolve"]
+    assert b"traffic_algos.evolve" in data and ev.__name__.encode() not in data
+    (out / CHECKPOINT).write_bytes(data)
+
+
+def test_checkpoint_from_before_the_package_split_resumes_bit_for_bit(reference, tmp_path):
+    out = tmp_path / "ev"
+    _evolve(*TINY, "--generations", "1", "--workers", "1", "--out", str(out))
+    _rewrite_as_before_the_split(out)
+    _evolve("--resume", str(out), "--generations", "3", "--workers", "1")
+    _same_evolution(reference, out)
+
+
 def _default_sigint() -> None:
     """SIGINT as at a terminal: a suite started in the background (``cmd &`` in a script)
     runs with SIGINT ignored, which its children inherit, and Python then raises no

@@ -53,6 +53,8 @@ CHECKPOINT_VERSION = 1
 COMBINE = ("mean", "worst")
 OBJECTIVES = ("fitness", "v_eff")       # what is maximised (fitness: F, the paper's)
 MIN_CONSTRAINED_SEEDS = 3               # seeds per candidate a feasibility verdict needs
+# Where checkpoints written before the package split (flat ``traffic_algos/``) find their classes.
+MOVED_MODULES = {"traffic_algos.evolve": "traffic_algos.experiments.evolve"}
 
 
 @dataclass(frozen=True)
@@ -243,6 +245,13 @@ def new_state(cfg: EvolveConfig) -> EvolveState:
                        start_x=None if cfg.start is None else x0.tolist())
 
 
+class _CheckpointUnpickler(pickle.Unpickler):
+    """An unpickler that finds the classes of checkpoints from before the package split."""
+
+    def find_class(self, module: str, name: str) -> object:
+        return super().find_class(MOVED_MODULES.get(module, module), name)
+
+
 def load_checkpoint(out: Path) -> EvolveState:
     """The state saved in ``out`` (ValueError if missing or unreadable)."""
     path = out / CHECKPOINT
@@ -250,7 +259,7 @@ def load_checkpoint(out: Path) -> EvolveState:
         raise ValueError(f"{str(out)!r} holds no evolution checkpoint ({CHECKPOINT})")
     try:
         with open(path, "rb") as fh:
-            state = pickle.load(fh)
+            state = _CheckpointUnpickler(fh).load()
     except Exception as exc:   # any unpickling failure means a corrupt file
         raise ValueError(f"checkpoint {str(path)!r} is corrupt or unreadable: {type(exc).__name__}") from None
     if not isinstance(state, EvolveState) or state.version != CHECKPOINT_VERSION:
