@@ -2,7 +2,7 @@
 
     nice -n 19 python scripts/evolve_shipped.py [--step 5] [--max-generations 60]
         [--until HH:MM] [--popsize 12] [--seeds-per-eval 1] [--workers 2]
-        [--only NAME[,NAME...]] [--dir evolutions]
+        [--only NAME[,NAME...]] [--dir evolutions] [--converge-limit G]
     python scripts/evolve_shipped.py --ship [--dir D]  # copy results into the package
     python scripts/evolve_shipped.py --reselect      # make every final choice again
     python scripts/evolve_shipped.py --tableii [--seeds-per-eval 3] ...  # the -tableii sets
@@ -10,7 +10,8 @@
 Each set's evolution lives in ``evolutions/<name>/`` (checkpoint included, so a later
 session resumes it with the same command).  A round gives every set ``--step`` more
 generations; rounds repeat until ``--max-generations`` or the ``--until`` wall-clock time
-(UTC).  ``--dir`` keeps a second lineage of evolutions (e.g. with more seeds per
+(UTC).  With ``--converge-limit G``, a set that has not converged by ``--max-generations``
+(median F of its last 10 generations within 3 % of the 10 before) goes on, up to G.  ``--dir`` keeps a second lineage of evolutions (e.g. with more seeds per
 candidate: ``--dir evolutions-spe3 --popsize 16 --seeds-per-eval 3``); ``--popsize`` and
 ``--seeds-per-eval`` apply when an evolution starts, a resumed one keeps its own.  The
 final-selection seeds depend only on the evolution seed (1), so every lineage's final
@@ -95,15 +96,32 @@ def past(at: datetime | None) -> bool:
     return at is not None and datetime.now(timezone.utc) >= at
 
 
-def evolve_round(args: argparse.Namespace, target: int) -> None:
-    caps = tableii_caps()
+def goal(out: Path, target: int, max_generations: int, converge_limit: int | None) -> int | None:
+    """The generation the evolution in ``out`` is to reach in the round aiming at ``target``
+    (None: nothing to do): ``target``, capped at ``max_generations``; past that, only while it
+    has not converged, capped at ``converge_limit``."""
+    from traffic_algos.experiments.evolve import converged, median_history
+
+    done = generations_done(out)
+    if done < min(target, max_generations):
+        return min(target, max_generations)
+    if converge_limit is None or done < max_generations or converged(median_history(out)):
+        return None
+    return min(target, converge_limit) if done < min(target, converge_limit) else None
+
+
+def evolve_round(args: argparse.Namespace, target: int) -> bool:
+    """Bring every set due to ``target`` there; whether any was due."""
+    caps, due = tableii_caps(), False
     for name, algo, scenario, dim, mfp in names(args.only, args.tableii):
         if past(args.until):
-            return
+            return due
         out = args.dir / name
-        if generations_done(out) >= target:
+        to = goal(out, target, args.max_generations, args.converge_limit)
+        if to is None:
             continue
-        cmd = [sys.executable, "-m", "uavtraffic", "evolve", "--generations", str(target),
+        due = True
+        cmd = [sys.executable, "-m", "uavtraffic", "evolve", "--generations", str(to),
                "--workers", str(args.workers)]
         if (out / "checkpoint.pkl").exists():
             cmd += ["--resume", str(out)]
@@ -114,8 +132,9 @@ def evolve_round(args: argparse.Namespace, target: int) -> None:
             if args.tableii:
                 cmd += ["--objective", "v_eff", "--max-collisions", f"{caps[name]:g}",
                         "--start", f"{algo}-2d-{scenario}"]
-        print(f"[{datetime.now(timezone.utc):%H:%M:%S}] {name} -> generation {target}", flush=True)
+        print(f"[{datetime.now(timezone.utc):%H:%M:%S}] {name} -> generation {to}", flush=True)
         subprocess.run(cmd, check=False)
+    return due
 
 
 def reselect(args: argparse.Namespace) -> None:
@@ -191,6 +210,9 @@ def main() -> None:
     ap.add_argument("--dir", type=Path, default=EVOLUTIONS, help="where the evolutions live")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--only", default=None)
+    ap.add_argument("--converge-limit", type=int, default=None,
+                    help="go on past --max-generations with the sets not yet converged, up to "
+                         "this many generations")
     ap.add_argument("--ship", action="store_true")
     ap.add_argument("--reselect", action="store_true", help="make every final choice again")
     ap.add_argument("--tableii", action="store_true",
@@ -207,9 +229,12 @@ def main() -> None:
     args.until = deadline(args.until)
     if args.until is not None:
         print(f"evolve_shipped: starting no work after {args.until:%Y-%m-%d %H:%M} UTC", flush=True)
-    target = args.step
-    while target <= args.max_generations and not past(args.until):
-        evolve_round(args, target)
+    if args.converge_limit is not None and args.converge_limit < args.max_generations:
+        ap.error("--converge-limit must be at least --max-generations")
+    last, target = max(args.max_generations, args.converge_limit or 0), args.step
+    while not past(args.until):
+        if not evolve_round(args, target) and target >= last:
+            break
         target += args.step
 
 

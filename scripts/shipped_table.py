@@ -109,12 +109,18 @@ def progress_table(root: Path) -> str:
                          f"{last['best_so_far_feasible'].lower()} | {last['feasible_candidates']} "
                          f"| {paper} |")
         return "\n".join(lines) + "\n"
+    from traffic_algos.experiments.evolve import CONVERGENCE_TOLERANCE, convergence, median_history
+
     lines = ["| set | generations | runs | best-so-far F (one candidate, its 3 seeds) "
-             "| median F, last generation |", "|---|---|---|---|---|"]
+             "| median F, last generation | median F, last 10 generations against the 10 before |",
+             "|---|---|---|---|---|---|"]
     for name, last in lasts.items():
-        g = int(last["generation"])
+        g, change = int(last["generation"]), convergence(median_history(root / name))
+        trend = "too few generations" if change is None else f"{change:+.1%}" + (
+            " (converged)" if abs(change) <= CONVERGENCE_TOLERANCE else "")
         lines.append(f"| {name} | {g} | {g * RUNS_PER_GENERATION} | "
-                     f"{float(last['best_so_far']):.3f} | {float(last['median_fitness']):.3f} |")
+                     f"{float(last['best_so_far']):.3f} | {float(last['median_fitness']):.3f} | "
+                     f"{trend} |")
     return "\n".join(lines) + "\n"
 
 

@@ -49,3 +49,35 @@ def test_a_malformed_until_is_one_line_and_exit_2():
                         "--only", "none"], capture_output=True, text=True, timeout=60)
     lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
     assert r.returncode == 2 and len(lines) == 1 and "--until wants HH:MM" in lines[0], r.stderr
+
+
+def _history(folder: Path, medians: list[float]) -> Path:
+    folder.mkdir(parents=True, exist_ok=True)
+    rows = ["generation,median_fitness"] + [f"{g + 1},{m}" for g, m in enumerate(medians)]
+    (folder / "generations.csv").write_text("\n".join(rows) + "\n")
+    return folder
+
+
+def test_convergence_compares_the_last_ten_generations_median_with_the_ten_before():
+    from traffic_algos.experiments.evolve import convergence, converged
+    assert convergence([0.5] * 19) is None and not converged([0.5] * 19)
+    flat = [0.50] * 10 + [0.51] * 10
+    assert abs(convergence(flat) - 0.02) < 1e-12 and converged(flat)
+    rising = [0.50] * 10 + [0.51] * 9 + [0.9]     # the median, not the mean: one outlier is not
+    assert converged(rising)                         # enough to call it rising
+    assert not converged([0.50] * 10 + [0.52] * 4 + [0.53] * 6)
+    assert not converged([0.50] * 10 + [0.48] * 10)  # falling by 4 % is not converged either
+    assert not converged([0.0] * 10 + [0.1] * 10)
+
+
+def test_goal_caps_at_the_budget_and_goes_past_it_only_until_converged(tmp_path):
+    fresh = tmp_path / "fresh"
+    assert es.goal(fresh, 5, 167, None) == 5
+    assert es.goal(fresh, 170, 167, None) == 167                 # the last round stops at 167
+    flat = _history(tmp_path / "flat", [0.5] * 167)
+    rising = _history(tmp_path / "rising", [0.5] * 157 + [0.6] * 10)
+    assert es.goal(flat, 170, 167, 300) is None                  # converged: done at the budget
+    assert es.goal(rising, 170, 167, None) is None               # no --converge-limit
+    assert es.goal(rising, 170, 167, 300) == 170
+    assert es.goal(rising, 305, 167, 300) == 300
+    assert es.goal(_history(tmp_path / "short", [0.5] * 100), 170, 167, 300) == 167

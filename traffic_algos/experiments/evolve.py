@@ -53,6 +53,8 @@ CHECKPOINT_VERSION = 1
 COMBINE = ("mean", "worst")
 OBJECTIVES = ("fitness", "v_eff")       # what is maximised (fitness: F, the paper's)
 MIN_CONSTRAINED_SEEDS = 3               # seeds per candidate a feasibility verdict needs
+CONVERGENCE_WINDOW = 10                 # generations per window of the convergence rule
+CONVERGENCE_TOLERANCE = 0.03            # relative change of the windows' median F allowed
 # Where checkpoints written before the package split (flat ``traffic_algos/``) find their classes.
 MOVED_MODULES = {"traffic_algos.evolve": "traffic_algos.experiments.evolve"}
 
@@ -243,6 +245,33 @@ def new_state(cfg: EvolveConfig) -> EvolveState:
     es = cma.CMAEvolutionStrategy(x0.tolist(), cfg.sigma0, opts)
     return EvolveState(config=cfg, es=es, np_random_state=np.random.get_state(),
                        start_x=None if cfg.start is None else x0.tolist())
+
+
+def convergence(median_f: list[float]) -> float | None:
+    """The relative change of the median F per generation, its median over the last
+    CONVERGENCE_WINDOW generations against the one over the window before (None: too few)."""
+    w = CONVERGENCE_WINDOW
+    if len(median_f) < 2 * w:
+        return None
+    last, before = float(np.median(median_f[-w:])), float(np.median(median_f[-2 * w:-w]))
+    if before <= 0.0:
+        return None if last <= 0.0 else math.inf
+    return (last - before) / before
+
+
+def converged(median_f: list[float]) -> bool:
+    """Whether an evolution has converged: its windows' median F within the tolerance."""
+    change = convergence(median_f)
+    return change is not None and abs(change) <= CONVERGENCE_TOLERANCE
+
+
+def median_history(out: Path) -> list[float]:
+    """The median F of every generation in ``out``'s generations.csv (empty if none)."""
+    path = out / CSV_FILE
+    if not path.is_file():
+        return []
+    with open(path, newline="") as fh:
+        return [float(row["median_fitness"]) for row in csv.DictReader(fh)]
 
 
 class _CheckpointUnpickler(pickle.Unpickler):
