@@ -178,10 +178,34 @@ def chosen_key(folder: Path) -> tuple | None:
         return None
 
 
+def outdated(shipped: Path, new: Path) -> str | None:
+    """Why the set shipped in ``shipped`` cannot be compared with the evolution in ``new``
+    (None: it can): another capture rule, or a controller that has changed since (its
+    provenance carries a ``note``)."""
+    from traffic_algos.algorithms.labels import r_target_of
+
+    old_prov, new_prov = read_json(shipped / "provenance.json"), read_json(new / "provenance.json")
+    if old_prov is None or new_prov is None:
+        return None
+    if r_target_of(old_prov) != r_target_of(new_prov):
+        return f"it was evolved under r_target {r_target_of(old_prov):g} m"
+    if old_prov.get("note"):        # the only notes said what changed under a shipped set
+        return f"its provenance notes: {old_prov['note']}"
+    return None
+
+
+def read_json(path: Path) -> dict | None:
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+
+
 def ship(source: Path, tableii: bool = False) -> None:
     """Copy each finished evolution into the package unless the set shipped now scored
     better on the same final-selection seeds (a longer evolution whose final choice came
-    out worse does not replace a better earlier one); ``tableii``: by the constrained rule."""
+    out worse does not replace a better earlier one); ``tableii``: by the constrained rule.
+    A shipped set evolved under another capture rule or controller is replaced."""
     score = chosen_key if tableii else chosen_fitness
     for name, *_ in names(None, tableii):
         src = source / name
@@ -189,8 +213,10 @@ def ship(source: Path, tableii: bool = False) -> None:
         if not (src / "params.json").exists() or new is None:
             continue
         dst = PARAMSETS / name
-        old = score(dst)
-        if old is not None and old > new:
+        old, why = score(dst), outdated(dst, src)
+        if why is not None:
+            print(f"replacing {name}: {why}")
+        elif old is not None and old > new:
             print(f"kept {name}: shipped {old} beats new {new}")
             continue
         dst.mkdir(parents=True, exist_ok=True)

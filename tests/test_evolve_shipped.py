@@ -81,3 +81,31 @@ def test_goal_caps_at_the_budget_and_goes_past_it_only_until_converged(tmp_path)
     assert es.goal(rising, 170, 167, 300) == 170
     assert es.goal(rising, 305, 167, 300) == 300
     assert es.goal(_history(tmp_path / "short", [0.5] * 100), 170, 167, 300) == 167
+
+
+def _finished(folder: Path, fitness: float, r_target_m: float | None, note: str | None = None) -> None:
+    folder.mkdir(parents=True)
+    cfg = {} if r_target_m is None else {"r_target_m": r_target_m}
+    prov = {"config": cfg, "final_selection": {"chosen": "mean", "scores": {"mean": {"fitness": fitness}}}}
+    if note:
+        prov["note"] = note
+    (folder / "provenance.json").write_text(json.dumps(prov))
+    (folder / "params.json").write_text(json.dumps({"fitness": fitness}))
+
+
+def test_shipping_replaces_a_set_evolved_under_another_model_even_if_it_scored_higher(
+        tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr(es, "PARAMSETS", tmp_path / "pkg")
+    monkeypatch.setattr(es, "names", lambda only, tableii=False: [(n, "", "", 2, 25) for n in
+                                                                  ("a", "b", "c", "d")])
+    src = tmp_path / "evo"
+    for name, shipped in (("a", (0.9, None, None)), ("b", (0.9, 10.0, "old controller")),
+                          ("c", (0.9, 10.0, None)), ("d", (0.1, 10.0, None))):
+        _finished(tmp_path / "pkg" / name, *shipped)
+        _finished(src / name, 0.5, 10.0)
+    es.ship(src)
+    fit = {n: json.loads((tmp_path / "pkg" / n / "params.json").read_text())["fitness"] for n in "abcd"}
+    assert fit == {"a": 0.5, "b": 0.5, "c": 0.9, "d": 0.5}
+    out = capsys.readouterr().out
+    assert "replacing a: it was evolved under r_target 5 m" in out
+    assert "replacing b: its provenance notes: old controller" in out and "kept c" in out
