@@ -1,6 +1,7 @@
 """`uavtraffic scan` and `uavtraffic delay-study` through the CLI, and their helpers."""
 import csv
 import json
+import math
 import subprocess
 import sys
 
@@ -98,9 +99,42 @@ def test_delay_study_rows_beside_the_paper(tmp_path):
                 "--workers", "1")
     assert text.returncode == 0 and "(1.92)" in text.stdout and "average" in text.stdout
     assert "MVP" not in text.stdout
+    assert "F at t_del 1 s" in text.stdout and "F paper" in text.stdout
+    assert all(isinstance(x["paper_f_1"], float) or x["paper_f_1"] is None for x in paper_rows)
+    assert all(x["paper_f_1"] is None and x["f_of_means_1"] >= 0 for x in mvp)
 
 
 def test_delay_study_refuses_an_unknown_algorithm():
     r = _cli("delay-study", "--algos", "cv,nonesuch", "--seeds", "1")
     assert r.returncode == 2 and "unknown algorithm 'nonesuch'" in r.stderr, r.stderr
     assert len(r.stderr.strip().splitlines()) == 1
+
+
+def _row(scenario, mfp, v_eff, risk, coll, paper=None, n=100, window=None):
+    from traffic_algos.sim.scenarios import TRANSIENT_S, Scenario
+    w = window or Scenario(scenario, dim=2, n=n, mfp_m=mfp).duration_s(4.0) - TRANSIENT_S
+    return {"scenario": scenario, "mfp_m": mfp, "n": n, "window_s": w, "v0_m_s": 4.0,
+            "v_eff_1": v_eff, "risk_0": 0.0, "risk_1": risk, "coll_0": 0.0, "coll_1": coll,
+            "paper": None if paper is None else {"v_eff_1": paper[0], "coll_1": paper[1]}}
+
+
+def test_the_papers_f_is_ours_when_its_figures_are_ours():
+    """The estimate's oracle: a paper row equal to our own means has our F; more collisions at
+    the same speed lower it, as F's collision factor says."""
+    from logs.metrics import fitness
+    from traffic_algos.experiments.study import collision_seconds, paper_fitness
+    rows = [_row("random", 25, 1.9, 4e-7, 2.0, paper=(1.9, 2.0)),
+            _row("line", 110, 2.7, 1e-7, 1.0, paper=(2.7, 3.0))]
+    seconds = paper_fitness(rows)
+    pairs = 100 * 99 / 2
+    assert seconds == pytest.approx((4e-7 * rows[0]["window_s"] + 1e-7 * rows[1]["window_s"]) * pairs / 3)
+    assert rows[0]["f_of_means_1"] == pytest.approx(fitness(4e-7, 1.9, 4.0))
+    psi_line = 3.0 * seconds / (rows[1]["window_s"] * pairs)
+    assert rows[1]["paper_f_1"] == pytest.approx(fitness(psi_line, 2.7, 4.0))
+    assert rows[1]["paper_f_1"] < rows[1]["f_of_means_1"] and rows[1]["meets_paper_f"]
+    same = [_row("random", 25, 1.9, 4e-7, 2.0, paper=(1.9, 2.0))]
+    paper_fitness(same)
+    assert same[0]["paper_f_1"] == pytest.approx(same[0]["f_of_means_1"])
+    quiet = [_row("random", 25, 1.9, 0.0, 0.0, paper=(1.9, 2.0))]
+    assert math.isnan(collision_seconds(quiet)) and math.isnan(paper_fitness(quiet))
+    assert quiet[0]["meets_paper_f"] is None              # no collision of ours to scale by

@@ -14,8 +14,9 @@ import numpy as np
 from sitl.radio import RadioParams
 from traffic_algos.algorithms.params import AlgoParams
 from traffic_algos.experiments.evaluate import Evaluator, RunOutcome, evaluate
+from logs.metrics import fitness
 from traffic_algos.sim.fastpath import SimConfig
-from traffic_algos.sim.scenarios import R_TARGET_M, Scenario
+from traffic_algos.sim.scenarios import R_TARGET_M, TRANSIENT_S, Scenario
 
 # Table II of "Self-organized UAV Traffic in Realistic Environments" (IROS 2016), 2D,
 # N = 100, as printed: (algo, scenario) -> (MFP m, v_eff at t_del 0 s, at 1 s, their ratio,
@@ -34,6 +35,8 @@ PAPER_TABLE_II: dict[tuple[str, str], tuple[float, ...]] = {
 }
 PAPER_COLUMNS = ("mfp_m", "v_eff_0", "v_eff_1", "v_eff_ratio", "coll_0", "coll_1", "coll_ratio")
 PAPER_AVERAGES = {"v_eff_ratio": 1.22, "collision_ratio": 0.10, "decrease": 0.90}
+PAPER_V0_M_S = 4.0                      # the paper's preferred speed, in every row
+PAPER_N = 100                           # and its fleet size
 # the study's situations: each 2D scenario at the paper's density for it (the same MFP for
 # both of its algorithms); algorithms the paper did not fly (MVP, plugins) get these rows too
 STUDY_SCENARIOS: dict[str, float] = {sc: row[0] for (algo, sc), row in PAPER_TABLE_II.items()
@@ -124,10 +127,15 @@ def delay_study(evaluator: Evaluator, sets: dict[tuple[str, str], tuple[str, Alg
                                   for s in range(1, seeds + 1)]))
     flat = _run_points(evaluator, points, progress)
     rows = []
-    for zero, one in zip(flat[0::2], flat[1::2]):
+    for zero, one, (name, params) in zip(flat[0::2], flat[1::2], sets.values()):
         paper = PAPER_TABLE_II.get((zero["algo"], zero["scenario"]))
+        length = duration_s or Scenario(zero["scenario"], dim=2, n=n, mfp_m=zero["mfp_m"]).duration_s(
+            params.v0_m_s)
         rows.append({"algo": zero["algo"], "scenario": zero["scenario"], "set": zero["set"],
                      "mfp_m": zero["mfp_m"], "r_target_m": r_target_m, "runs": zero["runs"],
+                     "n": n, "window_s": length - TRANSIENT_S, "v0_m_s": params.v0_m_s,
+                     "risk_0": zero["collision_risk"], "risk_1": one["collision_risk"],
+                     "fitness_0": zero["fitness"], "fitness_1": one["fitness"],
                      "v_eff_0": zero["v_eff"], "v_eff_1": one["v_eff"],
                      "v_eff_0_sem": zero["v_eff_sem"], "v_eff_1_sem": one["v_eff_sem"],
                      "coll_0": zero["collisions"], "coll_1": one["collisions"],
@@ -138,6 +146,39 @@ def delay_study(evaluator: Evaluator, sets: dict[tuple[str, str], tuple[str, Alg
                      "meets_paper_at_1s": None if paper is None else
                      bool(one["v_eff"] >= paper[2] and one["collisions"] <= paper[5])})
     return rows
+
+
+def collision_seconds(rows: Sequence[dict]) -> float:
+    """How long one collision keeps its pair within r_coll, on average (s): ⟨ψ⟩·window·pairs
+    per collision, pooled over both delays of every row (NaN without a collision)."""
+    close = sum((r["risk_0"] + r["risk_1"]) * r["window_s"] * r["n"] * (r["n"] - 1) / 2
+                for r in rows)
+    events = sum(r["coll_0"] + r["coll_1"] for r in rows)
+    return close / events if events > 0 else math.nan
+
+
+def paper_fitness(rows: Sequence[dict]) -> float:
+    """Add to each row F at t_del 1 s of the means, ours (``f_of_means_1``) and the paper's
+    (``paper_f_1``, None without a paper row).  The paper gives collisions per run, not ⟨ψ⟩:
+    its ⟨ψ⟩ is taken as its collisions times how long one of ours lasts
+    (:func:`collision_seconds` over the rows with a paper row), over its window (full
+    length at N = 100, v0 = 4 m/s) and pairs.  F of the means on both sides: the paper's
+    per-run figures are not known, and a mean of per-run F would favour ours.  Returns that
+    duration (s)."""
+    seconds = collision_seconds([r for r in rows if r["paper"] is not None])
+    n = PAPER_N
+    for r in rows:
+        r["f_of_means_1"] = fitness(r["risk_1"], r["v_eff_1"], r["v0_m_s"])
+        if r["paper"] is None:
+            r["paper_f_1"] = r["meets_paper_f"] = None
+            continue
+        window = Scenario(r["scenario"], dim=2, n=n, mfp_m=r["mfp_m"]).duration_s(
+            PAPER_V0_M_S) - TRANSIENT_S
+        risk = r["paper"]["coll_1"] * seconds / (window * n * (n - 1) / 2)
+        f = fitness(risk, r["paper"]["v_eff_1"], PAPER_V0_M_S) if math.isfinite(risk) else math.nan
+        r["paper_f_1"] = f
+        r["meets_paper_f"] = None if math.isnan(f) else bool(r["f_of_means_1"] >= f)
+    return seconds
 
 
 def _ratio(a: float, b: float) -> float:

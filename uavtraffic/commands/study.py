@@ -154,6 +154,22 @@ def _paren(x: float | None, width: int = 4) -> str:
     return f"({'—':>{width}})" if x is None else f"({x:{width}.2f})"
 
 
+def fitness_table(rows: list[dict], seconds: float) -> str:
+    """F at t_del 1 s beside the paper's, as estimated by ``paper_fitness``."""
+    w = max([15] + [len(r["set"]) for r in rows])
+    how = (f"one collision keeping its pair within r_coll for {seconds:.1f} s, as ours did"
+           if math.isfinite(seconds) else "none of ours collided, so there is no duration to scale by")
+    lines = [f"  F at t_del 1 s, of the means (the paper's ⟨ψ⟩ from its collisions per run, {how}):",
+             f"  {'situation':<16} {'set':<{w}} {'F ours':>8} {'F paper':>8}  F at least the paper's"]
+    for r in rows:
+        if r["paper"] is None:
+            continue
+        verdict = {True: "yes", False: "NO", None: "n/a"}[r["meets_paper_f"]]
+        lines.append(f"  {r['algo'].upper() + ' 2D ' + r['scenario']:<16} {r['set']:<{w}} "
+                     f"{_fmt(r['f_of_means_1'], 3):>8} {_fmt(r['paper_f_1'], 3):>8}  {verdict}")
+    return "\n".join(lines)
+
+
 def delay_table(rows: list[dict], avg: dict, by_algo: dict[str, dict]) -> str:
     """The delay study as text, each figure with the paper's in parentheses (— where the
     paper has no such row)."""
@@ -188,7 +204,7 @@ def delay_table(rows: list[dict], avg: dict, by_algo: dict[str, dict]) -> str:
 
 def cmd_delay_study(args: argparse.Namespace) -> int:
     from traffic_algos.experiments.evaluate import make_evaluator
-    from traffic_algos.experiments.study import averages, delay_study
+    from traffic_algos.experiments.study import averages, delay_study, paper_fitness
 
     from traffic_algos.algorithms.params import param_class
 
@@ -210,10 +226,14 @@ def cmd_delay_study(args: argparse.Namespace) -> int:
                            progress=_bar("delay study", args.json), r_target_m=args.r_target)
     finally:
         evaluator.close()
+    seconds = paper_fitness(rows)
     avg = averages([r for r in rows if r["paper"] is not None])
+    avg["collision_seconds"] = seconds
     others = dict.fromkeys(r["algo"] for r in rows if r["paper"] is None)
     by_algo = {a: averages([r for r in rows if r["algo"] == a]) for a in others}
     text = delay_table(rows, avg, by_algo)
+    if any(r["paper"] is not None for r in rows):
+        text += "\n" + fitness_table(rows, seconds)
     if out is not None:
         _write_csv(out / "delay_study.csv", rows)
         (out / "delay_study.json").write_text(json.dumps({"rows": rows, "averages": avg,
