@@ -67,6 +67,25 @@ def test_front_of_every_candidate_flown(evolutions, tmp_path):
     assert "there are some at r_target 10 m" in r.stderr and len(r.stderr.splitlines()) == 1
 
 
+def test_a_shipped_evolution_still_counts_and_the_ten_fronts_draw(evolutions, tmp_path):
+    """``--ship`` moves provenance.json into the package: the evolution's candidates still
+    count (its configuration comes from the checkpoint), and scripts/fronts_figure.py draws
+    the ten rows in one figure from such folders."""
+    import shutil
+    root = tmp_path / "shipped"
+    shutil.copytree(evolutions / "a", root / "a")
+    (root / "a" / "provenance.json").unlink()
+    res = json.loads(_ut("front", "--algo", "cv", "--scenario", "random", "--dir", str(root),
+                         "--out", str(tmp_path / "f"), "--json").stdout)
+    assert res["sources"] == [str(root / "a")] and len(res["front"]) >= 1
+    fig = tmp_path / "fronts.png"
+    script = Path(__file__).resolve().parent.parent / "scripts" / "fronts_figure.py"
+    r = subprocess.run([sys.executable, str(script), "--dir", str(root), "--out", str(fig)],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert fig.stat().st_size > 20000
+
+
 def test_one_constrained_evolution_per_cap(tmp_path):
     out = tmp_path / "caps"
     args = ["front", "--algo", "fifo", "--scenario", "random", "--caps", "0,50", *TINY,

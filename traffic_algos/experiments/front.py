@@ -58,14 +58,30 @@ def r_targets_available(roots: Iterable[Path], algo: str, scenario: str, dim: in
     """The capture rules the evolutions of this algo/scenario/dim under ``roots`` flew."""
     found = set()
     for root in roots:
-        for prov_file in sorted(Path(root).glob("*/provenance.json")) if Path(root).is_dir() else ():
-            try:
-                cfg = json.loads(prov_file.read_text()).get("config") or {}
-            except (OSError, ValueError):
-                continue
+        for folder in sorted(p for p in Path(root).iterdir() if p.is_dir()) if Path(root).is_dir() else ():
+            cfg = (_provenance(folder) or {}).get("config") or {}
             if (cfg.get("algo"), list(cfg.get("scenarios", ())), cfg.get("dim")) == (algo, [scenario], dim):
                 found.add(float(cfg.get("r_target_m", LEGACY_R_TARGET_M)))
     return sorted(found)
+
+
+def _provenance(folder: Path) -> dict | None:
+    """An evolution's provenance, or once shipped (``--ship`` moves the file into the
+    package), its configuration from the checkpoint; None if it has neither."""
+    from dataclasses import asdict
+
+    from traffic_algos.experiments.evolve import CHECKPOINT, load_checkpoint
+
+    try:
+        return json.loads((folder / "provenance.json").read_text())
+    except (OSError, ValueError):
+        pass
+    if not (folder / CHECKPOINT).is_file():
+        return None
+    try:
+        return {"config": asdict(load_checkpoint(folder).config)}
+    except ValueError:
+        return None
 
 
 def _rows(path: Path) -> list[dict]:
@@ -81,11 +97,9 @@ def evolution_points(roots: Iterable[Path], algo: str, scenario: str, dim: int,
     for root in roots:
         if not root.is_dir():
             continue
-        for prov_file in sorted(root.glob("*/provenance.json")):
-            folder = prov_file.parent
-            try:
-                prov = json.loads(prov_file.read_text())
-            except (OSError, ValueError):
+        for folder in sorted(p for p in root.iterdir() if p.is_dir()):
+            prov = _provenance(folder)
+            if prov is None:
                 continue
             if not _matches(prov, algo, scenario, dim, r_target_m):
                 continue
@@ -134,12 +148,25 @@ def paper_point(algo: str, scenario: str) -> dict | None:
             "kind": "paper"}
 
 
-def plot_front(path: Path, points: Sequence[dict], front: Sequence[dict],
-               marks: dict[str, dict | None], title: str) -> None:
-    """All points grey, the front as a line, the marked points (paper, our sets) on top."""
+def marks_for(algo: str, scenario: str, dim: int, r_target_m: float) -> dict[str, dict | None]:
+    """The points a front is judged by: the paper's Table II row (2D), the shipped F-optimal
+    set and the shipped ``tableii`` set, each named with its capture rule if it differs."""
+    from traffic_algos.algorithms.params import PARAMSETS_DIR, set_name
 
-    plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(7, 4.5))
+    name = set_name(algo, scenario, dim)
+    marks = {"paper": paper_point(algo, scenario) if dim == 2 else None,
+             "F-optimal set": chosen_point(PARAMSETS_DIR / name, name),
+             "tableii set": chosen_point(PARAMSETS_DIR / f"{name}-tableii", f"{name}-tableii")}
+    for k in list(marks):
+        p = marks[k]
+        if p is not None and p.get("r_target_m", r_target_m) != r_target_m:
+            marks[f"{k} (at r_target {p['r_target_m']:g} m)"] = marks.pop(k)
+    return marks
+
+
+def draw_front(ax, points: Sequence[dict], front: Sequence[dict], marks: dict[str, dict | None],
+               title: str, legend: bool = True) -> None:
+    """All points grey, the front as a line, the marked points (paper, our sets) on top."""
     if points:
         ax.plot([p["collisions"] for p in points], [p["v_eff"] for p in points], ".",
                 color="0.7", ms=3, label=f"candidates flown ({len(points)})")
@@ -155,8 +182,40 @@ def plot_front(path: Path, points: Sequence[dict], front: Sequence[dict],
     ax.set_xlabel("collisions per run")
     ax.set_ylabel("v_eff (m/s)")
     ax.set_xscale("symlog", linthresh=0.5)
+    top = max([p["collisions"] for p in points] + [1.0])
+    ax.set_xticks([0] + [10.0 ** k for k in range(5) if 10.0 ** k <= 3 * top])
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8, loc="lower right")
+    if legend:
+        ax.legend(fontsize=8, loc="lower right")
     ax.set_title(title, fontsize=10)
+
+
+def plot_front(path: Path, points: Sequence[dict], front: Sequence[dict],
+               marks: dict[str, dict | None], title: str) -> None:
+    """One front in one figure."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    draw_front(ax, points, front, marks, title)
     fig.tight_layout()
+    _save(fig, path)
+
+
+def plot_fronts(path: Path, panels: Sequence[tuple[list, list, dict, str]], columns: int = 5) -> None:
+    """Several fronts in one figure, one panel each (points, front, marks, title); one legend."""
+    plt = _pyplot()
+    rows = -(-len(panels) // columns)
+    fig, axes = plt.subplots(rows, columns, figsize=(3.4 * columns, 3.0 * rows), squeeze=False)
+    for ax, (points, front, marks, title) in zip(axes.flat, panels):
+        draw_front(ax, points, front, marks, title, legend=False)
+    for ax in list(axes.flat)[len(panels):]:
+        ax.set_visible(False)
+    handles, labels = {}, {}
+    for ax in axes.flat:
+        for h, lab in zip(*ax.get_legend_handles_labels()):
+            key = lab.split(" (")[0]
+            handles.setdefault(key, h)
+            labels.setdefault(key, "candidates flown" if key == "candidates flown" else lab)
+    fig.legend(list(handles.values()), list(labels.values()), loc="lower center",
+               ncol=len(handles), fontsize=9, frameon=False)
+    fig.tight_layout(rect=(0, 0.05, 1, 1))
     _save(fig, path)

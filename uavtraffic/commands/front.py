@@ -59,13 +59,7 @@ def cmd_front(args: argparse.Namespace) -> int:
         Scenario(args.scenario, dim=args.dim, n=args.n, mfp_m=mfp, r_target_m=args.r_target)
     name = set_name(algo, args.scenario, args.dim)
     shipped = PARAMSETS_DIR / name
-    marks = {"paper": fr.paper_point(algo, args.scenario) if args.dim == 2 else None,
-             "F-optimal set": fr.chosen_point(shipped, name),
-             "tableii set": fr.chosen_point(PARAMSETS_DIR / f"{name}-tableii", f"{name}-tableii")}
-    for k in list(marks):          # a set flown under another capture rule says so
-        p = marks[k]
-        if p is not None and p.get("r_target_m", args.r_target) != args.r_target:
-            marks[f"{k} (at r_target {p['r_target_m']:g} m)"] = marks.pop(k)
+    marks = fr.marks_for(algo, args.scenario, args.dim, args.r_target)
     from logs.paths import output_dir
 
     out = Path(output_dir(Path(args.out) if args.out else
