@@ -18,9 +18,6 @@ from logs.startup import one_thread_per_library, quiet_gc
 
 one_thread_per_library()          # before any command imports numpy
 
-COMMAND_MODULES = tuple(f"uavtraffic.commands.{m}" for m in (
-    "sim", "evolve", "study", "sitl", "run", "validate", "evolve_profile", "log", "algorithms",
-    "paramsets", "front"))
 # The modules that register each subcommand, in order (tests/test_cli_lazy.py checks this
 # against what the modules register): `uavtraffic sitl …` imports the SITL's command alone,
 # not every command's dependencies (0.3 s less start-up for a SITL, 0.1 s for companions).
@@ -30,6 +27,8 @@ COMMANDS: dict[str, tuple[str, ...]] = {
     "validate": ("validate",), "metrics": ("log",), "replay": ("log",), "plot": ("log",),
     "log": ("log",), "algorithms": ("algorithms",), "paramsets": ("paramsets",),
     "front": ("front",)}
+COMMAND_MODULES = tuple(dict.fromkeys(f"uavtraffic.commands.{m}"       # every one, once
+                                      for modules in COMMANDS.values() for m in modules))
 
 
 class _Parser(argparse.ArgumentParser):
