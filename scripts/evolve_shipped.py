@@ -2,7 +2,7 @@
 
     nice -n 19 python scripts/evolve_shipped.py [--step 5] [--max-generations 60]
         [--until HH:MM] [--popsize 12] [--seeds-per-eval 1] [--workers 2]
-        [--only NAME[,NAME...]] [--dir evolutions] [--converge-limit G]
+        [--only NAME[,NAME...]] [--dir evolutions] [--converge-limit G] [--final-history K]
     python scripts/evolve_shipped.py --ship [--dir D]  # copy results into the package
     python scripts/evolve_shipped.py --reselect      # make every final choice again
     python scripts/evolve_shipped.py --tableii [--seeds-per-eval 3] ...  # the -tableii sets
@@ -100,7 +100,7 @@ def goal(out: Path, target: int, max_generations: int, converge_limit: int | Non
     """The generation the evolution in ``out`` is to reach in the round aiming at ``target``
     (None: nothing to do): ``target``, capped at ``max_generations``; past that, only while it
     has not converged, capped at ``converge_limit``."""
-    from traffic_algos.experiments.evolve import converged, median_history
+    from traffic_algos.experiments.convergence import converged, median_history
 
     done = generations_done(out)
     if done < min(target, max_generations):
@@ -132,9 +132,15 @@ def evolve_round(args: argparse.Namespace, target: int) -> bool:
             if args.tableii:
                 cmd += ["--objective", "v_eff", "--max-collisions", f"{caps[name]:g}",
                         "--start", f"{algo}-2d-{scenario}"]
+        cmd += history_flag(args)
         print(f"[{datetime.now(timezone.utc):%H:%M:%S}] {name} -> generation {to}", flush=True)
         subprocess.run(cmd, check=False)
     return due
+
+
+def history_flag(args: argparse.Namespace) -> list[str]:
+    """``--final-history K`` for evolve, if given here (else each evolution keeps its own)."""
+    return [] if args.final_history is None else ["--final-history", str(args.final_history)]
 
 
 def reselect(args: argparse.Namespace) -> None:
@@ -149,7 +155,7 @@ def reselect(args: argparse.Namespace) -> None:
         state.selection = None
         save_checkpoint(out, state)
         subprocess.run([sys.executable, "-m", "uavtraffic", "evolve", "--resume", str(out),
-                        "--workers", str(args.workers)], check=False)
+                        "--workers", str(args.workers), *history_flag(args)], check=False)
 
 
 def chosen_fitness(folder: Path) -> float | None:
@@ -236,6 +242,9 @@ def main() -> None:
     ap.add_argument("--dir", type=Path, default=EVOLUTIONS, help="where the evolutions live")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--only", default=None)
+    ap.add_argument("--final-history", type=int, default=None, metavar="K",
+                    help="the final choice flies also the K best candidates of the history "
+                         "(evolve --final-history)")
     ap.add_argument("--converge-limit", type=int, default=None,
                     help="go on past --max-generations with the sets not yet converged, up to "
                          "this many generations")

@@ -109,7 +109,7 @@ def progress_table(root: Path) -> str:
                          f"{last['best_so_far_feasible'].lower()} | {last['feasible_candidates']} "
                          f"| {paper} |")
         return "\n".join(lines) + "\n"
-    from traffic_algos.experiments.evolve import CONVERGENCE_TOLERANCE, convergence, median_history
+    from traffic_algos.experiments.convergence import CONVERGENCE_TOLERANCE, convergence, median_history
 
     lines = ["| set | generations | runs | best-so-far F (one candidate, its 3 seeds) "
              "| median F, last generation | median F, last 10 generations against the 10 before |",

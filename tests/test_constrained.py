@@ -87,6 +87,53 @@ def test_every_candidate_is_kept_and_each_generation_best_follows_the_rule(cappe
                                                  (con.Bound("collisions", 0.3),))]
 
 
+def _state_with(candidates: list[dict], cap: float | None):
+    from traffic_algos.experiments.evolve import EvolveState
+    cfg = EvolveConfig(algo="fifo", scenarios=("random",), seeds_per_eval=3, objective="v_eff",
+                       max_collisions=cap)
+    return EvolveState(config=cfg, es=None, np_random_state=None, candidates=candidates)
+
+
+def test_history_candidates_are_the_fastest_that_meet_the_cap_with_confidence():
+    """3 runs per candidate, cap 2 per run: 6 events allowed on average, but with 84 %
+    confidence (exact Poisson upper bound) only a candidate with at most 3 events qualifies."""
+    from traffic_algos.algorithms.params import default_params
+    from traffic_algos.experiments.evolve import history_candidates, to_unit
+    from traffic_algos.validation.verdict import poisson_bounds
+    base = default_params("fifo")
+    names = type(base).evolvable()
+
+    def row(v_eff, events, shift):
+        p = {f"p_{n}": getattr(base, n) for n in names}
+        p[f"p_{names[0]}"] += shift
+        return {"v_eff": v_eff, "collisions": events / 3, "fitness": 0.1, **p}
+    assert poisson_bounds(3, 0.84)[1] / 3 <= 2.0 < poisson_bounds(4, 0.84)[1] / 3
+    rows = [row(3.0, 6, 0.0),      # fastest, feasible on its own seeds, not with confidence
+            row(2.5, 3, 0.1), row(2.5, 3, 0.1),      # the same candidate twice: once
+            row(2.0, 0, 0.2), row(2.2, 4, 0.3), row(1.0, 0, 0.4)]
+    got = history_candidates(_state_with(rows, 2.0), 2)
+    assert list(got) == ["history_1", "history_2"]
+    from dataclasses import replace
+    want = [to_unit(replace(base, **{names[0]: getattr(base, names[0]) + d})) for d in (0.1, 0.2)]
+    for x, w in zip(got.values(), want):
+        assert x == pytest.approx(w, abs=1e-12)
+    assert history_candidates(_state_with(rows, 2.0), 0) == {}
+    assert len(history_candidates(_state_with(rows, 2.0), 10)) == 3   # all that qualify
+
+
+def test_final_history_joins_the_final_choice(capped, tmp_path):
+    out = tmp_path / "h"
+    _evolve(*TINY, "--objective", "v_eff", "--max-collisions", "0.3", "--generations", "3",
+            "--final-history", "2", "--out", str(out))
+    sel = json.loads((out / "provenance.json").read_text())["final_selection"]
+    assert set(sel["scores"]) <= {"best_ever", "mean", "start", "history_1", "history_2"}
+    assert {"best_ever", "mean", "start"} <= set(sel["scores"])
+    names = list(sel["scores"])
+    assert sel["chosen"] == names[con.best_index([sel["scores"][k] for k in names], "v_eff",
+                                                 (con.Bound("collisions", 0.3),))]
+    assert _rows(out / "generations.csv") == _rows(capped / "generations.csv")   # search unchanged
+
+
 def test_constrained_resume_continues_bit_for_bit(capped, tmp_path):
     part = tmp_path / "part"
     _evolve(*TINY, "--objective", "v_eff", "--max-collisions", "0.3", "--generations", "1",

@@ -59,7 +59,7 @@ def _history(folder: Path, medians: list[float]) -> Path:
 
 
 def test_convergence_compares_the_last_ten_generations_median_with_the_ten_before():
-    from traffic_algos.experiments.evolve import convergence, converged
+    from traffic_algos.experiments.convergence import convergence, converged
     assert convergence([0.5] * 19) is None and not converged([0.5] * 19)
     flat = [0.50] * 10 + [0.51] * 10
     assert abs(convergence(flat) - 0.02) < 1e-12 and converged(flat)

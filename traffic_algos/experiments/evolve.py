@@ -26,7 +26,7 @@ import math
 import os
 import pickle
 import time
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Callable
 
@@ -53,8 +53,7 @@ CHECKPOINT_VERSION = 1
 COMBINE = ("mean", "worst")
 OBJECTIVES = ("fitness", "v_eff")       # what is maximised (fitness: F, the paper's)
 MIN_CONSTRAINED_SEEDS = 3               # seeds per candidate a feasibility verdict needs
-CONVERGENCE_WINDOW = 10                 # generations per window of the convergence rule
-CONVERGENCE_TOLERANCE = 0.03            # relative change of the windows' median F allowed
+HISTORY_CONFIDENCE = 0.84               # one-sided: a history candidate's collisions under the cap
 # Where checkpoints written before the package split (flat ``traffic_algos/``) find their classes.
 MOVED_MODULES = {"traffic_algos.evolve": "traffic_algos.experiments.evolve"}
 
@@ -83,6 +82,7 @@ class EvolveConfig:
                                             # the algorithm's hand-tuned default)
     r_target_m: float = R_TARGET_M          # the capture rule (checkpoints from before it was
                                             # a parameter load with LEGACY_R_TARGET_M)
+    final_history: int = 0                  # candidates from the history in the final selection
 
     def __post_init__(self) -> None:
         param_class(self.algo)
@@ -96,6 +96,8 @@ class EvolveConfig:
                              f"got {len(self.mfp_m)}")
         if self.combine not in COMBINE:
             raise ValueError(f"combine must be one of {', '.join(COMBINE)}, got {self.combine!r}")
+        if self.final_history < 0:
+            raise ValueError(f"--final-history must be >= 0, got {self.final_history}")
         for name in ("popsize", "generations", "seeds_per_eval", "final_seeds"):
             if getattr(self, name) < (2 if name == "popsize" else 1):
                 raise ValueError(f"{name} is too small: {getattr(self, name)}")
@@ -141,8 +143,8 @@ class EvolveConfig:
     def identity(self) -> dict:
         """What a checkpoint must match to be resumed (the budget may grow)."""
         d = asdict(self)
-        d.pop("generations")
-        d.pop("final_seeds")
+        for name in ("generations", "final_seeds", "final_history"):   # selection, not search
+            d.pop(name)
         return d
 
 
@@ -247,33 +249,6 @@ def new_state(cfg: EvolveConfig) -> EvolveState:
                        start_x=None if cfg.start is None else x0.tolist())
 
 
-def convergence(median_f: list[float]) -> float | None:
-    """The relative change of the median F per generation, its median over the last
-    CONVERGENCE_WINDOW generations against the one over the window before (None: too few)."""
-    w = CONVERGENCE_WINDOW
-    if len(median_f) < 2 * w:
-        return None
-    last, before = float(np.median(median_f[-w:])), float(np.median(median_f[-2 * w:-w]))
-    if before <= 0.0:
-        return None if last <= 0.0 else math.inf
-    return (last - before) / before
-
-
-def converged(median_f: list[float]) -> bool:
-    """Whether an evolution has converged: its windows' median F within the tolerance."""
-    change = convergence(median_f)
-    return change is not None and abs(change) <= CONVERGENCE_TOLERANCE
-
-
-def median_history(out: Path) -> list[float]:
-    """The median F of every generation in ``out``'s generations.csv (empty if none)."""
-    path = out / CSV_FILE
-    if not path.is_file():
-        return []
-    with open(path, newline="") as fh:
-        return [float(row["median_fitness"]) for row in csv.DictReader(fh)]
-
-
 class _CheckpointUnpickler(pickle.Unpickler):
     """An unpickler that finds the classes of checkpoints from before the package split."""
 
@@ -296,6 +271,9 @@ def load_checkpoint(out: Path) -> EvolveState:
                          f"of version {CHECKPOINT_VERSION}")
     if "r_target_m" not in vars(state.config):     # flown before the capture rule was a
         object.__setattr__(state.config, "r_target_m", LEGACY_R_TARGET_M)   # parameter
+    for f in fields(EvolveConfig):                 # fields added since: their defaults
+        if f.name not in vars(state.config):
+            object.__setattr__(state.config, f.name, f.default)
     return state
 
 
@@ -372,15 +350,46 @@ def _keep_candidates(state: EvolveState, xs: list[np.ndarray], scores: list[dict
         state.candidates.append(row)
 
 
+def history_candidates(state: EvolveState, k: int) -> dict[str, np.ndarray]:
+    """The ``k`` best distinct candidates the evolution flew, as points of the unit box.
+    Constrained: by the objective among those whose own runs keep their collisions under
+    the cap with HISTORY_CONFIDENCE (the exact Poisson upper bound of their events), so
+    that the luck of a few seeds does not choose them; otherwise by F."""
+    from traffic_algos.validation.verdict import poisson_bounds
+
+    cfg = state.config
+    cls = param_class(cfg.algo)
+    lo, hi = cls.bounds()
+    runs = cfg.seeds_per_eval * len(cfg.scenarios)
+
+    def confident(row: dict) -> bool:
+        if cfg.max_collisions is None:
+            return True
+        events = int(round(row["collisions"] * runs))
+        return poisson_bounds(events, HISTORY_CONFIDENCE)[1] / runs <= cfg.max_collisions
+
+    key = "fitness" if not cfg.constrained else cfg.objective
+    rows = sorted((r for r in state.candidates if not cfg.constrained or confident(r)),
+                  key=lambda r: -r[key])
+    out: dict[str, np.ndarray] = {}
+    for r in rows:
+        x = (np.array([r[f"p_{n}"] for n in cls.evolvable()]) - lo) / (hi - lo)
+        if len(out) < k and not any(np.allclose(x, y, rtol=0, atol=1e-12) for y in out.values()):
+            out[f"history_{len(out) + 1}"] = np.clip(x, 0.0, 1.0)
+    return out
+
+
 def final_selection(state: EvolveState, evaluator: Evaluator) -> dict:
-    """Fly the best-ever candidate, the distribution mean and the starting point on fresh
-    seeds; keep the best (an evolution never ships a set worse than where it began)."""
+    """Fly the best-ever candidate, the distribution mean, the starting point and
+    ``final_history`` candidates of the history on fresh seeds; keep the best (an
+    evolution never ships a set worse than where it began)."""
     cfg = state.config
     seeds = final_seeds(cfg.seed, cfg.final_seeds)
     candidates = {"best_ever": np.asarray(state.best["x"]),
                   "mean": np.clip(np.asarray(state.es.mean), 0.0, 1.0),
                   "start": (np.asarray(state.start_x) if state.start_x is not None
-                            else to_unit(default_params(cfg.algo)))}
+                            else to_unit(default_params(cfg.algo))),
+                  **history_candidates(state, cfg.final_history)}
     tasks, per = [], None
     for x in candidates.values():
         runs = sim_configs(cfg, to_params(cfg, x), seeds)

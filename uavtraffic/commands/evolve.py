@@ -20,7 +20,7 @@ EVOLVE_DEFAULTS = {"dim": 2, "mfp": (25.0,), "n": 100, "popsize": 100, "generati
                    "seeds_per_eval": 1, "seed": 1, "t_del": 1.0, "combine": "mean",
                    "sigma0": 0.2, "duration": None, "final_seeds": 10,
                    "objective": "fitness", "max_collisions": None, "start": None,
-                   "r_target": R_TARGET_M}
+                   "r_target": R_TARGET_M, "final_history": 0}
 
 
 def scenario_list(text: str) -> tuple[str, ...]:
@@ -58,7 +58,8 @@ def _evolve_config(args: argparse.Namespace, base: dict | None):
              "seeds_per_eval": "seeds_per_eval", "seed": "seed", "t_del": "t_del_s",
              "combine": "combine", "sigma0": "sigma0", "duration": "duration_s",
              "final_seeds": "final_seeds", "objective": "objective",
-             "max_collisions": "max_collisions", "start": "start", "r_target": "r_target_m"}
+             "max_collisions": "max_collisions", "start": "start", "r_target": "r_target_m",
+             "final_history": "final_history"}
     values = {}
     for flag, key in names.items():
         given = getattr(args, flag)
@@ -265,6 +266,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="simulated s per run (default: the scenario's full length, 10·L/v0)")
     p.add_argument("--final-seeds", type=int_at_least(1), default=None,
                    help="fresh seeds on which the final choice is flown (default 10)")
+    p.add_argument("--final-history", type=int_at_least(0), default=None, metavar="K",
+                   help="fly also the K best candidates of the history in the final choice "
+                        "(constrained: among those whose collisions meet the cap with 84 %% "
+                        "confidence); default 0; may change on --resume")
     p.add_argument("--objective", choices=("fitness", "v_eff"), default=None,
                    help="what is maximised: F, the paper's fitness (default), or mean v_eff")
     p.add_argument("--max-collisions", type=nonneg_float, default=None, metavar="C",
