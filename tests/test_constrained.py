@@ -128,9 +128,13 @@ def test_final_history_joins_the_final_choice(capped, tmp_path):
     sel = json.loads((out / "provenance.json").read_text())["final_selection"]
     assert set(sel["scores"]) <= {"best_ever", "mean", "start", "history_1", "history_2"}
     assert {"best_ever", "mean", "start"} <= set(sel["scores"])
+    from traffic_algos.experiments.evolve import confident_score
     names = list(sel["scores"])
-    assert sel["chosen"] == names[con.best_index([sel["scores"][k] for k in names], "v_eff",
-                                                 (con.Bound("collisions", 0.3),))]
+    judged = [confident_score(sel["scores"][k], 3) for k in names]     # 3 final seeds
+    cap = (con.Bound("collisions", 0.3),)
+    assert sel["chosen"] == names[con.best_index(judged, "v_eff", cap)]
+    assert sel["feasible"] == {k: con.feasible(j, cap) for k, j in zip(names, judged)}
+    assert "upper bound" in sel["feasible_rule"]
     assert _rows(out / "generations.csv") == _rows(capped / "generations.csv")   # search unchanged
 
 

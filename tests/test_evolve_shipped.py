@@ -34,6 +34,25 @@ def test_shipping_compares_by_the_constrained_rule(tmp_path):
     assert es.chosen_key(tmp_path / "missing") is None
 
 
+def test_a_confident_choice_is_compared_by_the_same_confident_rule(tmp_path):
+    """A set chosen with --final-history (collisions at their 84 % upper bound) against one
+    shipped before: both judged by that rule, so a mean just under the cap no longer wins."""
+    def prov(folder, v_eff, coll, rule):
+        folder.mkdir(parents=True)
+        sel = {"chosen": "c", "seeds": list(range(10)), "scores": {"c": {"v_eff": v_eff, "collisions": coll}}}
+        if rule:
+            sel["feasible_rule"] = "upper bound"
+        (folder / "provenance.json").write_text(json.dumps({
+            "config": {"objective": "v_eff", "max_collisions": 3.15, "scenarios": ["random"]},
+            "final_selection": sel}))
+    prov(tmp_path / "old", 1.82, 2.7, False)
+    prov(tmp_path / "new", 1.80, 2.1, True)
+    assert es.judged_confidently(tmp_path / "new") and not es.judged_confidently(tmp_path / "old")
+    assert es.chosen_key(tmp_path / "old") > es.chosen_key(tmp_path / "new")     # by the means
+    assert es.chosen_key(tmp_path / "new", True) > es.chosen_key(tmp_path / "old", True)
+    assert not es.chosen_key(tmp_path / "old", True)[0]       # 27 events: not under 3.15 at 84 %
+
+
 def test_until_past_midnight_is_tomorrow_not_already_past():
     from datetime import datetime, timezone
     evening = datetime(2026, 12, 23, 21, 55, tzinfo=timezone.utc)

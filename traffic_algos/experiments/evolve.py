@@ -350,27 +350,27 @@ def _keep_candidates(state: EvolveState, xs: list[np.ndarray], scores: list[dict
         state.candidates.append(row)
 
 
-def history_candidates(state: EvolveState, k: int) -> dict[str, np.ndarray]:
-    """The ``k`` best distinct candidates the evolution flew, as points of the unit box.
-    Constrained: by the objective among those whose own runs keep their collisions under
-    the cap with HISTORY_CONFIDENCE (the exact Poisson upper bound of their events), so
-    that the luck of a few seeds does not choose them; otherwise by F."""
+def confident_score(score: dict, runs: int) -> dict:
+    """``score`` with its mean collisions per run replaced by their upper bound at
+    HISTORY_CONFIDENCE (the exact Poisson bound of its ``runs`` runs' events): under a cap,
+    the luck of a few seeds then does not make a candidate feasible."""
     from traffic_algos.validation.verdict import poisson_bounds
 
+    events = int(round(score["collisions"] * runs))
+    return {**score, "collisions": poisson_bounds(events, HISTORY_CONFIDENCE)[1] / runs}
+
+
+def history_candidates(state: EvolveState, k: int) -> dict[str, np.ndarray]:
+    """The ``k`` best distinct candidates the evolution flew, as points of the unit box:
+    constrained, by the objective among those feasible by :func:`confident_score` on their
+    own runs; otherwise by F."""
     cfg = state.config
     cls = param_class(cfg.algo)
     lo, hi = cls.bounds()
     runs = cfg.seeds_per_eval * len(cfg.scenarios)
-
-    def confident(row: dict) -> bool:
-        if cfg.max_collisions is None:
-            return True
-        events = int(round(row["collisions"] * runs))
-        return poisson_bounds(events, HISTORY_CONFIDENCE)[1] / runs <= cfg.max_collisions
-
     key = "fitness" if not cfg.constrained else cfg.objective
-    rows = sorted((r for r in state.candidates if not cfg.constrained or confident(r)),
-                  key=lambda r: -r[key])
+    rows = sorted((r for r in state.candidates if not cfg.constrained
+                   or con.feasible(confident_score(r, runs), cfg.bounds)), key=lambda r: -r[key])
     out: dict[str, np.ndarray] = {}
     for r in rows:
         x = (np.array([r[f"p_{n}"] for n in cls.evolvable()]) - lo) / (hi - lo)
@@ -382,7 +382,8 @@ def history_candidates(state: EvolveState, k: int) -> dict[str, np.ndarray]:
 def final_selection(state: EvolveState, evaluator: Evaluator) -> dict:
     """Fly the best-ever candidate, the distribution mean, the starting point and
     ``final_history`` candidates of the history on fresh seeds; keep the best (an
-    evolution never ships a set worse than where it began)."""
+    evolution never ships a set worse than where it began).  Constrained with
+    ``final_history``: feasible means feasible by :func:`confident_score` on those seeds."""
     cfg = state.config
     seeds = final_seeds(cfg.seed, cfg.final_seeds)
     candidates = {"best_ever": np.asarray(state.best["x"]),
@@ -398,13 +399,19 @@ def final_selection(state: EvolveState, evaluator: Evaluator) -> dict:
     outcomes = evaluator.map(evaluate, tasks)
     scored = {name: combine(cfg, outcomes[i * per:(i + 1) * per])
               for i, name in enumerate(candidates)}
+    judged = scored
+    if cfg.constrained and cfg.final_history:
+        judged = {k: confident_score(v, per) for k, v in scored.items()}
     if cfg.constrained:                # the first of equals, in the order above
-        winner = list(scored)[con.best_index(list(scored.values()), cfg.objective, cfg.bounds)]
+        winner = list(judged)[con.best_index(list(judged.values()), cfg.objective, cfg.bounds)]
     else:
         winner = max(scored, key=lambda k: scored[k]["fitness"])
     sel = {"chosen": winner, "x": candidates[winner].tolist(), "seeds": seeds, "scores": scored}
     if cfg.constrained:
-        sel["feasible"] = {k: con.feasible(v, cfg.bounds) for k, v in scored.items()}
+        sel["feasible"] = {k: con.feasible(v, cfg.bounds) for k, v in judged.items()}
+        if judged is not scored:
+            sel["feasible_rule"] = (f"collisions' {HISTORY_CONFIDENCE:.0%} upper bound (exact "
+                                    f"Poisson, {per} runs) within the cap")
     return sel
 
 
