@@ -138,3 +138,19 @@ def test_the_papers_f_is_ours_when_its_figures_are_ours():
     quiet = [_row("random", 25, 1.9, 0.0, 0.0, paper=(1.9, 2.0))]
     assert math.isnan(collision_seconds(quiet)) and math.isnan(paper_fitness(quiet))
     assert quiet[0]["meets_paper_f"] is None              # no collision of ours to scale by
+
+
+def test_delay_study_first_seed_flies_another_sample():
+    """--first-seed S flies seeds S…S+K-1: the two-seed study's means are the means of the
+    one-seed studies at seeds 1 and 2."""
+    def rows(*extra):
+        r = _cli("delay-study", "--algos", "cv", "--n", "10", "--duration", "40", "--workers", "1",
+                 "--json", *extra)
+        assert r.returncode == 0, r.stderr
+        return json.loads(r.stdout)["rows"]
+    one, two, both = rows("--seeds", "1"), rows("--seeds", "1", "--first-seed", "2"), rows("--seeds", "2")
+    assert [r["seeds"] for r in two] == [[2, 2]] * len(two) and both[0]["seeds"] == [1, 2]
+    assert [r["v_eff_1"] for r in one] != [r["v_eff_1"] for r in two]
+    for a, b, c in zip(one, two, both):
+        assert c["v_eff_1"] == pytest.approx((a["v_eff_1"] + b["v_eff_1"]) / 2, rel=1e-12)
+        assert c["coll_0"] == pytest.approx((a["coll_0"] + b["coll_0"]) / 2, rel=1e-12)

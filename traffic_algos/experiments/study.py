@@ -114,9 +114,10 @@ def density_scan(evaluator: Evaluator, sets: Sequence[tuple[str, AlgoParams]], s
 def delay_study(evaluator: Evaluator, sets: dict[tuple[str, str], tuple[str, AlgoParams]],
                 seeds: int, n: int = 100, duration_s: float | None = None,
                 progress: Callable[[int, int], None] | None = None,
-                r_target_m: float = R_TARGET_M) -> list[dict]:
-    """Table II: each (algo, scenario) row at the scenario's MFP with t_del = 0 s and 1 s;
-    rows of an algorithm the paper did not fly carry ``paper`` None."""
+                r_target_m: float = R_TARGET_M, first_seed: int = 1) -> list[dict]:
+    """Table II: each (algo, scenario) row at the scenario's MFP with t_del = 0 s and 1 s,
+    over seeds ``first_seed`` … ``first_seed + seeds - 1``; rows of an algorithm the paper
+    did not fly carry ``paper`` None."""
     points = []
     for (algo, scenario), (name, params) in sets.items():
         mfp = STUDY_SCENARIOS[scenario]
@@ -124,7 +125,7 @@ def delay_study(evaluator: Evaluator, sets: dict[tuple[str, str], tuple[str, Alg
             meta = {"algo": algo, "scenario": scenario, "set": name, "mfp_m": mfp, "t_del_s": t_del}
             points.append((meta, [_config(params, scenario, 2, n, mfp, s, t_del, duration_s,
                                           r_target_m)
-                                  for s in range(1, seeds + 1)]))
+                                  for s in range(first_seed, first_seed + seeds)]))
     flat = _run_points(evaluator, points, progress)
     rows = []
     for zero, one, (name, params) in zip(flat[0::2], flat[1::2], sets.values()):
@@ -134,6 +135,7 @@ def delay_study(evaluator: Evaluator, sets: dict[tuple[str, str], tuple[str, Alg
         rows.append({"algo": zero["algo"], "scenario": zero["scenario"], "set": zero["set"],
                      "mfp_m": zero["mfp_m"], "r_target_m": r_target_m, "runs": zero["runs"],
                      "n": n, "window_s": length - TRANSIENT_S, "v0_m_s": params.v0_m_s,
+                     "seeds": [first_seed, first_seed + seeds - 1],
                      "risk_0": zero["collision_risk"], "risk_1": one["collision_risk"],
                      "fitness_0": zero["fitness"], "fitness_1": one["fitness"],
                      "v_eff_0": zero["v_eff"], "v_eff_1": one["v_eff"],

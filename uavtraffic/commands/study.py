@@ -223,7 +223,8 @@ def cmd_delay_study(args: argparse.Namespace) -> int:
         evaluator = make_evaluator(args.workers, args.cluster)
     try:
         rows = delay_study(evaluator, sets, args.seeds, n=args.n, duration_s=args.duration,
-                           progress=_bar("delay study", args.json), r_target_m=args.r_target)
+                           progress=_bar("delay study", args.json), r_target_m=args.r_target,
+                           first_seed=args.first_seed)
     finally:
         evaluator.close()
     seconds = paper_fitness(rows)
@@ -245,7 +246,7 @@ def cmd_delay_study(args: argparse.Namespace) -> int:
                          default=float))
         return 0
     print(f"uavtraffic delay-study: N={args.n}, 2D, r_target={args.r_target:g} m, seeds "
-          f"1–{args.seeds}, {args.sets} sets, mean per run (paper's Table II in parentheses)")
+          f"{args.first_seed}–{args.first_seed + args.seeds - 1}, {args.sets} sets, mean per run (paper's Table II in parentheses)")
     print(text)
     return 0
 
@@ -279,6 +280,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="algorithms: built-in names or plugins (default cv,fifo,mvp; with "
                    "--sets tableii cv,fifo: the paper has figures for cv and fifo)")
     p.add_argument("--seeds", type=int_at_least(1), default=10, help="seeds per row and delay (default 10)")
+    p.add_argument("--first-seed", type=int_at_least(1), default=1, metavar="S",
+                   help="fly seeds S … S+K-1 (default 1): another fresh sample of runs")
     p.add_argument("--n", type=positive_int, default=100, help="agents (default 100)")
     p.add_argument("--duration", type=positive_float, default=None,
                    help="simulated s per run (default: the full length, 10·L/v0)")
