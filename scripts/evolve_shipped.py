@@ -3,6 +3,7 @@
     nice -n 19 python scripts/evolve_shipped.py [--step 5] [--max-generations 60]
         [--until HH:MM] [--popsize 12] [--seeds-per-eval 1] [--workers 2]
         [--only NAME[,NAME...]] [--dir evolutions] [--converge-limit G] [--final-history K]
+        [--final-seeds S]
     python scripts/evolve_shipped.py --ship [--dir D]  # copy results into the package
     python scripts/evolve_shipped.py --reselect      # make every final choice again
     python scripts/evolve_shipped.py --tableii [--seeds-per-eval 3] ...  # the -tableii sets
@@ -133,15 +134,18 @@ def evolve_round(args: argparse.Namespace, target: int) -> bool:
             if args.tableii:
                 cmd += ["--objective", "v_eff", "--max-collisions", f"{caps[name]:g}",
                         "--start", f"{algo}-2d-{scenario}"]
-        cmd += history_flag(args)
+        cmd += selection_flags(args)
         print(f"[{datetime.now(timezone.utc):%H:%M:%S}] {name} -> generation {to}", flush=True)
         subprocess.run(cmd, check=False)
     return due
 
 
-def history_flag(args: argparse.Namespace) -> list[str]:
-    """``--final-history K`` for evolve, if given here (else each evolution keeps its own)."""
-    return [] if args.final_history is None else ["--final-history", str(args.final_history)]
+def selection_flags(args: argparse.Namespace) -> list[str]:
+    """``--final-history K`` and ``--final-seeds S`` for evolve, those given here (else each
+    evolution keeps its own)."""
+    return [flag for name, value in (("--final-history", args.final_history),
+                                     ("--final-seeds", args.final_seeds)) if value is not None
+            for flag in (name, str(value))]
 
 
 def reselect(args: argparse.Namespace) -> None:
@@ -156,7 +160,7 @@ def reselect(args: argparse.Namespace) -> None:
         state.selection = None
         save_checkpoint(out, state)
         subprocess.run([sys.executable, "-m", "uavtraffic", "evolve", "--resume", str(out),
-                        "--workers", str(args.workers), *history_flag(args)], check=False)
+                        "--workers", str(args.workers), *selection_flags(args)], check=False)
 
 
 def chosen_fitness(folder: Path) -> float | None:
@@ -259,6 +263,8 @@ def main() -> None:
     ap.add_argument("--final-history", type=int, default=None, metavar="K",
                     help="the final choice flies also the K best candidates of the history "
                          "(evolve --final-history)")
+    ap.add_argument("--final-seeds", type=int, default=None, metavar="S",
+                    help="fresh seeds the final choice is flown on (evolve --final-seeds)")
     ap.add_argument("--converge-limit", type=int, default=None,
                     help="go on past --max-generations with the sets not yet converged, up to "
                          "this many generations")

@@ -128,3 +128,10 @@ def test_shipping_replaces_a_set_evolved_under_another_model_even_if_it_scored_h
     out = capsys.readouterr().out
     assert "replacing a: it was evolved under r_target 5 m" in out
     assert "replacing b: its provenance notes: old controller" in out and "kept c" in out
+
+
+def test_selection_flags_pass_only_what_was_given():
+    import argparse
+    assert es.selection_flags(argparse.Namespace(final_history=None, final_seeds=None)) == []
+    assert es.selection_flags(argparse.Namespace(final_history=5, final_seeds=20)) == [
+        "--final-history", "5", "--final-seeds", "20"]
