@@ -31,7 +31,6 @@ candidate; ``--ship --tableii`` compares by the constrained rule, not by F.
 from __future__ import annotations
 
 import argparse
-from functools import partial
 import json
 import shutil
 import subprocess
@@ -174,37 +173,25 @@ def chosen_fitness(folder: Path) -> float | None:
         return None
 
 
-def chosen_key(folder: Path, confident: bool = False) -> tuple | None:
+def chosen_key(folder: Path) -> tuple | None:
     """The constrained rank key of a finished evolution's final choice (larger better), or
-    None: (feasible, -excess, v_eff) under that evolution's own --max-collisions; with
-    ``confident``, its collisions taken at their upper confidence bound (as a final choice
-    with ``--final-history`` judges them)."""
+    None: (feasible, -excess, v_eff) under that evolution's own --max-collisions."""
     from traffic_algos.experiments import constrained as con
-    from traffic_algos.experiments.evolve import confident_score
 
     try:
         prov = json.loads((folder / "provenance.json").read_text())
         sel, cfg = prov["final_selection"], prov["config"]
         bounds = (() if cfg.get("max_collisions") is None
                   else (con.Bound("collisions", float(cfg["max_collisions"])),))
-        score = sel["scores"][sel["chosen"]]
-        if confident:
-            score = confident_score(score, len(sel["seeds"]) * len(cfg["scenarios"]))
-        return con.rank_key(score, cfg.get("objective", "fitness"), bounds)
+        return con.rank_key(sel["scores"][sel["chosen"]], cfg.get("objective", "fitness"), bounds)
     except (OSError, KeyError, TypeError, ValueError):
         return None
 
 
-def judged_confidently(folder: Path) -> bool:
-    """Whether the final choice in ``folder`` judged feasibility at a confidence bound."""
-    return "feasible_rule" in ((read_json(folder / "provenance.json") or {})
-                               .get("final_selection") or {})
-
-
 def outdated(shipped: Path, new: Path) -> str | None:
     """Why the set shipped in ``shipped`` cannot be compared with the evolution in ``new``
-    (None: it can): another capture rule, or a controller that has changed since (its
-    provenance carries a ``note``)."""
+    (None: it can): another capture rule, a controller that has changed since (its
+    provenance carries a ``note``), or a final choice made by another rule."""
     from traffic_algos.algorithms.labels import r_target_of
 
     old_prov, new_prov = read_json(shipped / "provenance.json"), read_json(new / "provenance.json")
@@ -214,6 +201,9 @@ def outdated(shipped: Path, new: Path) -> str | None:
         return f"it was evolved under r_target {r_target_of(old_prov):g} m"
     if old_prov.get("note"):        # the only notes said what changed under a shipped set
         return f"its provenance notes: {old_prov['note']}"
+    rule = (new_prov.get("final_selection") or {}).get("feasible_rule")
+    if rule and rule != (old_prov.get("final_selection") or {}).get("feasible_rule"):
+        return "its final choice was made by another rule"
     return None
 
 
@@ -229,10 +219,9 @@ def ship(source: Path, tableii: bool = False) -> None:
     better on the same final-selection seeds (a longer evolution whose final choice came
     out worse does not replace a better earlier one); ``tableii``: by the constrained rule.
     A shipped set evolved under another capture rule or controller is replaced."""
+    score = chosen_key if tableii else chosen_fitness
     for name, *_ in names(None, tableii):
         src = source / name
-        confident = judged_confidently(src)
-        score = partial(chosen_key, confident=confident) if tableii else chosen_fitness
         new = score(src)
         if not (src / "params.json").exists() or new is None:
             continue

@@ -121,6 +121,28 @@ def test_history_candidates_are_the_fastest_that_meet_the_cap_with_confidence():
     assert len(history_candidates(_state_with(rows, 2.0), 10)) == 3   # all that qualify
 
 
+def test_the_final_choice_prefers_a_margin_but_not_the_start_alone_for_it():
+    """20 final runs, cap 4.3 per run: 3.6 per run (72 events) is under the cap at 84 %
+    confidence, 3.95 (79) only by its mean."""
+    from traffic_algos.experiments.evolve import _constrained_winner
+    cfg = EvolveConfig(algo="cv", scenarios=("random",), seeds_per_eval=3, objective="v_eff",
+                       max_collisions=4.3, final_history=5)
+
+    def pick(**scores):
+        return _constrained_winner(cfg, {k: {"v_eff": v, "collisions": c} for k, (v, c) in scores.items()},
+                                   20)[0]
+    # the margin wins over a faster candidate that meets the cap only by its mean
+    assert pick(best_ever=(2.12, 3.95), mean=(2.10, 3.6), start=(1.8, 0.8)) == "mean"
+    # only the start has the margin: the fastest evolved candidate meeting the cap wins
+    assert pick(best_ever=(2.12, 5.0), mean=(2.08, 3.95), start=(1.8, 0.8), history_1=(2.09, 4.2)) \
+        == "history_1"
+    assert pick(best_ever=(2.12, 5.0), mean=(2.08, 4.5), start=(1.8, 0.8)) == "start"   # none does
+    plain = EvolveConfig(algo="cv", scenarios=("random",), seeds_per_eval=3, objective="v_eff",
+                         max_collisions=4.3)
+    assert _constrained_winner(plain, {"mean": {"v_eff": 2.1, "collisions": 4.2},
+                                       "start": {"v_eff": 1.8, "collisions": 0.8}}, 20)[0] == "mean"
+
+
 def test_final_history_joins_the_final_choice(capped, tmp_path):
     out = tmp_path / "h"
     _evolve(*TINY, "--objective", "v_eff", "--max-collisions", "0.3", "--generations", "3",
@@ -130,11 +152,15 @@ def test_final_history_joins_the_final_choice(capped, tmp_path):
     assert {"best_ever", "mean", "start"} <= set(sel["scores"])
     from traffic_algos.experiments.evolve import confident_score
     names = list(sel["scores"])
-    judged = [confident_score(sel["scores"][k], 3) for k in names]     # 3 final seeds
     cap = (con.Bound("collisions", 0.3),)
-    assert sel["chosen"] == names[con.best_index(judged, "v_eff", cap)]
-    assert sel["feasible"] == {k: con.feasible(j, cap) for k, j in zip(names, judged)}
-    assert "upper bound" in sel["feasible_rule"]
+    judged = [confident_score(sel["scores"][k], 3) for k in names]     # 3 final seeds
+    assert sel["confident"] == {k: con.feasible(j, cap) for k, j in zip(names, judged)}
+    assert sel["feasible"] == {k: con.feasible(sel["scores"][k], cap) for k in names}
+    want = names[con.best_index(judged, "v_eff", cap)]
+    evolved = [k for k in names if k != "start" and sel["feasible"][k]]
+    if want == "start" and evolved:       # a start kept for its margin alone gives way
+        want = max(evolved, key=lambda k: sel["scores"][k]["v_eff"])
+    assert sel["chosen"] == want and "upper bound" in sel["feasible_rule"]
     assert _rows(out / "generations.csv") == _rows(capped / "generations.csv")   # search unchanged
 
 

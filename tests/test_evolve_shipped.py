@@ -34,25 +34,6 @@ def test_shipping_compares_by_the_constrained_rule(tmp_path):
     assert es.chosen_key(tmp_path / "missing") is None
 
 
-def test_a_confident_choice_is_compared_by_the_same_confident_rule(tmp_path):
-    """A set chosen with --final-history (collisions at their 84 % upper bound) against one
-    shipped before: both judged by that rule, so a mean just under the cap no longer wins."""
-    def prov(folder, v_eff, coll, rule):
-        folder.mkdir(parents=True)
-        sel = {"chosen": "c", "seeds": list(range(10)), "scores": {"c": {"v_eff": v_eff, "collisions": coll}}}
-        if rule:
-            sel["feasible_rule"] = "upper bound"
-        (folder / "provenance.json").write_text(json.dumps({
-            "config": {"objective": "v_eff", "max_collisions": 3.15, "scenarios": ["random"]},
-            "final_selection": sel}))
-    prov(tmp_path / "old", 1.82, 2.7, False)
-    prov(tmp_path / "new", 1.80, 2.1, True)
-    assert es.judged_confidently(tmp_path / "new") and not es.judged_confidently(tmp_path / "old")
-    assert es.chosen_key(tmp_path / "old") > es.chosen_key(tmp_path / "new")     # by the means
-    assert es.chosen_key(tmp_path / "new", True) > es.chosen_key(tmp_path / "old", True)
-    assert not es.chosen_key(tmp_path / "old", True)[0]       # 27 events: not under 3.15 at 84 %
-
-
 def test_until_past_midnight_is_tomorrow_not_already_past():
     from datetime import datetime, timezone
     evening = datetime(2026, 12, 23, 21, 55, tzinfo=timezone.utc)
@@ -102,10 +83,13 @@ def test_goal_caps_at_the_budget_and_goes_past_it_only_until_converged(tmp_path)
     assert es.goal(_history(tmp_path / "short", [0.5] * 100), 170, 167, 300) == 167
 
 
-def _finished(folder: Path, fitness: float, r_target_m: float | None, note: str | None = None) -> None:
+def _finished(folder: Path, fitness: float, r_target_m: float | None, note: str | None = None,
+              rule: str | None = None) -> None:
     folder.mkdir(parents=True)
     cfg = {} if r_target_m is None else {"r_target_m": r_target_m}
     prov = {"config": cfg, "final_selection": {"chosen": "mean", "scores": {"mean": {"fitness": fitness}}}}
+    if rule:
+        prov["final_selection"]["feasible_rule"] = rule
     if note:
         prov["note"] = note
     (folder / "provenance.json").write_text(json.dumps(prov))
@@ -115,19 +99,19 @@ def _finished(folder: Path, fitness: float, r_target_m: float | None, note: str 
 def test_shipping_replaces_a_set_evolved_under_another_model_even_if_it_scored_higher(
         tmp_path, monkeypatch, capsys):
     monkeypatch.setattr(es, "PARAMSETS", tmp_path / "pkg")
-    monkeypatch.setattr(es, "names", lambda only, tableii=False: [(n, "", "", 2, 25) for n in
-                                                                  ("a", "b", "c", "d")])
+    monkeypatch.setattr(es, "names", lambda only, tableii=False: [(n, "", "", 2, 25) for n in "abcde"])
     src = tmp_path / "evo"
     for name, shipped in (("a", (0.9, None, None)), ("b", (0.9, 10.0, "old controller")),
-                          ("c", (0.9, 10.0, None)), ("d", (0.1, 10.0, None))):
+                          ("c", (0.9, 10.0, None)), ("d", (0.1, 10.0, None)), ("e", (0.9, 10.0, None))):
         _finished(tmp_path / "pkg" / name, *shipped)
-        _finished(src / name, 0.5, 10.0)
+        _finished(src / name, 0.5, 10.0, rule="confident" if name == "e" else None)
     es.ship(src)
-    fit = {n: json.loads((tmp_path / "pkg" / n / "params.json").read_text())["fitness"] for n in "abcd"}
-    assert fit == {"a": 0.5, "b": 0.5, "c": 0.9, "d": 0.5}
+    fit = {n: json.loads((tmp_path / "pkg" / n / "params.json").read_text())["fitness"] for n in "abcde"}
+    assert fit == {"a": 0.5, "b": 0.5, "c": 0.9, "d": 0.5, "e": 0.5}
     out = capsys.readouterr().out
     assert "replacing a: it was evolved under r_target 5 m" in out
     assert "replacing b: its provenance notes: old controller" in out and "kept c" in out
+    assert "replacing e: its final choice was made by another rule" in out
 
 
 def test_selection_flags_pass_only_what_was_given():

@@ -54,6 +54,9 @@ COMBINE = ("mean", "worst")
 OBJECTIVES = ("fitness", "v_eff")       # what is maximised (fitness: F, the paper's)
 MIN_CONSTRAINED_SEEDS = 3               # seeds per candidate a feasibility verdict needs
 HISTORY_CONFIDENCE = 0.84               # one-sided: a history candidate's collisions under the cap
+FINAL_RULE = ("the fastest whose collisions' 84 % upper bound (exact Poisson, over the final "
+              "seeds) is within the cap; if that is the start, the fastest evolved candidate "
+              "whose mean is")
 # Where checkpoints written before the package split (flat ``traffic_algos/``) find their classes.
 MOVED_MODULES = {"traffic_algos.evolve": "traffic_algos.experiments.evolve"}
 
@@ -382,8 +385,7 @@ def history_candidates(state: EvolveState, k: int) -> dict[str, np.ndarray]:
 def final_selection(state: EvolveState, evaluator: Evaluator) -> dict:
     """Fly the best-ever candidate, the distribution mean, the starting point and
     ``final_history`` candidates of the history on fresh seeds; keep the best (an
-    evolution never ships a set worse than where it began).  Constrained with
-    ``final_history``: feasible means feasible by :func:`confident_score` on those seeds."""
+    evolution never ships a set worse than where it began)."""
     cfg = state.config
     seeds = final_seeds(cfg.seed, cfg.final_seeds)
     candidates = {"best_ever": np.asarray(state.best["x"]),
@@ -399,20 +401,32 @@ def final_selection(state: EvolveState, evaluator: Evaluator) -> dict:
     outcomes = evaluator.map(evaluate, tasks)
     scored = {name: combine(cfg, outcomes[i * per:(i + 1) * per])
               for i, name in enumerate(candidates)}
-    judged = scored
-    if cfg.constrained and cfg.final_history:
-        judged = {k: confident_score(v, per) for k, v in scored.items()}
-    if cfg.constrained:                # the first of equals, in the order above
-        winner = list(judged)[con.best_index(list(judged.values()), cfg.objective, cfg.bounds)]
-    else:
-        winner = max(scored, key=lambda k: scored[k]["fitness"])
-    sel = {"chosen": winner, "x": candidates[winner].tolist(), "seeds": seeds, "scores": scored}
     if cfg.constrained:
-        sel["feasible"] = {k: con.feasible(v, cfg.bounds) for k, v in judged.items()}
-        if judged is not scored:
-            sel["feasible_rule"] = (f"collisions' {HISTORY_CONFIDENCE:.0%} upper bound (exact "
-                                    f"Poisson, {per} runs) within the cap")
-    return sel
+        winner, sel_extra = _constrained_winner(cfg, scored, per)
+    else:
+        winner, sel_extra = max(scored, key=lambda k: scored[k]["fitness"]), {}
+    return {"chosen": winner, "x": candidates[winner].tolist(), "seeds": seeds, "scores": scored,
+            **sel_extra}
+
+
+def _constrained_winner(cfg: EvolveConfig, scored: dict[str, dict], runs: int) -> tuple[str, dict]:
+    """The constrained final choice and what to record of it.  Without ``final_history``:
+    the best by the constrained rule (the first of equals, in the order flown).  With it:
+    the fastest candidate feasible by :func:`confident_score`, unless that is the start and
+    an evolved candidate is feasible by its mean, whose fastest then wins (a start kept
+    only for its margin would throw the evolution away)."""
+    names, plain = list(scored), list(scored.values())
+    feasible = {k: con.feasible(v, cfg.bounds) for k, v in scored.items()}
+    if not cfg.final_history:
+        return names[con.best_index(plain, cfg.objective, cfg.bounds)], {"feasible": feasible}
+    judged = [confident_score(v, runs) for v in plain]
+    winner = names[con.best_index(judged, cfg.objective, cfg.bounds)]
+    evolved = [k for k in names if k != "start" and feasible[k]]
+    if winner == "start" and evolved:
+        winner = max(evolved, key=lambda k: scored[k][cfg.objective])
+    return winner, {"feasible": feasible,
+                    "confident": {k: con.feasible(j, cfg.bounds) for k, j in zip(names, judged)},
+                    "feasible_rule": FINAL_RULE}
 
 
 def write_outputs(out: Path, state: EvolveState, selection: dict | None) -> None:
