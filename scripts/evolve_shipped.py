@@ -4,7 +4,7 @@
         [--until HH:MM] [--popsize 12] [--seeds-per-eval 1] [--workers 2]
         [--only NAME[,NAME...]] [--dir evolutions] [--converge-limit G] [--final-history K]
         [--final-seeds S]
-    python scripts/evolve_shipped.py --ship [--dir D]  # copy results into the package
+    python scripts/evolve_shipped.py --ship [--dir D] [--only N,...]  # into the package
     python scripts/evolve_shipped.py --reselect      # make every final choice again
     python scripts/evolve_shipped.py --tableii [--seeds-per-eval 3] ...  # the -tableii sets
 
@@ -214,13 +214,14 @@ def read_json(path: Path) -> dict | None:
         return None
 
 
-def ship(source: Path, tableii: bool = False) -> None:
+def ship(source: Path, tableii: bool = False, only: str | None = None) -> None:
     """Copy each finished evolution into the package unless the set shipped now scored
     better on the same final-selection seeds (a longer evolution whose final choice came
     out worse does not replace a better earlier one); ``tableii``: by the constrained rule.
-    A shipped set evolved under another capture rule or controller is replaced."""
+    A shipped set evolved under another capture rule or controller is replaced.  ``only``:
+    these sets alone (comma-separated names)."""
     score = chosen_key if tableii else chosen_fitness
-    for name, *_ in names(None, tableii):
+    for name, *_ in names(only, tableii):
         src = source / name
         new = score(src)
         if not (src / "params.json").exists() or new is None:
@@ -268,7 +269,7 @@ def main() -> None:
         reselect(args)
         return
     if args.ship:
-        ship(args.dir, args.tableii)
+        ship(args.dir, args.tableii, args.only)
         return
     args.until = deadline(args.until)
     if args.until is not None:
