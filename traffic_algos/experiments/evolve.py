@@ -26,7 +26,7 @@ import math
 import os
 import pickle
 import time
-from dataclasses import asdict, dataclass, field, fields, replace
+from dataclasses import MISSING, asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Callable
 
@@ -275,7 +275,7 @@ def load_checkpoint(out: Path) -> EvolveState:
     if "r_target_m" not in vars(state.config):     # flown before the capture rule was a
         object.__setattr__(state.config, "r_target_m", LEGACY_R_TARGET_M)   # parameter
     for f in fields(EvolveConfig):                 # fields added since: their defaults
-        if f.name not in vars(state.config):
+        if f.name not in vars(state.config) and f.default is not MISSING:
             object.__setattr__(state.config, f.name, f.default)
     return state
 
