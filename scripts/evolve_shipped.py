@@ -214,6 +214,16 @@ def read_json(path: Path) -> dict | None:
         return None
 
 
+def record_history(shipped: Path, history: Path) -> None:
+    """Name in the shipped provenance the folder that keeps the set's history (generations,
+    candidates, checkpoint), relative to the repository when it lies inside it."""
+    path = shipped / "provenance.json"
+    prov = json.loads(path.read_text())
+    where = history.resolve()
+    prov["history"] = str(where.relative_to(ROOT) if where.is_relative_to(ROOT) else where)
+    path.write_text(json.dumps(prov, indent=2) + "\n")
+
+
 def ship(source: Path, tableii: bool = False, only: str | None = None) -> None:
     """Copy each finished evolution into the package unless the set shipped now scored
     better on the same final-selection seeds (a longer evolution whose final choice came
@@ -236,6 +246,7 @@ def ship(source: Path, tableii: bool = False, only: str | None = None) -> None:
         dst.mkdir(parents=True, exist_ok=True)
         for f in SHIPPED_FILES:
             shutil.move(src / f, dst / f)       # one copy: the package's
+        record_history(dst, src)
         print(f"shipped {name}: {new}" + (f" (was {old})" if old is not None else ""))
 
 

@@ -112,6 +112,8 @@ def test_shipping_replaces_a_set_evolved_under_another_model_even_if_it_scored_h
     assert "replacing a: it was evolved under r_target 5 m" in out
     assert "replacing b: its provenance notes: old controller" in out and "kept c" in out
     assert "replacing e: its final choice was made by another rule" in out
+    shipped = json.loads((tmp_path / "pkg" / "a" / "provenance.json").read_text())
+    assert shipped["history"] == str((src / "a").resolve())     # where its history stays
     _finished(src / "f", 0.5, 10.0)
     _finished(tmp_path / "pkg" / "f", 0.1, 10.0)
     monkeypatch.setattr(es, "names", lambda only, tableii=False: [(n, "", "", 2, 25) for n in

@@ -55,8 +55,10 @@ def test_front_of_every_candidate_flown(evolutions, tmp_path):
     assert res["sources"] == [str(evolutions / "a")]        # the STAR evolution is not mixed in
     assert res["marks"]["paper"] == {"v_eff": 1.92, "collisions": 4.3, "source": "paper, Table II",
                                      "kind": "paper"}
-    # the shipped set was evolved at 5 m, these at the default: the mark says so
-    assert res["marks"]["F-optimal set (at r_target 5 m)"]["source"] == "cv-2d-random"
+    assert res["marks"]["F-optimal set"]["source"] == "cv-2d-random"      # both at 10 m
+    # a shipped set evolved under another capture rule than the front's: the mark says so
+    from traffic_algos.experiments.front import marks_for
+    assert marks_for("cv", "cross", 2, 10.0)["F-optimal set (at r_target 5 m)"]["source"] == "cv-2d-cross"
     assert (out / "front.png").stat().st_size > 5000
     with open(out / "front.csv") as fh:
         roles = [row["role"] for row in csv.DictReader(fh)]

@@ -28,7 +28,7 @@ def test_every_shipped_provenance_carries_its_label():
         chosen = prov["final_selection"]["chosen"]
         assert prov["label"] == (UNIMPROVED if chosen == "start" else EVOLVED), name
         assert prov["improved_by_evolution"] is (chosen != "start"), name
-    assert _prov("cv-2d-cross")["label"] == _prov("cv-2d-edge")["label"] == UNIMPROVED
+    assert _prov("cv-2d-cross")["label"] == _prov("cv-2d-cross-tableii")["label"] == UNIMPROVED
 
 
 def test_listing_and_table_say_it():

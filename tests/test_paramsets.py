@@ -33,7 +33,8 @@ def test_shipped_set_is_complete(name):
     assert prov["finished"] and prov["commit"] and prov["wall_s"] > 0
     # its history stays in the repository's evolution folder, of which the shipped choice
     # saw the first budget.generations rows (a resumed evolution only appends)
-    history = (EVOLUTIONS if not kind else EVOLUTIONS.with_name("evolutions-tableii")) / name
+    history = (EVOLUTIONS.parent / prov["history"] if "history" in prov    # where --ship says
+               else (EVOLUTIONS if not kind else EVOLUTIONS.with_name("evolutions-tableii")) / name)
     with open(history / "generations.csv") as fh:
         rows = list(csv.DictReader(fh))
     g = prov["budget"]["generations"]
