@@ -206,16 +206,16 @@ def plot_fronts(path: Path, panels: Sequence[tuple[list, list, dict, str]], colu
     rows = -(-len(panels) // columns)
     fig, axes = plt.subplots(rows, columns, figsize=(3.4 * columns, 3.0 * rows), squeeze=False)
     for ax, (points, front, marks, title) in zip(axes.flat, panels):
-        draw_front(ax, points, front, marks, title, legend=False)
+        other = [k.replace(" (at", " at").rstrip(")") for k in marks if " (at r_target" in k]
+        draw_front(ax, points, front, marks, title + "".join(f"\n({o})" for o in other[:1]),
+                   legend=False)
     for ax in list(axes.flat)[len(panels):]:
         ax.set_visible(False)
-    handles, labels = {}, {}
+    handles: dict = {}
     for ax in axes.flat:
         for h, lab in zip(*ax.get_legend_handles_labels()):
-            key = lab.split(" (")[0]
-            handles.setdefault(key, h)
-            labels.setdefault(key, "candidates flown" if key == "candidates flown" else lab)
-    fig.legend(list(handles.values()), list(labels.values()), loc="lower center",
+            handles.setdefault(lab.split(" (")[0], h)      # one entry per kind of mark
+    fig.legend(list(handles.values()), list(handles), loc="lower center",
                ncol=len(handles), fontsize=9, frameon=False)
     fig.tight_layout(rect=(0, 0.05, 1, 1))
     _save(fig, path)
