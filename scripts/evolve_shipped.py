@@ -12,16 +12,18 @@ Each set's evolution lives in ``evolutions/<name>/`` (checkpoint included, so a 
 session resumes it with the same command).  A round gives every set ``--step`` more
 generations; rounds repeat until ``--max-generations`` or the ``--until`` wall-clock time
 (UTC).  With ``--converge-limit G``, a set that has not converged by ``--max-generations``
-(median F of its last 10 generations within 3 % of the 10 before) goes on, up to G.  ``--dir`` keeps a second lineage of evolutions (e.g. with more seeds per
-candidate: ``--dir evolutions-spe3 --popsize 16 --seeds-per-eval 3``); ``--popsize`` and
-``--seeds-per-eval`` apply when an evolution starts, a resumed one keeps its own.  The
-final-selection seeds depend only on the evolution seed (1), so every lineage's final
-choices are scored on the same 10 seeds.  ``--ship`` moves params.json and provenance.json
-of every finished evolution to ``traffic_algos/paramsets/<name>/`` (the package ships them;
-no file is kept twice), unless the set shipped there scored better on the same
-final-selection seeds.  The history stays in ``evolutions/<name>/`` (generations.csv,
-fitness.png, checkpoint.pkl, which a later round resumes): the shipped set's history is its
-first ``budget.generations`` rows of generations.csv (a resumed evolution only appends).
+(median F of its last 10 generations within 3 % of the 10 before) goes on, up to G.
+``--dir`` keeps a second lineage of evolutions (e.g. with more seeds per candidate: ``--dir
+evolutions-spe3 --popsize 16 --seeds-per-eval 3``); ``--popsize`` and ``--seeds-per-eval``
+apply when an evolution starts, a resumed one keeps its own. The final-selection seeds
+depend only on the evolution seed (1), so every lineage's final choices are scored on the
+same 10 seeds. ``--ship`` moves params.json and provenance.json of every finished evolution
+to ``traffic_algos/paramsets/<name>/`` (the package ships them; no file is kept twice),
+unless the set shipped there scored better on the same final-selection seeds. The history
+stays in ``<dir>/<name>/``, which the shipped provenance names as ``history``
+(generations.csv, fitness.png, checkpoint.pkl, which a later round resumes): the shipped
+set's history is its first ``budget.generations`` rows of
+generations.csv (a resumed evolution only appends).
 
 ``--tableii`` works on the ten ``<algo>-2d-<scenario>-tableii`` sets instead: constrained
 evolutions (``--objective v_eff --max-collisions C``, C = the paper's collisions per run at

@@ -11,10 +11,10 @@ from typing import Callable, Sequence
 
 import numpy as np
 
+from logs.metrics import fitness
 from sitl.radio import RadioParams
 from traffic_algos.algorithms.params import AlgoParams
 from traffic_algos.experiments.evaluate import Evaluator, RunOutcome, evaluate
-from logs.metrics import fitness
 from traffic_algos.sim.fastpath import SimConfig
 from traffic_algos.sim.scenarios import R_TARGET_M, TRANSIENT_S, Scenario
 
@@ -128,10 +128,10 @@ def delay_study(evaluator: Evaluator, sets: dict[tuple[str, str], tuple[str, Alg
                                   for s in range(first_seed, first_seed + seeds)]))
     flat = _run_points(evaluator, points, progress)
     rows = []
-    for zero, one, (name, params) in zip(flat[0::2], flat[1::2], sets.values()):
+    for zero, one, (_, params) in zip(flat[0::2], flat[1::2], sets.values()):
         paper = PAPER_TABLE_II.get((zero["algo"], zero["scenario"]))
-        length = duration_s or Scenario(zero["scenario"], dim=2, n=n, mfp_m=zero["mfp_m"]).duration_s(
-            params.v0_m_s)
+        length = duration_s or Scenario(zero["scenario"], dim=2, n=n,
+                                        mfp_m=zero["mfp_m"]).duration_s(params.v0_m_s)
         rows.append({"algo": zero["algo"], "scenario": zero["scenario"], "set": zero["set"],
                      "mfp_m": zero["mfp_m"], "r_target_m": r_target_m, "runs": zero["runs"],
                      "n": n, "window_s": length - TRANSIENT_S, "v0_m_s": params.v0_m_s,
