@@ -194,9 +194,9 @@ def outdated(shipped: Path, new: Path) -> str | None:
     """Why the set shipped in ``shipped`` cannot be compared with the evolution in ``new``
     (None: it can): another capture rule, a controller that has changed since (its
     provenance carries a ``note``), or a final choice made by another rule."""
-    from traffic_algos.algorithms.labels import r_target_of
+    from traffic_algos.algorithms.labels import r_target_of, read_provenance
 
-    old_prov, new_prov = read_json(shipped / "provenance.json"), read_json(new / "provenance.json")
+    old_prov, new_prov = read_provenance(shipped), read_provenance(new)
     if old_prov is None or new_prov is None:
         return None
     if r_target_of(old_prov) != r_target_of(new_prov):
@@ -207,13 +207,6 @@ def outdated(shipped: Path, new: Path) -> str | None:
     if rule and rule != (old_prov.get("final_selection") or {}).get("feasible_rule"):
         return "its final choice was made by another rule"
     return None
-
-
-def read_json(path: Path) -> dict | None:
-    try:
-        return json.loads(path.read_text())
-    except (OSError, ValueError):
-        return None
 
 
 def record_history(shipped: Path, history: Path) -> None:

@@ -70,12 +70,12 @@ def _provenance(folder: Path) -> dict | None:
     package), its configuration from the checkpoint; None if it has neither."""
     from dataclasses import asdict
 
+    from traffic_algos.algorithms.labels import read_provenance
     from traffic_algos.experiments.evolve import CHECKPOINT, load_checkpoint
 
-    try:
-        return json.loads((folder / "provenance.json").read_text())
-    except (OSError, ValueError):
-        pass
+    prov = read_provenance(folder)
+    if prov is not None:
+        return prov
     if not (folder / CHECKPOINT).is_file():
         return None
     try:
