@@ -124,8 +124,14 @@ def evolve_round(args: argparse.Namespace, target: int) -> bool:
         if to is None:
             continue
         due = True
-        cmd = [sys.executable, "-m", "uavtraffic", "evolve", "--generations", str(to),
-               "--workers", str(args.workers)]
+        cmd = [sys.executable, "-m", "uavtraffic", "evolve", "--workers", str(args.workers)]
+        if args.converge_limit is not None and to >= args.max_generations:
+            # the budget's last round: evolve itself goes on, one generation at a time, until
+            # converged, so the set finishes in one call
+            cmd += ["--generations", str(args.max_generations),
+                    "--converge-limit", str(args.converge_limit)]
+        else:
+            cmd += ["--generations", str(to)]
         if (out / "checkpoint.pkl").exists():
             cmd += ["--resume", str(out)]
         else:

@@ -208,7 +208,39 @@ def test_dask_local_cluster_gives_the_same_evolution(reference, tmp_path):
     _same_evolution(reference, tmp_path / "dask")
 
 
+CONVERGING = ["--algo", "cv", "--scenario", "random", "--n", "30", "--duration", "60",
+              "--popsize", "6", "--seeds-per-eval", "2", "--final-seeds", "2", "--seed", "2"]
+
+
+def test_converge_limit_goes_on_past_the_budget_until_the_median_f_converges(tmp_path):
+    from traffic_algos.experiments.convergence import converged
+
+    out = tmp_path / "conv"
+    r = _evolve(*CONVERGING, "--generations", "20", "--converge-limit", "40", "--workers", "1",
+                "--out", str(out))
+    medians = [float(row["median_fitness"]) for row in _history(out)]
+    first = next(g for g in range(20, 41) if converged(medians[:g]) or g == 40)
+    assert len(medians) == first and 20 < first < 40     # past the budget, before the limit
+    assert f"converged at generation {first}" in r.stderr
+    prov = json.loads((out / "provenance.json").read_text())
+    assert prov["budget"]["generations"] == first and prov["finished"]
+    assert prov["sessions"][-1]["converge_limit"] == 40
+    # a plain --resume has nothing left to fly; another limit leaves a converged run alone
+    r = _evolve("--resume", str(out), "--converge-limit", "60", "--workers", "1")
+    assert len(_history(out)) == first
+
+
+def test_without_a_converge_limit_the_budget_is_the_end(tmp_path):
+    out = tmp_path / "plain"
+    _evolve(*CONVERGING, "--generations", "21", "--workers", "1", "--out", str(out))
+    assert len(_history(out)) == 21
+
+
 @pytest.mark.parametrize("args, message", [
+    (["--algo", "cv", "--scenario", "random", "--generations", "9", "--converge-limit", "5"],
+     "--converge-limit 5 is below --generations 9"),
+    (["--algo", "cv", "--scenario", "random", "--max-collisions", "2", "--converge-limit", "200"],
+     "--converge-limit judges the median F"),
     (["--algo", "cv", "--scenario", "random,nowhere"], "unknown scenario 'nowhere'"),
     (["--algo", "bogus", "--scenario", "random"], "unknown algorithm 'bogus'"),
     (["--scenario", "random"], "--algo is required"),

@@ -83,6 +83,27 @@ def test_goal_caps_at_the_budget_and_goes_past_it_only_until_converged(tmp_path)
     assert es.goal(_history(tmp_path / "short", [0.5] * 100), 170, 167, 300) == 167
 
 
+def test_the_budgets_last_round_hands_convergence_to_evolve(tmp_path, monkeypatch):
+    import argparse
+    calls = []
+    monkeypatch.setattr(es.subprocess, "run", lambda cmd, check: calls.append(cmd))
+    _history(tmp_path / "cv-2d-star", [0.5] * 157 + [0.6] * 10)   # at the budget, rising
+    (tmp_path / "cv-2d-star" / "checkpoint.pkl").write_bytes(b"")
+    args = argparse.Namespace(only="cv-2d-star,cv-2d-random", tableii=False, until=None,
+                              dir=tmp_path, max_generations=167, converge_limit=300, workers=2,
+                              final_history=None, final_seeds=None, popsize=20, seeds_per_eval=3)
+    assert es.evolve_round(args, 5)
+    fresh, = calls                                # the new set steps to 5; the other waits
+    assert fresh[fresh.index("--generations") + 1] == "5" and "--converge-limit" not in fresh
+    calls.clear()
+    assert es.evolve_round(args, 334)
+    star, random = calls
+    for cmd in (star, random):                    # both end in one call that runs to convergence
+        assert cmd[cmd.index("--generations") + 1] == "167"
+        assert cmd[cmd.index("--converge-limit") + 1] == "300"
+    assert "--resume" in star and "--resume" not in random
+
+
 def _finished(folder: Path, fitness: float, r_target_m: float | None, note: str | None = None,
               rule: str | None = None) -> None:
     folder.mkdir(parents=True)

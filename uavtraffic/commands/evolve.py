@@ -5,7 +5,7 @@ import argparse
 import json
 import sys
 import time
-from dataclasses import asdict
+from dataclasses import asdict, replace
 from pathlib import Path
 
 from logs.paths import output_dir
@@ -85,6 +85,16 @@ def _differences(a: dict, b: dict) -> list[str]:
     return [k for k in a if a[k] != b.get(k)]
 
 
+def _check_converge_limit(limit: int | None, cfg) -> None:
+    if limit is None:
+        return
+    if cfg.constrained:
+        raise UsageError("--converge-limit judges the median F: not with --objective v_eff or "
+                         "--max-collisions")
+    if limit < cfg.generations:
+        raise UsageError(f"--converge-limit {limit} is below --generations {cfg.generations}")
+
+
 def _out_dir(args: argparse.Namespace) -> Path:
     if args.resume and args.out and Path(args.out).resolve() != Path(args.resume).resolve():
         raise UsageError("--out must be the --resume directory (an evolution continues in place)")
@@ -118,15 +128,18 @@ def cmd_evolve(args: argparse.Namespace) -> int:
         output_dir(out, "--out")                  # the one output-path rule (logs.paths)
         with usage_errors():                      # --start: a set of another algorithm
             state = ev.new_state(cfg)
+    _check_converge_limit(args.converge_limit, cfg)
     with usage_errors():                          # an unreachable cluster
         evaluator = make_evaluator(args.workers, args.cluster)
     session = {"started_utc": _utc(), "from_generation": state.generation,
                "commit": git_commit(),            # a resumed evolution may run newer code
                "workers": evaluator.workers, "cluster": bool(args.cluster)}
+    if args.converge_limit is not None:
+        session["converge_limit"] = args.converge_limit
     state.sessions.append(session)
     t_start = time.perf_counter()
     try:
-        _generations(state, evaluator, out, quiet=args.json)
+        _generations(state, evaluator, out, quiet=args.json, converge_limit=args.converge_limit)
         if state.generation and state.selection is None:
             state.selection = ev.final_selection(state, evaluator)
         session.update(until_generation=state.generation, wall_s=round(time.perf_counter() - t_start, 1))
@@ -156,20 +169,20 @@ def cmd_evolve(args: argparse.Namespace) -> int:
     return 0
 
 
-def _generations(state, evaluator, out: Path, quiet: bool) -> None:
+def _generations(state, evaluator, out: Path, quiet: bool, converge_limit: int | None) -> None:
     from traffic_algos.experiments import evolve as ev
 
     cfg = state.config
     tty = sys.stderr.isatty() and not quiet
-    if state.generation < cfg.generations:
+    goal = f"{cfg.generations}" if converge_limit is None else f"{cfg.generations}..{converge_limit}"
+    while _more(state, converge_limit):
         state.selection = None            # more generations: the old selection is stale
-    while state.generation < cfg.generations:
         g = state.generation + 1
 
         def bar(k: int, total: int) -> None:
             if tty:
                 fill = int(30 * k / total)
-                sys.stderr.write(f"\r  gen {g:>3}/{cfg.generations} [{'#' * fill}{'.' * (30 - fill)}] "
+                sys.stderr.write(f"\r  gen {g:>3}/{goal} [{'#' * fill}{'.' * (30 - fill)}] "
                                  f"{k}/{total} runs")
                 sys.stderr.flush()
 
@@ -178,14 +191,40 @@ def _generations(state, evaluator, out: Path, quiet: bool) -> None:
         ev.write_csv(out / ev.CSV_FILE, state.rows)
         _warn_no_signal(g, row)
         if not quiet:
-            sys.stderr.write(_progress_line(cfg, state, g, row))
+            sys.stderr.write(_progress_line(cfg, state, g, row, goal))
             sys.stderr.flush()
+    if converge_limit is not None and not quiet:
+        sys.stderr.write(_convergence_line(state, converge_limit))
+    if state.generation > cfg.generations:     # went on to converge: record what it ran
+        state.config = replace(cfg, generations=state.generation)
 
 
-def _progress_line(cfg, state, g: int, row: dict) -> str:
+def _more(state, converge_limit: int | None) -> bool:
+    """Whether to fly another generation: up to --generations, then, with --converge-limit,
+    while the median F has not converged and the limit is not reached."""
+    from traffic_algos.experiments.convergence import converged
+
+    if state.generation < state.config.generations:
+        return True
+    return (converge_limit is not None and state.generation < converge_limit
+            and not converged([float(r["median_fitness"]) for r in state.rows]))
+
+
+def _convergence_line(state, converge_limit: int) -> str:
+    from traffic_algos.experiments.convergence import convergence, converged
+
+    medians = [float(r["median_fitness"]) for r in state.rows]
+    change = convergence(medians)
+    trend = "too few generations to judge" if change is None else f"median F {change:+.1%}"
+    verdict = ("converged" if converged(medians) else
+               f"not converged by --converge-limit {converge_limit}")
+    return f"uavtraffic evolve: {verdict} at generation {state.generation} ({trend})\n"
+
+
+def _progress_line(cfg, state, g: int, row: dict, goal: str) -> str:
     """One generation's line: the objective's best, the best so far, the time left."""
     per = state.wall_s / max(1, len(state.rows))
-    eta = per * (cfg.generations - state.generation) / 60.0
+    eta = per * max(0, cfg.generations - state.generation) / 60.0
     if cfg.constrained:
         best = (f"best v_eff {row['best_v_eff']:.3f} ({row['best_collisions']:.2f} coll., "
                 f"{'feasible' if row['best_feasible'] else 'INFEASIBLE'})  feasible "
@@ -195,7 +234,7 @@ def _progress_line(cfg, state, g: int, row: dict) -> str:
         best = (f"best F {row['best_fitness']:.4f}  median {row['median_fitness']:.4f}  best so far "
                 f"{row['best_so_far']:.4f}  (v_eff {row['best_v_eff']:.2f} m/s, "
                 f"{row['best_collisions']:.1f} coll.)")
-    return (f"\r  gen {g:>3}/{cfg.generations}  {best}  {row['wall_s']:.1f} s/gen  "
+    return (f"\r  gen {g:>3}/{goal}  {best}  {row['wall_s']:.1f} s/gen  "
             f"ETA {eta:.0f} min\n")
 
 NO_SIGNAL_F = 5e-5          # below this every F prints as 0.0000: nothing to select on
@@ -279,6 +318,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--start", metavar="SET", default=None,
                    help="parameter set to start the search from (a shipped name, JSON file or "
                         "evolve --out directory; default: the hand-tuned default)")
+    p.add_argument("--converge-limit", type=int_at_least(1), default=None, metavar="G",
+                   help="after --generations, go on until the median F has converged (its "
+                        "median over the last 10 generations within 3 %% of the 10 before), "
+                        "at most G generations in all")
     add_r_target_arg(p, default=None)
     add_parallel_args(p)
     p.add_argument("--resume", metavar="DIR", default=None, help="continue the evolution in DIR")
