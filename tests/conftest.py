@@ -1,7 +1,8 @@
 """Shared test helpers and the suite's tiers.
 
-Helpers (``from conftest import uav, one_error_line, free_udp_port``): the ``uavtraffic``
-command as a subprocess, the bad-input contract's one-line check, free loopback ports.
+Helpers (``from conftest import uav, one_error_line, free_udp_port, children_of``): the ``uavtraffic``
+command as a subprocess, the bad-input contract's one-line check, free loopback ports, a
+process's children.
 The SITL's port layout helpers (free_base, Sitl, sitl) stay in test_sitl_util.
 
 Tiers: tests that take more than about 10 s on a busy 2-core machine are marked ``slow``
@@ -36,6 +37,22 @@ def one_error_line(r: subprocess.CompletedProcess) -> str:
     lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
     assert len(lines) == 1 and "Traceback" not in r.stderr, r.stderr
     return lines[0]
+
+
+def children_of(pid: int, needle: str = "") -> list[int]:
+    """The live child processes of ``pid`` whose command line contains ``needle``."""
+    out = []
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            stat = (d / "stat").read_text()
+            cmd = (d / "cmdline").read_bytes().replace(b"\0", b" ").decode()
+        except OSError:
+            continue
+        if int(stat.rsplit(")", 1)[1].split()[1]) == pid and needle in cmd:
+            out.append(int(d.name))
+    return out
 
 
 def free_udp_port() -> int:

@@ -9,6 +9,7 @@ import time
 from pathlib import Path
 
 import pytest
+from conftest import children_of
 
 from traffic_algos.algorithms.params import FIFOParams, default_params, resolve_params
 from traffic_algos.experiments.evolve import CHECKPOINT, EvolveConfig, to_params, to_unit
@@ -157,26 +158,13 @@ def _is_pool_worker(pid: int) -> bool:
         return False
 
 
-def _pool_workers(pid: int) -> list[int]:
-    """Process-pool workers (spawned children) of ``pid``."""
-    kids = []
-    for line in Path(f"/proc/{pid}/task/{pid}/children").read_text().split():
-        try:
-            cmd = Path(f"/proc/{line}/cmdline").read_bytes()
-        except OSError:
-            continue
-        if b"spawn_main" in cmd:
-            kids.append(int(line))
-    return kids
-
-
 def test_a_dying_worker_is_replaced_and_the_result_is_unchanged(tmp_path):
     whole = tmp_path / "whole"
     _evolve(*SLOW, "--generations", "4", "--workers", "1", "--out", str(whole))
     out = tmp_path / "dies"
     proc = _start_evolve(*SLOW, "--generations", "4", "--workers", "2", "--out", str(out))
     _wait_rows(out, 1, proc)
-    workers = _pool_workers(proc.pid)
+    workers = children_of(proc.pid, "spawn_main")
     assert workers, "no pool workers found"
     os.kill(workers[0], signal.SIGKILL)
     _, err = proc.communicate(timeout=600)
@@ -188,7 +176,7 @@ def test_workers_exit_when_the_evolution_is_killed(tmp_path):
     """SIGKILL of the parent (a scheduler's kill, not Ctrl-C) leaves no worker behind."""
     proc = _start_evolve(*SLOW, "--generations", "50", "--workers", "2", "--out", str(tmp_path / "k"))
     _wait_rows(tmp_path / "k", 1, proc)
-    workers = _pool_workers(proc.pid)
+    workers = children_of(proc.pid, "spawn_main")
     assert len(workers) == 2, workers
     proc.send_signal(signal.SIGKILL)
     proc.wait()
@@ -285,7 +273,7 @@ def test_interrupted_before_the_first_checkpoint_does_not_promise_a_resume(tmp_p
                 "--generations", "2", "--workers", "2", "--out", str(out)]
     proc = _start_evolve(*long_gen)
     t0 = time.monotonic()
-    while not _pool_workers(proc.pid):              # generation 1 is being flown
+    while not children_of(proc.pid, "spawn_main"):              # generation 1 is being flown
         assert proc.poll() is None, proc.stderr.read()
         assert time.monotonic() - t0 < 120, "no worker started"
         time.sleep(0.05)

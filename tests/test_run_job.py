@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from conftest import UAV
+from conftest import UAV, children_of
 from logs.reader import logged_until_s, read_run
 from test_sitl_util import free_base
 
@@ -30,22 +30,6 @@ def base_port() -> int:
 def run_cmd(*extra: str, port: int, log: Path) -> list[str]:
     return PY + ["run", "--n", "4", "--mfp", "30", "--duration", "40", "--json",
                  "--base-port", str(port), "--log", str(log), *extra]
-
-
-def children_of(pid: int, needle: str) -> list[int]:
-    out = []
-    for d in Path("/proc").iterdir():
-        if not d.name.isdigit():
-            continue
-        try:
-            stat = (d / "stat").read_text()
-            cmd = (d / "cmdline").read_bytes().replace(b"\0", b" ").decode()
-        except OSError:
-            continue
-        ppid = int(stat.rsplit(")", 1)[1].split()[1])
-        if ppid == pid and needle in cmd:
-            out.append(int(d.name))
-    return out
 
 
 def wait_for(pred, timeout_s: float) -> None:

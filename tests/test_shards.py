@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import UAV
+from conftest import UAV, children_of
 from logs.reader import logged_until_s, read_run
 from sitl.shard_wire import (Sample, ShardError, config_difference, pack_radio, pack_tick,
                              shard_ranges, unpack_radio, unpack_tick)
@@ -276,19 +276,6 @@ def test_a_shard_whose_companion_starts_late_holds_the_world_without_failing(tmp
     assert (climbed > 5.0).all(), climbed          # both vehicles took off and flew
 
 
-def _children(pid: int) -> dict[int, str]:
-    out = {}
-    for d in Path("/proc").iterdir():
-        try:
-            stat = (d / "stat").read_text()
-            cmd = (d / "cmdline").read_bytes().replace(b"\0", b" ").decode()
-        except OSError:
-            continue
-        if int(stat.rsplit(")", 1)[1].split()[1]) == pid:
-            out[int(d.name)] = cmd
-    return out
-
-
 def test_a_shard_that_dies_ends_the_world_with_its_stderr_and_the_log_is_kept(tmp_path):
     """Three shards; the middle one is killed: the other two fail with it (each tells the
     other), the launcher names the dead one, and shard 0's log is closed, whole."""
@@ -302,8 +289,8 @@ def test_a_shard_that_dies_ends_the_world_with_its_stderr_and_the_log_is_kept(tm
         while (logged_until_s(log) or 0.0) < 10.0:
             assert job.poll() is None and time.monotonic() < end, job.stderr.read()
             time.sleep(0.1)
-        kids = _children(job.pid)
-        victim = next(pid for pid, cmd in kids.items() if "--shard 1 " in cmd)
+        kids = children_of(job.pid)
+        victim, = children_of(job.pid, "--shard 1 ")
         os.kill(victim, signal.SIGKILL)
         err = job.communicate(timeout=60)[1]
     finally:
@@ -328,7 +315,7 @@ def test_ctrl_c_stops_every_shard_while_they_hold_t0(tmp_path):
         "--n", "4", "--shards", "2", "--lockstep", "--lockstep-wait-all", "--base-port",
         str(port), "--log", str(tmp_path / "h.mcap"), "--ready-file", str(ready)), 4, ready)
     time.sleep(1.0)
-    kids = _children(job.pid)
+    kids = children_of(job.pid)
     job.send_signal(signal.SIGINT)
     err = job.communicate(timeout=60)[1]
     assert job.returncode == 0, err
