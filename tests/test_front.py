@@ -58,7 +58,10 @@ def test_front_of_every_candidate_flown(evolutions, tmp_path):
     assert res["marks"]["F-optimal set"]["source"] == "cv-2d-random"      # both at 10 m
     # a shipped set evolved under another capture rule than the front's: the mark says so
     from traffic_algos.experiments.front import marks_for
-    assert marks_for("cv", "cross", 2, 10.0)["F-optimal set (at r_target 5 m)"]["source"] == "cv-2d-cross"
+    shipped_at = res["marks"]["F-optimal set"]["r_target_m"]
+    other = marks_for("cv", "random", 2, shipped_at + 10.0)
+    assert other[f"F-optimal set (at r_target {shipped_at:g} m)"]["source"] == "cv-2d-random"
+    assert "F-optimal set" not in other
     assert (out / "front.png").stat().st_size > 5000
     with open(out / "front.csv") as fh:
         roles = [row["role"] for row in csv.DictReader(fh)]

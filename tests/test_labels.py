@@ -28,7 +28,12 @@ def test_every_shipped_provenance_carries_its_label():
         chosen = prov["final_selection"]["chosen"]
         assert prov["label"] == (UNIMPROVED if chosen == "start" else EVOLVED), name
         assert prov["improved_by_evolution"] is (chosen != "start"), name
-    assert _prov("cv-2d-cross")["label"] == _prov("cv-2d-cross-tableii")["label"] == UNIMPROVED
+    assert _unimproved()          # some shipped sets are the start unchanged: the labels matter
+
+
+def _unimproved() -> list[str]:
+    """The shipped sets no evolution improved (their start won the final selection)."""
+    return [n for n in shipped_sets() if _prov(n)["final_selection"]["chosen"] == "start"]
 
 
 def test_listing_and_table_say_it():
@@ -42,8 +47,9 @@ def test_listing_and_table_say_it():
         assert ("NOT improved" in x["description"]) == (x["label"] == UNIMPROVED)
     r = subprocess.run([sys.executable, "-m", "uavtraffic", "paramsets"], capture_output=True,
                        text=True, timeout=60)
-    line = next(ln for ln in r.stdout.splitlines() if ln.strip().startswith("cv-2d-cross"))
-    assert "NOT improved by evolution" in line
+    for name in _unimproved():
+        line = next(ln for ln in r.stdout.splitlines() if ln.split()[:1] == [name])
+        assert "NOT improved by evolution" in line, line
     r = subprocess.run([sys.executable, str(ROOT / "scripts" / "shipped_table.py")],
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stderr
