@@ -21,6 +21,22 @@ def _ut(*args, check=True) -> subprocess.CompletedProcess:
     return r
 
 
+def test_by_default_front_reads_the_checkouts_lineages_at_the_asked_rule(tmp_path):
+    """In the checkout, no --dir: the 10 m lineages (paper budget, tableii) by default, the
+    first lineages' 5 m evolutions with --r-target 5, never a mix."""
+    root = Path(__file__).resolve().parent.parent
+    runs = {}
+    for r_target in ("10", "5"):
+        r = subprocess.run([sys.executable, "-m", "uavtraffic", "front", "--algo", "cv",
+                            "--scenario", "edge", "--r-target", r_target, "--json",
+                            "--out", str(tmp_path / r_target)], capture_output=True, text=True,
+                           timeout=300, cwd=root)
+        assert r.returncode == 0, r.stderr
+        runs[r_target] = {Path(s).parent.name for s in json.loads(r.stdout)["sources"]}
+    assert runs["10"] == {"evolutions-paper", "evolutions-tableii"}
+    assert "evolutions" in runs["5"] and not runs["5"] & runs["10"]
+
+
 def test_pareto_keeps_exactly_the_non_dominated_points():
     pts = [{"v_eff": v, "collisions": c} for v, c in
            [(1.0, 0.0), (0.8, 0.0), (1.5, 1.0), (1.2, 1.0), (1.4, 2.0), (2.0, 3.0), (2.0, 4.0)]]

@@ -15,7 +15,8 @@ from uavtraffic.commands.argtypes import UsageError, int_at_least, positive_floa
 from uavtraffic.commands.evolve import add_parallel_args
 from uavtraffic.commands.sim import add_r_target_arg, positive_int
 
-DEFAULT_DIRS = ("evolutions", "evolutions-spe3")
+# the 10 m lineages first; the 5 m ones are read when --r-target 5 asks for them
+DEFAULT_DIRS = ("evolutions-paper", "evolutions-tableii", "evolutions", "evolutions-spe3")
 
 
 def _cap_dir(out: Path, cap: float) -> Path:
@@ -138,8 +139,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="collision caps (sorted): one constrained evolution per cap, in "
                         "OUT/cap-C/ (resumed if there)")
     p.add_argument("--dir", action="append", default=None, metavar="DIR",
-                   help="folders of evolutions to read (repeatable; default evolutions/ and "
-                        "evolutions-spe3/)")
+                   help="folders of evolutions to read (repeatable; default the checkout's "
+                        "evolutions-paper/, evolutions-tableii/, evolutions/ and "
+                        "evolutions-spe3/; only those at --r-target count)")
     add_r_target_arg(p)
     p.add_argument("--out", metavar="DIR", default=None,
                    help="front.csv, front.json, front.png (default runs/front-<set>-<time>/)")
