@@ -250,6 +250,8 @@ def test_validate_end_to_end_with_a_companion_really_lost(tmp_path):
     ([CV, "--profile", "nonesuch"], "no profile file or built-in profile"),
     ([CV, "--seeds", "0"], "must be at least 1"),
     ([CV, "--cluster", "tcp://127.0.0.1:9"], "cannot reach the Dask scheduler"),
+    ([CV, "--r-target", "0"], "must be a positive number"),
+    ([CV, "--r-target", "500"], "larger than the arena"),
 ])
 def test_bad_input_is_one_line_and_exit_2(tmp_path, args, says):
     report = tmp_path / "r"
@@ -358,6 +360,25 @@ def test_validate_logs_judges_flown_flights_and_names_their_cases(tmp_path):
     md = (report / "report.md").read_text()
     assert "The logs stand for: nominal (2 logs); density_plus_50 (1 logs); delay_x2 (1 logs)" in md
     assert "Cases not judged (no log stands for them): density_minus_50" in md
+
+
+def test_r_target_flag_stands_in_for_the_profiles(tmp_path):
+    """A log flown at 6 m cannot stand for a case of a 4 m profile, unless --r-target 6
+    says which rule to judge; the report records the rule judged."""
+    prof = tmp_path / "tiny.toml"
+    prof.write_text(TINY)
+    log = tmp_path / "six.mcap"
+    p = subprocess.run(PY + ["sim", "--n", "6", "--duration", "50", "--params", CV, "--mfp", "30",
+                             "--r-target", "6", "--log", str(log), "--json"],
+                       capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr
+    p = _validate("--logs", str(log), "--profile", str(prof), "--report", str(tmp_path / "a"))
+    assert p.returncode == 2 and "r_target 6 m, the profile's 4" in p.stderr, p.stderr
+    p = _validate("--logs", str(log), "--profile", str(prof), "--r-target", "6",
+                  "--report", str(tmp_path / "b"), "--json")
+    assert p.returncode in (0, 1), p.stderr
+    summ = json.loads((tmp_path / "b" / "summary.json").read_text())
+    assert summ["profile"]["fleet"]["r_target_m"] == 6.0
 
 
 @pytest.mark.slow

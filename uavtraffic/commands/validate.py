@@ -18,7 +18,7 @@ from pathlib import Path
 
 from logs.paths import output_dir, output_file
 from traffic_algos.algorithms.params import resolve_params
-from uavtraffic.commands.argtypes import UsageError, int_at_least, usage_errors
+from uavtraffic.commands.argtypes import UsageError, int_at_least, positive_float, usage_errors
 from uavtraffic.commands.evolve import add_parallel_args
 
 
@@ -51,7 +51,7 @@ def _inputs(args: argparse.Namespace):
     """Profile, parameter set and its source text (UsageError on bad input)."""
     from traffic_algos.validation.profile import load_profile
 
-    profile = load_profile(args.profile)
+    profile = _with_r_target(load_profile(args.profile), args.r_target)
     if args.seeds is not None:
         from dataclasses import replace
 
@@ -61,6 +61,13 @@ def _inputs(args: argparse.Namespace):
 
     check_profile(profile, params)            # before anything flies: one line, exit 2
     return profile, params
+
+
+def _with_r_target(profile, r_target_m: float | None):
+    """The profile with ``--r-target`` in place of its ``fleet.r_target_m``, if given."""
+    from dataclasses import replace
+
+    return profile if r_target_m is None else replace(profile, r_target_m=r_target_m)
 
 
 @usage_errors()
@@ -171,7 +178,7 @@ def _logs_inputs(args: argparse.Namespace):
     for opt in ("seeds", "cluster"):
         if getattr(args, opt, None) is not None:
             raise ValueError(f"--{opt} has no meaning with --logs (nothing is flown)")
-    profile = load_profile(args.profile)
+    profile = _with_r_target(load_profile(args.profile), args.r_target)
     target = _target(args.report, profile)
     if args.junit:
         output_file(args.junit, "--junit")
@@ -265,6 +272,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="flight profile: a built-in name or a TOML file (default: default)")
     p.add_argument("--seeds", type=int_at_least(1), default=None,
                    help="fast-path flights per case (default: the profile's runs.seeds)")
+    p.add_argument("--r-target", type=positive_float, default=None, metavar="M",
+                   help="capture radius: a target counts as reached within M metres (default: "
+                        "the profile's fleet.r_target_m; at most the arena side)")
     add_parallel_args(p)
     p.add_argument("--report", metavar="DIR", default=None,
                    help="report directory (default validation/<time>-<profile>); replaced whole")
