@@ -214,7 +214,7 @@ def test_converge_limit_goes_on_past_the_budget_until_the_median_f_converges(tmp
     assert prov["budget"]["generations"] == first and prov["finished"]
     assert prov["sessions"][-1]["converge_limit"] == 40
     # a plain --resume has nothing left to fly; another limit leaves a converged run alone
-    r = _evolve("--resume", str(out), "--converge-limit", "60", "--workers", "1")
+    _evolve("--resume", str(out), "--converge-limit", "60", "--workers", "1")
     assert len(_history(out)) == first
 
 
@@ -273,7 +273,7 @@ def test_interrupted_before_the_first_checkpoint_does_not_promise_a_resume(tmp_p
                 "--generations", "2", "--workers", "2", "--out", str(out)]
     proc = _start_evolve(*long_gen)
     t0 = time.monotonic()
-    while not children_of(proc.pid, "spawn_main"):              # generation 1 is being flown
+    while not children_of(proc.pid, "spawn_main"):   # generation 1 is being flown
         assert proc.poll() is None, proc.stderr.read()
         assert time.monotonic() - t0 < 120, "no worker started"
         time.sleep(0.05)
