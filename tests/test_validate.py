@@ -105,17 +105,19 @@ def test_default_set_on_the_default_profile_fails_only_on_close_passes():
     """Every case of the default profile, its seeds and thresholds (the in-the-loop part
     is the CLI test's and bench/validate.py's).  The hand-tuned CV set passes all but the
     doubled delay and the non-cooperative traffic, and those only on their tail: about one
-    flight in four has a pair pass closer than 1 m although the collision rate passes and
-    the mean per-flight minimum (the old criterion) would have cleared 1 m comfortably."""
+    flight in three has a pair pass closer than 1 m although the collision rate passes and
+    the mean per-flight minimum (the old criterion) would have cleared 1 m comfortably;
+    doubled GPS noise has one such flight in 32, too few to decide either way."""
     prof = load_profile("default")
     results = run_fast_cases(prof, default_params("cv"), LocalEvaluator(1), seeds_of(prof))
     assert len(results) == len(CASES)
     bad = {r.spec.key: [(c.name, c.verdict) for c in r.criteria if c.verdict != vd.PASS]
            for r in results if r.verdict != vd.PASS}
     assert bad == {"delay_x2": [("minimum separation", vd.FAIL)],
-                   "non_cooperative": [("minimum separation", vd.FAIL)]}
+                   "non_cooperative": [("minimum separation", vd.FAIL)],
+                   "gps_noise_x2": [("minimum separation", vd.INCONCLUSIVE)]}
     for r in results:
-        if r.spec.key in bad:
+        if r.verdict == vd.FAIL:
             sep = r.criteria[1]
             mins = np.array([min(f.min_separation_m, 12.0) for f in r.flights])
             assert sep.worst < 0.5 and sep.observed > prof.max_share_below_min_separation
@@ -307,7 +309,7 @@ def test_r_target_reaches_the_fast_path_and_the_loop(tmp_path):
     f = tmp_path / "p.toml"
     f.write_text("[fleet]\nr_target_m = 3.5\n")
     prof = load_profile(f)
-    assert prof.r_target_m == 3.5 and load_profile("default").r_target_m == 5.0
+    assert prof.r_target_m == 3.5 and load_profile("default").r_target_m == 10.0
     for spec in case_specs(prof):
         assert case_config(prof, default_params("cv"), spec, 1).scenario.r_target_m == 3.5
     spec = run_spec(prof, default_params("cv"), tmp_path / "p.json", "", 1, tmp_path / "x.mcap", 21000)
