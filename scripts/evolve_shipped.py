@@ -125,11 +125,13 @@ def evolve_round(args: argparse.Namespace, target: int) -> bool:
             continue
         due = True
         cmd = [sys.executable, "-m", "uavtraffic", "evolve", "--workers", str(args.workers)]
+        aim = str(to)
         if args.converge_limit is not None and to >= args.max_generations:
             # the budget's last round: evolve itself goes on, one generation at a time, until
             # converged, so the set finishes in one call
             cmd += ["--generations", str(args.max_generations),
                     "--converge-limit", str(args.converge_limit)]
+            aim = f"{args.max_generations}, then until converged (at most {args.converge_limit})"
         else:
             cmd += ["--generations", str(to)]
         if (out / "checkpoint.pkl").exists():
@@ -142,7 +144,7 @@ def evolve_round(args: argparse.Namespace, target: int) -> bool:
                 cmd += ["--objective", "v_eff", "--max-collisions", f"{caps[name]:g}",
                         "--start", f"{algo}-2d-{scenario}"]
         cmd += selection_flags(args)
-        print(f"[{datetime.now(timezone.utc):%H:%M:%S}] {name} -> generation {to}", flush=True)
+        print(f"[{datetime.now(timezone.utc):%H:%M:%S}] {name} -> generation {aim}", flush=True)
         subprocess.run(cmd, check=False)
     return due
 
@@ -288,6 +290,8 @@ def main() -> None:
         print(f"evolve_shipped: starting no work after {args.until:%Y-%m-%d %H:%M} UTC", flush=True)
     if args.converge_limit is not None and args.converge_limit < args.max_generations:
         ap.error("--converge-limit must be at least --max-generations")
+    if args.converge_limit is not None and args.tableii:
+        ap.error("--converge-limit judges the median F: the --tableii evolutions have a fixed budget")
     last, target = max(args.max_generations, args.converge_limit or 0), args.step
     while not past(args.until):
         if not evolve_round(args, target) and target >= last:

@@ -49,7 +49,7 @@ def table(root: Path) -> str:
         c = sel["scores"][sel["chosen"]]
         alt = " / ".join(f"{sel['scores'][k]['fitness']:.3f}" for k in ("best_ever", "mean", "start")
                          if k in sel["scores"])
-        start = f"its start, `{p['start']}`" if p.get("start") else "the hand-tuned default"
+        start = f"its start, `{cfg['start']}`" if cfg.get("start") else "the hand-tuned default"
         what = (f"**not improved: {start}**" if label(p) == UNIMPROVED
                 else "constrained evolution" if cfg.get("max_collisions") is not None else "evolved")
         lines.append(f"| `{d.name}` | {what} | {cfg['mfp_m'][0]:g} | {r_target_of(p):g} | "

@@ -76,6 +76,7 @@ MARKS: dict[str, dict[str, set[str]]] = {
         "test_evolve.py": {
             "test_a_dying_worker_is_replaced_and_the_result_is_unchanged",
             "test_bad_input_is_one_line_exit_2[args3-cannot reach the Dask scheduler]",
+            "test_converge_limit_goes_on_past_the_budget_until_the_median_f_converges",
             "test_dask_local_cluster_gives_the_same_evolution",
             "test_interrupted_before_the_first_checkpoint_does_not_promise_a_resume",
             "test_killed_run_resumes_to_the_uninterrupted_result",

@@ -213,9 +213,30 @@ def test_converge_limit_goes_on_past_the_budget_until_the_median_f_converges(tmp
     prov = json.loads((out / "provenance.json").read_text())
     assert prov["budget"]["generations"] == first and prov["finished"]
     assert prov["sessions"][-1]["converge_limit"] == 40
-    # a plain --resume has nothing left to fly; another limit leaves a converged run alone
-    _evolve("--resume", str(out), "--converge-limit", "60", "--workers", "1")
-    assert len(_history(out)) == first
+    from traffic_algos.experiments.evolve import load_checkpoint
+    assert load_checkpoint(out).config.generations == first     # what it flew, not the 20
+    # converged: neither a plain --resume nor a higher limit flies any more
+    for more in ([], ["--converge-limit", "60"]):
+        _evolve("--resume", str(out), *more, "--workers", "1")
+        assert len(_history(out)) == first
+
+
+def test_a_plain_resume_takes_up_the_limit_of_a_run_stopped_while_converging():
+    from types import SimpleNamespace
+
+    from uavtraffic.commands.evolve import _converge_limit
+    cfg = SimpleNamespace(generations=20)
+
+    def state(**last):
+        return SimpleNamespace(config=cfg, sessions=[{"converge_limit": 40, **last}])
+
+    assert _converge_limit(None, state()) == 40                        # killed: no end recorded
+    assert _converge_limit(None, state(until_generation=25, interrupted=True)) == 40   # Ctrl-C
+    assert _converge_limit(None, state(until_generation=27)) is None   # it had finished
+    assert _converge_limit(60, state(until_generation=27)) == 60       # the flag always wins
+    assert _converge_limit(None, SimpleNamespace(config=SimpleNamespace(generations=50),
+                                                 sessions=[{"converge_limit": 40}])) is None
+    assert _converge_limit(None, SimpleNamespace(config=cfg, sessions=[])) is None
 
 
 def test_without_a_converge_limit_the_budget_is_the_end(tmp_path):
@@ -225,16 +246,16 @@ def test_without_a_converge_limit_the_budget_is_the_end(tmp_path):
 
 
 @pytest.mark.parametrize("args, message", [
-    (["--algo", "cv", "--scenario", "random", "--generations", "9", "--converge-limit", "5"],
-     "--converge-limit 5 is below --generations 9"),
-    (["--algo", "cv", "--scenario", "random", "--max-collisions", "2", "--converge-limit", "200"],
-     "--converge-limit judges the median F"),
     (["--algo", "cv", "--scenario", "random,nowhere"], "unknown scenario 'nowhere'"),
     (["--algo", "bogus", "--scenario", "random"], "unknown algorithm 'bogus'"),
     (["--scenario", "random"], "--algo is required"),
     (["--algo", "cv", "--scenario", "random", "--cluster", "tcp://127.0.0.1:9"],
      "cannot reach the Dask scheduler"),
     (["--algo", "cv", "--scenario", "random,star", "--mfp", "25,55,110"], "one MFP or one per scenario"),
+    (["--algo", "cv", "--scenario", "random", "--generations", "9", "--converge-limit", "5"],
+     "--converge-limit 5 is below --generations 9"),
+    (["--algo", "cv", "--scenario", "random", "--max-collisions", "2", "--converge-limit", "200"],
+     "--converge-limit judges the median F"),
 ])
 def test_bad_input_is_one_line_exit_2(tmp_path, args, message):
     r = _evolve(*args, "--out", str(tmp_path / "x"), check=False)

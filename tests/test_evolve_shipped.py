@@ -83,6 +83,15 @@ def test_goal_caps_at_the_budget_and_goes_past_it_only_until_converged(tmp_path)
     assert es.goal(_history(tmp_path / "short", [0.5] * 100), 170, 167, 300) == 167
 
 
+def test_tableii_with_a_converge_limit_is_refused():
+    import subprocess
+    import sys
+    r = subprocess.run([sys.executable, str(ROOT / "scripts" / "evolve_shipped.py"), "--tableii",
+                        "--seeds-per-eval", "3", "--max-generations", "50", "--converge-limit", "80",
+                        "--only", "none"], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "--tableii evolutions have a fixed budget" in r.stderr, r.stderr
+
+
 def test_the_budgets_last_round_hands_convergence_to_evolve(tmp_path, monkeypatch):
     import argparse
     calls = []

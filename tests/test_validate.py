@@ -462,6 +462,7 @@ def _evolve(*args: str, timeout: float = 600) -> subprocess.CompletedProcess:
     ("", ["--algo", "cv", "--scenario", "cross"], "--scenario: the profile decides"),
     ("[fleet]\nn = 1001\n", ["--algo", "cv"], "fleet.n = 1001 is out of range [2, 1000]"),
     ("", ["--algo", "nonesuch"], "nonesuch"),
+    ("", ["--algo", "cv", "--converge-limit", "50"], "--converge-limit: the profile decides"),
 ])
 def test_evolve_profile_bad_input_is_one_line_and_exit_2(tmp_path, profile_body, args, says):
     f = tmp_path / "p.toml"

@@ -85,6 +85,17 @@ def _differences(a: dict, b: dict) -> list[str]:
     return [k for k in a if a[k] != b.get(k)]
 
 
+def _converge_limit(given: int | None, state) -> int | None:
+    """``--converge-limit``, or, resuming a run stopped while it went on to converge, that
+    run's limit (a plain ``--resume`` then finishes what it was doing)."""
+    if given is not None or not state.sessions:
+        return given
+    last = state.sessions[-1]
+    stopped = last.get("interrupted") or "until_generation" not in last
+    limit = last.get("converge_limit") if stopped else None
+    return limit if limit is not None and limit >= state.config.generations else None
+
+
 def _check_converge_limit(limit: int | None, cfg) -> None:
     if limit is None:
         return
@@ -121,25 +132,28 @@ def cmd_evolve(args: argparse.Namespace) -> int:
             raise UsageError(f"--resume {str(out)!r} is an evolution of another configuration "
                              f"(differs in: {', '.join(diff)})")
         state.config = cfg
+        limit = _converge_limit(args.converge_limit, state)
+        _check_converge_limit(limit, cfg)
     else:
         cfg = _evolve_config(args, None)
+        limit = args.converge_limit
+        _check_converge_limit(limit, cfg)
         if (out / ev.CHECKPOINT).exists():
             raise UsageError(f"{str(out)!r} already holds an evolution; continue it with --resume {out}")
         output_dir(out, "--out")                  # the one output-path rule (logs.paths)
         with usage_errors():                      # --start: a set of another algorithm
             state = ev.new_state(cfg)
-    _check_converge_limit(args.converge_limit, cfg)
     with usage_errors():                          # an unreachable cluster
         evaluator = make_evaluator(args.workers, args.cluster)
     session = {"started_utc": _utc(), "from_generation": state.generation,
                "commit": git_commit(),            # a resumed evolution may run newer code
                "workers": evaluator.workers, "cluster": bool(args.cluster)}
-    if args.converge_limit is not None:
-        session["converge_limit"] = args.converge_limit
+    if limit is not None:
+        session["converge_limit"] = limit
     state.sessions.append(session)
     t_start = time.perf_counter()
     try:
-        _generations(state, evaluator, out, quiet=args.json, converge_limit=args.converge_limit)
+        _generations(state, evaluator, out, quiet=args.json, converge_limit=limit)
         if state.generation and state.selection is None:
             state.selection = ev.final_selection(state, evaluator)
         session.update(until_generation=state.generation, wall_s=round(time.perf_counter() - t_start, 1))
@@ -191,7 +205,7 @@ def _generations(state, evaluator, out: Path, quiet: bool, converge_limit: int |
         ev.write_csv(out / ev.CSV_FILE, state.rows)
         _warn_no_signal(g, row)
         if not quiet:
-            sys.stderr.write(_progress_line(cfg, state, g, row, goal))
+            sys.stderr.write(_progress_line(cfg, state, g, row, goal, converge_limit))
             sys.stderr.flush()
     if converge_limit is not None and not quiet:
         sys.stderr.write(_convergence_line(state, converge_limit))
@@ -221,10 +235,11 @@ def _convergence_line(state, converge_limit: int) -> str:
     return f"uavtraffic evolve: {verdict} at generation {state.generation} ({trend})\n"
 
 
-def _progress_line(cfg, state, g: int, row: dict, goal: str) -> str:
+def _progress_line(cfg, state, g: int, row: dict, goal: str, limit: int | None) -> str:
     """One generation's line: the objective's best, the best so far, the time left."""
     per = state.wall_s / max(1, len(state.rows))
-    eta = per * max(0, cfg.generations - state.generation) / 60.0
+    end = cfg.generations if state.generation < cfg.generations or limit is None else limit
+    eta = per * max(0, end - state.generation) / 60.0     # past the budget: to the limit, at most
     if cfg.constrained:
         best = (f"best v_eff {row['best_v_eff']:.3f} ({row['best_collisions']:.2f} coll., "
                 f"{'feasible' if row['best_feasible'] else 'INFEASIBLE'})  feasible "

@@ -26,7 +26,7 @@ from uavtraffic.commands.validate import validate_set
 
 # evolve flags the profile decides (given with --profile they are refused)
 PROFILE_DECIDES = ("scenario", "dim", "mfp", "n", "t_del", "duration", "objective", "max_collisions",
-                   "combine", "resume", "final_seeds")
+                   "combine", "resume", "final_seeds", "converge_limit")
 
 
 @usage_errors()

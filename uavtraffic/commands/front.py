@@ -139,9 +139,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="collision caps (sorted): one constrained evolution per cap, in "
                         "OUT/cap-C/ (resumed if there)")
     p.add_argument("--dir", action="append", default=None, metavar="DIR",
-                   help="folders of evolutions to read (repeatable; default the checkout's "
-                        "evolutions-paper/, evolutions-tableii/, evolutions/ and "
-                        "evolutions-spe3/; only those at --r-target count)")
+                   help="folders of evolutions to read (repeatable; default evolutions-paper/, "
+                        "evolutions-tableii/, evolutions/ and evolutions-spe3/ of the current "
+                        "directory, a checkout; only those at --r-target count)")
     add_r_target_arg(p)
     p.add_argument("--out", metavar="DIR", default=None,
                    help="front.csv, front.json, front.png (default runs/front-<set>-<time>/)")
