@@ -97,6 +97,7 @@ def _converge_limit(given: int | None, state) -> int | None:
 
 
 def _check_converge_limit(limit: int | None, cfg) -> None:
+    """Refuse (one line, exit 2) a limit the evolution cannot use: constrained, or below budget."""
     if limit is None:
         return
     if cfg.constrained:
