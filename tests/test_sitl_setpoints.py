@@ -36,8 +36,13 @@ def test_body_ned_velocity_follows_commanded_yaw_and_position_setpoints() -> Non
         # hover facing east (yaw = 90°), then "forward" in BODY_NED means east
         _, att = _stream(m, 3.0 / SPEED, M.MAV_FRAME_LOCAL_NED, VEL_YAW_MASK, yaw=math.pi / 2)
         assert abs(att.yaw - math.pi / 2) < 0.05
-        p, _ = _stream(m, 8.0 / SPEED, M.MAV_FRAME_BODY_NED, BODY_VEL_MASK, vx=2.0)
-        assert abs(p.vy - 2.0) < 0.6 and abs(p.vx) < 0.6, p
+        p0, _ = _stream(m, 3.0 / SPEED, M.MAV_FRAME_BODY_NED, BODY_VEL_MASK, vx=2.0)  # speed up
+        p, _ = _stream(m, 5.0 / SPEED, M.MAV_FRAME_BODY_NED, BODY_VEL_MASK, vx=2.0)
+        # the mean velocity over ~5 s of vehicle time, not one noisy sample (~0.45 m/s per axis)
+        dt = (p.time_boot_ms - p0.time_boot_ms) / 1000.0
+        assert dt > 3.0, (p0, p)
+        vn, ve = (p.x - p0.x) / dt, (p.y - p0.y) / dt
+        assert abs(ve - 2.0) < 0.6 and abs(vn) < 0.6, (vn, ve)
         # a position setpoint: fly to (20, 5) at 5 m altitude and stop there
         p, _ = _stream(m, 40.0 / SPEED, M.MAV_FRAME_LOCAL_NED, POS_MASK, x=20.0, y=5.0, z=-5.0)
         home = latest(m, "HOME_POSITION", timeout=10.0)
