@@ -13,9 +13,9 @@ from traffic_algos.experiments.front import pareto
 TINY = ["--n", "12", "--duration", "40", "--workers", "1"]
 
 
-def _ut(*args, check=True) -> subprocess.CompletedProcess:
+def _ut(*args, check=True, cwd=None) -> subprocess.CompletedProcess:
     r = subprocess.run([sys.executable, "-m", "uavtraffic", *args], capture_output=True,
-                       text=True, timeout=900)
+                       text=True, timeout=900, cwd=cwd)
     if check:
         assert r.returncode == 0, r.stderr
     return r
@@ -27,11 +27,8 @@ def test_by_default_front_reads_the_checkouts_lineages_at_the_asked_rule(tmp_pat
     root = Path(__file__).resolve().parent.parent
     runs = {}
     for r_target in ("10", "5"):
-        r = subprocess.run([sys.executable, "-m", "uavtraffic", "front", "--algo", "cv",
-                            "--scenario", "edge", "--r-target", r_target, "--json",
-                            "--out", str(tmp_path / r_target)], capture_output=True, text=True,
-                           timeout=300, cwd=root)
-        assert r.returncode == 0, r.stderr
+        r = _ut("front", "--algo", "cv", "--scenario", "edge", "--r-target", r_target, "--json",
+                "--out", str(tmp_path / r_target), cwd=root)
         runs[r_target] = {Path(s).parent.name for s in json.loads(r.stdout)["sources"]}
     assert runs["10"] == {"evolutions-paper", "evolutions-tableii"}
     assert "evolutions" in runs["5"] and not runs["5"] & runs["10"]

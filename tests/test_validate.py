@@ -369,11 +369,7 @@ def test_r_target_flag_stands_in_for_the_profiles(tmp_path):
     says which rule to judge; the report records the rule judged."""
     prof = tmp_path / "tiny.toml"
     prof.write_text(TINY)
-    log = tmp_path / "six.mcap"
-    p = subprocess.run(PY + ["sim", "--n", "6", "--duration", "50", "--params", CV, "--mfp", "30",
-                             "--r-target", "6", "--log", str(log), "--json"],
-                       capture_output=True, text=True, timeout=120)
-    assert p.returncode == 0, p.stderr
+    log = _sim_log(tmp_path / "six.mcap", "--mfp", "30", "--r-target", "6")   # the last one counts
     p = _validate("--logs", str(log), "--profile", str(prof), "--report", str(tmp_path / "a"))
     assert p.returncode == 2 and "r_target 6 m, the profile's 4" in p.stderr, p.stderr
     p = _validate("--logs", str(log), "--profile", str(prof), "--r-target", "6",

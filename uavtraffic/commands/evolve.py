@@ -189,7 +189,7 @@ def _generations(state, evaluator, out: Path, quiet: bool, converge_limit: int |
 
     cfg = state.config
     tty = sys.stderr.isatty() and not quiet
-    goal = f"{cfg.generations}" if converge_limit is None else f"{cfg.generations}..{converge_limit}"
+    goal = _goal(cfg, converge_limit)
     while _more(state, converge_limit):
         state.selection = None            # more generations: the old selection is stale
         g = state.generation + 1
@@ -206,7 +206,7 @@ def _generations(state, evaluator, out: Path, quiet: bool, converge_limit: int |
         ev.write_csv(out / ev.CSV_FILE, state.rows)
         _warn_no_signal(g, row)
         if not quiet:
-            sys.stderr.write(_progress_line(cfg, state, g, row, goal, converge_limit))
+            sys.stderr.write(_progress_line(cfg, state, g, row, converge_limit))
             sys.stderr.flush()
     if converge_limit is not None and not quiet:
         sys.stderr.write(_convergence_line(state, converge_limit))
@@ -222,13 +222,23 @@ def _more(state, converge_limit: int | None) -> bool:
     if state.generation < state.config.generations:
         return True
     return (converge_limit is not None and state.generation < converge_limit
-            and not converged([float(r["median_fitness"]) for r in state.rows]))
+            and not converged(_medians(state)))
+
+
+def _medians(state) -> list[float]:
+    """Each generation's median F so far: what the convergence rule judges."""
+    return [float(r["median_fitness"]) for r in state.rows]
+
+
+def _goal(cfg, converge_limit: int | None) -> str:
+    """The generations aimed at, for the progress lines: ``167`` or ``167..300``."""
+    return f"{cfg.generations}" if converge_limit is None else f"{cfg.generations}..{converge_limit}"
 
 
 def _convergence_line(state, converge_limit: int) -> str:
     from traffic_algos.experiments.convergence import convergence, converged
 
-    medians = [float(r["median_fitness"]) for r in state.rows]
+    medians = _medians(state)
     change = convergence(medians)
     trend = "too few generations to judge" if change is None else f"median F {change:+.1%}"
     verdict = ("converged" if converged(medians) else
@@ -236,7 +246,7 @@ def _convergence_line(state, converge_limit: int) -> str:
     return f"uavtraffic evolve: {verdict} at generation {state.generation} ({trend})\n"
 
 
-def _progress_line(cfg, state, g: int, row: dict, goal: str, limit: int | None) -> str:
+def _progress_line(cfg, state, g: int, row: dict, limit: int | None) -> str:
     """One generation's line: the objective's best, the best so far, the time left."""
     per = state.wall_s / max(1, len(state.rows))
     end = cfg.generations if state.generation < cfg.generations or limit is None else limit
@@ -250,7 +260,7 @@ def _progress_line(cfg, state, g: int, row: dict, goal: str, limit: int | None) 
         best = (f"best F {row['best_fitness']:.4f}  median {row['median_fitness']:.4f}  best so far "
                 f"{row['best_so_far']:.4f}  (v_eff {row['best_v_eff']:.2f} m/s, "
                 f"{row['best_collisions']:.1f} coll.)")
-    return (f"\r  gen {g:>3}/{goal}  {best}  {row['wall_s']:.1f} s/gen  "
+    return (f"\r  gen {g:>3}/{_goal(cfg, limit)}  {best}  {row['wall_s']:.1f} s/gen  "
             f"ETA {eta:.0f} min\n")
 
 NO_SIGNAL_F = 5e-5          # below this every F prints as 0.0000: nothing to select on
