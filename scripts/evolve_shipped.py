@@ -145,7 +145,13 @@ def evolve_round(args: argparse.Namespace, target: int) -> bool:
                         "--start", f"{algo}-2d-{scenario}"]
         cmd += selection_flags(args)
         print(f"[{datetime.now(timezone.utc):%H:%M:%S}] {name} -> generation {aim}", flush=True)
-        subprocess.run(cmd, check=False)
+        code = subprocess.run(cmd, check=False).returncode
+        if code != 0:
+            # a refused input (exit 2) or a crash fails the same way every round: stop here
+            # rather than start it again until --until
+            print(f"evolve_shipped: {name}: evolve exited with status {code}; stopping",
+                  file=sys.stderr)
+            raise SystemExit(2 if code == 2 else 1)
     return due
 
 

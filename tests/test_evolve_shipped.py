@@ -95,7 +95,10 @@ def test_tableii_with_a_converge_limit_is_refused():
 def test_the_budgets_last_round_hands_convergence_to_evolve(tmp_path, monkeypatch):
     import argparse
     calls = []
-    monkeypatch.setattr(es.subprocess, "run", lambda cmd, check: calls.append(cmd))
+    def run(cmd, check):
+        calls.append(cmd)
+        return es.subprocess.CompletedProcess(cmd, 0)
+    monkeypatch.setattr(es.subprocess, "run", run)
     _history(tmp_path / "cv-2d-star", [0.5] * 157 + [0.6] * 10)   # at the budget, rising
     (tmp_path / "cv-2d-star" / "checkpoint.pkl").write_bytes(b"")
     args = argparse.Namespace(only="cv-2d-star,cv-2d-random", tableii=False, until=None,
@@ -111,6 +114,22 @@ def test_the_budgets_last_round_hands_convergence_to_evolve(tmp_path, monkeypatc
         assert cmd[cmd.index("--generations") + 1] == "167"
         assert cmd[cmd.index("--converge-limit") + 1] == "300"
     assert "--resume" in star and "--resume" not in random
+
+
+def test_an_evolution_that_refuses_its_input_stops_the_driver(tmp_path):
+    """A corrupt checkpoint is refused (exit 2) every time: the driver says so once and stops,
+    instead of starting the same evolution again every round."""
+    import subprocess
+    import sys
+    _history(tmp_path / "cv-2d-star", [0.5] * 3)
+    (tmp_path / "cv-2d-star" / "checkpoint.pkl").write_bytes(b"not a checkpoint")
+    r = subprocess.run([sys.executable, str(ROOT / "scripts" / "evolve_shipped.py"), "--dir",
+                        str(tmp_path), "--only", "cv-2d-star", "--step", "5", "--max-generations",
+                        "20"], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2, r.stderr
+    assert r.stdout.count("cv-2d-star -> generation") == 1, r.stdout
+    assert r.stderr.strip().splitlines()[-1] == (
+        "evolve_shipped: cv-2d-star: evolve exited with status 2; stopping"), r.stderr
 
 
 def _finished(folder: Path, fitness: float, r_target_m: float | None, note: str | None = None,
