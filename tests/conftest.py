@@ -245,8 +245,13 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
         timeout = TIMEOUTS_S.get(item.path.name, {})
         if name in timeout or ALL in timeout:
             item.add_marker(pytest.mark.timeout(timeout.get(name, timeout.get(ALL))))
+    # a case named with its parametrize id must be one pytest collected (an id that shifted
+    # would silently drop the case from its tier), unless the command line picked single tests
+    cases = {item.name for item in items}
+    whole_files = not any("::" in arg for arg in config.args)
     stale = [f"{marker}: {file}::{name}" for marker, table in [*MARKS.items(), ("timeout", TIMEOUTS_S)]
              for file, path in files.items() for name in set(table.get(file, ())) - {ALL}
-             if f"def {name.split('[')[0]}(" not in path.read_text()]
+             if f"def {name.split('[')[0]}(" not in path.read_text()
+             or ("[" in name and whole_files and name not in cases)]
     if stale:
         raise pytest.UsageError(f"conftest.MARKS names tests that do not exist: {', '.join(stale)}")
