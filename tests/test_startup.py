@@ -17,7 +17,8 @@ def test_quiet_gc_pauses_then_freezes_and_nests():
             assert not gc.isenabled()
             with quiet_gc():
                 made.append([[] for _ in range(1000)])
-            assert not gc.isenabled() and gc.get_freeze_count() == frozen   # inner: nothing
+            # inner: froze nothing (the count may drop: frozen objects can be freed meanwhile)
+            assert not gc.isenabled() and gc.get_freeze_count() <= frozen
         assert gc.isenabled()
         assert gc.get_freeze_count() >= frozen + 1000                       # made is frozen
     finally:
