@@ -249,9 +249,10 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
     # would silently drop the case from its tier), unless the command line picked single tests
     cases = {item.name for item in items}
     whole_files = not any("::" in arg for arg in config.args)
+    source = {file: path.read_text() for file, path in files.items()}     # each file once
     stale = [f"{marker}: {file}::{name}" for marker, table in [*MARKS.items(), ("timeout", TIMEOUTS_S)]
-             for file, path in files.items() for name in set(table.get(file, ())) - {ALL}
-             if f"def {name.split('[')[0]}(" not in path.read_text()
+             for file in files for name in set(table.get(file, ())) - {ALL}
+             if f"def {name.split('[')[0]}(" not in source[file]
              or ("[" in name and whole_files and name not in cases)]
     if stale:
         raise pytest.UsageError(f"conftest.MARKS names tests that do not exist: {', '.join(stale)}")
