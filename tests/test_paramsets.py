@@ -11,7 +11,7 @@ import pytest
 from traffic_algos.algorithms.params import (PARAMSETS_DIR, resolve_params, scenario_default,
                                              shipped_sets)
 
-EVOLUTIONS = Path(__file__).resolve().parent.parent / "evolutions"
+ROOT = Path(__file__).resolve().parent.parent                   # the repository
 TABLE_II_SETS = [f"{a}-2d-{s}" for a in ("cv", "fifo") for s in ("random", "star", "edge", "cross", "line")]
 
 
@@ -33,8 +33,11 @@ def test_shipped_set_is_complete(name):
     assert prov["finished"] and prov["commit"] and prov["wall_s"] > 0
     # its history stays in the repository's evolution folder, of which the shipped choice
     # saw the first budget.generations rows (a resumed evolution only appends)
-    history = (EVOLUTIONS.parent / prov["history"] if "history" in prov    # where --ship says
-               else (EVOLUTIONS if not kind else EVOLUTIONS.with_name("evolutions-tableii")) / name)
+    if "history" in prov:                                  # where --ship says
+        history = ROOT / prov["history"]
+    else:                                # only the tableii sets shipped before that field
+        assert kind == ["tableii"], f"{name}: provenance names no history"
+        history = ROOT / "evolutions-tableii" / name
     with open(history / "generations.csv") as fh:
         rows = list(csv.DictReader(fh))
     g = prov["budget"]["generations"]
@@ -51,7 +54,7 @@ def test_package_data_is_json_only_and_kept_once():
     assert files and all(p.suffix == ".json" for p in files), [p for p in files if p.suffix != ".json"]
     assert sum(p.stat().st_size for p in files) <= 500_000
     shipped = {p.read_bytes() for p in files}
-    copies = [p for root in EVOLUTIONS.parent.glob("evolutions*") for p in root.rglob("*")
+    copies = [p for root in ROOT.glob("evolutions*") for p in root.rglob("*")
               if p.is_file() and p.read_bytes() in shipped]
     assert not copies, copies
 
