@@ -145,14 +145,19 @@ def evolve_round(args: argparse.Namespace, target: int) -> bool:
                         "--start", f"{algo}-2d-{scenario}"]
         cmd += selection_flags(args)
         print(f"[{datetime.now(timezone.utc):%H:%M:%S}] {name} -> generation {aim}", flush=True)
-        code = subprocess.run(cmd, check=False).returncode
-        if code != 0:
-            # a refused input (exit 2) or a crash fails the same way every round: stop here
-            # rather than start it again until --until
-            print(f"evolve_shipped: {name}: evolve exited with status {code}; stopping",
-                  file=sys.stderr)
-            raise SystemExit(2 if code == 2 else 1)
+        run_evolve(name, cmd)
     return due
+
+
+def run_evolve(name: str, cmd: list[str]) -> None:
+    """Run one ``evolve`` child; if it fails, say so in one line and stop the driver (exit 2
+    for a refused input, else 1): a refused input or a crash fails the same way every time,
+    so starting it again (the next round, the next set) would only repeat the failure."""
+    code = subprocess.run(cmd, check=False).returncode
+    if code != 0:
+        print(f"evolve_shipped: {name}: evolve exited with status {code}; stopping",
+              file=sys.stderr)
+        raise SystemExit(2 if code == 2 else 1)
 
 
 def selection_flags(args: argparse.Namespace) -> list[str]:
@@ -174,8 +179,8 @@ def reselect(args: argparse.Namespace) -> None:
         state = load_checkpoint(out)
         state.selection = None
         save_checkpoint(out, state)
-        subprocess.run([sys.executable, "-m", "uavtraffic", "evolve", "--resume", str(out),
-                        "--workers", str(args.workers), *selection_flags(args)], check=False)
+        run_evolve(name, [sys.executable, "-m", "uavtraffic", "evolve", "--resume", str(out),
+                          "--workers", str(args.workers), *selection_flags(args)])
 
 
 def chosen_fitness(folder: Path) -> float | None:

@@ -3,6 +3,8 @@ import importlib.util
 import json
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parent.parent
 spec = importlib.util.spec_from_file_location("evolve_shipped", ROOT / "scripts" / "evolve_shipped.py")
 es = importlib.util.module_from_spec(spec)
@@ -130,6 +132,30 @@ def test_an_evolution_that_refuses_its_input_stops_the_driver(tmp_path):
     assert r.stdout.count("cv-2d-star -> generation") == 1, r.stdout
     assert r.stderr.strip().splitlines()[-1] == (
         "evolve_shipped: cv-2d-star: evolve exited with status 2; stopping"), r.stderr
+
+
+def test_reselect_stops_at_the_first_evolve_that_fails(tmp_path, monkeypatch, capsys):
+    """--reselect runs evolve through the same guard as the rounds: a failing child stops it
+    with that child's status instead of going on to the next set."""
+    import argparse
+    from traffic_algos.experiments.evolve import EvolveConfig, EvolveState, save_checkpoint
+    calls = []
+    def run(cmd, check):
+        calls.append(cmd)
+        return es.subprocess.CompletedProcess(cmd, 2)
+    monkeypatch.setattr(es.subprocess, "run", run)
+    for name in ("cv-2d-star", "cv-2d-random"):
+        (tmp_path / name).mkdir()
+        save_checkpoint(tmp_path / name, EvolveState(config=EvolveConfig(algo="cv", scenarios=("star",)),
+                                                     es=None, np_random_state=None, candidates=[]))
+    args = argparse.Namespace(only="cv-2d-star,cv-2d-random", tableii=False, dir=tmp_path,
+                              workers=1, final_history=None, final_seeds=None)
+    with pytest.raises(SystemExit) as stop:
+        es.reselect(args)
+    assert stop.value.code == 2 and len(calls) == 1 and "--resume" in calls[0]
+    first = Path(calls[0][calls[0].index("--resume") + 1]).name
+    assert capsys.readouterr().err.strip() == (
+        f"evolve_shipped: {first}: evolve exited with status 2; stopping")
 
 
 def _finished(folder: Path, fitness: float, r_target_m: float | None, note: str | None = None,
